@@ -1,0 +1,1 @@
+"""The opdsynth command-line interface (installed as `opdsynth_cli`)."""
