@@ -1,0 +1,277 @@
+"""Read an opdsynth dataset (docs/dataset_format.md) as `(image, target)` samples for OpdRcnn.
+
+Every on-disk path of the reader lives here. Images come back as float32 tensors (C, H, W) in the
+units the model normalises: RGB 0..255, depth in millimetres. Targets carry torchvision's detection
+keys plus the motion ground truth in the **camera frame** (`motion_axis`, `motion_origin`) and the
+camera-to-world extrinsic as OPD's 12-vector; OpdRcnn-O maps the motion to the world frame itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from PIL import Image
+from pycocotools.coco import COCO
+
+CATEGORY_NAMES = {1: "drawer", 2: "door", 3: "lid"}
+MOTION_TYPES = {"rotation": 0, "translation": 1}
+MOTION_TYPE_NAMES = {v: k for k, v in MOTION_TYPES.items()}
+INPUT_CHANNELS = {"rgb": 3, "depth": 1, "rgbd": 4}
+SPLITS = ("train", "valid", "test")
+
+
+def annotation_path(data_dir: Path, split: str) -> Path:
+    return Path(data_dir) / "annotations" / f"MotionNet_{split}.json"
+
+
+def image_path(data_dir: Path, split: str, file_name: str) -> Path:
+    return Path(data_dir) / split / file_name
+
+
+def depth_path(data_dir: Path, depth_file_name: str) -> Path:
+    return Path(data_dir) / "depth" / depth_file_name
+
+
+def model_attr_path(data_dir: Path) -> Path:
+    return Path(data_dir) / "urdf-attr.json"
+
+
+def check_input(input: str) -> int:
+    """The channel count of an input modality; raises for an unknown one."""
+    if input not in INPUT_CHANNELS:
+        raise ValueError(f"unknown input {input!r}; valid inputs: {', '.join(INPUT_CHANNELS)}")
+    return INPUT_CHANNELS[input]
+
+
+def load_coco(path: Path) -> COCO:
+    """pycocotools COCO of one annotation file, without its progress prints."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"annotation file not found: {path}")
+    return coco_from_dict(json.loads(path.read_text()))
+
+
+def coco_from_dict(dataset: dict[str, Any]) -> COCO:
+    coco = COCO()
+    coco.dataset = dataset
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco.createIndex()
+    return coco
+
+
+def load_model_attributes(data_dir: Path) -> dict[str, dict[str, Any]]:
+    path = model_attr_path(data_dir)
+    if not path.is_file():
+        raise FileNotFoundError(f"model attributes not found: {path} (urdf-attr.json, needed for diagonals)")
+    return json.loads(path.read_text())
+
+
+def model_id_of(file_name: str) -> int:
+    """OPD's model id: the integer before the first '-' of the image file name."""
+    head = Path(file_name).name.split("-")[0]
+    try:
+        return int(head)
+    except ValueError:
+        raise ValueError(f"image file name {file_name!r} does not start with an integer model id") from None
+
+
+def extrinsic_vector12(matrix16: list[float]) -> np.ndarray:
+    """OPD's 12-vector [R[:,0], R[:,1], R[:,2], t] of a column-major camera-to-world 4x4."""
+    m = np.asarray(matrix16, dtype=np.float64)
+    if m.shape != (16,):
+        raise ValueError(f"camera.extrinsic.matrix must have 16 numbers, got shape {m.shape}")
+    return np.concatenate([m[0:3], m[4:7], m[8:11], m[12:15]])
+
+
+def extrinsic_matrix(image_info: dict[str, Any]) -> np.ndarray:
+    """T_world_cam (4x4) of a COCO image entry."""
+    return np.reshape(np.asarray(image_info["camera"]["extrinsic"]["matrix"], dtype=np.float64), (4, 4)).T
+
+
+def intrinsic_matrix(image_info: dict[str, Any] | None, height: int, width: int, fov_deg: float = 50.0) -> np.ndarray:
+    """K (3x3, OpenCV pixel convention) of an image: the stored matrix, else from the vertical fov."""
+    camera = (image_info or {}).get("camera", {})
+    stored = camera.get("intrinsic", {}).get("matrix")
+    if stored is not None:
+        return np.reshape(np.asarray(stored, dtype=np.float64), (3, 3)).T
+    fov = camera.get("intrinsic", {}).get("fov", fov_deg)
+    f = height / (2.0 * math.tan(math.radians(fov) / 2.0))
+    return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def project_points_cam(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixel (u, v) of OpenGL camera-frame points (N, 3): u = fx·X/(−Z) + cx, v = −fy·Y/(−Z) + cy."""
+    p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+    depth = np.maximum(-p[:, 2], 1e-9)
+    u = K[0, 0] * p[:, 0] / depth + K[0, 2]
+    v = -K[1, 1] * p[:, 1] / depth + K[1, 2]
+    return np.stack([u, v], axis=1)
+
+
+def read_channels(rgb_file: Path | None, depth_file: Path | None, input: str) -> np.ndarray:
+    """The (C, H, W) float32 array of one image: RGB 0..255 and/or depth in mm."""
+    check_input(input)
+    arrays = []
+    if input in ("rgb", "rgbd"):
+        if rgb_file is None or not Path(rgb_file).is_file():
+            raise FileNotFoundError(f"image not found: {rgb_file}")
+        arrays.append(np.asarray(Image.open(rgb_file).convert("RGB"), dtype=np.float32))
+    if input in ("depth", "rgbd"):
+        if depth_file is None or not Path(depth_file).is_file():
+            raise FileNotFoundError(f"depth image not found: {depth_file} (input {input!r} needs depth)")
+        depth = np.asarray(Image.open(depth_file), dtype=np.float32)
+        arrays.append(depth[:, :, None] if depth.ndim == 2 else depth[:, :, :1])
+    return np.ascontiguousarray(np.concatenate(arrays, axis=2).transpose(2, 0, 1))
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """OPD's training augmentation. Brightness and contrast act on the RGB channels only: scaling a
+    depth map would change the geometry the motion targets describe."""
+
+    flip_probability: float = 0.5
+    brightness: tuple[float, float] = (0.5, 1.5)
+    contrast: tuple[float, float] = (0.5, 1.5)
+    mirror_motion: bool = True  # False: a flipped image carries no motion target (OpdRcnn-O)
+
+
+def hflip_sample(
+    image: torch.Tensor, target: dict[str, torch.Tensor], mirror_motion: bool
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Flip an image left-right. In the OpenGL camera frame (cx = W/2) the flip maps x -> -x, so a
+    mirrored axis is (-ax, ay, az) and a mirrored origin (-ox, oy, oz). Without `mirror_motion` the
+    sample is marked motion-invalid instead (the extrinsic of a mirrored view is not a rigid motion)."""
+    width = image.shape[-1]
+    target = dict(target)
+    boxes = target["boxes"].clone()
+    boxes[:, [0, 2]] = width - target["boxes"][:, [2, 0]]
+    target["boxes"] = boxes
+    target["masks"] = target["masks"].flip(-1)
+    if mirror_motion:
+        sign = torch.tensor([-1.0, 1.0, 1.0], dtype=target["motion_axis"].dtype)
+        target["motion_axis"] = target["motion_axis"] * sign
+        target["motion_origin"] = target["motion_origin"] * sign
+    else:
+        target["motion_valid"] = torch.tensor(False)
+    return image.flip(-1), target
+
+
+def jitter_rgb(image: torch.Tensor, brightness: float, contrast: float) -> torch.Tensor:
+    """detectron2's RandomBrightness then RandomContrast (blend with 0, then with the mean) on RGB."""
+    if image.shape[0] < 3:
+        return image
+    rgb = image[:3] * brightness
+    rgb = (rgb.mean() + contrast * (rgb - rgb.mean())).clamp(0.0, 255.0)
+    return torch.cat([rgb, image[3:]], dim=0)
+
+
+class OpdDataset(torch.utils.data.Dataset):
+    """One split of an opdsynth dataset as `(image (C,H,W) float32, target dict)` samples."""
+
+    def __init__(
+        self, data_dir: Path, split: str, input: str = "rgb", augmentation: Augmentation | None = None
+    ) -> None:
+        check_input(input)
+        self.data_dir = Path(data_dir)
+        self.split = split
+        self.input = input
+        self.augmentation = augmentation
+        self.coco = load_coco(annotation_path(self.data_dir, split))
+        self.image_ids = sorted(self.coco.imgs)
+
+    def __len__(self) -> int:
+        return len(self.image_ids)
+
+    def image_info(self, index: int) -> dict[str, Any]:
+        return self.coco.imgs[self.image_ids[index]]
+
+    def read_image(self, index: int) -> torch.Tensor:
+        info = self.image_info(index)
+        rgb = image_path(self.data_dir, self.split, info["file_name"])
+        depth = depth_path(self.data_dir, info["depth_file_name"]) if "depth_file_name" in info else None
+        return torch.from_numpy(read_channels(rgb, depth, self.input))
+
+    def target(self, index: int) -> dict[str, torch.Tensor]:
+        info = self.image_info(index)
+        anns = [a for a in self.coco.imgToAnns.get(info["id"], []) if a["bbox"][2] > 0 and a["bbox"][3] > 0]
+        return build_target(self.coco, info, anns)
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        image, target = self.read_image(index), self.target(index)
+        aug = self.augmentation
+        if aug is not None:
+            if torch.rand(()) < aug.flip_probability:
+                image, target = hflip_sample(image, target, aug.mirror_motion)
+            b = float(torch.empty(()).uniform_(*aug.brightness))
+            c = float(torch.empty(()).uniform_(*aug.contrast))
+            image = jitter_rgb(image, b, c)
+        return image, target
+
+
+def build_target(coco: COCO, info: dict[str, Any], anns: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
+    """torchvision detection target of one image, with camera-frame motion GT."""
+    h, w = int(info["height"]), int(info["width"])
+    n = len(anns)
+    boxes = np.array([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
+                      for a in anns], dtype=np.float32).reshape(n, 4)
+    masks = np.zeros((n, h, w), dtype=np.uint8)
+    for i, a in enumerate(anns):
+        masks[i] = coco.annToMask(a)
+    types, axes, origins, closed = [], [], [], []
+    for a in anns:
+        motion = a.get("motion")
+        if motion is None or motion.get("type") not in MOTION_TYPES:
+            raise ValueError(
+                f"annotation {a.get('id')} of image {info['file_name']}: motion.type must be one of "
+                f"{list(MOTION_TYPES)}, got {None if motion is None else motion.get('type')!r}"
+            )
+        types.append(MOTION_TYPES[motion["type"]])
+        axes.append(motion["current_axis"])
+        origins.append(motion["current_origin"])
+        closed.append(int(bool(motion["isClosed"])) if "isClosed" in motion else -1)
+    extrinsic = info.get("camera", {}).get("extrinsic", {}).get("matrix")
+    vec12 = extrinsic_vector12(extrinsic) if extrinsic is not None else np.full(12, np.nan)
+    return {
+        "boxes": torch.from_numpy(boxes),
+        "labels": torch.tensor([a["category_id"] for a in anns], dtype=torch.int64),
+        "masks": torch.from_numpy(masks),
+        "motion_type": torch.tensor(types, dtype=torch.int64),
+        "motion_axis": torch.tensor(axes, dtype=torch.float32).reshape(n, 3),
+        "motion_origin": torch.tensor(origins, dtype=torch.float32).reshape(n, 3),
+        "motion_closed": torch.tensor(closed, dtype=torch.int64),
+        "motion_valid": torch.tensor(extrinsic is not None),
+        "extrinsic": torch.tensor(vec12, dtype=torch.float32),
+        "image_id": torch.tensor(int(info["id"])),
+    }
+
+
+def collate(batch: list[tuple[torch.Tensor, dict[str, torch.Tensor]]]) -> tuple[list, list]:
+    images, targets = zip(*batch, strict=True)
+    return list(images), list(targets)
+
+
+def compute_channel_stats(
+    data_dir: Path, split: str, input: str, max_images: int = 500
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Per-channel mean and std over (evenly spaced) images of a split, in the model's input units."""
+    dataset = OpdDataset(data_dir, split, input)
+    if len(dataset) == 0:
+        raise ValueError(f"split {split!r} of {data_dir} has no images to compute channel statistics on")
+    indices = np.unique(np.linspace(0, len(dataset) - 1, min(max_images, len(dataset))).astype(int))
+    total = count = total_sq = 0.0
+    for i in indices:
+        x = dataset.read_image(int(i)).double().flatten(1)
+        total = total + x.sum(1)
+        total_sq = total_sq + (x * x).sum(1)
+        count += x.shape[1]
+    mean = total / count
+    std = (total_sq / count - mean * mean).clamp_min(0.0).sqrt().clamp_min(1e-3)
+    return tuple(float(v) for v in mean), tuple(float(v) for v in std)

@@ -1,0 +1,162 @@
+"""Run object tasks in this process, in a pool of renderer processes, or on a Ray cluster.
+
+Every executor yields one ObjectResult per task, in completion order; output files do not depend on that order.
+Pool workers keep one renderer across objects. A task that runs past its timeout gets its worker killed and is
+reported; a worker that dies (the renderer can crash natively) is replaced and its task retried once.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import time
+import traceback
+from collections.abc import Iterator, Sequence
+
+from .pipeline import ObjectResult, ObjectTask, render_object
+
+_WORKER_STATE: dict = {}
+
+
+def _renderer_for(task: ObjectTask):
+    """One renderer and background set per process, made on first use and reused."""
+    from .backgrounds import load_backgrounds
+    from .render_sapien import SapienRenderer
+
+    key = (task.config, task.backgrounds_dir)
+    if _WORKER_STATE.get("key") != key:
+        if "renderer" in _WORKER_STATE:
+            _WORKER_STATE["renderer"].close()
+        _WORKER_STATE["renderer"] = SapienRenderer(task.config)
+        _WORKER_STATE["backgrounds"] = load_backgrounds(task.backgrounds_dir, task.config.size)
+        _WORKER_STATE["key"] = key
+    return _WORKER_STATE["renderer"], _WORKER_STATE["backgrounds"]
+
+
+def run_task(task: ObjectTask) -> ObjectResult:
+    """Render one object; any error becomes a failed result so the batch goes on."""
+    t0 = time.perf_counter()
+    try:
+        renderer, backgrounds = _renderer_for(task)
+        return render_object(renderer, task, backgrounds)
+    except Exception as e:  # noqa: BLE001 - one broken object must not stop the batch; the reason is reported
+        detail = f"{type(e).__name__}: {e}"
+        if not isinstance(e, (ValueError, KeyError, OSError)):
+            detail += " | " + traceback.format_exc(limit=3).replace("\n", " ")
+        return ObjectResult(task.record.model_id, task.record.category, False, error=detail,
+                            seconds=time.perf_counter() - t0)
+
+
+def run_inprocess(tasks: Sequence[ObjectTask]) -> Iterator[ObjectResult]:
+    for task in tasks:
+        yield run_task(task)
+
+
+def _worker_main(task_q, result_q) -> None:
+    while True:
+        item = task_q.get()
+        if item is None:
+            return
+        index, task = item
+        result_q.put(("start", index))
+        result_q.put(("done", index, run_task(task)))
+
+
+class _Worker:
+    def __init__(self, ctx, result_q):
+        self.task_q = ctx.Queue()
+        self.proc = ctx.Process(target=_worker_main, args=(self.task_q, result_q), daemon=True)
+        self.proc.start()
+        self.index: int | None = None
+        self.started: float | None = None
+
+    def stop(self, kill: bool = False) -> None:
+        if kill:
+            self.proc.kill()
+        else:
+            self.task_q.put(None)
+        self.proc.join(timeout=30)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+
+
+def run_pool(tasks: Sequence[ObjectTask], workers: int, timeout_s: float | None = None,
+             retries: int = 1) -> Iterator[ObjectResult]:
+    ctx = mp.get_context("spawn")  # a fresh interpreter: no Vulkan state inherited through fork
+    result_q = ctx.Queue()
+    pending = list(range(len(tasks)))
+    attempts = [0] * len(tasks)
+    pool = [_Worker(ctx, result_q) for _ in range(max(1, min(workers, len(tasks))))]
+    done = 0
+    try:
+        while done < len(tasks):
+            for w in pool:
+                if w.index is None and pending:
+                    w.index = pending.pop(0)
+                    w.started = None
+                    attempts[w.index] += 1
+                    w.task_q.put((w.index, tasks[w.index]))
+            try:
+                msg = result_q.get(timeout=0.5)
+            except queue.Empty:
+                msg = None
+            if msg is not None and msg[0] == "start":
+                for w in pool:
+                    if w.index == msg[1]:
+                        w.started = time.monotonic()
+            elif msg is not None and msg[0] == "done":
+                for w in pool:
+                    if w.index == msg[1]:
+                        w.index, w.started = None, None
+                done += 1
+                yield msg[2]
+            for i, w in enumerate(pool):
+                if w.index is None:
+                    continue
+                task = tasks[w.index]
+                timed_out = timeout_s is not None and w.started is not None and time.monotonic() - w.started > timeout_s
+                died = not w.proc.is_alive()
+                if not (timed_out or died):
+                    continue
+                w.stop(kill=True)
+                pool[i] = _Worker(ctx, result_q)
+                if timed_out:
+                    done += 1
+                    yield ObjectResult(task.record.model_id, task.record.category, False,
+                                       error=f"timed out after {timeout_s:.0f} s; the worker was stopped")
+                elif attempts[w.index] <= retries:
+                    pending.insert(0, w.index)
+                else:
+                    done += 1
+                    yield ObjectResult(task.record.model_id, task.record.category, False,
+                                       error=f"the worker process died (exit code {w.proc.exitcode}) "
+                                             f"{attempts[w.index]} times on this object")
+    finally:
+        for w in pool:
+            w.stop(kill=w.index is not None)
+
+
+def run_ray(tasks: Sequence[ObjectTask], address: str | None, workers: int) -> Iterator[ObjectResult]:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError('--executor ray needs Ray: pip install "opdsynth[ray]"') from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        kwargs = {"address": address} if address else {"num_cpus": max(1, workers), "include_dashboard": False}
+        ray.init(log_to_driver=False, configure_logging=False, **kwargs)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
+        refs = {remote.remote(t): t for t in tasks}
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                task = refs.pop(ref)
+                try:
+                    yield ray.get(ref)
+                except ray.exceptions.RayError as e:
+                    yield ObjectResult(task.record.model_id, task.record.category, False, error=f"ray: {e}")
+    finally:
+        if started_here:
+            ray.shutdown()

@@ -1,0 +1,174 @@
+"""The per-object worker: plan, load, articulate, render, annotate, composite, write. One call per step.
+
+`render_object` renders one object into a private temporary folder and moves it into place only when it is
+complete; its shard JSON, written last, marks the object done under a config hash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .annotate import annotate_part, build_motion
+from .backgrounds import Background, composite
+from .manifest import ObjectRecord
+from .plan import RenderConfig, intrinsic_K, plan_object
+from .writer import (
+    SHARD_VERSION,
+    DatasetPaths,
+    annotation_record,
+    atomic_write_json,
+    image_record,
+    write_depth_png,
+    write_rgb_png,
+)
+
+
+@dataclass(frozen=True)
+class ObjectTask:
+    record: ObjectRecord
+    object_dir: str  # absolute folder of the object
+    config: RenderConfig
+    seed: int
+    out_root: str
+    backgrounds_dir: str | None
+    config_hash: str
+
+
+@dataclass(frozen=True)
+class ObjectResult:
+    model_id: int
+    category: str
+    ok: bool
+    images: int = 0
+    annotations: int = 0
+    renders: int = 0
+    error: str | None = None
+    seconds: float = 0.0
+    render_s: float = 0.0
+    encode_s: float = 0.0
+    skipped: bool = False  # already complete under the same config
+
+
+def config_hash(config: RenderConfig, seed: int, backgrounds: list[Background], extra: dict | None = None) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"config": asdict(config), "seed": seed, "extra": extra or {}}, sort_keys=True).encode())
+    for bg in backgrounds:
+        h.update(bg.name.encode())
+        h.update(hashlib.sha256(bg.rgb.tobytes()).digest())
+    return h.hexdigest()[:16]
+
+
+def shard_status(out_root: Path, model_id: int, chash: str) -> str:
+    """'missing', 'complete' (same config) or 'stale' (made under another config)."""
+    path = DatasetPaths(out_root).shard(model_id)
+    if not path.is_file():
+        return "missing"
+    try:
+        shard = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return "missing"
+    return "complete" if shard.get("config_hash") == chash else "stale"
+
+
+def _move_into_place(tmp: Path, root: Path) -> None:
+    for src in sorted(tmp.rglob("*")):
+        if src.is_file():
+            dst = root / src.relative_to(tmp)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dst)
+
+
+def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> ObjectResult:
+    t_start = time.perf_counter()
+    obj, cfg = task.record, task.config
+    if not obj.parts:
+        return ObjectResult(obj.model_id, obj.category, False, error="no openable part")
+    root = Path(task.out_root)
+    paths = DatasetPaths(root)
+    tmp = paths.tmp_dir / f"{obj.model_id}.{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp_paths = DatasetPaths(tmp)
+    plan = plan_object(cfg, task.seed, obj, len(backgrounds))
+    K = intrinsic_K(cfg.size, cfg.fov_deg)
+    urdf = Path(task.object_dir) / "mobility.urdf"
+    renderer.load(urdf, plan.light)
+    try:
+        limits = renderer.qlimits()
+        for p in obj.parts:
+            lo, hi = limits.get(p.joint, (None, None))
+            if lo is None or abs(lo - p.lower) > 1e-4 or abs(hi - p.upper) > 1e-4:
+                raise ValueError(f"object {obj.model_id} {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest "
+                                 f"says ({p.lower}, {p.upper}): re-run relabel-parts on this data")
+        renderer.set_qpos(obj.closed_qpos())
+        initial = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
+        link_index = {name: i + 1 for i, name in enumerate(renderer.link_names)}
+        part_link_ids = {p.part_id: np.array([link_index[n] for n in p.links]) for p in obj.parts}
+        images, annotations = [], []
+        render_s = encode_s = 0.0
+        renders = 0
+        current_state = None
+        for item in plan.items:
+            qpos = dict(item.state.qpos)
+            if item.state != current_state:
+                renderer.set_qpos(qpos)
+                poses = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
+                current_state = item.state
+            T_world_cam = np.array(item.view.T_world_cam)
+            t0 = time.perf_counter()
+            frame = renderer.render(T_world_cam)
+            render_s += time.perf_counter() - t0
+            renders += 1
+            t0 = time.perf_counter()
+            anns = []
+            for p in obj.parts:
+                mask = np.isin(frame.link_ids, part_link_ids[p.part_id])
+                if int(mask.sum()) < max(cfg.min_part_pixels, 1):
+                    continue
+                motion = build_motion(p, p.label, poses[p.part_id].axis_obj, poses[p.part_id].origin_obj,
+                                      initial[p.part_id].axis_obj, initial[p.part_id].origin_obj, qpos[p.joint],
+                                      T_world_cam, obj.bbox_min_obj, obj.bbox_max_obj)
+                ann = annotate_part(mask, motion, cfg.rle, cfg.polygon_tolerance)
+                if ann is not None:
+                    anns.append(ann)
+            if not anns:
+                continue  # no openable part visible: the view is dropped
+            on_object = frame.link_ids > 0
+            stem = item.stem(obj.model_id)
+            variants = [(stem, frame.rgb, frame.depth_m, None)]
+            for k, b in enumerate(item.backgrounds):
+                rgb_k, depth_k = composite(frame.rgb, frame.depth_m, on_object, backgrounds[b])
+                variants.append((f"{stem}+bg{k}", rgb_k, depth_k, b))
+            for name, rgb, depth_m, b in variants:
+                write_rgb_png(tmp_paths.image(obj.split, name), rgb, cfg.png_compression)
+                write_depth_png(tmp_paths.depth(name), depth_m, cfg.png_compression)
+                image_id = len(images) + 1
+                extra = {"model_id": obj.model_id, "part_id": None if item.state.part_id is None
+                         else str(item.state.part_id), "state_index": item.state.state_index,
+                         "view_index": item.view.index, "background": b,
+                         "background_file": None if b is None else backgrounds[b].name, "qpos": qpos}
+                images.append(image_record(image_id, name, cfg.size, cfg.fov_deg, K, T_world_cam, obj.category,
+                                           obj.diagonal, task.seed, item.view, extra))
+                for ann in anns:
+                    annotations.append(annotation_record(len(annotations) + 1, image_id, ann, cfg.size))
+            encode_s += time.perf_counter() - t0
+    finally:
+        renderer.unload()
+    shard = {
+        "version": SHARD_VERSION, "model_id": obj.model_id, "category": obj.category, "split": obj.split,
+        "config_hash": task.config_hash, "seed": task.seed, "images": images, "annotations": annotations,
+        "urdf_attr": {"diameter": obj.diagonal, "min_bound": list(obj.bbox_min_obj), "max_bound": list(obj.bbox_max_obj)},
+        "renders": renders,
+    }
+    _move_into_place(tmp, root)
+    shutil.rmtree(tmp, ignore_errors=True)
+    atomic_write_json(paths.shard(obj.model_id), shard)  # last: marks the object complete
+    return ObjectResult(obj.model_id, obj.category, True, len(images), len(annotations), renders, None,
+                        time.perf_counter() - t_start, render_s, encode_s)

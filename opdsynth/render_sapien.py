@@ -1,0 +1,150 @@
+"""The SAPIEN 3 backend: one scene and camera per process, reused across objects.
+
+Camera conventions are converted here and nowhere else: the plan speaks OpenGL camera-to-world poses, SAPIEN's
+camera entity wants x forward, y left, z up.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .plan import LightSpec, RenderConfig
+
+INSTALL_HINT = ("SAPIEN needs a Vulkan device: on a CPU-only Debian machine run `make system` (Mesa lavapipe >= 24.3), "
+                "then `opdsynth doctor`")
+
+
+class RendererUnavailable(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class Frame:
+    rgb: np.ndarray  # H x W x 3 uint8, white where there is no object
+    depth_m: np.ndarray  # H x W float32 planar depth, 0 where there is no object
+    link_ids: np.ndarray  # H x W int32: index into `link_names` + 1; 0 = background
+
+
+@dataclass(frozen=True)
+class JointPose:
+    axis_obj: np.ndarray  # unit
+    origin_obj: np.ndarray
+
+
+def _import_sapien():
+    try:
+        import sapien
+    except ImportError as e:
+        raise RendererUnavailable(f"cannot import sapien ({e}); run `make setup`") from None
+    return sapien
+
+
+class SapienRenderer:
+    """Loads objects into a long-lived scene and renders Color, Position and Segmentation."""
+
+    def __init__(self, config: RenderConfig):
+        sapien = _import_sapien()
+        self.sapien = sapien
+        self.config = config
+        try:
+            self.scene = sapien.Scene()
+        except RuntimeError as e:
+            raise RendererUnavailable(f"{e}. {INSTALL_HINT}") from None
+        ss = config.size * config.supersample
+        self.camera = self.scene.add_camera("opdsynth", ss, ss, math.radians(config.fov_deg), 0.01, 100.0)
+        self._lights = []
+        self.articulation = None
+        self.link_names: list[str] = []
+        self._entity_to_link: np.ndarray | None = None
+
+    # ---- objects ------------------------------------------------------------------------------------
+    def load(self, urdf_path: Path, light: LightSpec) -> None:
+        self.unload()
+        loader = self.scene.create_urdf_loader()
+        loader.fix_root_link = True
+        art = loader.load(str(urdf_path))
+        if art is None:
+            raise RuntimeError(f"SAPIEN could not load {urdf_path}")
+        self.articulation = art
+        self.link_names = [link.name for link in art.get_links()]
+        ids = [link.entity.per_scene_id for link in art.get_links()]
+        lut = np.zeros(max(ids) + 1, np.int32)
+        for i, eid in enumerate(ids):
+            lut[eid] = i + 1
+        self._entity_to_link = lut
+        self._joints = {j.name: j for j in art.get_active_joints()}
+        self._set_lights(light)
+
+    def unload(self) -> None:
+        if self.articulation is not None:
+            self.scene.remove_articulation(self.articulation)
+            self.articulation = None
+
+    def _set_lights(self, light: LightSpec) -> None:
+        for lt in self._lights:
+            self.scene.remove_light(lt)
+        a = light.ambient
+        self.scene.set_ambient_light([a, a, a])
+        self._lights = [self.scene.add_directional_light(list(d), [w, w, w])
+                        for d, w in zip(light.directions, light.intensities, strict=True)]
+
+    def qlimits(self) -> dict[str, tuple[float, float]]:
+        lim = self.articulation.get_qlimits()
+        return {j.name: (float(lim[i][0]), float(lim[i][1])) for i, j in enumerate(self.articulation.get_active_joints())}
+
+    def set_qpos(self, qpos: dict[str, float]) -> None:
+        joints = self.articulation.get_active_joints()
+        unknown = set(qpos) - {j.name for j in joints}
+        if unknown:
+            raise KeyError(f"joints {sorted(unknown)} are not active joints of the loaded object")
+        q = np.array([float(qpos.get(j.name, 0.0)) for j in joints], np.float32)
+        self.articulation.set_qpos(q)
+
+    def joint_pose(self, joint_name: str) -> JointPose:
+        """World (= object) axis and a point on it, for the current qpos."""
+        T = self._joints[joint_name].get_global_pose().to_transformation_matrix()
+        axis = T[:3, 0] / np.linalg.norm(T[:3, 0])
+        return JointPose(axis.astype(np.float64), T[:3, 3].astype(np.float64))
+
+    # ---- pictures -----------------------------------------------------------------------------------
+    def render(self, T_world_cam: np.ndarray) -> Frame:
+        T = np.asarray(T_world_cam, float)
+        # OpenGL camera (x right, y up, z back) -> SAPIEN camera entity (x forward, y left, z up).
+        R = np.stack([-T[:3, 2], -T[:3, 0], T[:3, 1]], axis=1)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = R, T[:3, 3]
+        self.camera.set_entity_pose(self.sapien.Pose(pose))
+        self.scene.update_render()
+        self.camera.take_picture()
+        color = self.camera.get_picture("Color")
+        position = self.camera.get_picture("Position")
+        seg = self.camera.get_picture("Segmentation")
+        ss = self.config.supersample
+        on = position[..., 3] < 1.0
+        depth = np.where(on, -position[..., 2], 0.0).astype(np.float32)
+        eid = seg[..., 1].astype(np.int64)
+        eid = np.where(eid < len(self._entity_to_link), eid, 0)
+        link_ids = self._entity_to_link[eid]
+        rgb = np.clip(color[..., :3], 0.0, 1.0)
+        alpha = on[..., None].astype(np.float32)
+        rgb = (rgb * alpha + (1.0 - alpha)) * 255.0
+        if ss > 1:
+            import cv2
+
+            n = self.config.size
+            rgb = cv2.resize(rgb, (n, n), interpolation=cv2.INTER_AREA)
+            c = ss // 2
+            depth, link_ids = depth[c::ss, c::ss], link_ids[c::ss, c::ss]
+        return Frame(np.round(rgb).astype(np.uint8), depth, link_ids.astype(np.int32))
+
+    def close(self) -> None:
+        self.unload()
+        for lt in self._lights:
+            self.scene.remove_light(lt)
+        self._lights = []
+        self.scene.remove_camera(self.camera)
+        self.scene = None

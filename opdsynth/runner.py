@@ -1,0 +1,204 @@
+"""`opdsynth render` at dataset scale: resolve objects, skip finished ones, run an executor, merge, report."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+from . import __version__
+from .backgrounds import load_backgrounds
+from .manifest import Manifest, load_manifest
+from .pipeline import ObjectResult, ObjectTask, config_hash, shard_status
+from .plan import RenderConfig
+from .writer import DatasetPaths, atomic_write_json, merge_shards, read_shards
+
+EXECUTORS = ("local", "ray")
+DEMO_COUNT = 11  # one object of each category
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    out: Path
+    render: RenderConfig = field(default_factory=RenderConfig)
+    data_root: Path | None = None
+    manifest: Path | None = None
+    objects: str = "demo"  # demo | all | comma-separated ids
+    seed: int = 0
+    workers: int = 0  # 0: render in this process
+    executor: str = "local"
+    ray_address: str | None = None
+    shard: tuple[int, int] | None = None  # (i, n): the i-th of n slices, 0-based
+    backgrounds: Path | None = None
+    force: bool = False
+    timeout_s: float | None = 900.0
+    demo_count: int = DEMO_COUNT
+    merge: bool = True
+
+    def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"executor {self.executor!r}; valid: {EXECUTORS}")
+        if self.shard is not None and not 0 <= self.shard[0] < self.shard[1]:
+            raise ValueError(f"shard {self.shard[0]}/{self.shard[1]}: need 0 <= I < N")
+        if self.objects == "demo" and (self.data_root or self.manifest):
+            raise ValueError("--objects demo renders opdsynth's own objects: drop --data-root/--manifest, "
+                             "or pass --objects all or a list of ids")
+
+
+@dataclass
+class RunReport:
+    results: list[ObjectResult]
+    counts: dict[str, int]
+    seconds: float
+    report_path: Path
+
+    @property
+    def failed(self) -> list[ObjectResult]:
+        return [r for r in self.results if not r.ok]
+
+
+def _demo_manifest(cfg: RunConfig) -> tuple[Manifest, Path]:
+    from .procedural import make_objects
+    from .relabel import relabel_parts
+
+    assets = Path(cfg.out) / "assets"
+    make_objects(cfg.demo_count, cfg.seed, assets)
+    manifest = relabel_parts(assets, seed=cfg.seed)
+    manifest.save(assets / "manifest.json")
+    return manifest, assets
+
+
+def resolve_objects(cfg: RunConfig) -> tuple[Manifest, Path]:
+    """The manifest to render and the data root its object paths are relative to."""
+    if cfg.objects == "demo":
+        manifest, root = _demo_manifest(cfg)
+    elif cfg.manifest is not None:
+        manifest = load_manifest(cfg.manifest)
+        root = Path(cfg.data_root or manifest.data_root)
+    elif cfg.data_root is not None:
+        from .relabel import relabel_parts
+
+        manifest = relabel_parts(cfg.data_root, seed=cfg.seed)
+        root = Path(cfg.data_root)
+    else:
+        raise ValueError("give --data-root (and optionally --manifest), or --objects demo")
+    if cfg.objects not in ("demo", "all"):
+        try:
+            ids = [int(t) for t in cfg.objects.replace(",", " ").split()]
+        except ValueError:
+            raise ValueError(f"--objects {cfg.objects!r}: expected 'demo', 'all' or integer model ids") from None
+        known = {o.model_id for o in manifest.objects}
+        missing = [i for i in ids if i not in known]
+        if missing:
+            raise ValueError(f"--objects: {missing} are not in the manifest (it has {sorted(known)})")
+        manifest = replace(manifest, objects=tuple(o for o in manifest.objects if o.model_id in ids))
+    return manifest, root
+
+
+def shard_slice(model_ids: list[int], shard: tuple[int, int] | None) -> set[int]:
+    """Deterministic slices: objects sorted by id, dealt round-robin to N shards."""
+    ids = sorted(model_ids)
+    if shard is None:
+        return set(ids)
+    i, n = shard
+    return set(ids[i::n])
+
+
+def _remove_object_files(paths: DatasetPaths, model_id: int) -> None:
+    shard_path = paths.shard(model_id)
+    try:
+        shard = json.loads(shard_path.read_text())
+    except (OSError, json.JSONDecodeError):
+        shard = {"images": [], "split": None}
+    for img in shard["images"]:
+        for p in (paths.image(shard["split"], img["file_name"][:-4]), paths.root / "depth" / img["depth_file_name"]):
+            p.unlink(missing_ok=True)
+    shard_path.unlink(missing_ok=True)
+
+
+def versions() -> dict:
+    out = {"opdsynth": __version__, "python": platform.python_version(), "platform": platform.platform()}
+    try:
+        import sapien
+
+        out["sapien"] = sapien.__version__
+    except ImportError:
+        out["sapien"] = None
+    from .doctor import mesa_version, vulkan_devices
+
+    out["mesa"] = mesa_version()
+    out["vulkan_devices"] = [f"{n} [{t}]" for n, t in vulkan_devices()]
+    return out
+
+
+def run_render(cfg: RunConfig, on_plan: Callable[[int, int], None] | None = None,
+               on_result: Callable[[ObjectResult], None] | None = None) -> RunReport:
+    """Render every selected object, then merge the shards into the split files and write report.json."""
+    from .executors import run_inprocess, run_pool, run_ray
+
+    t0 = time.perf_counter()
+    out = Path(cfg.out).resolve()
+    paths = DatasetPaths(out)
+    manifest, root = resolve_objects(cfg)
+    backgrounds = load_backgrounds(cfg.backgrounds, cfg.render.size)
+    chash = config_hash(cfg.render, cfg.seed, backgrounds)
+    selected = shard_slice([o.model_id for o in manifest.objects], cfg.shard)
+    tasks, results = [], []
+    for f in manifest.failures:
+        results.append(ObjectResult(int(f.object) if f.object.isdigit() else -1, "?", False, error=f.error))
+    for o in manifest.objects:
+        if o.model_id not in selected:
+            continue
+        if not o.parts:
+            results.append(ObjectResult(o.model_id, o.category, False, error="no openable part"))
+            continue
+        status = shard_status(out, o.model_id, chash)
+        if status == "complete" and not cfg.force:
+            results.append(ObjectResult(o.model_id, o.category, True, skipped=True))
+            continue
+        if status != "missing":
+            _remove_object_files(paths, o.model_id)
+        folder = (root / o.path).resolve()
+        bg_dir = str(Path(cfg.backgrounds).resolve()) if cfg.backgrounds else None
+        tasks.append(ObjectTask(o, str(folder), cfg.render, cfg.seed, str(out), bg_dir, chash))
+    per_render = 1 + min(cfg.render.backgrounds_per_image, len(backgrounds))
+    planned = sum(cfg.render.views * (1 + len(t.record.parts) * (1 + cfg.render.random_states)) * per_render
+                  for t in tasks)
+    if on_plan:
+        on_plan(len(tasks), planned)
+    if cfg.executor == "ray":
+        stream = run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
+    elif cfg.workers >= 1:
+        stream = run_pool(tasks, cfg.workers, cfg.timeout_s)
+    else:
+        stream = run_inprocess(tasks)
+    for result in stream:
+        results.append(result)
+        if on_result:
+            on_result(result)
+    shutil.rmtree(paths.tmp_dir, ignore_errors=True)
+    counts = merge_shards(out) if cfg.merge else {}
+    report = {
+        "config": {**asdict(cfg), "out": str(out)},
+        "config_hash": chash,
+        "seed": cfg.seed,
+        "versions": versions(),
+        "objects": {"selected": len(selected), "rendered": sum(r.ok and not r.skipped for r in results),
+                    "skipped_complete": sum(r.skipped for r in results), "failed": sum(not r.ok for r in results)},
+        "images_per_split": counts,
+        "images": sum(counts.values()),
+        "annotations": sum(len(s["annotations"]) for s in read_shards(paths)) if cfg.merge else None,
+        "failures": [{"model_id": r.model_id, "category": r.category, "error": r.error} for r in results if not r.ok],
+        "timings": {"seconds": time.perf_counter() - t0, "render_s": sum(r.render_s for r in results),
+                    "encode_s": sum(r.encode_s for r in results), "renders": sum(r.renders for r in results),
+                    "workers": cfg.workers, "executor": cfg.executor, "pid": os.getpid()},
+        "per_object": [asdict(r) for r in sorted(results, key=lambda r: r.model_id)],
+    }
+    report_path = paths.report if cfg.shard is None else out / f"report.shard{cfg.shard[0]}of{cfg.shard[1]}.json"
+    atomic_write_json(report_path, json.loads(json.dumps(report, default=str)))
+    return RunReport(results, counts, time.perf_counter() - t0, report_path)
