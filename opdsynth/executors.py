@@ -8,6 +8,7 @@ reported; a worker that dies (the renderer can crash natively) is replaced and i
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue
 import time
 import traceback
@@ -33,9 +34,22 @@ def _renderer_for(task: ObjectTask):
     return _WORKER_STATE["renderer"], _WORKER_STATE["backgrounds"]
 
 
+def _inject_fault(model_id: int) -> None:
+    """Testing hook: OPDSYNTH_FAULT_INJECT="crash:<id>,hang:<id>" makes a worker die or hang on that object."""
+    spec = os.environ.get("OPDSYNTH_FAULT_INJECT", "")
+    for item in filter(None, spec.split(",")):
+        kind, _, target = item.partition(":")
+        if target == str(model_id):
+            if kind == "crash":
+                os._exit(134)  # what a native crash of the renderer looks like from outside
+            if kind == "hang":
+                time.sleep(3600)
+
+
 def run_task(task: ObjectTask) -> ObjectResult:
     """Render one object; any error becomes a failed result so the batch goes on."""
     t0 = time.perf_counter()
+    _inject_fault(task.record.model_id)
     try:
         renderer, backgrounds = _renderer_for(task)
         return render_object(renderer, task, backgrounds)

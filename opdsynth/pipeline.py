@@ -55,6 +55,7 @@ class ObjectResult:
     render_s: float = 0.0
     encode_s: float = 0.0
     skipped: bool = False  # already complete under the same config
+    peak_rss_mb: float = 0.0  # of the process that rendered it
 
 
 def config_hash(config: RenderConfig, seed: int, backgrounds: list[Background], extra: dict | None = None) -> str:
@@ -171,4 +172,15 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
     shutil.rmtree(tmp, ignore_errors=True)
     atomic_write_json(paths.shard(obj.model_id), shard)  # last: marks the object complete
     return ObjectResult(obj.model_id, obj.category, True, len(images), len(annotations), renders, None,
-                        time.perf_counter() - t_start, render_s, encode_s)
+                        time.perf_counter() - t_start, render_s, encode_s, peak_rss_mb=peak_rss_mb())
+
+
+def peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def current_rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20

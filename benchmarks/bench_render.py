@@ -1,0 +1,121 @@
+"""Render throughput on the seven real PartNet-Mobility samples (make bench).
+
+Reports, in one run: the raw SAPIEN render + PNG encode rate (the floor), the pipeline's images per second,
+ms per render and per encode, peak memory per worker, scaling at 1 and 2 worker processes, and memory growth
+over 1,000 renders in one process. Targets: pipeline images/s >= 0.5 x 5 x raw renders/s (each render yields
+five images); 2 workers >= 1.7 x 1 worker; memory growth < 10% over 1,000 renders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from opdsynth.backgrounds import load_backgrounds
+from opdsynth.pipeline import current_rss_mb
+from opdsynth.plan import RenderConfig, plan_object
+from opdsynth.relabel import relabel_parts
+from opdsynth.render_sapien import SapienRenderer
+from opdsynth.runner import RunConfig, run_render
+
+DEFAULT_SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_samples"
+
+
+def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
+    cfg = RenderConfig()
+    r = SapienRenderer(cfg)
+    r.load(root / str(manifest.objects[0].model_id) / "mobility.urdf", plan_object(cfg, 0, manifest.objects[0], 1).light)
+    r.render(np.eye(4))  # first frame: pipeline set-up, not counted
+    n, t_render, t_encode = 0, 0.0, 0.0
+    for rec in manifest.objects:
+        plan = plan_object(cfg, 0, rec, 1)
+        r.load(root / str(rec.model_id) / "mobility.urdf", plan.light)
+        for item in plan.items[:renders_per_object]:
+            r.set_qpos(dict(item.state.qpos))
+            t0 = time.perf_counter()
+            frame = r.render(np.array(item.view.T_world_cam))
+            t1 = time.perf_counter()
+            ok, _ = cv2.imencode(".png", frame.rgb, [cv2.IMWRITE_PNG_COMPRESSION, cfg.png_compression])
+            t_encode += time.perf_counter() - t1
+            t_render += t1 - t0
+            n += 1
+    r.close()
+    return {"renders": n, "renders_per_s": n / (t_render + t_encode), "ms_per_render": 1000 * t_render / n,
+            "ms_per_encode": 1000 * t_encode / n}
+
+
+def memory_flat(root: Path, manifest, renders: int) -> dict:
+    cfg = RenderConfig()
+    r = SapienRenderer(cfg)
+    rss, n = {}, 0
+    while n < renders:
+        for rec in manifest.objects:
+            plan = plan_object(cfg, 0, rec, 1)
+            r.load(root / str(rec.model_id) / "mobility.urdf", plan.light)
+            for item in plan.items[:25]:
+                r.set_qpos(dict(item.state.qpos))
+                r.render(np.array(item.view.T_world_cam))
+                n += 1
+                if n in (100, renders):
+                    rss[n] = current_rss_mb()
+                if n >= renders:
+                    break
+            if n >= renders:
+                break
+    r.close()
+    return {"rss_mb_at_100": rss[100], f"rss_mb_at_{renders}": rss[renders],
+            "growth": rss[renders] / rss[100] - 1.0}
+
+
+def pipeline(root: Path, workers: int, out: Path) -> dict:
+    shutil.rmtree(out, ignore_errors=True)
+    t0 = time.perf_counter()
+    rep = run_render(RunConfig(out=out, data_root=root, objects="all", workers=workers, seed=0))
+    wall = time.perf_counter() - t0
+    report = json.loads(rep.report_path.read_text())
+    t = report["timings"]
+    return {"workers": workers, "images": report["images"], "seconds": wall, "images_per_s": report["images"] / wall,
+            "ms_per_render": 1000 * t["render_s"] / t["renders"], "ms_per_render_encode_annotate": 1000 * t["encode_s"] / t["renders"],
+            "peak_rss_mb_per_worker": max(r["peak_rss_mb"] for r in report["per_object"])}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--samples", type=Path, default=DEFAULT_SAMPLES)
+    ap.add_argument("--memory-renders", type=int, default=1000)
+    ap.add_argument("--out", type=Path, default=Path("out/bench_render.json"))
+    args = ap.parse_args()
+    manifest = relabel_parts(args.samples)
+    tmp = Path(tempfile.mkdtemp(prefix="opdsynth-bench-"))
+    res = {"cpu_count": os.cpu_count(), "objects": len(manifest.objects)}
+    res["raw"] = raw_floor(args.samples, manifest, 25)
+    res["pipeline_inprocess"] = pipeline(args.samples, 0, tmp / "w0")
+    res["pipeline_1_worker"] = pipeline(args.samples, 1, tmp / "w1")
+    res["pipeline_2_workers"] = pipeline(args.samples, 2, tmp / "w2")
+    res["memory"] = memory_flat(args.samples, manifest, args.memory_renders)
+    floor = 0.5 * 5 * res["raw"]["renders_per_s"]
+    best1 = max(res["pipeline_inprocess"]["images_per_s"], res["pipeline_1_worker"]["images_per_s"])
+    res["targets"] = {
+        "pipeline_images_per_s_1_process": best1, "target_images_per_s (0.5 x 5 x raw renders/s)": floor,
+        "pipeline_vs_target": best1 / floor,
+        "scaling_2_vs_1_workers": res["pipeline_2_workers"]["images_per_s"] / res["pipeline_1_worker"]["images_per_s"],
+        "memory_growth_over_renders": res["memory"]["growth"],
+    }
+    shutil.rmtree(tmp, ignore_errors=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(res, indent=1))
+    print(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

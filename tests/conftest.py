@@ -1,0 +1,41 @@
+"""Shared fixtures. Render tests need SAPIEN and a Vulkan device: skipped on a laptop without one,
+but with CI=true a missing renderer fails the run instead (the mission renders in CI on the CPU)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_samples"
+if not SAMPLES.is_dir():
+    SAMPLES = Path(os.environ.get("OPDSYNTH_SAMPLES", "/work/shared/partnet_mobility_samples"))
+SAMPLE_IDS = (40147, 45780, 7179, 47645, 20279, 7236, 11700)
+
+_RENDER_OK: tuple[bool, str] | None = None
+
+
+def renderer_available() -> tuple[bool, str]:
+    global _RENDER_OK
+    if _RENDER_OK is None:
+        from opdsynth.doctor import tiny_render
+
+        _RENDER_OK = tiny_render()
+    return _RENDER_OK
+
+
+@pytest.fixture(scope="session")
+def require_renderer():
+    ok, why = renderer_available()
+    if not ok:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI=true and the renderer is unavailable: {why}. Run `make setup`.")
+        pytest.skip(f"no renderer: {why}")
+
+
+@pytest.fixture(scope="session")
+def samples_root() -> Path:
+    if not SAMPLES.is_dir():
+        pytest.fail(f"the PartNet-Mobility samples are missing at {SAMPLES}")
+    return SAMPLES

@@ -1,0 +1,172 @@
+"""Dataset scale: same bytes whatever the parallelism, resume after SIGKILL, broken objects, shards, validate."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from fixtures_objects import write_tiny_object
+
+from opdsynth.plan import RenderConfig
+from opdsynth.runner import RunConfig, run_render
+from opdsynth.validate import validate_dataset
+
+pytestmark = pytest.mark.render
+SMALL = RenderConfig(views=2, random_states=1, backgrounds_per_image=2)
+SMALL_ARGS = ["--views", "2", "--random-states", "1", "--backgrounds-per-image", "2"]
+
+
+def tree_digest(root: Path) -> dict[str, str]:
+    """sha256 of every dataset file (not the run report, which holds timings)."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        rel = p.relative_to(root).as_posix()
+        if p.is_file() and not rel.startswith(("report", ".tmp")):
+            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+@pytest.fixture(scope="module")
+def small_root(samples_root, tmp_path_factory):
+    root = tmp_path_factory.mktemp("small_root")
+    for m in (20279, 7236, 47645):
+        (root / str(m)).symlink_to(samples_root / str(m), target_is_directory=True)
+    return root
+
+
+@pytest.fixture(scope="module")
+def reference(require_renderer, small_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    rep = run_render(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=0))
+    assert not rep.failed
+    return out
+
+
+def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
+    ref = tree_digest(reference)
+    assert any(k.startswith("annotations/") for k in ref) and len(ref) > 50
+    two = tmp_path / "two"
+    run_render(RunConfig(out=two, render=SMALL, data_root=small_root, objects="all", workers=2))
+    assert tree_digest(two) == ref
+    pytest.importorskip("ray")
+    ray_out = tmp_path / "ray"
+    rep = run_render(RunConfig(out=ray_out, render=SMALL, data_root=small_root, objects="all", workers=2,
+                               executor="ray"))
+    assert not rep.failed, rep.failed
+    assert tree_digest(ray_out) == ref
+
+
+def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "opdsynth_cli.main", "render", "--data-root", str(small_root), "--objects", "all",
+           "--out", str(out), "--workers", "0", *SMALL_ARGS]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any((out / "shards").glob("*.json")):
+        time.sleep(0.05)
+    time.sleep(0.3)  # into the next object
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    shards = list((out / "shards").glob("*.json"))
+    assert 1 <= len(shards) < 3, "the kill should land midway"
+    for s in shards:
+        json.loads(s.read_text())  # no corrupt JSON
+    rerun = subprocess.run(cmd, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "already complete" in rerun.stderr
+    assert tree_digest(out) == tree_digest(reference)
+
+
+def test_rerun_skips_complete_and_rerenders_other_config(reference, small_root, tmp_path):
+    out = tmp_path / "again"
+    run_render(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=0))
+    rep = run_render(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=0))
+    assert all(r.skipped for r in rep.results)
+    other = RenderConfig(views=1, random_states=1, backgrounds_per_image=1)
+    rep = run_render(RunConfig(out=out, render=other, data_root=small_root, objects="all", workers=0))
+    assert not any(r.skipped for r in rep.results) and all(r.ok for r in rep.results)
+    names = {p.name for p in (out / "depth").iterdir()}
+    assert not any("+bg1" in n for n in names), "files of the old config are removed"
+    assert validate_dataset(out)[0]
+
+
+def test_shards_then_merge_equal_one_run(reference, small_root, tmp_path):
+    out = tmp_path / "sharded"
+    for i in range(2):
+        run_render(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=0,
+                             shard=(i, 2), merge=False))
+    from opdsynth.writer import merge_shards
+
+    merge_shards(out)
+    ref = {k: v for k, v in tree_digest(reference).items()}
+    assert tree_digest(out) == ref
+
+
+def test_broken_objects_never_break_the_batch(require_renderer, samples_root, tmp_path):
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "20279").symlink_to(samples_root / "20279", target_is_directory=True)
+    write_tiny_object(root, 11, door_mesh="../../escape.obj")
+    d = write_tiny_object(root, 12)
+    (d / "mobility.urdf").write_text("<robot><link")
+    write_tiny_object(root, 13, joint_type="fixed")  # no openable part
+    d = write_tiny_object(root, 14)
+    (d / "textured_objs" / "body.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")  # face index out of range
+    out = tmp_path / "out"
+    from typer.testing import CliRunner
+
+    from opdsynth_cli.main import app
+
+    r = CliRunner().invoke(app, ["render", "--data-root", str(root), "--objects", "all", "--out", str(out),
+                                 "--workers", "2", "--timeout", "120", *SMALL_ARGS])
+    assert r.exit_code == 1, r.output
+    report = json.loads((out / "report.json").read_text())
+    reasons = {f["model_id"]: f["error"] for f in report["failures"]}
+    assert set(reasons) >= {11, 12, 13}, reasons
+    assert "escapes the object folder" in reasons[11] and "malformed XML" in reasons[12]
+    assert "no openable part" in reasons[13]
+    assert (out / "shards" / "20279.json").is_file()
+    assert validate_dataset(out)[0]
+
+
+def test_crashed_and_hung_workers(require_renderer, small_root, tmp_path, monkeypatch):
+    monkeypatch.setenv("OPDSYNTH_FAULT_INJECT", "crash:7236,hang:47645")
+    out = tmp_path / "faults"
+    rep = run_render(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=2, timeout_s=20))
+    by_id = {r.model_id: r for r in rep.results}
+    assert by_id[20279].ok
+    assert not by_id[7236].ok and "died" in by_id[7236].error and "2 times" in by_id[7236].error
+    assert not by_id[47645].ok and "timed out" in by_id[47645].error
+
+
+def test_ray_missing_is_a_clear_error(monkeypatch):
+    from opdsynth.executors import run_ray
+
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(RuntimeError, match=r'pip install "opdsynth\[ray\]"'):
+        next(run_ray([], None, 1))
+
+
+def test_validate_finds_problems(reference, tmp_path):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(reference, bad)
+    victim = next((bad / "train").glob("*.png"))
+    victim.unlink()
+    ann = bad / "annotations" / "MotionNet_train.json"
+    d = json.loads(ann.read_text())
+    d["annotations"][0]["motion"]["current_axis"] = [2.0, 0.0, 0.0]
+    d["annotations"][1]["id"] = d["annotations"][0]["id"]
+    ann.write_text(json.dumps(d))
+    ok, problems = validate_dataset(bad)
+    assert not ok
+    text = "\n".join(problems)
+    assert victim.name in text and "not a unit vector" in text and "unique integer" in text
