@@ -12,6 +12,7 @@ import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +88,18 @@ def _move_into_place(tmp: Path, root: Path) -> None:
             os.replace(src, dst)
 
 
+def _write_variants(paths: DatasetPaths, split: str, names: list[str], frame, bgs: list[Background],
+                    compression: int) -> None:
+    """The plain image and its background composites, with their depth maps."""
+    write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
+    write_depth_png(paths.depth(names[0]), frame.depth_m, compression)
+    on_object = frame.link_ids > 0
+    for name, bg in zip(names[1:], bgs, strict=True):
+        rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg)
+        write_rgb_png(paths.image(split, name), rgb, compression)
+        write_depth_png(paths.depth(name), depth_m, compression)
+
+
 def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> ObjectResult:
     t_start = time.perf_counter()
     obj, cfg = task.record, task.config
@@ -100,6 +113,7 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
     plan = plan_object(cfg, task.seed, obj, len(backgrounds))
     K = intrinsic_K(cfg.size, cfg.fov_deg)
     urdf = Path(task.object_dir) / "mobility.urdf"
+    writers = ThreadPoolExecutor(max_workers=2)  # PNG encoding releases the GIL: overlap it with rendering
     renderer.load(urdf, plan.light)
     try:
         limits = renderer.qlimits()
@@ -113,6 +127,7 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
         link_index = {name: i + 1 for i, name in enumerate(renderer.link_names)}
         part_link_ids = {p.part_id: np.array([link_index[n] for n in p.links]) for p in obj.parts}
         images, annotations = [], []
+        pending: list = []
         render_s = encode_s = 0.0
         renders = 0
         current_state = None
@@ -141,15 +156,13 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
                     anns.append(ann)
             if not anns:
                 continue  # no openable part visible: the view is dropped
-            on_object = frame.link_ids > 0
             stem = item.stem(obj.model_id)
-            variants = [(stem, frame.rgb, frame.depth_m, None)]
-            for k, b in enumerate(item.backgrounds):
-                rgb_k, depth_k = composite(frame.rgb, frame.depth_m, on_object, backgrounds[b])
-                variants.append((f"{stem}+bg{k}", rgb_k, depth_k, b))
-            for name, rgb, depth_m, b in variants:
-                write_rgb_png(tmp_paths.image(obj.split, name), rgb, cfg.png_compression)
-                write_depth_png(tmp_paths.depth(name), depth_m, cfg.png_compression)
+            names = [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
+            pending.append(writers.submit(_write_variants, tmp_paths, obj.split, names, frame,
+                                          [backgrounds[b] for b in item.backgrounds], cfg.png_compression))
+            if len(pending) > 8:  # bounded: frames waiting to be encoded hold memory
+                pending.pop(0).result()
+            for name, b in zip(names, (None, *item.backgrounds), strict=True):
                 image_id = len(images) + 1
                 extra = {"model_id": obj.model_id, "part_id": None if item.state.part_id is None
                          else str(item.state.part_id), "state_index": item.state.state_index,
@@ -160,8 +173,13 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
                 for ann in anns:
                     annotations.append(annotation_record(len(annotations) + 1, image_id, ann, cfg.size))
             encode_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for f in pending:
+            f.result()
+        encode_s += time.perf_counter() - t0
     finally:
         renderer.unload()
+        writers.shutdown(wait=True)
     shard = {
         "version": SHARD_VERSION, "model_id": obj.model_id, "category": obj.category, "split": obj.split,
         "config_hash": task.config_hash, "seed": task.seed, "images": images, "annotations": annotations,

@@ -17,8 +17,12 @@ if ! command -v apt-get >/dev/null 2>&1; then
 fi
 
 have=$(mesa_version || true)
-if [ -n "$have" ] && version_ge "$have" 24.3 && dpkg -s libvulkan1 >/dev/null 2>&1 && command -v vulkaninfo >/dev/null 2>&1; then
-  echo "setup_system: mesa-vulkan-drivers $have, libvulkan1 and vulkan-tools already installed"
+# Debian's chromium drives the review page's browser test (through Playwright, never a downloaded browser).
+extras=""
+command -v chromium >/dev/null 2>&1 || extras="chromium"
+if [ -n "$have" ] && version_ge "$have" 24.3 && dpkg -s libvulkan1 >/dev/null 2>&1 && command -v vulkaninfo >/dev/null 2>&1 \
+   && [ -z "$extras" ]; then
+  echo "setup_system: mesa-vulkan-drivers $have, libvulkan1, vulkan-tools and chromium already installed"
   exit 0
 fi
 
@@ -36,6 +40,9 @@ if [ "$codename" = "bookworm" ]; then
 else
   $SUDO apt-get update -qq
   $SUDO apt-get install -y -qq mesa-vulkan-drivers libvulkan1 vulkan-tools
+fi
+if [ -n "$extras" ]; then
+  $SUDO apt-get install -y -qq $extras
 fi
 have=$(mesa_version)
 if ! version_ge "$have" 24.3; then
