@@ -75,21 +75,51 @@ def direction_anocs(a_obj, bbox_min_obj, bbox_max_obj) -> np.ndarray:
     return a / np.linalg.norm(a)
 
 
+def _bridge_holes(outer: np.ndarray, holes: list[np.ndarray]) -> np.ndarray:
+    """One 'keyhole' ring per outer boundary: each hole joined to it by a zero-width cut.
+
+    COCO merges a part's polygons by union, so a hole cannot be a polygon of its own; traced into the outer
+    ring, pycocotools' even-odd fill leaves it empty.
+    """
+    ring = outer
+    for hole in holes:
+        d = ((ring[:, None, :] - hole[None, :, :]) ** 2).sum(-1)
+        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        ring = np.concatenate([ring[: i + 1], hole[j:], hole[: j + 1], ring[i:]])
+    return ring
+
+
 def mask_to_polygons(mask: np.ndarray, tolerance_px: float = 0.0) -> list[list[float]]:
-    """Outer boundaries as COCO polygons, vertices on pixel corners (x, y); holes are filled."""
+    """COCO polygons (x, y), vertices on pixel corners; holes are kept by bridging them into the outer ring."""
     m = np.ascontiguousarray(mask.astype(np.uint8))
     # Upsample 2x with nearest so contour vertices can sit on pixel corners rather than centres.
     m2 = cv2.resize(m, (m.shape[1] * 2, m.shape[0] * 2), interpolation=cv2.INTER_NEAREST)
-    contours, _ = cv2.findContours(m2, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    polys = []
-    for c in contours:
+    contours, hierarchy = cv2.findContours(m2, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hierarchy is None:
+        return []
+    hierarchy = hierarchy[0]
+
+    def points(c) -> np.ndarray:
         if tolerance_px > 0:
             c = cv2.approxPolyDP(c, tolerance_px * 2, True)
-        pts = c.reshape(-1, 2).astype(np.float64)
-        if len(pts) < 3:
+        return (c.reshape(-1, 2).astype(np.float64) + 0.5) / 2.0  # 2x-grid pixel centres -> pixel corners
+
+    polys = []
+    for k, c in enumerate(contours):
+        if hierarchy[k][3] != -1:
+            continue  # a hole: handled with its outer boundary
+        holes = []
+        child = hierarchy[k][2]
+        while child != -1:
+            h = points(contours[child])
+            if len(h) >= 3:
+                holes.append(h)
+            child = hierarchy[child][0]
+        ring = points(c)
+        if len(ring) < 3:
             continue
-        pts = (pts + 0.5) / 2.0  # 2x-grid pixel centres -> original pixel coordinates
-        polys.append([round(float(v), 2) for v in pts.reshape(-1)])
+        ring = _bridge_holes(ring, holes)
+        polys.append([round(float(v), 2) for v in ring.reshape(-1)])
     return polys
 
 

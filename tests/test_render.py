@@ -130,10 +130,14 @@ def _move(points: np.ndarray, m: dict, delta: float) -> np.ndarray:
     return (points - origin) @ R.T + origin
 
 
-def _nn_median(a: np.ndarray, b: np.ndarray) -> float:
+def _nn_median(moved_a: np.ndarray, b: np.ndarray) -> float:
+    """Median nearest-neighbour distance between the moved state-A points and the state-B points.
+
+    Taken in the direction that is not hurt by occlusion: the smaller of A->B and B->A (a part seen edge-on
+    in B shows few of A's points; a part that turns shows in B a face that A did not see)."""
     from scipy.spatial import cKDTree
 
-    return float(np.median(cKDTree(b).query(a)[0]))
+    return min(float(np.median(cKDTree(b).query(moved_a)[0])), float(np.median(cKDTree(moved_a).query(b)[0])))
 
 
 def test_annotated_motion_moves_pixels_onto_the_other_state(dataset):
