@@ -121,3 +121,23 @@ def test_cli_writes_manifest_csv_and_table(samples_root, tmp_path):
             "close_state": "-0.18799999999999994"} in rows
     table = out.with_suffix(".md").read_text()
     assert "| StorageFurniture | 2 |" in table and "| **total** | 7 |" in table
+
+
+def test_fifty_generated_objects_relabel_to_their_truth(tmp_path):
+    from opdsynth.procedural import make_objects
+
+    objs = make_objects(50, seed=11, out_dir=tmp_path)
+    m = relabel_parts(tmp_path)
+    assert not m.failures
+    assert len({o.category for o in objs}) == 11
+    for gen in objs:
+        rec = m.object(gen.model_id)
+        assert rec.category == gen.category
+        assert {p.link: p.label for p in rec.parts} == {p.link_name: p.label for p in gen.parts}, gen.model_id
+        assert {e.link for e in rec.excluded} == set(gen.distractor_links), gen.model_id
+        for truth in gen.parts:
+            p = next(x for x in rec.parts if x.link == truth.link_name)
+            assert p.closed_value == pytest.approx(truth.closed_value)
+            assert p.joint_type == truth.joint_type
+            assert p.axis_obj == pytest.approx(truth.axis_obj, abs=1e-6)
+        assert not [f for f in rec.flags if "geometry" in f], rec.flags
