@@ -20,7 +20,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from opdsynth.backgrounds import load_backgrounds
 from opdsynth.pipeline import current_rss_mb
 from opdsynth.plan import RenderConfig, plan_object
 from opdsynth.relabel import relabel_parts
@@ -33,7 +32,10 @@ DEFAULT_SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobi
 def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
     cfg = RenderConfig()
     r = SapienRenderer(cfg)
-    r.load(root / str(manifest.objects[0].model_id) / "mobility.urdf", plan_object(cfg, 0, manifest.objects[0], 1).light)
+    r.load(
+        root / str(manifest.objects[0].model_id) / "mobility.urdf",
+        plan_object(cfg, 0, manifest.objects[0], 1).light,
+    )
     r.render(np.eye(4))  # first frame: pipeline set-up, not counted
     n, t_render, t_encode = 0, 0.0, 0.0
     for rec in manifest.objects:
@@ -49,8 +51,12 @@ def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
             t_render += t1 - t0
             n += 1
     r.close()
-    return {"renders": n, "renders_per_s": n / (t_render + t_encode), "ms_per_render": 1000 * t_render / n,
-            "ms_per_encode": 1000 * t_encode / n}
+    return {
+        "renders": n,
+        "renders_per_s": n / (t_render + t_encode),
+        "ms_per_render": 1000 * t_render / n,
+        "ms_per_encode": 1000 * t_encode / n,
+    }
 
 
 def memory_flat(root: Path, manifest, renders: int) -> dict:
@@ -72,8 +78,11 @@ def memory_flat(root: Path, manifest, renders: int) -> dict:
             if n >= renders:
                 break
     r.close()
-    return {"rss_mb_at_100": rss[100], f"rss_mb_at_{renders}": rss[renders],
-            "growth": rss[renders] / rss[100] - 1.0}
+    return {
+        "rss_mb_at_100": rss[100],
+        f"rss_mb_at_{renders}": rss[renders],
+        "growth": rss[renders] / rss[100] - 1.0,
+    }
 
 
 def pipeline(root: Path, workers: int, out: Path) -> dict:
@@ -83,9 +92,15 @@ def pipeline(root: Path, workers: int, out: Path) -> dict:
     wall = time.perf_counter() - t0
     report = json.loads(rep.report_path.read_text())
     t = report["timings"]
-    return {"workers": workers, "images": report["images"], "seconds": wall, "images_per_s": report["images"] / wall,
-            "ms_per_render": 1000 * t["render_s"] / t["renders"], "ms_per_render_encode_annotate": 1000 * t["encode_s"] / t["renders"],
-            "peak_rss_mb_per_worker": max(r["peak_rss_mb"] for r in report["per_object"])}
+    return {
+        "workers": workers,
+        "images": report["images"],
+        "seconds": wall,
+        "images_per_s": report["images"] / wall,
+        "ms_per_render": 1000 * t["render_s"] / t["renders"],
+        "ms_per_render_encode_annotate": 1000 * t["encode_s"] / t["renders"],
+        "peak_rss_mb_per_worker": max(r["peak_rss_mb"] for r in report["per_object"]),
+    }
 
 
 def main() -> int:
@@ -105,9 +120,11 @@ def main() -> int:
     floor = 0.5 * 5 * res["raw"]["renders_per_s"]
     best1 = max(res["pipeline_inprocess"]["images_per_s"], res["pipeline_1_worker"]["images_per_s"])
     res["targets"] = {
-        "pipeline_images_per_s_1_process": best1, "target_images_per_s (0.5 x 5 x raw renders/s)": floor,
+        "pipeline_images_per_s_1_process": best1,
+        "target_images_per_s (0.5 x 5 x raw renders/s)": floor,
         "pipeline_vs_target": best1 / floor,
-        "scaling_2_vs_1_workers": res["pipeline_2_workers"]["images_per_s"] / res["pipeline_1_worker"]["images_per_s"],
+        "scaling_2_vs_1_workers": res["pipeline_2_workers"]["images_per_s"]
+        / res["pipeline_1_worker"]["images_per_s"],
         "memory_growth_over_renders": res["memory"]["growth"],
     }
     shutil.rmtree(tmp, ignore_errors=True)

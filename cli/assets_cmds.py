@@ -37,8 +37,12 @@ def make_objects_cmd(
         raise typer.BadParameter(str(e)) from None
     table = Table("model", "category", "openable parts", "distractors")
     for o in objs:
-        table.add_row(str(o.model_id), o.category, ", ".join(f"{p.link_name}:{p.label}" for p in o.parts),
-                      str(len(o.distractor_links)))
+        table.add_row(
+            str(o.model_id),
+            o.category,
+            ", ".join(f"{p.link_name}:{p.label}" for p in o.parts),
+            str(len(o.distractor_links)),
+        )
     console.print(table)
     console.print(f"wrote {len(objs)} objects to {out}")
 

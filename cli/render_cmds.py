@@ -62,18 +62,44 @@ def render_cmd(
     from opdsynth.runner import RunConfig, run_render
 
     try:
-        rcfg = RenderConfig(size=size, views=views, random_states=random_states,
-                            backgrounds_per_image=backgrounds_per_image, supersample=supersample,
-                            resample_views_per_state=resample_views, min_part_pixels=min_part_pixels, rle=rle)
-        cfg = RunConfig(out=out, render=rcfg, data_root=data_root, manifest=manifest, objects=objects, seed=seed,
-                        workers=workers, executor=executor, ray_address=ray_address, shard=_parse_shard(shard),
-                        backgrounds=backgrounds, force=force, timeout_s=timeout, demo_count=demo_count,
-                        merge=_parse_shard(shard) is None)
+        rcfg = RenderConfig(
+            size=size,
+            views=views,
+            random_states=random_states,
+            backgrounds_per_image=backgrounds_per_image,
+            supersample=supersample,
+            resample_views_per_state=resample_views,
+            min_part_pixels=min_part_pixels,
+            rle=rle,
+        )
+        cfg = RunConfig(
+            out=out,
+            render=rcfg,
+            data_root=data_root,
+            manifest=manifest,
+            objects=objects,
+            seed=seed,
+            workers=workers,
+            executor=executor,
+            ray_address=ray_address,
+            shard=_parse_shard(shard),
+            backgrounds=backgrounds,
+            force=force,
+            timeout_s=timeout,
+            demo_count=demo_count,
+            merge=_parse_shard(shard) is None,
+        )
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
-    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                        TextColumn("{task.fields[images]} images {task.fields[rate]}"), TimeElapsedColumn(),
-                        TimeRemainingColumn(), console=console)
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[images]} images {task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+    )
     state = {"task": None, "images": 0, "t0": None}
 
     def on_plan(n_objects: int, n_images: int) -> None:
@@ -120,8 +146,10 @@ def _summary(report) -> None:
         table.add_row(cat, str(per[(cat, "objects")]), str(per[(cat, "images")]), str(per[(cat, "annotations")]))
     table.add_row("total", str(len(done)), str(sum(r.images for r in done)), str(sum(r.annotations for r in done)))
     console.print(table)
-    console.print(f"{len(done)} rendered, {len(skipped)} already complete, {len(report.failed)} failed; "
-                  f"images per split {report.counts}; {report.seconds:.1f} s; report {report.report_path}")
+    console.print(
+        f"{len(done)} rendered, {len(skipped)} already complete, {len(report.failed)} failed; "
+        f"images per split {report.counts}; {report.seconds:.1f} s; report {report.report_path}"
+    )
     for r in report.failed:
         console.print(f"  [red]{r.model_id}[/red] ({r.category}): {r.error}")
 

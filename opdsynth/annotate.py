@@ -135,22 +135,41 @@ def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float]:
     return (float(x0), float(y0), float(xs.max() - x0 + 1), float(ys.max() - y0 + 1))
 
 
-def build_motion(part, label: str, axis_obj, origin_obj, initial_axis_obj, initial_origin_obj, value: float,
-                 T_world_cam: np.ndarray, bbox_min_obj, bbox_max_obj) -> MotionRecord:
+def build_motion(
+    part,
+    label: str,
+    axis_obj,
+    origin_obj,
+    initial_axis_obj,
+    initial_origin_obj,
+    value: float,
+    T_world_cam: np.ndarray,
+    bbox_min_obj,
+    bbox_max_obj,
+) -> MotionRecord:
     """Motion of one part at one state, in the camera, object and ANOCS frames."""
     lo, hi = bbox_min_obj, bbox_max_obj
     return MotionRecord(
-        part_id=part.part_id, label=label, type=MOTION_TYPES[part.joint_type],
-        axis_cam=_t3(direction_cam(T_world_cam, axis_obj)), origin_cam=_t3(point_cam(T_world_cam, origin_obj)),
+        part_id=part.part_id,
+        label=label,
+        type=MOTION_TYPES[part.joint_type],
+        axis_cam=_t3(direction_cam(T_world_cam, axis_obj)),
+        origin_cam=_t3(point_cam(T_world_cam, origin_obj)),
         initial_axis_cam=_t3(direction_cam(T_world_cam, initial_axis_obj)),
         initial_origin_cam=_t3(point_cam(T_world_cam, initial_origin_obj)),
-        axis_obj=_t3(axis_obj), origin_obj=_t3(origin_obj), initial_axis_obj=_t3(initial_axis_obj),
+        axis_obj=_t3(axis_obj),
+        origin_obj=_t3(origin_obj),
+        initial_axis_obj=_t3(initial_axis_obj),
         initial_origin_obj=_t3(initial_origin_obj),
-        axis_anocs=_t3(direction_anocs(axis_obj, lo, hi)), origin_anocs=_t3(point_anocs(origin_obj, lo, hi)),
+        axis_anocs=_t3(direction_anocs(axis_obj, lo, hi)),
+        origin_anocs=_t3(point_anocs(origin_obj, lo, hi)),
         initial_axis_anocs=_t3(direction_anocs(initial_axis_obj, lo, hi)),
         initial_origin_anocs=_t3(point_anocs(initial_origin_obj, lo, hi)),
-        range_min=float(part.lower), range_max=float(part.upper), value=float(value),
-        closed_value=float(part.closed_value), open_value=float(part.open_value),
+        range_min=float(part.lower),
+        range_max=float(part.upper),
+        value=float(value),
+        closed_value=float(part.closed_value),
+        open_value=float(part.open_value),
     )
 
 

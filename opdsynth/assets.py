@@ -228,7 +228,9 @@ def _parse_urdf(root: Path) -> ET.Element:
         raise AssetError(root, URDF_NAME, "missing")
     data = path.read_bytes()
     if _FORBIDDEN_XML.search(data):
-        raise AssetError(root, URDF_NAME, "DOCTYPE/ENTITY declarations are not allowed (entities are never expanded)")
+        raise AssetError(
+            root, URDF_NAME, "DOCTYPE/ENTITY declarations are not allowed (entities are never expanded)"
+        )
     try:
         tree = ET.fromstring(data)
     except ET.ParseError as e:
@@ -291,7 +293,9 @@ def _read_joints(root: Path, tree: ET.Element, link_names: set[str]) -> tuple[Jo
         if jtype == "continuous":
             raise AssetError(root, URDF_NAME, f"{where}: continuous joints (unbounded rotation) are not supported")
         if jtype not in SUPPORTED_JOINT_TYPES:
-            raise AssetError(root, URDF_NAME, f"{where}: unknown joint type {jtype!r}; valid: {SUPPORTED_JOINT_TYPES}")
+            raise AssetError(
+                root, URDF_NAME, f"{where}: unknown joint type {jtype!r}; valid: {SUPPORTED_JOINT_TYPES}"
+            )
         parent, child = el.find("parent"), el.find("child")
         if parent is None or child is None:
             raise AssetError(root, URDF_NAME, f"{where}: needs <parent> and <child>")
@@ -321,7 +325,9 @@ def _read_joints(root: Path, tree: ET.Element, link_names: set[str]) -> tuple[Jo
                 raise AssetError(root, URDF_NAME, f"{where}: limits lower={lower} upper={upper} are not finite")
             if lower > upper:
                 raise AssetError(root, URDF_NAME, f"{where}: inverted limits lower={lower} > upper={upper}")
-        joints.append(Joint(name, jtype, p, c, xyz, rpy, tuple(axis.tolist()), lower, upper, (0.0,) * 3, (0.0,) * 3))
+        joints.append(
+            Joint(name, jtype, p, c, xyz, rpy, tuple(axis.tolist()), lower, upper, (0.0,) * 3, (0.0,) * 3)
+        )
     return tuple(joints)
 
 

@@ -27,7 +27,7 @@ def _fit(img: np.ndarray, size: int, interpolation) -> np.ndarray:
     h, w = img.shape[:2]
     s = min(h, w)
     y0, x0 = (h - s) // 2, (w - s) // 2
-    return cv2.resize(img[y0:y0 + s, x0:x0 + s], (size, size), interpolation=interpolation)
+    return cv2.resize(img[y0 : y0 + s, x0 : x0 + s], (size, size), interpolation=interpolation)
 
 
 def load_backgrounds(folder: Path | None, size: int) -> list[Background]:
@@ -55,8 +55,9 @@ def load_backgrounds(folder: Path | None, size: int) -> list[Background]:
     return out
 
 
-def composite(rgb: np.ndarray, depth_m: np.ndarray, on_object: np.ndarray, bg: Background,
-              margin_m: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+def composite(
+    rgb: np.ndarray, depth_m: np.ndarray, on_object: np.ndarray, bg: Background, margin_m: float = 0.1
+) -> tuple[np.ndarray, np.ndarray]:
     """The object's pixels over the background; depth: the object's where it is, the background's elsewhere.
 
     The background depth is shifted back as a whole, where needed, so that none of it is in front of the object.
@@ -88,7 +89,7 @@ def make_room_backgrounds(out_dir: Path, count: int = 12, seed: int = 0, size: i
         actors = []
         W, D, H = rng.uniform(3.5, 6.0), rng.uniform(3.5, 6.0), rng.uniform(2.4, 3.0)
 
-        def box(center, half, color, actors=actors):
+        def box(center, half, color, actors=actors, rng=rng):
             b = scene.create_actor_builder()
             mat = sapien.render.RenderMaterial(base_color=[*color, 1.0], roughness=float(rng.uniform(0.4, 0.9)))
             b.add_box_visual(half_size=list(half), material=mat)
@@ -113,8 +114,10 @@ def make_room_backgrounds(out_dir: Path, count: int = 12, seed: int = 0, size: i
                 cx, half = W / 2 - 0.03, np.array([0.02, half[1], half[1] * 0.7])
             box((cx, cy, cz), half, rng.uniform(0.1, 0.9, 3))
         scene.set_ambient_light([0.45, 0.45, 0.45])
-        lights = [scene.add_point_light([0, 0, H - 0.3], [2.0, 2.0, 2.0]),
-                  scene.add_directional_light([0.3, 0.2, -1], [0.5, 0.5, 0.5])]
+        lights = [
+            scene.add_point_light([0, 0, H - 0.3], [2.0, 2.0, 2.0]),
+            scene.add_directional_light([0.3, 0.2, -1], [0.5, 0.5, 0.5]),
+        ]
         tilt = i % 2 == 1  # alternate 'straight ahead' and 'downward tilt'
         eye = np.array([-W / 2 + 0.4, rng.uniform(-0.5, 0.5), rng.uniform(1.3, 1.7)])
         target = eye + np.array([1.0, rng.uniform(-0.4, 0.4), -0.6 if tilt else 0.0])

@@ -56,8 +56,12 @@ def vulkan_devices() -> list[tuple[str, str]]:
 
 def mesa_version() -> str | None:
     try:
-        out = subprocess.run(["dpkg-query", "-W", "-f=${Version}", "mesa-vulkan-drivers"], capture_output=True,
-                             text=True, timeout=30)
+        out = subprocess.run(
+            ["dpkg-query", "-W", "-f=${Version}", "mesa-vulkan-drivers"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
     except (OSError, subprocess.TimeoutExpired):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None
@@ -92,8 +96,15 @@ def tiny_render() -> tuple[bool, str]:
 
 
 def run_doctor(render: bool = True) -> DoctorReport:
-    checks = [Check("python", sys.version_info >= (3, 10), f"{platform.python_version()} ({sys.executable})",
-                    "use Python 3.10 or newer", fatal=True)]
+    checks = [
+        Check(
+            "python",
+            sys.version_info >= (3, 10),
+            f"{platform.python_version()} ({sys.executable})",
+            "use Python 3.10 or newer",
+            fatal=True,
+        )
+    ]
     sapien_v = _version("sapien")
     checks.append(Check("sapien", sapien_v is not None, sapien_v or "not importable", FIX_VENV, fatal=True))
     torch_v = _version("torch")
@@ -102,11 +113,18 @@ def run_doctor(render: bool = True) -> DoctorReport:
     if mesa is not None:
         m = re.match(r"(?:\d+:)?(\d+)\.(\d+)", mesa)
         new_enough = bool(m) and (int(m.group(1)), int(m.group(2))) >= (24, 3)
-        checks.append(Check("mesa lavapipe", new_enough, f"mesa-vulkan-drivers {mesa} (CPU rendering needs >= 24.3)",
-                            FIX_MESA))
+        checks.append(
+            Check(
+                "mesa lavapipe", new_enough, f"mesa-vulkan-drivers {mesa} (CPU rendering needs >= 24.3)", FIX_MESA
+            )
+        )
     devices = vulkan_devices()
-    detail = ", ".join(f"{n} [{t}]" for n, t in devices) if devices else "none found (vulkaninfo missing or no device)"
-    checks.append(Check("vulkan devices", bool(devices), detail, FIX_MESA + "; on a GPU host install the NVIDIA driver"))
+    detail = (
+        ", ".join(f"{n} [{t}]" for n, t in devices) if devices else "none found (vulkaninfo missing or no device)"
+    )
+    checks.append(
+        Check("vulkan devices", bool(devices), detail, FIX_MESA + "; on a GPU host install the NVIDIA driver")
+    )
     if render and sapien_v is not None:
         ok, what = tiny_render()
         fix = FIX_MESA if "rendering device" in what else None
@@ -115,6 +133,8 @@ def run_doctor(render: bool = True) -> DoctorReport:
     if torch_v is not None:
         import torch
 
-        cuda = f"available ({torch.cuda.get_device_name(0)})" if torch.cuda.is_available() else "not available (CPU)"
+        cuda = (
+            f"available ({torch.cuda.get_device_name(0)})" if torch.cuda.is_available() else "not available (CPU)"
+        )
     checks.append(Check("cuda", True, cuda))
     return DoctorReport(tuple(checks), tuple(devices))

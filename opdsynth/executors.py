@@ -57,8 +57,9 @@ def run_task(task: ObjectTask) -> ObjectResult:
         detail = f"{type(e).__name__}: {e}"
         if not isinstance(e, (ValueError, KeyError, OSError)):
             detail += " | " + traceback.format_exc(limit=3).replace("\n", " ")
-        return ObjectResult(task.record.model_id, task.record.category, False, error=detail,
-                            seconds=time.perf_counter() - t0)
+        return ObjectResult(
+            task.record.model_id, task.record.category, False, error=detail, seconds=time.perf_counter() - t0
+        )
 
 
 def run_inprocess(tasks: Sequence[ObjectTask]) -> Iterator[ObjectResult]:
@@ -95,8 +96,9 @@ class _Worker:
             self.proc.join()
 
 
-def run_pool(tasks: Sequence[ObjectTask], workers: int, timeout_s: float | None = None,
-             retries: int = 1) -> Iterator[ObjectResult]:
+def run_pool(
+    tasks: Sequence[ObjectTask], workers: int, timeout_s: float | None = None, retries: int = 1
+) -> Iterator[ObjectResult]:
     ctx = mp.get_context("spawn")  # a fresh interpreter: no Vulkan state inherited through fork
     result_q = ctx.Queue()
     pending = list(range(len(tasks)))
@@ -129,7 +131,9 @@ def run_pool(tasks: Sequence[ObjectTask], workers: int, timeout_s: float | None 
                 if w.index is None:
                     continue
                 task = tasks[w.index]
-                timed_out = timeout_s is not None and w.started is not None and time.monotonic() - w.started > timeout_s
+                timed_out = (
+                    timeout_s is not None and w.started is not None and time.monotonic() - w.started > timeout_s
+                )
                 died = not w.proc.is_alive()
                 if not (timed_out or died):
                     continue
@@ -137,15 +141,23 @@ def run_pool(tasks: Sequence[ObjectTask], workers: int, timeout_s: float | None 
                 pool[i] = _Worker(ctx, result_q)
                 if timed_out:
                     done += 1
-                    yield ObjectResult(task.record.model_id, task.record.category, False,
-                                       error=f"timed out after {timeout_s:.0f} s; the worker was stopped")
+                    yield ObjectResult(
+                        task.record.model_id,
+                        task.record.category,
+                        False,
+                        error=f"timed out after {timeout_s:.0f} s; the worker was stopped",
+                    )
                 elif attempts[w.index] <= retries:
                     pending.insert(0, w.index)
                 else:
                     done += 1
-                    yield ObjectResult(task.record.model_id, task.record.category, False,
-                                       error=f"the worker process died (exit code {w.proc.exitcode}) "
-                                             f"{attempts[w.index]} times on this object")
+                    yield ObjectResult(
+                        task.record.model_id,
+                        task.record.category,
+                        False,
+                        error=f"the worker process died (exit code {w.proc.exitcode}) "
+                        f"{attempts[w.index]} times on this object",
+                    )
     finally:
         for w in pool:
             w.stop(kill=w.index is not None)

@@ -31,8 +31,15 @@ def export_h5(root: Path) -> list[Path]:
         h, w = coco["images"][0]["height"], coco["images"][0]["width"]
         out = paths.root / f"{split}.h5"
         with h5py.File(out, "w") as f:
-            ds = f.create_dataset(f"{split}_images", (len(names), h, w, 3), np.uint8, chunks=(1, h, w, 3),
-                                  compression="gzip", compression_opts=4, shuffle=True)
+            ds = f.create_dataset(
+                f"{split}_images",
+                (len(names), h, w, 3),
+                np.uint8,
+                chunks=(1, h, w, 3),
+                compression="gzip",
+                compression_opts=4,
+                shuffle=True,
+            )
             for i, name in enumerate(names):
                 ds[i] = cv2.cvtColor(cv2.imread(str(paths.image(split, name[:-4]))), cv2.COLOR_BGR2RGB)
             f.create_dataset(f"{split}_filenames", data=np.array(names, dtype=h5py.string_dtype("utf-8")))
@@ -44,8 +51,15 @@ def export_h5(root: Path) -> list[Path]:
         out = paths.root / "depth.h5"
         h, w = cv2.imread(str(depth_arrays[0]), cv2.IMREAD_UNCHANGED).shape
         with h5py.File(out, "w") as f:
-            ds = f.create_dataset("depth_images", (len(depth_names), h, w, 1), np.float32, chunks=(1, h, w, 1),
-                                  compression="gzip", compression_opts=4, shuffle=True)
+            ds = f.create_dataset(
+                "depth_images",
+                (len(depth_names), h, w, 1),
+                np.float32,
+                chunks=(1, h, w, 1),
+                compression="gzip",
+                compression_opts=4,
+                shuffle=True,
+            )
             for i, p in enumerate(depth_arrays):
                 ds[i] = cv2.imread(str(p), cv2.IMREAD_UNCHANGED).astype(np.float32)[..., None]
             f.create_dataset("depth_filenames", data=np.array(depth_names, dtype=h5py.string_dtype("utf-8")))

@@ -118,8 +118,10 @@ class Manifest:
             for p in o.parts:
                 r["parts"] += 1
                 r[p.label] += 1
-        return [{"category": c, **{k: rows[c][k] for k in ("objects", *SPLITS, "parts", *PART_LABELS)}}
-                for c in sorted(rows)]
+        return [
+            {"category": c, **{k: rows[c][k] for k in ("objects", *SPLITS, "parts", *PART_LABELS)}}
+            for c in sorted(rows)
+        ]
 
     def table_markdown(self) -> str:
         cols = ("objects", *SPLITS, "parts", *PART_LABELS)
@@ -146,22 +148,49 @@ def load_manifest(path: Path) -> Manifest:
     objects = []
     for o in d["objects"]:
         parts = tuple(_part_from(p) for p in o["parts"])
-        excluded = tuple(ExcludedLink(e["link"], e["joint"], tuple(e["raw_labels"]), e["reason"]) for e in o["excluded"])
-        objects.append(ObjectRecord(
-            int(o["model_id"]), o["category"], o["split"], o["path"], parts, excluded, tuple(o["flags"]),
-            tuple(o["bbox_min_obj"]), tuple(o["bbox_max_obj"]), float(o["diagonal"]),
-        ))
+        excluded = tuple(
+            ExcludedLink(e["link"], e["joint"], tuple(e["raw_labels"]), e["reason"]) for e in o["excluded"]
+        )
+        objects.append(
+            ObjectRecord(
+                int(o["model_id"]),
+                o["category"],
+                o["split"],
+                o["path"],
+                parts,
+                excluded,
+                tuple(o["flags"]),
+                tuple(o["bbox_min_obj"]),
+                tuple(o["bbox_max_obj"]),
+                float(o["diagonal"]),
+            )
+        )
     return Manifest(
-        d["data_root"], tuple(objects), tuple(Failure(**f) for f in d.get("failures", [])), int(d.get("seed", 0)),
-        d.get("overrides_file"), tuple(d.get("notes", ())),
+        d["data_root"],
+        tuple(objects),
+        tuple(Failure(**f) for f in d.get("failures", [])),
+        int(d.get("seed", 0)),
+        d.get("overrides_file"),
+        tuple(d.get("notes", ())),
     )
 
 
 def _part_from(p: dict) -> PartRecord:
     return PartRecord(
-        int(p["part_id"]), p["link"], p["joint"], tuple(p["raw_labels"]), p["label"], p["joint_type"],
-        tuple(p["axis_obj"]), tuple(p["origin_obj"]), float(p["lower"]), float(p["upper"]),
-        float(p["closed_value"]), float(p["open_value"]), tuple(p["links"]), tuple(p.get("decisions", ())),
+        int(p["part_id"]),
+        p["link"],
+        p["joint"],
+        tuple(p["raw_labels"]),
+        p["label"],
+        p["joint_type"],
+        tuple(p["axis_obj"]),
+        tuple(p["origin_obj"]),
+        float(p["lower"]),
+        float(p["upper"]),
+        float(p["closed_value"]),
+        float(p["open_value"]),
+        tuple(p["links"]),
+        tuple(p.get("decisions", ())),
     )
 
 

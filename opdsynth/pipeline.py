@@ -11,8 +11,8 @@ import json
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -88,8 +88,9 @@ def _move_into_place(tmp: Path, root: Path) -> None:
             os.replace(src, dst)
 
 
-def _write_variants(paths: DatasetPaths, split: str, names: list[str], frame, bgs: list[Background],
-                    compression: int) -> None:
+def _write_variants(
+    paths: DatasetPaths, split: str, names: list[str], frame, bgs: list[Background], compression: int
+) -> None:
     """The plain image and its background composites, with their depth maps."""
     write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
     write_depth_png(paths.depth(names[0]), frame.depth_m, compression)
@@ -120,8 +121,10 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
         for p in obj.parts:
             lo, hi = limits.get(p.joint, (None, None))
             if lo is None or abs(lo - p.lower) > 1e-4 or abs(hi - p.upper) > 1e-4:
-                raise ValueError(f"object {obj.model_id} {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest "
-                                 f"says ({p.lower}, {p.upper}): re-run relabel-parts on this data")
+                raise ValueError(
+                    f"object {obj.model_id} {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest "
+                    f"says ({p.lower}, {p.upper}): re-run relabel-parts on this data"
+                )
         renderer.set_qpos(obj.closed_qpos())
         initial = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
         link_index = {name: i + 1 for i, name in enumerate(renderer.link_names)}
@@ -148,9 +151,18 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
                 mask = np.isin(frame.link_ids, part_link_ids[p.part_id])
                 if int(mask.sum()) < max(cfg.min_part_pixels, 1):
                     continue
-                motion = build_motion(p, p.label, poses[p.part_id].axis_obj, poses[p.part_id].origin_obj,
-                                      initial[p.part_id].axis_obj, initial[p.part_id].origin_obj, qpos[p.joint],
-                                      T_world_cam, obj.bbox_min_obj, obj.bbox_max_obj)
+                motion = build_motion(
+                    p,
+                    p.label,
+                    poses[p.part_id].axis_obj,
+                    poses[p.part_id].origin_obj,
+                    initial[p.part_id].axis_obj,
+                    initial[p.part_id].origin_obj,
+                    qpos[p.joint],
+                    T_world_cam,
+                    obj.bbox_min_obj,
+                    obj.bbox_max_obj,
+                )
                 ann = annotate_part(mask, motion, cfg.rle, cfg.polygon_tolerance)
                 if ann is not None:
                     anns.append(ann)
@@ -158,18 +170,45 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
                 continue  # no openable part visible: the view is dropped
             stem = item.stem(obj.model_id)
             names = [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
-            pending.append(writers.submit(_write_variants, tmp_paths, obj.split, names, frame,
-                                          [backgrounds[b] for b in item.backgrounds], cfg.png_compression))
+            pending.append(
+                writers.submit(
+                    _write_variants,
+                    tmp_paths,
+                    obj.split,
+                    names,
+                    frame,
+                    [backgrounds[b] for b in item.backgrounds],
+                    cfg.png_compression,
+                )
+            )
             if len(pending) > 8:  # bounded: frames waiting to be encoded hold memory
                 pending.pop(0).result()
             for name, b in zip(names, (None, *item.backgrounds), strict=True):
                 image_id = len(images) + 1
-                extra = {"model_id": obj.model_id, "part_id": None if item.state.part_id is None
-                         else str(item.state.part_id), "state_index": item.state.state_index,
-                         "view_index": item.view.index, "background": b,
-                         "background_file": None if b is None else backgrounds[b].name, "qpos": qpos}
-                images.append(image_record(image_id, name, cfg.size, cfg.fov_deg, K, T_world_cam, obj.category,
-                                           obj.diagonal, task.seed, item.view, extra))
+                extra = {
+                    "model_id": obj.model_id,
+                    "part_id": None if item.state.part_id is None else str(item.state.part_id),
+                    "state_index": item.state.state_index,
+                    "view_index": item.view.index,
+                    "background": b,
+                    "background_file": None if b is None else backgrounds[b].name,
+                    "qpos": qpos,
+                }
+                images.append(
+                    image_record(
+                        image_id,
+                        name,
+                        cfg.size,
+                        cfg.fov_deg,
+                        K,
+                        T_world_cam,
+                        obj.category,
+                        obj.diagonal,
+                        task.seed,
+                        item.view,
+                        extra,
+                    )
+                )
                 for ann in anns:
                     annotations.append(annotation_record(len(annotations) + 1, image_id, ann, cfg.size))
             encode_s += time.perf_counter() - t0
@@ -181,16 +220,37 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
         renderer.unload()
         writers.shutdown(wait=True)
     shard = {
-        "version": SHARD_VERSION, "model_id": obj.model_id, "category": obj.category, "split": obj.split,
-        "config_hash": task.config_hash, "seed": task.seed, "images": images, "annotations": annotations,
-        "urdf_attr": {"diameter": obj.diagonal, "min_bound": list(obj.bbox_min_obj), "max_bound": list(obj.bbox_max_obj)},
+        "version": SHARD_VERSION,
+        "model_id": obj.model_id,
+        "category": obj.category,
+        "split": obj.split,
+        "config_hash": task.config_hash,
+        "seed": task.seed,
+        "images": images,
+        "annotations": annotations,
+        "urdf_attr": {
+            "diameter": obj.diagonal,
+            "min_bound": list(obj.bbox_min_obj),
+            "max_bound": list(obj.bbox_max_obj),
+        },
         "renders": renders,
     }
     _move_into_place(tmp, root)
     shutil.rmtree(tmp, ignore_errors=True)
     atomic_write_json(paths.shard(obj.model_id), shard)  # last: marks the object complete
-    return ObjectResult(obj.model_id, obj.category, True, len(images), len(annotations), renders, None,
-                        time.perf_counter() - t_start, render_s, encode_s, peak_rss_mb=peak_rss_mb())
+    return ObjectResult(
+        obj.model_id,
+        obj.category,
+        True,
+        len(images),
+        len(annotations),
+        renders,
+        None,
+        time.perf_counter() - t_start,
+        render_s,
+        encode_s,
+        peak_rss_mb=peak_rss_mb(),
+    )
 
 
 def peak_rss_mb() -> float:

@@ -174,7 +174,8 @@ def plan_object(config: RenderConfig, seed: int, obj: ObjectRecord, n_background
         a, e = light_rng.uniform(0, 2 * math.pi), light_rng.uniform(math.radians(30), math.radians(75))
         dirs.append((-math.cos(e) * math.cos(a), -math.cos(e) * math.sin(a), -math.sin(e)))
     light = LightSpec(
-        float(light_rng.uniform(*config.ambient_range)), tuple(dirs),
+        float(light_rng.uniform(*config.ambient_range)),
+        tuple(dirs),
         tuple(float(light_rng.uniform(*config.light_range)) * w for w in (1.0, 0.5)),
     )
     return ObjectPlan(obj.model_id, seed, light, tuple(items))

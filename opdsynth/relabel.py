@@ -71,8 +71,16 @@ def load_overrides(path: Path) -> list[Override]:
         cv = e.get("closed_value")
         if action == "set_closed" and cv is None:
             raise ValueError(f"overrides {path}: decision {i}: 'set_closed' needs a closed_value")
-        out.append(Override(int(e["model_id"]), str(e["link"]), action, label,
-                            None if cv is None else float(cv), str(e.get("note", ""))))
+        out.append(
+            Override(
+                int(e["model_id"]),
+                str(e["link"]),
+                action,
+                label,
+                None if cv is None else float(cv),
+                str(e.get("note", "")),
+            )
+        )
     return out
 
 
@@ -134,41 +142,84 @@ def relabel_object(asset: ObjectAsset, table: LabelTable, data_root: Path) -> Ob
             excluded.append(ExcludedLink(link.name, joint.name, link.raw_labels, reason))
             continue
         if link.part_id is None:
-            excluded.append(ExcludedLink(link.name, joint.name, link.raw_labels,
-                                         f"link name {link.name!r} is not link_N, so it has no part id"))
+            excluded.append(
+                ExcludedLink(
+                    link.name,
+                    joint.name,
+                    link.raw_labels,
+                    f"link name {link.name!r} is not link_N, so it has no part id",
+                )
+            )
             continue
         if joint.upper - joint.lower <= 1e-6:
-            excluded.append(ExcludedLink(link.name, joint.name, link.raw_labels,
-                                         f"degenerate limits [{joint.lower}, {joint.upper}]: the part cannot move"))
+            excluded.append(
+                ExcludedLink(
+                    link.name,
+                    joint.name,
+                    link.raw_labels,
+                    f"degenerate limits [{joint.lower}, {joint.upper}]: the part cannot move",
+                )
+            )
             continue
         decisions = [f"label {label}: {reason}", f"closed {joint.lower:.6g}: the URDF lower limit"]
         geo = closed_value_from_geometry(asset, joint.name)
         if geo is not None and abs(geo - joint.lower) > 0.1 * (joint.upper - joint.lower):
-            flags.append(f"{link.name}: geometry puts the closed state at {geo:.4g}, the URDF lower limit is "
-                         f"{joint.lower:.4g}; using the lower limit (override with set_closed)")
+            flags.append(
+                f"{link.name}: geometry puts the closed state at {geo:.4g}, the URDF lower limit is "
+                f"{joint.lower:.4g}; using the lower limit (override with set_closed)"
+            )
         mv2 = asset.mobility_v2_limits.get(link.name)
         if mv2 is not None:
             lo2, hi2 = sorted(mv2)
             if abs(lo2 - joint.lower) > 1e-3 or abs(hi2 - joint.upper) > 1e-3:
-                note = (f"{link.name}: mobility_v2.json limits [{lo2:.4g}, {hi2:.4g}] differ from mobility.urdf "
-                        f"[{joint.lower:.4g}, {joint.upper:.4g}]; using the URDF (what the renderer loads)")
+                note = (
+                    f"{link.name}: mobility_v2.json limits [{lo2:.4g}, {hi2:.4g}] differ from mobility.urdf "
+                    f"[{joint.lower:.4g}, {joint.upper:.4g}]; using the URDF (what the renderer loads)"
+                )
                 flags.append(note)
-        parts.append(PartRecord(
-            part_id=link.part_id, link=link.name, joint=joint.name, raw_labels=link.raw_labels, label=label,
-            joint_type=joint.type, axis_obj=joint.axis_obj, origin_obj=joint.origin_obj, lower=joint.lower,
-            upper=joint.upper, closed_value=joint.lower, open_value=joint.upper, links=asset.subtree(link.name),
-            decisions=tuple(decisions),
-        ))
-    return _with_bbox(asset, ObjectRecord(
-        asset.model_id, asset.category, "", _relpath(asset.root, data_root), tuple(parts), tuple(excluded),
-        tuple(flags), (0.0,) * 3, (0.0,) * 3, 0.0,
-    ))
+        parts.append(
+            PartRecord(
+                part_id=link.part_id,
+                link=link.name,
+                joint=joint.name,
+                raw_labels=link.raw_labels,
+                label=label,
+                joint_type=joint.type,
+                axis_obj=joint.axis_obj,
+                origin_obj=joint.origin_obj,
+                lower=joint.lower,
+                upper=joint.upper,
+                closed_value=joint.lower,
+                open_value=joint.upper,
+                links=asset.subtree(link.name),
+                decisions=tuple(decisions),
+            )
+        )
+    return _with_bbox(
+        asset,
+        ObjectRecord(
+            asset.model_id,
+            asset.category,
+            "",
+            _relpath(asset.root, data_root),
+            tuple(parts),
+            tuple(excluded),
+            tuple(flags),
+            (0.0,) * 3,
+            (0.0,) * 3,
+            0.0,
+        ),
+    )
 
 
 def _with_bbox(asset: ObjectAsset, rec: ObjectRecord) -> ObjectRecord:
     lo, hi = asset.bbox_obj({j.name: j.lower for j in asset.moving_joints} | rec.closed_qpos())
-    return replace(rec, bbox_min_obj=tuple(map(float, lo)), bbox_max_obj=tuple(map(float, hi)),
-                   diagonal=float(np.linalg.norm(hi - lo)))
+    return replace(
+        rec,
+        bbox_min_obj=tuple(map(float, lo)),
+        bbox_max_obj=tuple(map(float, hi)),
+        diagonal=float(np.linalg.norm(hi - lo)),
+    )
 
 
 def _relpath(path: Path, root: Path) -> str:
@@ -182,15 +233,18 @@ def _relpath(path: Path, root: Path) -> str:
 # Pass two
 
 
-def apply_overrides(asset: ObjectAsset, rec: ObjectRecord, overrides: Sequence[Override], table: LabelTable
-                    ) -> ObjectRecord:
+def apply_overrides(
+    asset: ObjectAsset, rec: ObjectRecord, overrides: Sequence[Override], table: LabelTable
+) -> ObjectRecord:
     parts = {p.link: p for p in rec.parts}
     excluded = {e.link: e for e in rec.excluded}
     for o in overrides:
         tag = f"override {o.action}" + (f" ({o.note})" if o.note else "")
         if o.link not in parts and o.link not in excluded:
-            raise ValueError(f"override for model {o.model_id}: link {o.link!r} is not a moving link; "
-                             f"moving links: {sorted([*parts, *excluded])}")
+            raise ValueError(
+                f"override for model {o.model_id}: link {o.link!r} is not a moving link; "
+                f"moving links: {sorted([*parts, *excluded])}"
+            )
         if o.action == "reject":
             if o.link in parts:
                 p = parts.pop(o.link)
@@ -199,15 +253,30 @@ def apply_overrides(asset: ObjectAsset, rec: ObjectRecord, overrides: Sequence[O
         if o.link in excluded and o.action in ("accept", "relabel"):
             e = excluded.pop(o.link)
             joint = next(j for j in asset.joints if j.name == e.joint)
-            label = o.label or ("drawer" if joint.type == "prismatic" else table.revolute_label_for(asset.category))
+            label = o.label or (
+                "drawer" if joint.type == "prismatic" else table.revolute_label_for(asset.category)
+            )
             parts[o.link] = PartRecord(
-                asset.link(o.link).part_id, o.link, joint.name, e.raw_labels, label, joint.type, joint.axis_obj,
-                joint.origin_obj, joint.lower, joint.upper, joint.lower, joint.upper, asset.subtree(o.link),
+                asset.link(o.link).part_id,
+                o.link,
+                joint.name,
+                e.raw_labels,
+                label,
+                joint.type,
+                joint.axis_obj,
+                joint.origin_obj,
+                joint.lower,
+                joint.upper,
+                joint.lower,
+                joint.upper,
+                asset.subtree(o.link),
                 (f"label {label}: {tag} (was excluded: {e.reason})",),
             )
             continue
         if o.link not in parts:
-            raise ValueError(f"override {o.action} for model {o.model_id}: link {o.link!r} is excluded; accept it first")
+            raise ValueError(
+                f"override {o.action} for model {o.model_id}: link {o.link!r} is excluded; accept it first"
+            )
         p = parts[o.link]
         if o.action in ("accept", "relabel"):
             label = o.label or p.label
@@ -215,11 +284,17 @@ def apply_overrides(asset: ObjectAsset, rec: ObjectRecord, overrides: Sequence[O
         elif o.action == "set_closed":
             lo, hi = p.lower, p.upper
             if not lo - 1e-6 <= o.closed_value <= hi + 1e-6:
-                raise ValueError(f"override set_closed for model {o.model_id} {o.link}: closed_value "
-                                 f"{o.closed_value} is outside the limits [{lo}, {hi}]")
+                raise ValueError(
+                    f"override set_closed for model {o.model_id} {o.link}: closed_value "
+                    f"{o.closed_value} is outside the limits [{lo}, {hi}]"
+                )
             far = hi if abs(hi - o.closed_value) >= abs(o.closed_value - lo) else lo
-            parts[o.link] = replace(p, closed_value=o.closed_value, open_value=far,
-                                    decisions=(*p.decisions, f"closed {o.closed_value:.6g}: {tag}"))
+            parts[o.link] = replace(
+                p,
+                closed_value=o.closed_value,
+                open_value=far,
+                decisions=(*p.decisions, f"closed {o.closed_value:.6g}: {tag}"),
+            )
     ordered = tuple(sorted(parts.values(), key=lambda p: p.part_id))
     return _with_bbox(asset, replace(rec, parts=ordered, excluded=tuple(excluded[k] for k in sorted(excluded))))
 
@@ -295,5 +370,11 @@ def relabel_parts(
     notes = (f"overrides name objects not in this batch: {stray}",) if stray else ()
     splits = assign_splits([(r.model_id, r.category) for r in records if r.parts], seed)
     records = [replace(r, split=splits.get(r.model_id, "none")) for r in records]
-    return Manifest(str(data_root), tuple(records), tuple(failures), seed,
-                    str(overrides_path) if overrides_path else None, notes)
+    return Manifest(
+        str(data_root),
+        tuple(records),
+        tuple(failures),
+        seed,
+        str(overrides_path) if overrides_path else None,
+        notes,
+    )

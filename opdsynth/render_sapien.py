@@ -14,8 +14,10 @@ import numpy as np
 
 from .plan import LightSpec, RenderConfig
 
-INSTALL_HINT = ("SAPIEN needs a Vulkan device: on a CPU-only Debian machine run `make system` (Mesa lavapipe >= 24.3), "
-                "then `opdsynth doctor`")
+INSTALL_HINT = (
+    "SAPIEN needs a Vulkan device: on a CPU-only Debian machine run `make system` (Mesa lavapipe >= 24.3), "
+    "then `opdsynth doctor`"
+)
 
 
 class RendererUnavailable(RuntimeError):
@@ -89,12 +91,17 @@ class SapienRenderer:
             self.scene.remove_light(lt)
         a = light.ambient
         self.scene.set_ambient_light([a, a, a])
-        self._lights = [self.scene.add_directional_light(list(d), [w, w, w])
-                        for d, w in zip(light.directions, light.intensities, strict=True)]
+        self._lights = [
+            self.scene.add_directional_light(list(d), [w, w, w])
+            for d, w in zip(light.directions, light.intensities, strict=True)
+        ]
 
     def qlimits(self) -> dict[str, tuple[float, float]]:
         lim = self.articulation.get_qlimits()
-        return {j.name: (float(lim[i][0]), float(lim[i][1])) for i, j in enumerate(self.articulation.get_active_joints())}
+        return {
+            j.name: (float(lim[i][0]), float(lim[i][1]))
+            for i, j in enumerate(self.articulation.get_active_joints())
+        }
 
     def set_qpos(self, qpos: dict[str, float]) -> None:
         joints = self.articulation.get_active_joints()

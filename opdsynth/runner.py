@@ -46,8 +46,10 @@ class RunConfig:
         if self.shard is not None and not 0 <= self.shard[0] < self.shard[1]:
             raise ValueError(f"shard {self.shard[0]}/{self.shard[1]}: need 0 <= I < N")
         if self.objects == "demo" and (self.data_root or self.manifest):
-            raise ValueError("--objects demo renders opdsynth's own objects: drop --data-root/--manifest, "
-                             "or pass --objects all or a list of ids")
+            raise ValueError(
+                "--objects demo renders opdsynth's own objects: drop --data-root/--manifest, "
+                "or pass --objects all or a list of ids"
+            )
 
 
 @dataclass
@@ -116,7 +118,10 @@ def _remove_object_files(paths: DatasetPaths, model_id: int) -> None:
     except (OSError, json.JSONDecodeError):
         shard = {"images": [], "split": None}
     for img in shard["images"]:
-        for p in (paths.image(shard["split"], img["file_name"][:-4]), paths.root / "depth" / img["depth_file_name"]):
+        for p in (
+            paths.image(shard["split"], img["file_name"][:-4]),
+            paths.root / "depth" / img["depth_file_name"],
+        ):
             p.unlink(missing_ok=True)
     shard_path.unlink(missing_ok=True)
 
@@ -136,8 +141,11 @@ def versions() -> dict:
     return out
 
 
-def run_render(cfg: RunConfig, on_plan: Callable[[int, int], None] | None = None,
-               on_result: Callable[[ObjectResult], None] | None = None) -> RunReport:
+def run_render(
+    cfg: RunConfig,
+    on_plan: Callable[[int, int], None] | None = None,
+    on_result: Callable[[ObjectResult], None] | None = None,
+) -> RunReport:
     """Render every selected object, then merge the shards into the split files and write report.json."""
     from .executors import run_inprocess, run_pool, run_ray
 
@@ -167,8 +175,9 @@ def run_render(cfg: RunConfig, on_plan: Callable[[int, int], None] | None = None
         bg_dir = str(Path(cfg.backgrounds).resolve()) if cfg.backgrounds else None
         tasks.append(ObjectTask(o, str(folder), cfg.render, cfg.seed, str(out), bg_dir, chash))
     per_render = 1 + min(cfg.render.backgrounds_per_image, len(backgrounds))
-    planned = sum(cfg.render.views * (1 + len(t.record.parts) * (1 + cfg.render.random_states)) * per_render
-                  for t in tasks)
+    planned = sum(
+        cfg.render.views * (1 + len(t.record.parts) * (1 + cfg.render.random_states)) * per_render for t in tasks
+    )
     if on_plan:
         on_plan(len(tasks), planned)
     if cfg.executor == "ray":
@@ -188,15 +197,27 @@ def run_render(cfg: RunConfig, on_plan: Callable[[int, int], None] | None = None
         "config_hash": chash,
         "seed": cfg.seed,
         "versions": versions(),
-        "objects": {"selected": len(selected), "rendered": sum(r.ok and not r.skipped for r in results),
-                    "skipped_complete": sum(r.skipped for r in results), "failed": sum(not r.ok for r in results)},
+        "objects": {
+            "selected": len(selected),
+            "rendered": sum(r.ok and not r.skipped for r in results),
+            "skipped_complete": sum(r.skipped for r in results),
+            "failed": sum(not r.ok for r in results),
+        },
         "images_per_split": counts,
         "images": sum(counts.values()),
         "annotations": sum(len(s["annotations"]) for s in read_shards(paths)) if cfg.merge else None,
-        "failures": [{"model_id": r.model_id, "category": r.category, "error": r.error} for r in results if not r.ok],
-        "timings": {"seconds": time.perf_counter() - t0, "render_s": sum(r.render_s for r in results),
-                    "encode_s": sum(r.encode_s for r in results), "renders": sum(r.renders for r in results),
-                    "workers": cfg.workers, "executor": cfg.executor, "pid": os.getpid()},
+        "failures": [
+            {"model_id": r.model_id, "category": r.category, "error": r.error} for r in results if not r.ok
+        ],
+        "timings": {
+            "seconds": time.perf_counter() - t0,
+            "render_s": sum(r.render_s for r in results),
+            "encode_s": sum(r.encode_s for r in results),
+            "renders": sum(r.renders for r in results),
+            "workers": cfg.workers,
+            "executor": cfg.executor,
+            "pid": os.getpid(),
+        },
         "per_object": [asdict(r) for r in sorted(results, key=lambda r: r.model_id)],
     }
     report_path = paths.report if cfg.shard is None else out / f"report.shard{cfg.shard[0]}of{cfg.shard[1]}.json"

@@ -70,7 +70,9 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             try:
                 model = int(name.split("-")[0])
             except ValueError:
-                problems.append(f"{ann_path}: image {img.get('id')}: file name {name!r} does not start with a model id")
+                problems.append(
+                    f"{ann_path}: image {img.get('id')}: file name {name!r} does not start with a model id"
+                )
                 continue
             models.add(model)
             if str(model) not in attrs:
@@ -83,8 +85,13 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
                 problems.append(f"{ann_path}: image {img['id']}: camera.extrinsic.matrix is not 16 finite numbers")
             if check_files:
                 _check_image_file(paths.image(split, name[:-4]), img["width"], img["height"], "rgb", problems)
-                _check_image_file(paths.root / "depth" / img.get("depth_file_name", "?"), img["width"], img["height"],
-                                  "depth", problems)
+                _check_image_file(
+                    paths.root / "depth" / img.get("depth_file_name", "?"),
+                    img["width"],
+                    img["height"],
+                    "depth",
+                    problems,
+                )
         ann_ids = set()
         for a in coco.get("annotations", []):
             where = f"{ann_path}: annotation {a.get('id')}"
@@ -112,7 +119,14 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             m = a.get("motion", {})
             if m.get("type") not in MOTION_TYPES:
                 problems.append(f"{where}: motion.type {m.get('type')!r} not in {MOTION_TYPES}")
-            for key in ("current_axis", "current_origin", "axis_obj", "origin_obj", "initial_axis", "initial_origin"):
+            for key in (
+                "current_axis",
+                "current_origin",
+                "axis_obj",
+                "origin_obj",
+                "initial_axis",
+                "initial_origin",
+            ):
                 if not _finite3(m.get(key)):
                     problems.append(f"{where}: motion.{key} is not 3 finite numbers")
                 elif "axis" in key and abs(float(np.linalg.norm(m[key])) - 1.0) > 1e-4:
@@ -121,14 +135,16 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
         total_images += len(images)
         total_anns += len(coco.get("annotations", []))
     for i, a in enumerate(SPLITS):
-        for b in SPLITS[i + 1:]:
+        for b in SPLITS[i + 1 :]:
             shared = models_by_split.get(a, set()) & models_by_split.get(b, set())
             if shared:
                 problems.append(f"splits {a} and {b} share objects {sorted(shared)}")
     if paths.report.is_file():
         report = json.loads(paths.report.read_text())
         if report.get("images") != total_images:
-            problems.append(f"report.json counts {report.get('images')} images, the annotation files {total_images}")
+            problems.append(
+                f"report.json counts {report.get('images')} images, the annotation files {total_images}"
+            )
         if report.get("annotations") not in (None, total_anns):
             problems.append(f"report.json counts {report.get('annotations')} annotations, the files {total_anns}")
     return not problems, problems

@@ -74,7 +74,9 @@ def atomic_write_json(path: Path, obj) -> None:
 
 def write_rgb_png(path: Path, rgb: np.ndarray, compression: int) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, compression]):
+    if not cv2.imwrite(
+        str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, compression]
+    ):
         raise OSError(f"could not write {path}")
 
 
@@ -92,8 +94,19 @@ def _col_major(T: np.ndarray) -> list[float]:
     return [float(v) for v in np.asarray(T, float).T.reshape(-1)]
 
 
-def image_record(local_id: int, stem: str, size: int, fov_deg: float, K: np.ndarray, T_world_cam: np.ndarray,
-                 category: str, diagonal: float, seed: int, view, extra: dict) -> dict:
+def image_record(
+    local_id: int,
+    stem: str,
+    size: int,
+    fov_deg: float,
+    K: np.ndarray,
+    T_world_cam: np.ndarray,
+    category: str,
+    diagonal: float,
+    seed: int,
+    view,
+    extra: dict,
+) -> dict:
     return {
         "id": local_id,
         "file_name": f"{stem}.png",
@@ -104,14 +117,22 @@ def image_record(local_id: int, stem: str, size: int, fov_deg: float, K: np.ndar
         "camera": {
             "intrinsic": {"fov": float(fov_deg), "aspect": 1.0, "matrix": _col_major(K)},
             "extrinsic": {"matrix": _col_major(T_world_cam), "position": [float(v) for v in T_world_cam[:3, 3]]},
-            "viewpoint": {"azimuth_deg": view.azimuth_deg, "elevation_deg": view.elevation_deg,
-                          "distance_scale": view.distance_scale, "distance_m": view.distance_m, "mode": view.mode},
+            "viewpoint": {
+                "azimuth_deg": view.azimuth_deg,
+                "elevation_deg": view.elevation_deg,
+                "distance_scale": view.distance_scale,
+                "distance_m": view.distance_m,
+                "mode": view.mode,
+            },
         },
         "object_pose": _col_major(np.eye(4)),
         "diagonal": float(diagonal),
         "seed": int(seed),
         "opdsynth": extra,
-        "license": 0, "coco_url": "", "flickr_url": "", "date_captured": "",
+        "license": 0,
+        "coco_url": "",
+        "flickr_url": "",
+        "date_captured": "",
     }
 
 
@@ -128,14 +149,25 @@ def annotation_record(local_id: int, image_id: int, ann: PartAnnotation, size: i
         "width": size,
         "height": size,
         "motion": {
-            "partId": str(m.part_id), "label": m.label, "type": m.type,
-            "current_axis": list(m.axis_cam), "current_origin": list(m.origin_cam),
-            "initial_axis": list(m.initial_axis_cam), "initial_origin": list(m.initial_origin_cam),
-            "axis_obj": list(m.axis_obj), "origin_obj": list(m.origin_obj),
-            "initial_axis_obj": list(m.initial_axis_obj), "initial_origin_obj": list(m.initial_origin_obj),
-            "axis_anocs": list(m.axis_anocs), "origin_anocs": list(m.origin_anocs),
-            "initial_axis_anocs": list(m.initial_axis_anocs), "initial_origin_anocs": list(m.initial_origin_anocs),
-            "rangeMin": m.range_min, "rangeMax": m.range_max, "value": m.value, "closedValue": m.closed_value,
+            "partId": str(m.part_id),
+            "label": m.label,
+            "type": m.type,
+            "current_axis": list(m.axis_cam),
+            "current_origin": list(m.origin_cam),
+            "initial_axis": list(m.initial_axis_cam),
+            "initial_origin": list(m.initial_origin_cam),
+            "axis_obj": list(m.axis_obj),
+            "origin_obj": list(m.origin_obj),
+            "initial_axis_obj": list(m.initial_axis_obj),
+            "initial_origin_obj": list(m.initial_origin_obj),
+            "axis_anocs": list(m.axis_anocs),
+            "origin_anocs": list(m.origin_anocs),
+            "initial_axis_anocs": list(m.initial_axis_anocs),
+            "initial_origin_anocs": list(m.initial_origin_anocs),
+            "rangeMin": m.range_min,
+            "rangeMax": m.range_max,
+            "value": m.value,
+            "closedValue": m.closed_value,
             "isClosed": bool(abs(m.value - m.closed_value) < 1e-9),
             "openness": float((m.value - m.closed_value) / (m.open_value - m.closed_value)),
             "pixel_count": ann.pixel_count,
@@ -151,7 +183,9 @@ def read_shards(paths: DatasetPaths) -> list[dict]:
         try:
             shards.append(json.loads(p.read_text()))
         except json.JSONDecodeError as e:
-            raise ValueError(f"shard {p} is corrupt ({e}); delete it and rerun the render to redo that object") from None
+            raise ValueError(
+                f"shard {p} is corrupt ({e}); delete it and rerun the render to redo that object"
+            ) from None
     return shards
 
 

@@ -49,8 +49,13 @@ f 4 5 8
 """
 
 
-def urdf_text(joint_type: str = "revolute", lower: str = "0", upper: str = "1.5707963",
-              door_mesh: str = "textured_objs/door.obj", prolog: str = "") -> str:
+def urdf_text(
+    joint_type: str = "revolute",
+    lower: str = "0",
+    upper: str = "1.5707963",
+    door_mesh: str = "textured_objs/door.obj",
+    prolog: str = "",
+) -> str:
     limit = f'<limit lower="{lower}" upper="{upper}"/>' if joint_type != "fixed" else ""
     return f"""<?xml version="1.0" ?>
 {prolog}<robot name="tiny">
@@ -84,12 +89,25 @@ def write_tiny_object(root: Path, model_id: int, category: str = "StorageFurnitu
     (d / "semantics.txt").write_text("link_0 hinge rotation_door\nlink_1 heavy furniture_body\n")
     (d / "meta.json").write_text(json.dumps({"model_cat": category}))
     mv2 = [
-        {"id": 0, "parent": 1, "joint": "hinge", "name": "cabinet_door",
-         "parts": [{"id": 1, "name": "cabinet_door_surface", "children": []}],
-         "jointData": {"axis": {"origin": [-0.5, 0, 0.5], "direction": [0, 1, 0]},
-                       "limit": {"a": 0, "b": 90, "noLimit": False}}},
-        {"id": 1, "parent": -1, "joint": "heavy", "name": "frame",
-         "parts": [{"id": 2, "name": "frame", "children": []}], "jointData": {}},
+        {
+            "id": 0,
+            "parent": 1,
+            "joint": "hinge",
+            "name": "cabinet_door",
+            "parts": [{"id": 1, "name": "cabinet_door_surface", "children": []}],
+            "jointData": {
+                "axis": {"origin": [-0.5, 0, 0.5], "direction": [0, 1, 0]},
+                "limit": {"a": 0, "b": 90, "noLimit": False},
+            },
+        },
+        {
+            "id": 1,
+            "parent": -1,
+            "joint": "heavy",
+            "name": "frame",
+            "parts": [{"id": 2, "name": "frame", "children": []}],
+            "jointData": {},
+        },
     ]
     (d / "mv2.tmp").write_text(json.dumps(mv2))
     (d / "mv2.tmp").rename(d / "mobility_v2.json")

@@ -20,8 +20,14 @@ def test_real_sample_records(samples_root):
     assert j.lower == pytest.approx(-0.188) and j.upper == pytest.approx(0.2)
     # The drawer slides along the object's front direction, -x (z up, front -x as SAPIEN loads it).
     np.testing.assert_allclose(j.axis_obj, (-1.0, 0.0, 0.0), atol=1e-9)
-    assert a.link("link_0").raw_labels == ("drawer_box", "drawer", "drawer_front", "drawer_side", "drawer_back",
-                                           "drawer_bottom")
+    assert a.link("link_0").raw_labels == (
+        "drawer_box",
+        "drawer",
+        "drawer_front",
+        "drawer_side",
+        "drawer_back",
+        "drawer_bottom",
+    )
     assert a.link("link_0").visuals and all(v.mesh_path.is_file() for v in a.link("link_0").visuals)
     lo, hi = a.bbox_obj()
     assert np.all(hi > lo) and 1.0 < float(np.linalg.norm(hi - lo)) < 3.0
@@ -49,13 +55,18 @@ BAD_CASES = {
     "missing meta": (lambda d: (d / "meta.json").unlink(), "meta.json: missing"),
     "missing semantics": (lambda d: (d / "semantics.txt").unlink(), "semantics.txt: missing"),
     "missing mobility_v2": (lambda d: (d / "mobility_v2.json").unlink(), "mobility_v2.json: missing"),
-    "malformed xml": (lambda d: (d / "mobility.urdf").write_text("<robot><link name='a'></robot>"), "malformed XML"),
+    "malformed xml": (
+        lambda d: (d / "mobility.urdf").write_text("<robot><link name='a'></robot>"),
+        "malformed XML",
+    ),
     "missing mesh": (lambda d: (d / "textured_objs" / "door.obj").unlink(), "mesh missing"),
     "bad meta json": (lambda d: (d / "meta.json").write_text("{nope"), "malformed JSON"),
 }
 URDF_CASES = {
-    "entity expansion": ({"prolog": '<!DOCTYPE r [<!ENTITY a "aaaaaaaaaa"><!ENTITY b "&a;&a;&a;&a;">]>\n'},
-                         "DOCTYPE/ENTITY declarations are not allowed"),
+    "entity expansion": (
+        {"prolog": '<!DOCTYPE r [<!ENTITY a "aaaaaaaaaa"><!ENTITY b "&a;&a;&a;&a;">]>\n'},
+        "DOCTYPE/ENTITY declarations are not allowed",
+    ),
     "absolute mesh path": ({"door_mesh": "/etc/passwd"}, "is absolute"),
     "escaping mesh path": ({"door_mesh": "../../outside.obj"}, "escapes the object folder"),
     "unknown joint type": ({"joint_type": "planar"}, "unknown joint type 'planar'"),

@@ -16,10 +16,36 @@ from opdsynth.plan import RenderConfig, look_at_T_world_cam, plan_object
 
 
 def _record(n_parts: int = 2) -> ObjectRecord:
-    parts = tuple(PartRecord(i, f"link_{i}", f"joint_{i}", ("drawer",), "drawer", "prismatic", (-1.0, 0.0, 0.0),
-                             (0.0, 0.0, 0.0), -0.1, 0.4, -0.1, 0.4, (f"link_{i}",)) for i in range(n_parts))
-    return ObjectRecord(1234, "StorageFurniture", "train", "1234", parts, (), (), (-0.5, -0.4, -0.6),
-                        (0.5, 0.4, 0.6), float(np.linalg.norm([1.0, 0.8, 1.2])))
+    parts = tuple(
+        PartRecord(
+            i,
+            f"link_{i}",
+            f"joint_{i}",
+            ("drawer",),
+            "drawer",
+            "prismatic",
+            (-1.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+            -0.1,
+            0.4,
+            -0.1,
+            0.4,
+            (f"link_{i}",),
+        )
+        for i in range(n_parts)
+    )
+    return ObjectRecord(
+        1234,
+        "StorageFurniture",
+        "train",
+        "1234",
+        parts,
+        (),
+        (),
+        (-0.5, -0.4, -0.6),
+        (0.5, 0.4, 0.6),
+        float(np.linalg.norm([1.0, 0.8, 1.2])),
+    )
 
 
 def test_plan_counts_and_states():

@@ -29,8 +29,10 @@ def manifest(samples_root):
 
 def test_samples_give_exactly_the_expected_parts(manifest):
     assert not manifest.failures
-    got = {o.model_id: (o.category, {p.link: p.label for p in o.parts}, {e.link for e in o.excluded})
-           for o in manifest.objects}
+    got = {
+        o.model_id: (o.category, {p.link: p.label for p in o.parts}, {e.link for e in o.excluded})
+        for o in manifest.objects
+    }
     assert got == EXPECTED
 
 
@@ -78,17 +80,27 @@ def test_splits_deterministic_stratified():
     assert (c["train"], c["valid"], c["test"]) == (42, 9, 9)
     for cat, n in (("A", 40), ("B", 20)):
         cc = Counter(s1[i] for i, k in objs if k == cat)
-        assert abs(cc["train"] - 0.7 * n) <= 1 and abs(cc["valid"] - 0.15 * n) <= 1 and abs(cc["test"] - 0.15 * n) <= 1
+        assert (
+            abs(cc["train"] - 0.7 * n) <= 1
+            and abs(cc["valid"] - 0.15 * n) <= 1
+            and abs(cc["test"] - 0.15 * n) <= 1
+        )
 
 
 def test_overrides_merge(samples_root, tmp_path):
     ov = tmp_path / "overrides.json"
-    ov.write_text(json.dumps({"decisions": [
-        {"model_id": 40147, "link": "link_0", "action": "reject", "note": "test"},
-        {"model_id": 45780, "link": "link_1", "action": "relabel", "label": "lid"},
-        {"model_id": 7179, "link": "link_0", "action": "accept", "label": "drawer"},
-        {"model_id": 11700, "link": "link_0", "action": "set_closed", "closed_value": 0.1},
-    ]}))
+    ov.write_text(
+        json.dumps(
+            {
+                "decisions": [
+                    {"model_id": 40147, "link": "link_0", "action": "reject", "note": "test"},
+                    {"model_id": 45780, "link": "link_1", "action": "relabel", "label": "lid"},
+                    {"model_id": 7179, "link": "link_0", "action": "accept", "label": "drawer"},
+                    {"model_id": 11700, "link": "link_0", "action": "set_closed", "closed_value": 0.1},
+                ]
+            }
+        )
+    )
     m = relabel_parts(samples_root, overrides_path=ov)
     assert [p.link for p in m.object(40147).parts] == ["link_1"]
     assert "rejected by reviewer" in m.object(40147).excluded[0].reason
@@ -106,9 +118,8 @@ def test_bad_override_names_the_problem(samples_root, tmp_path):
 
 
 def test_cli_writes_manifest_csv_and_table(samples_root, tmp_path):
-    from typer.testing import CliRunner
-
     from opdsynth_cli.main import app
+    from typer.testing import CliRunner
 
     out = tmp_path / "assets_manifest" / "samples.json"
     r = CliRunner().invoke(app, ["relabel-parts", "--data-root", str(samples_root), "--out", str(out)])
@@ -117,8 +128,13 @@ def test_cli_writes_manifest_csv_and_table(samples_root, tmp_path):
     assert len(m.objects) == 7 and sum(len(o.parts) for o in m.objects) == 10
     rows = list(csv.DictReader(out.with_suffix(".csv").open()))
     assert list(rows[0]) == ["model_cat", "model_id", "part_id", "part_label", "close_state"]
-    assert {"model_cat": "Table", "model_id": "20279", "part_id": "0", "part_label": "drawer",
-            "close_state": "-0.18799999999999994"} in rows
+    assert {
+        "model_cat": "Table",
+        "model_id": "20279",
+        "part_id": "0",
+        "part_label": "drawer",
+        "close_state": "-0.18799999999999994",
+    } in rows
     table = out.with_suffix(".md").read_text()
     assert "| StorageFurniture | 2 |" in table and "| **total** | 7 |" in table
 

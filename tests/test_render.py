@@ -98,8 +98,9 @@ def test_counts_files_and_coco(dataset):
         assert int(img["file_name"].split("-")[0]) == img["opdsynth"]["model_id"]
     attrs = json.loads((out / "urdf-attr.json").read_text())
     assert set(attrs) == {str(REAL_ID), str(dataset["gen"].model_id)}
-    assert attrs[str(REAL_ID)]["diameter"] == pytest.approx(np.linalg.norm(
-        np.subtract(attrs[str(REAL_ID)]["max_bound"], attrs[str(REAL_ID)]["min_bound"])))
+    assert attrs[str(REAL_ID)]["diameter"] == pytest.approx(
+        np.linalg.norm(np.subtract(attrs[str(REAL_ID)]["max_bound"], attrs[str(REAL_ID)]["min_bound"]))
+    )
     report = json.loads((out / "report.json").read_text())
     assert report["images"] == len(images) and report["annotations"] == len(anns)
 
@@ -117,7 +118,9 @@ def test_camera_frame_is_object_frame_mapped_by_extrinsic(dataset):
         img = a["_image"]
         attrs = json.loads((dataset["out"] / "urdf-attr.json").read_text())[str(img["opdsynth"]["model_id"])]
         lo, hi = np.array(attrs["min_bound"]), np.array(attrs["max_bound"])
-        np.testing.assert_allclose(np.array(m["origin_anocs"]) * (hi - lo) + (lo + hi) / 2, m["origin_obj"], atol=1e-6)
+        np.testing.assert_allclose(
+            np.array(m["origin_anocs"]) * (hi - lo) + (lo + hi) / 2, m["origin_obj"], atol=1e-6
+        )
         a_back = np.array(m["axis_anocs"]) * (hi - lo)
         np.testing.assert_allclose(a_back / np.linalg.norm(a_back), m["axis_obj"], atol=1e-6)
 
@@ -232,8 +235,15 @@ def test_polygons_match_raw_masks_and_background_depth(dataset):
                 for p in rec.parts:
                     ids = [names.index(n) + 1 for n in p.links]
                     raw = np.isin(frame.link_ids, ids)
-                    ann = next((a for a in anns if a["_image"]["file_name"] == f"{stem}.png"
-                                and a["motion"]["partId"] == str(p.part_id)), None)
+                    ann = next(
+                        (
+                            a
+                            for a in anns
+                            if a["_image"]["file_name"] == f"{stem}.png"
+                            and a["motion"]["partId"] == str(p.part_id)
+                        ),
+                        None,
+                    )
                     if raw.sum() < cfg.min_part_pixels:
                         assert ann is None
                         continue

@@ -57,16 +57,30 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
     assert tree_digest(two) == ref
     pytest.importorskip("ray")
     ray_out = tmp_path / "ray"
-    rep = run_render(RunConfig(out=ray_out, render=SMALL, data_root=small_root, objects="all", workers=2,
-                               executor="ray"))
+    rep = run_render(
+        RunConfig(out=ray_out, render=SMALL, data_root=small_root, objects="all", workers=2, executor="ray")
+    )
     assert not rep.failed, rep.failed
     assert tree_digest(ray_out) == ref
 
 
 def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path):
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "opdsynth_cli.main", "render", "--data-root", str(small_root), "--objects", "all",
-           "--out", str(out), "--workers", "0", *SMALL_ARGS]
+    cmd = [
+        sys.executable,
+        "-m",
+        "opdsynth_cli.main",
+        "render",
+        "--data-root",
+        str(small_root),
+        "--objects",
+        "all",
+        "--out",
+        str(out),
+        "--workers",
+        "0",
+        *SMALL_ARGS,
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 120
     while time.time() < deadline and not any((out / "shards").glob("*.json")):
@@ -100,8 +114,11 @@ def test_rerun_skips_complete_and_rerenders_other_config(reference, small_root, 
 def test_shards_then_merge_equal_one_run(reference, small_root, tmp_path):
     out = tmp_path / "sharded"
     for i in range(2):
-        run_render(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=0,
-                             shard=(i, 2), merge=False))
+        run_render(
+            RunConfig(
+                out=out, render=SMALL, data_root=small_root, objects="all", workers=0, shard=(i, 2), merge=False
+            )
+        )
     from opdsynth.writer import merge_shards
 
     merge_shards(out)
@@ -120,12 +137,26 @@ def test_broken_objects_never_break_the_batch(require_renderer, samples_root, tm
     d = write_tiny_object(root, 14)
     (d / "textured_objs" / "body.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")  # face index out of range
     out = tmp_path / "out"
+    from opdsynth_cli.main import app
     from typer.testing import CliRunner
 
-    from opdsynth_cli.main import app
-
-    r = CliRunner().invoke(app, ["render", "--data-root", str(root), "--objects", "all", "--out", str(out),
-                                 "--workers", "2", "--timeout", "120", *SMALL_ARGS])
+    r = CliRunner().invoke(
+        app,
+        [
+            "render",
+            "--data-root",
+            str(root),
+            "--objects",
+            "all",
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--timeout",
+            "120",
+            *SMALL_ARGS,
+        ],
+    )
     assert r.exit_code == 1, r.output
     report = json.loads((out / "report.json").read_text())
     reasons = {f["model_id"]: f["error"] for f in report["failures"]}
@@ -139,7 +170,9 @@ def test_broken_objects_never_break_the_batch(require_renderer, samples_root, tm
 def test_crashed_and_hung_workers(require_renderer, small_root, tmp_path, monkeypatch):
     monkeypatch.setenv("OPDSYNTH_FAULT_INJECT", "crash:7236,hang:47645")
     out = tmp_path / "faults"
-    rep = run_render(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=2, timeout_s=20))
+    rep = run_render(
+        RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=2, timeout_s=20)
+    )
     by_id = {r.model_id: r for r in rep.results}
     assert by_id[20279].ok
     assert not by_id[7236].ok and "died" in by_id[7236].error and "2 times" in by_id[7236].error
