@@ -79,7 +79,10 @@ def relabel_parts_cmd(
     if review is not None:
         from opdsynth.inspect.review import write_review_page
 
-        page = write_review_page(manifest, review)
+        def rendered(model_id, error) -> None:
+            console.print(f"review: {model_id}" + (f" [red]failed[/red]: {error}" if error else " rendered"))
+
+        page = write_review_page(manifest, review, on_object=rendered)
         console.print(f"review page: {page}")
     if manifest.failures:
         raise typer.Exit(1)

@@ -1,1 +1,1 @@
-"""inspect"""
+"""Looking at data: contact sheets (`preview`), dataset tables (`stats`), the part review page (`review`)."""

@@ -1,0 +1,288 @@
+"""`opdsynth stats`: OPD's dataset tables for a rendered dataset, and a chart of part compositions.
+
+Counts follow the paper (main Table 2, supplement Table "part and motion statistics"):
+- objects / parts / images per object category and split;
+- per split and part type, *part instances* (distinct openable parts over all objects), *part images*
+  (images showing at least one part of that type), and per motion type *motion images* (images showing at
+  least one part with that motion type).
+Everything is read from the annotation files, so a part that is never visible is not counted.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter, defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from PIL import Image, ImageDraw, ImageFont
+
+from ..manifest import PART_LABELS, SPLITS
+from .coco import LABEL_COLOURS, MOTION_TYPES, label_of, load_split, model_id_of
+
+COMPOSITION_ORDER = ("door", "drawer", "lid")  # the paper's icon order
+TOP_COMPOSITIONS = 15
+CATEGORY_PALETTE = (
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+    (57, 59, 121),
+    (173, 73, 74),
+)
+
+
+@dataclass(frozen=True)
+class DatasetStats:
+    splits: tuple[str, ...]
+    categories: dict[str, dict[str, dict[str, int]]]  # category -> split|total -> objects|parts|images
+    part_types: dict[str, dict[str, dict[str, int]]]  # split|total -> parts|part_images|motion_images|annotations
+    split_totals: dict[str, dict[str, int]]  # split -> objects|parts|images|annotations
+    compositions: tuple[dict, ...]  # {composition, door, drawer, lid, objects, by_category}, most objects first
+
+    def to_json(self) -> dict:
+        return {
+            "splits": list(self.splits),
+            "categories": self.categories,
+            "part_types": self.part_types,
+            "split_totals": self.split_totals,
+            "compositions": list(self.compositions),
+        }
+
+
+def composition_name(counts: dict[str, int]) -> str:
+    """{'door': 2, 'drawer': 1} -> '2 door + 1 drawer' (door, drawer, lid order)."""
+    return " + ".join(f"{counts[k]} {k}" for k in COMPOSITION_ORDER if counts.get(k)) or "none"
+
+
+def dataset_stats(root: Path) -> DatasetStats:
+    root = Path(root)
+    present = [s for s in SPLITS if (root / "annotations" / f"MotionNet_{s}.json").is_file()]
+    if not present:
+        raise ValueError(f"{root}/annotations has no MotionNet_<split>.json; valid splits: {SPLITS}")
+    cat_objects: dict[str, dict[str, set]] = defaultdict(lambda: defaultdict(set))
+    cat_parts: dict[str, dict[str, set]] = defaultdict(lambda: defaultdict(set))
+    cat_images: dict[str, Counter] = defaultdict(Counter)
+    part_types: dict[str, dict[str, Counter]] = {}
+    split_totals: dict[str, dict[str, int]] = {}
+    object_parts: dict[int, dict[str, str]] = defaultdict(dict)  # model -> part id -> label
+    object_category: dict[int, str] = {}
+    for split in present:
+        data = load_split(root, split)
+        parts: dict[str, set] = defaultdict(set)
+        part_images, motion_images, annotations = Counter(), Counter(), Counter()
+        objects = set()
+        for image in data.images:
+            model, category = model_id_of(image), image.get("label", "?")
+            objects.add(model)
+            object_category[model] = category
+            cat_objects[category][split].add(model)
+            cat_images[category][split] += 1
+            labels, motions = set(), set()
+            for a in data.annotations(image["id"]):
+                label, motion = label_of(a), a["motion"]["type"]
+                key = (model, str(a["motion"]["partId"]))
+                parts[label].add(key)
+                cat_parts[category][split].add(key)
+                object_parts[model][key[1]] = label
+                labels.add(label)
+                motions.add(motion)
+                annotations[label] += 1
+            part_images.update(labels)
+            motion_images.update(motions)
+        part_types[split] = {
+            "parts": {k: len(parts[k]) for k in PART_LABELS},
+            "part_images": {k: part_images[k] for k in PART_LABELS},
+            "motion_images": {k: motion_images[k] for k in MOTION_TYPES},
+            "annotations": {k: annotations[k] for k in PART_LABELS},
+        }
+        split_totals[split] = {
+            "objects": len(objects),
+            "parts": sum(len(v) for v in parts.values()),
+            "images": len(data.images),
+            "annotations": sum(annotations.values()),
+        }
+    part_types["total"] = {
+        group: {k: sum(part_types[s][group][k] for s in present) for k in keys}
+        for group, keys in (
+            ("parts", PART_LABELS),
+            ("part_images", PART_LABELS),
+            ("motion_images", MOTION_TYPES),
+            ("annotations", PART_LABELS),
+        )
+    }
+    split_totals["total"] = {k: sum(split_totals[s][k] for s in present) for k in split_totals[present[0]]}
+    categories = {}
+    for c in sorted(cat_images):
+        row = {
+            s: {"objects": len(cat_objects[c][s]), "parts": len(cat_parts[c][s]), "images": cat_images[c][s]}
+            for s in present
+        }
+        row["total"] = {k: sum(row[s][k] for s in present) for k in ("objects", "parts", "images")}
+        categories[c] = row
+    return DatasetStats(
+        tuple(present), categories, part_types, split_totals, _compositions(object_parts, object_category)
+    )
+
+
+def _compositions(object_parts: dict[int, dict[str, str]], object_category: dict[int, str]) -> tuple[dict, ...]:
+    groups: dict[tuple[int, ...], Counter] = defaultdict(Counter)
+    for model, parts in object_parts.items():
+        counts = Counter(parts.values())
+        groups[tuple(counts[k] for k in COMPOSITION_ORDER)][object_category[model]] += 1
+    rows = []
+    for key, by_cat in groups.items():
+        counts = dict(zip(COMPOSITION_ORDER, key, strict=True))
+        rows.append(
+            {
+                "composition": composition_name(counts),
+                **counts,
+                "objects": sum(by_cat.values()),
+                "by_category": dict(sorted(by_cat.items())),
+            }
+        )
+    rows.sort(key=lambda r: (-r["objects"], sum(r[k] for k in COMPOSITION_ORDER), r["composition"]))
+    return tuple(rows)
+
+
+# ------------------------------------------------------------------------------------------------------
+# Markdown
+
+
+def _table(header: list[str], rows: list[list]) -> list[str]:
+    out = [
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join("---:" if i else "---" for i in range(len(header))) + "|",
+    ]
+    out += ["| " + " | ".join(str(v) for v in r) + " |" for r in rows]
+    return out
+
+
+def stats_markdown(stats: DatasetStats) -> str:
+    cols = [*stats.splits, "total"]
+    lines = ["# Dataset statistics", "", "## Objects, parts and images per category", ""]
+    rows = []
+    for c, row in stats.categories.items():
+        rows.append([c, *(f"{row[s]['objects']} / {row[s]['parts']} / {row[s]['images']}" for s in cols)])
+    tot = stats.split_totals
+    rows.append(["**total**", *(f"{tot[s]['objects']} / {tot[s]['parts']} / {tot[s]['images']}" for s in cols)])
+    lines += ["Each cell: objects / parts / images.", ""]
+    lines += _table(["category", *cols], rows)
+    lines += [
+        "",
+        "## Part and motion types",
+        "",
+        "parts: distinct part instances; part images: images showing a part of the type; "
+        "motion images: images showing a part with the motion type.",
+        "",
+    ]
+    header = [
+        "split",
+        *(f"parts {k}" for k in PART_LABELS),
+        *(f"part images {k}" for k in PART_LABELS),
+        *(f"motion images {k}" for k in MOTION_TYPES),
+    ]
+    rows = []
+    for s in cols:
+        p = stats.part_types[s]
+        rows.append(
+            [
+                f"**{s}**" if s == "total" else s,
+                *(p["parts"][k] for k in PART_LABELS),
+                *(p["part_images"][k] for k in PART_LABELS),
+                *(p["motion_images"][k] for k in MOTION_TYPES),
+            ]
+        )
+    lines += _table(header, rows)
+    lines += ["", f"## Part compositions (top {TOP_COMPOSITIONS})", ""]
+    rows = [
+        [r["composition"], r["objects"], ", ".join(f"{c} {n}" for c, n in r["by_category"].items())]
+        for r in stats.compositions[:TOP_COMPOSITIONS]
+    ]
+    lines += _table(["composition", "objects", "by category"], rows)
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------------------------
+# Chart
+
+
+def composition_chart(stats: DatasetStats, top: int = TOP_COMPOSITIONS) -> Image.Image:
+    """The supplement's composition figure: one row per composition, an icon of its doors, drawers and lids,
+    and a bar of its objects stacked by category."""
+    rows = list(stats.compositions[:top])
+    cats = sorted({c for r in rows for c in r["by_category"]})
+    colour = {c: CATEGORY_PALETTE[i % len(CATEGORY_PALETTE)] for i, c in enumerate(cats)}
+    font, small, title_font = (
+        ImageFont.load_default(size=14),
+        ImageFont.load_default(size=12),
+        ImageFont.load_default(size=16),
+    )
+    row_h, cell, top_px, left_w, bar_w = 30, 11, 44, 330, 480
+    legend_h = 24 * (1 + (len(cats) - 1) // 4) + 30 if cats else 30
+    width, height = left_w + bar_w + 70, top_px + row_h * max(len(rows), 1) + 30 + legend_h
+    image = Image.new("RGB", (width, height), (255, 255, 255))
+    draw = ImageDraw.Draw(image)
+    n_objects = sum(r["objects"] for r in stats.compositions)
+    draw.text(
+        (10, 10),
+        f"Part compositions: {n_objects} objects, top {len(rows)} of {len(stats.compositions)}",
+        fill=(0, 0, 0),
+        font=title_font,
+    )
+    most = max((r["objects"] for r in rows), default=1)
+    for i, r in enumerate(rows):
+        y = top_px + i * row_h
+        x = 10
+        for k in COMPOSITION_ORDER:  # the icon: one square per part, up to 8, then "+n"
+            for _ in range(min(r[k], 8)):
+                draw.rectangle([x, y + 8, x + cell, y + 8 + cell], fill=LABEL_COLOURS[k], outline=(60, 60, 60))
+                x += cell + 2
+            if r[k] > 8:
+                draw.text((x, y + 6), f"+{r[k] - 8}", fill=(0, 0, 0), font=small)
+                x += 22
+            if r[k]:
+                x += 6
+        draw.text((max(x + 6, 150), y + 7), r["composition"], fill=(0, 0, 0), font=font)
+        x0 = left_w
+        for c, n in r["by_category"].items():
+            w = bar_w * n / most
+            draw.rectangle([x0, y + 5, x0 + max(w, 1) - 1, y + row_h - 5], fill=colour[c])
+            x0 += w
+        draw.text((x0 + 6, y + 7), str(r["objects"]), fill=(0, 0, 0), font=font)
+    y = top_px + row_h * max(len(rows), 1) + 16
+    x = 10
+    for k in COMPOSITION_ORDER:
+        draw.rectangle([x, y + 2, x + cell, y + 2 + cell], fill=LABEL_COLOURS[k], outline=(60, 60, 60))
+        draw.text((x + cell + 5, y), k, fill=(0, 0, 0), font=small)
+        x += cell + 15 + int(draw.textlength(k, font=small))
+    draw.text(
+        (x + 10, y), "(icon: one square per part)   bars: objects by category", fill=(90, 90, 90), font=small
+    )
+    for i, c in enumerate(cats):
+        cx, cy = 10 + (i % 4) * 200, y + 26 + (i // 4) * 24
+        draw.rectangle([cx, cy + 2, cx + 14, cy + 14], fill=colour[c])
+        draw.text((cx + 20, cy), c, fill=(0, 0, 0), font=small)
+    return image
+
+
+def write_stats(root: Path, out_dir: Path | None = None) -> tuple[DatasetStats, dict[str, Path]]:
+    """stats.md, stats.json and compositions.png into out_dir (default: the dataset folder)."""
+    stats = dataset_stats(root)
+    out_dir = Path(out_dir or root)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "markdown": out_dir / "stats.md",
+        "json": out_dir / "stats.json",
+        "chart": out_dir / "compositions.png",
+    }
+    paths["markdown"].write_text(stats_markdown(stats))
+    paths["json"].write_text(json.dumps(stats.to_json(), indent=1) + "\n")
+    composition_chart(stats).save(paths["chart"])
+    return stats, paths
