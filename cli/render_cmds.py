@@ -55,6 +55,7 @@ def render_cmd(
     demo_count: int = typer.Option(11, "--demo-count", help="Objects made for --objects demo."),
     timeout: float = typer.Option(900.0, "--timeout", help="Seconds per object before its worker is stopped."),
     force: bool = typer.Option(False, "--force", help="Re-render objects that are already complete."),
+    max_mesh_mb: float = typer.Option(1024.0, "--max-mesh-mb", help="Skip objects whose meshes are larger."),
     h5: bool = typer.Option(False, "--h5", help="Also write the OPD h5 layout."),
 ) -> None:
     """Render articulated objects to an OPD-compatible COCO dataset."""
@@ -71,6 +72,7 @@ def render_cmd(
             resample_views_per_state=resample_views,
             min_part_pixels=min_part_pixels,
             rle=rle,
+            max_mesh_mb=max_mesh_mb,
         )
         cfg = RunConfig(
             out=out,

@@ -203,3 +203,37 @@ def test_validate_finds_problems(reference, tmp_path):
     assert not ok
     text = "\n".join(problems)
     assert victim.name in text and "not a unit vector" in text and "unique integer" in text
+
+
+def test_too_large_meshes_are_skipped_with_the_reason(require_renderer, small_root, tmp_path):
+    cfg = RenderConfig(views=1, random_states=0, backgrounds_per_image=0, max_mesh_mb=0.22)
+    rep = run_render(RunConfig(out=tmp_path / "o", render=cfg, data_root=small_root, objects="all", workers=0))
+    failed = {r.model_id: r.error for r in rep.results if not r.ok}
+    assert set(failed) == {20279}, failed
+    assert "meshes total 0.24 MB, over the limit of 0.22 MB" in failed[20279]
+    assert any(r.ok for r in rep.results)  # the small ones still render
+
+
+def test_supersampled_render_and_h5_export(require_renderer, small_root, tmp_path):
+    import h5py
+    import numpy as np
+
+    from opdsynth.h5export import export_h5
+
+    cfg = RenderConfig(views=2, random_states=0, backgrounds_per_image=1, supersample=2)
+    out = tmp_path / "ss"
+    rep = run_render(RunConfig(out=out, render=cfg, data_root=small_root, objects="20279", workers=0))
+    assert not rep.failed and validate_dataset(out)[0]
+    written = export_h5(out)
+    split = json.loads((out / "shards" / "20279.json").read_text())["split"]
+    assert {p.name for p in written} == {f"{split}.h5", "depth.h5"}
+    coco = json.loads((out / "annotations" / f"MotionNet_{split}.json").read_text())
+    with h5py.File(out / f"{split}.h5") as f:
+        imgs = f[f"{split}_images"]
+        assert imgs.shape == (len(coco["images"]), 256, 256, 3) and imgs.dtype == np.uint8
+        names = [n.decode() for n in f[f"{split}_filenames"][:]]
+        assert names == [i["file_name"] for i in coco["images"]]
+    with h5py.File(out / "depth.h5") as f:
+        d = f["depth_images"]
+        assert d.dtype == np.float32 and d.shape[1:] == (256, 256, 1)
+        assert 1000 < float(d[0][d[0] > 0].mean()) < 10000  # millimetres
