@@ -85,6 +85,17 @@ def memory_flat(root: Path, manifest, renders: int) -> dict:
     }
 
 
+def repeated_root(samples: Path, repeat: int, into: Path) -> Path:
+    """The seven samples `repeat` times under distinct model ids (k * 1_000_000 + id), as symlinks."""
+    into.mkdir(parents=True, exist_ok=True)
+    for k in range(repeat):
+        for folder in sorted(p for p in samples.iterdir() if p.is_dir() and p.name.isdigit()):
+            link = into / str(k * 1_000_000 + int(folder.name))
+            if not link.exists():
+                link.symlink_to(folder.resolve(), target_is_directory=True)
+    return into
+
+
 def pipeline(root: Path, workers: int, out: Path) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
@@ -98,7 +109,8 @@ def pipeline(root: Path, workers: int, out: Path) -> dict:
         "seconds": wall,
         "images_per_s": report["images"] / wall,
         "ms_per_render": 1000 * t["render_s"] / t["renders"],
-        "ms_per_render_encode_annotate": 1000 * t["encode_s"] / t["renders"],
+        "ms_per_render_for_annotate_and_encode": 1000 * t["encode_s"] / t["renders"],
+        "renders": t["renders"],
         "peak_rss_mb_per_worker": max(r["peak_rss_mb"] for r in report["per_object"]),
     }
 
@@ -107,15 +119,24 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--samples", type=Path, default=DEFAULT_SAMPLES)
     ap.add_argument("--memory-renders", type=int, default=1000)
+    ap.add_argument(
+        "--repeat", type=int, default=3, help="render the samples this many times (amortises start-up)"
+    )
     ap.add_argument("--out", type=Path, default=Path("out/bench_render.json"))
     args = ap.parse_args()
     manifest = relabel_parts(args.samples)
     tmp = Path(tempfile.mkdtemp(prefix="opdsynth-bench-"))
-    res = {"cpu_count": os.cpu_count(), "objects": len(manifest.objects)}
+    root = repeated_root(args.samples, args.repeat, tmp / "objects")
+    res = {
+        "cpu_count": os.cpu_count(),
+        "objects": len(manifest.objects) * args.repeat,
+        "repeat": args.repeat,
+        "load_average_before": os.getloadavg(),
+    }
     res["raw"] = raw_floor(args.samples, manifest, 25)
-    res["pipeline_inprocess"] = pipeline(args.samples, 0, tmp / "w0")
-    res["pipeline_1_worker"] = pipeline(args.samples, 1, tmp / "w1")
-    res["pipeline_2_workers"] = pipeline(args.samples, 2, tmp / "w2")
+    res["pipeline_inprocess"] = pipeline(root, 0, tmp / "w0")
+    res["pipeline_1_worker"] = pipeline(root, 1, tmp / "w1")
+    res["pipeline_2_workers"] = pipeline(root, 2, tmp / "w2")
     res["memory"] = memory_flat(args.samples, manifest, args.memory_renders)
     floor = 0.5 * 5 * res["raw"]["renders_per_s"]
     best1 = max(res["pipeline_inprocess"]["images_per_s"], res["pipeline_1_worker"]["images_per_s"])

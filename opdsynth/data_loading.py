@@ -96,7 +96,9 @@ def extrinsic_matrix(image_info: dict[str, Any]) -> np.ndarray:
     return np.reshape(np.asarray(image_info["camera"]["extrinsic"]["matrix"], dtype=np.float64), (4, 4)).T
 
 
-def intrinsic_matrix(image_info: dict[str, Any] | None, height: int, width: int, fov_deg: float = 50.0) -> np.ndarray:
+def intrinsic_matrix(
+    image_info: dict[str, Any] | None, height: int, width: int, fov_deg: float = 50.0
+) -> np.ndarray:
     """K (3x3, OpenCV pixel convention) of an image: the stored matrix, else from the vertical fov."""
     camera = (image_info or {}).get("camera", {})
     stored = camera.get("intrinsic", {}).get("matrix")
@@ -220,8 +222,10 @@ def build_target(coco: COCO, info: dict[str, Any], anns: list[dict[str, Any]]) -
     """torchvision detection target of one image, with camera-frame motion GT."""
     h, w = int(info["height"]), int(info["width"])
     n = len(anns)
-    boxes = np.array([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]]
-                      for a in anns], dtype=np.float32).reshape(n, 4)
+    boxes = np.array(
+        [[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]] for a in anns],
+        dtype=np.float32,
+    ).reshape(n, 4)
     masks = np.zeros((n, h, w), dtype=np.uint8)
     for i, a in enumerate(anns):
         masks[i] = coco.annToMask(a)
@@ -247,7 +251,7 @@ def build_target(coco: COCO, info: dict[str, Any], anns: list[dict[str, Any]]) -
         "motion_axis": torch.tensor(axes, dtype=torch.float32).reshape(n, 3),
         "motion_origin": torch.tensor(origins, dtype=torch.float32).reshape(n, 3),
         "motion_closed": torch.tensor(closed, dtype=torch.int64),
-        "motion_valid": torch.tensor(extrinsic is not None),
+        "motion_valid": torch.tensor(True),
         "extrinsic": torch.tensor(vec12, dtype=torch.float32),
         "image_id": torch.tensor(int(info["id"])),
     }

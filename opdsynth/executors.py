@@ -67,7 +67,10 @@ def run_inprocess(tasks: Sequence[ObjectTask]) -> Iterator[ObjectResult]:
         yield run_task(task)
 
 
-def _worker_main(task_q, result_q) -> None:
+def _worker_main(task_q, result_q, lp_threads: int) -> None:
+    # Before the renderer starts: lavapipe spawns one raster thread per core in every process; N workers
+    # on N cores each get their share instead of oversubscribing the machine.
+    os.environ.setdefault("LP_NUM_THREADS", str(lp_threads))
     while True:
         item = task_q.get()
         if item is None:
@@ -78,9 +81,9 @@ def _worker_main(task_q, result_q) -> None:
 
 
 class _Worker:
-    def __init__(self, ctx, result_q):
+    def __init__(self, ctx, result_q, lp_threads: int):
         self.task_q = ctx.Queue()
-        self.proc = ctx.Process(target=_worker_main, args=(self.task_q, result_q), daemon=True)
+        self.proc = ctx.Process(target=_worker_main, args=(self.task_q, result_q, lp_threads), daemon=True)
         self.proc.start()
         self.index: int | None = None
         self.started: float | None = None
@@ -103,7 +106,9 @@ def run_pool(
     result_q = ctx.Queue()
     pending = list(range(len(tasks)))
     attempts = [0] * len(tasks)
-    pool = [_Worker(ctx, result_q) for _ in range(max(1, min(workers, len(tasks))))]
+    n_workers = max(1, min(workers, len(tasks)))
+    lp_threads = max(1, (os.cpu_count() or 1) // n_workers)
+    pool = [_Worker(ctx, result_q, lp_threads) for _ in range(n_workers)]
     done = 0
     try:
         while done < len(tasks):
@@ -138,7 +143,7 @@ def run_pool(
                 if not (timed_out or died):
                     continue
                 w.stop(kill=True)
-                pool[i] = _Worker(ctx, result_q)
+                pool[i] = _Worker(ctx, result_q, lp_threads)
                 if timed_out:
                     done += 1
                     yield ObjectResult(

@@ -117,8 +117,10 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
     asset = load_object(task.object_dir)  # re-checked here: never hand SAPIEN a path that escapes the folder
     mesh_mb = sum(p.stat().st_size for p in {v.mesh_path for link in asset.links for v in link.visuals}) / 2**20
     if mesh_mb > cfg.max_mesh_mb:
-        raise ValueError(f"object {obj.model_id}: its meshes total {mesh_mb:.2f} MB, over the limit of "
-                         f"{cfg.max_mesh_mb:.2f} MB (RenderConfig.max_mesh_mb / --max-mesh-mb)")
+        raise ValueError(
+            f"object {obj.model_id}: its meshes total {mesh_mb:.2f} MB, over the limit of "
+            f"{cfg.max_mesh_mb:.2f} MB (RenderConfig.max_mesh_mb / --max-mesh-mb)"
+        )
     urdf = Path(task.object_dir) / "mobility.urdf"
     writers = ThreadPoolExecutor(max_workers=2)  # PNG encoding releases the GIL: overlap it with rendering
     renderer.load(urdf, plan.light)

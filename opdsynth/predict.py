@@ -23,7 +23,12 @@ from PIL import Image, ImageDraw
 from pycocotools import mask as mask_utils
 
 from opdsynth.data_loading import (
-    CATEGORY_NAMES, MOTION_TYPE_NAMES, OpdDataset, intrinsic_matrix, project_points_cam, read_channels,
+    CATEGORY_NAMES,
+    MOTION_TYPE_NAMES,
+    OpdDataset,
+    intrinsic_matrix,
+    project_points_cam,
+    read_channels,
 )
 from opdsynth.model.frames import matrix_from_vector12
 from opdsynth.model.opdrcnn import OpdRcnn, load_checkpoint_model
@@ -55,11 +60,12 @@ class PredictImageConfig:
 
 def detections_to_records(output: dict[str, torch.Tensor], image_id: int) -> list[dict[str, Any]]:
     """COCO-results records of one image's model output."""
-    boxes = output["boxes"].detach().cpu().numpy()
-    masks = (output["masks"][:, 0] > MASK_THRESHOLD).cpu().numpy().astype(np.uint8)
+    output = {k: v.detach().cpu() for k, v in output.items()}
+    boxes = output["boxes"].numpy()
+    masks = (output["masks"][:, 0] > MASK_THRESHOLD).numpy().astype(np.uint8)
     extrinsic = None
     if "extrinsic" in output:
-        t = matrix_from_vector12(output["extrinsic"].detach().cpu().double())
+        t = matrix_from_vector12(output["extrinsic"].double())
         extrinsic = t.T.reshape(16).tolist()
     records = []
     for i in range(len(boxes)):
@@ -91,7 +97,10 @@ def detections_to_records(output: dict[str, torch.Tensor], image_id: int) -> lis
 
 @torch.no_grad()
 def predict_dataset(
-    model: OpdRcnn, dataset: OpdDataset, device: str = "cpu", batch_size: int = 2,
+    model: OpdRcnn,
+    dataset: OpdDataset,
+    device: str = "cpu",
+    batch_size: int = 2,
     progress: Callable[[int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Records of every image of a dataset (no augmentation), in image-id order."""
@@ -107,7 +116,9 @@ def predict_dataset(
     return records
 
 
-def predict_split(config: PredictConfig, progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+def predict_split(
+    config: PredictConfig, progress: Callable[[int, int], None] | None = None
+) -> list[dict[str, Any]]:
     model, _ = load_checkpoint_model(config.checkpoint, config.device)
     dataset = OpdDataset(config.data_dir, config.split, model.config.input)
     records = predict_dataset(model, dataset, config.device, config.batch_size, progress)

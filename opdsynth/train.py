@@ -22,7 +22,14 @@ from typing import Any
 
 import torch
 
-from opdsynth.data_loading import Augmentation, OpdDataset, annotation_path, collate, compute_channel_stats
+from opdsynth.data_loading import (
+    Augmentation,
+    OpdDataset,
+    annotation_path,
+    collate,
+    compute_channel_stats,
+    load_coco,
+)
 from opdsynth.model.opdrcnn import MODELS, OpdRcnn, OpdRcnnConfig, build_opdrcnn, load_pretrained, pretrained_path
 
 DETECTION_LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
@@ -41,10 +48,11 @@ class TrainConfig:
     lr: float = 0.001
     momentum: float = 0.9
     weight_decay: float = 1e-4
+    grad_clip: float | None = None  # max gradient norm; None: no clipping (OPD's default)
     warmup_steps: int = 500
     warmup_factor: float = 0.001
     lr_decay_at: tuple[float, float] = (0.6, 0.8)  # fractions of a stage's steps, x0.1 each
-    stages: int = 1  # 2: detection only, then all losses from the best detection weights
+    stages: int = 2  # the paper: detection only, then all losses from the best detection weights; 1: all at once
     motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0)
     extrinsic_weight: float = 15.0
     state_head: bool = False
@@ -119,8 +127,13 @@ def _stage_plan(config: TrainConfig) -> list[tuple[int, int, int]]:
 def _batches(dataset: OpdDataset, config: TrainConfig, seed: int) -> Iterator[tuple[list, list]]:
     generator = torch.Generator().manual_seed(seed)
     loader = torch.utils.data.DataLoader(
-        dataset, batch_size=config.batch_size, shuffle=True, generator=generator, collate_fn=collate,
-        num_workers=config.num_workers, drop_last=len(dataset) >= config.batch_size,
+        dataset,
+        batch_size=config.batch_size,
+        shuffle=True,
+        generator=generator,
+        collate_fn=collate,
+        num_workers=config.num_workers,
+        drop_last=len(dataset) >= config.batch_size,
     )
     while True:
         yield from loader
@@ -133,11 +146,18 @@ def _to_device(images: list, targets: list, device: str) -> tuple[list, list]:
 def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
     pretrained = config.pretrained != "none"
     return OpdRcnnConfig(
-        model=config.model, input=config.input, backbone=config.backbone, channel_mean=tuple(mean),
-        channel_std=tuple(std), motion_weights=tuple(config.motion_weights),
-        extrinsic_weight=config.extrinsic_weight, state_head=config.state_head, frozen_bn=pretrained,
+        model=config.model,
+        input=config.input,
+        backbone=config.backbone,
+        channel_mean=tuple(mean),
+        channel_std=tuple(std),
+        motion_weights=tuple(config.motion_weights),
+        extrinsic_weight=config.extrinsic_weight,
+        state_head=config.state_head,
+        frozen_bn=pretrained,
         trainable_layers=config.trainable_layers or (3 if pretrained else 5),
-        representation_size=config.representation_size, box_batch_size_per_image=config.box_batch_size_per_image,
+        representation_size=config.representation_size,
+        box_batch_size_per_image=config.box_batch_size_per_image,
     )
 
 
@@ -159,12 +179,22 @@ def _config_dict(config: TrainConfig) -> dict[str, Any]:
 
 
 class _CsvLog:
-    def __init__(self, path: Path, append: bool) -> None:
+    """log.csv; on resume it keeps the rows up to the checkpoint's step (later ones are redone)."""
+
+    def __init__(self, path: Path, keep_until: int | None) -> None:
         self.path = path
         self.fields: list[str] | None = None
-        if append and path.is_file():
+        if keep_until is not None and path.is_file():
             with path.open() as f:
-                self.fields = next(csv.reader(f), None)
+                reader = csv.DictReader(f)
+                self.fields = list(reader.fieldnames or []) or None
+                rows = [r for r in reader if int(r["step"]) <= keep_until]
+            path.unlink()
+            if self.fields is not None:
+                with path.open("w", newline="") as f:
+                    writer = csv.DictWriter(f, self.fields)
+                    writer.writeheader()
+                    writer.writerows(rows)
         elif path.exists():
             path.unlink()
 
@@ -184,8 +214,9 @@ def _valid_pdet(model: OpdRcnn, config: TrainConfig) -> float:
     was_training = model.training
     predictions = predict_dataset(model, OpdDataset(config.data_dir, "valid", config.input), config.device)
     model.train(was_training)
-    result = evaluate_predictions(GroundTruth.from_dir(config.data_dir, "valid"), predictions,
-                                  EvalConfig(coco_metrics=False))
+    result = evaluate_predictions(
+        GroundTruth.from_dir(config.data_dir, "valid"), predictions, EvalConfig(coco_metrics=False)
+    )
     return result["PDet"] or 0.0
 
 
@@ -217,11 +248,12 @@ def train(config: TrainConfig, progress: Callable[[TrainProgress], None] | None 
     dataset = OpdDataset(config.data_dir, "train", config.input, aug)
     if len(dataset) == 0:
         raise ValueError(f"the train split of {config.data_dir} has no images")
-    has_valid = annotation_path(config.data_dir, "valid").is_file()
+    valid_file = annotation_path(config.data_dir, "valid")
+    has_valid = valid_file.is_file() and bool(load_coco(valid_file).anns)
     start = int(ckpt["step"]) if ckpt else 0
     if start >= config.steps:
         raise ValueError(f"the checkpoint has already done {start} of {config.steps} steps; raise --steps")
-    log = _CsvLog(out / "log.csv", append=ckpt is not None)
+    log = _CsvLog(out / "log.csv", keep_until=start if ckpt is not None else None)
     best: dict[str, Any] | None = ckpt.get("stage1_best") if ckpt else None
     best_state = None
     losses_f: dict[str, float] = {}
@@ -245,34 +277,48 @@ def train(config: TrainConfig, progress: Callable[[TrainProgress], None] | None 
             loss_dict = model(images, targets)
             for name, value in loss_dict.items():
                 if not torch.isfinite(value):
-                    raise NonFiniteLossError(f"non-finite loss at step {step + 1}: {name} = {float(value)}")
+                    raise NonFiniteLossError(f"non-finite loss at step {step + 1}: {name} = {value.item()}")
             detection_only = config.stages == 2 and stage == 1
             total = sum(v for k, v in loss_dict.items() if not (detection_only and k.startswith("loss_motion_")))
+            lr = optimizer.param_groups[0]["lr"]
             optimizer.zero_grad(set_to_none=True)
             total.backward()
+            if config.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
             optimizer.step()
             scheduler.step()
             seconds = time.perf_counter() - tic
-            losses_f = {"loss": float(total), **{k: float(v) for k, v in sorted(loss_dict.items())}}
-            lr = optimizer.param_groups[0]["lr"]
+            losses_f = {"loss": total.item(), **{k: v.item() for k, v in sorted(loss_dict.items())}}
             log.write({"step": step + 1, "stage": stage, "lr": lr, "seconds": round(seconds, 4), **losses_f})
             window.append(sum(losses_f.get(k, 0.0) for k in DETECTION_LOSSES))
             done = step + 1
             if config.stages == 2 and stage == 1 and ((done - first) % every == 0 or done == first + n):
                 score = _valid_pdet(model, config) if has_valid else -sum(window) / len(window)
                 if best is None or score > best["score"]:
-                    best = {"score": score, "step": done, "metric": "valid PDet" if has_valid else "-train det loss"}
+                    best = {
+                        "score": score,
+                        "step": done,
+                        "metric": "valid PDet" if has_valid else "-train det loss",
+                    }
                     best_state = {k: v.detach().to("cpu", copy=True) for k, v in model.state_dict().items()}
                     _save(out / "stage1_best.pt", best_state)
             if done % config.checkpoint_every == 0 or done == config.steps:
-                _save(out / "checkpoint.pt", {
-                    "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(), "step": done, "stage": stage,
-                    "config": _config_dict(config), "model_config": model_config.to_dict(),
-                    "channel_mean": list(model_config.mean), "channel_std": list(model_config.std),
-                    "stage1_best": best, "rng_state": torch.get_rng_state(),
-                })
+                _save(
+                    out / "checkpoint.pt",
+                    {
+                        "model": model.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "scheduler": scheduler.state_dict(),
+                        "step": done,
+                        "stage": stage,
+                        "config": _config_dict(config),
+                        "model_config": model_config.to_dict(),
+                        "channel_mean": list(model_config.mean),
+                        "channel_std": list(model_config.std),
+                        "stage1_best": best,
+                        "rng_state": torch.get_rng_state(),
+                    },
+                )
             if progress is not None:
                 progress(TrainProgress(done, config.steps, stage, lr, losses_f, seconds))
     return TrainResult(out / "checkpoint.pt", config.steps, losses_f, best)
-

@@ -1,0 +1,121 @@
+"""Seconds per training step of OpdRcnn-O (RGBD) against plain torchvision Mask R-CNN (RGB), same backbone,
+batch, image size and detection hyper-parameters, measured in the same run (interleaved). Target: at most
+20% overhead. Not a test.
+
+    python benchmarks/bench_train.py --backbone resnet50 --size 256 --batch-size 2 --steps 10 --device cuda
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from torchvision.models.detection import MaskRCNN
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.models.detection.mask_rcnn import MaskRCNNPredictor
+
+from opdsynth.model.opdrcnn import NoResizeTransform, OpdRcnnConfig, build_backbone, build_opdrcnn
+
+
+def plain_maskrcnn(config: OpdRcnnConfig) -> MaskRCNN:
+    rgb = OpdRcnnConfig(**{**config.to_dict(), "input": "rgb", "channel_mean": None, "channel_std": None})
+    backbone = build_backbone(rgb)
+    rep = config.representation_size
+    sizes = tuple((s,) for s in config.anchor_sizes)
+    model = MaskRCNN(
+        backbone,
+        num_classes=None,
+        rpn_anchor_generator=AnchorGenerator(sizes, ((0.5, 1.0, 2.0),) * len(sizes)),
+        box_head=TwoMLPHead(backbone.out_channels * 7 * 7, rep),
+        box_predictor=FastRCNNPredictor(rep, 4),
+        mask_predictor=MaskRCNNPredictor(256, 256, 4),
+        box_batch_size_per_image=config.box_batch_size_per_image,
+    )
+    model.transform = NoResizeTransform(1, 1, list(rgb.mean), list(rgb.std))
+    return model
+
+
+def synthetic_batch(batch: int, size: int, channels: int, generator: torch.Generator):
+    images, targets = [], []
+    for _ in range(batch):
+        images.append(torch.rand(channels, size, size, generator=generator) * 255)
+        boxes, masks = [], torch.zeros(3, size, size, dtype=torch.uint8)
+        for k in range(3):
+            x0, y0 = (torch.rand(2, generator=generator) * size * 0.5).tolist()
+            w, h = (size * (0.2 + 0.2 * torch.rand(2, generator=generator))).tolist()
+            boxes.append([x0, y0, x0 + w, y0 + h])
+            masks[k, int(y0) : int(y0 + h), int(x0) : int(x0 + w)] = 1
+        axis = torch.nn.functional.normalize(torch.randn(3, 3, generator=generator), dim=1)
+        targets.append(
+            {
+                "boxes": torch.tensor(boxes),
+                "labels": torch.tensor([1, 2, 3]),
+                "masks": masks,
+                "motion_type": torch.tensor([1, 0, 0]),
+                "motion_axis": axis,
+                "motion_origin": torch.randn(3, 3, generator=generator),
+                "motion_closed": torch.ones(3, dtype=torch.long),
+                "motion_valid": torch.tensor(True),
+                "extrinsic": torch.randn(12, generator=generator),
+            }
+        )
+    return images, targets
+
+
+def step_seconds(model, images, targets, optimizer, device: str) -> float:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    tic = time.perf_counter()
+    losses = model(images, targets)
+    optimizer.zero_grad(set_to_none=True)
+    sum(losses.values()).backward()
+    optimizer.step()
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    return time.perf_counter() - tic
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--backbone", default="resnet50")
+    parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=10, help="timed steps per model")
+    parser.add_argument("--warmup", type=int, default=2, help="untimed steps per model")
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    args = parser.parse_args()
+
+    torch.manual_seed(0)
+    config = OpdRcnnConfig(model="opdrcnn-o", input="rgbd", backbone=args.backbone)
+    models = {"maskrcnn-rgb": plain_maskrcnn(config), "opdrcnn-o-rgbd": build_opdrcnn(config)}
+    channels = {"maskrcnn-rgb": 3, "opdrcnn-o-rgbd": 4}
+    generator = torch.Generator().manual_seed(0)
+    batches = [synthetic_batch(args.batch_size, args.size, 4, generator) for _ in range(4)]
+    optimizers = {k: torch.optim.SGD(m.parameters(), lr=1e-4, momentum=0.9) for k, m in models.items()}
+    times: dict[str, list[float]] = {k: [] for k in models}
+    for m in models.values():
+        m.to(args.device).train()
+    for i in range(args.warmup + args.steps):
+        for k, m in models.items():  # interleaved, so drift of a shared machine hits both alike
+            imgs, tgts = batches[i % len(batches)]
+            imgs = [x[: channels[k]].to(args.device) for x in imgs]
+            tgts = [{n: v.to(args.device) for n, v in t.items()} for t in tgts]
+            s = step_seconds(m, imgs, tgts, optimizers[k], args.device)
+            if i >= args.warmup:
+                times[k].append(s)
+    base = statistics.median(times["maskrcnn-rgb"])
+    ours = statistics.median(times["opdrcnn-o-rgbd"])
+    print(
+        f"device {args.device}, backbone {args.backbone}, {args.size}px, batch {args.batch_size}, "
+        f"{args.steps} steps (median)"
+    )
+    print(f"  plain Mask R-CNN (RGB): {base:.4f} s/step")
+    print(f"  OpdRcnn-O (RGBD):       {ours:.4f} s/step")
+    print(f"  overhead: {100 * (ours / base - 1):+.1f}% (target <= +20%)")
+
+
+if __name__ == "__main__":
+    main()
