@@ -1,15 +1,18 @@
 """Render throughput on the seven real PartNet-Mobility samples (make bench).
 
-Reports, in one run: the raw SAPIEN render + PNG encode rate (the floor), the pipeline's images per second,
-ms per render and per encode, peak memory per worker, scaling at 1 and 2 worker processes, and memory growth
-over 1,000 renders in one process. Targets: pipeline images/s >= 0.5 x 5 x raw renders/s (each render yields
-five images); 2 workers >= 1.7 x 1 worker; memory growth < 10% over 1,000 renders.
+Reports, in one run: the raw SAPIEN render + PNG encode rate (the floor) in one and in two concurrent
+processes, the pipeline's images per second, ms per render and per encode, peak memory per worker, scaling at
+1 and 2 worker processes (with and without encoder threads), and memory growth over 1,000 renders in one
+process. Targets: pipeline images/s >= 0.5 x 5 x raw renders/s (each render yields five images); 2 workers
+>= 1.7 x 1 worker; memory growth < 10% over 1,000 renders. The samples are rendered `--repeat` times under
+distinct model ids so that process start-up (about 8 s: imports and the first frame of a scene) is amortised.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import os
 import shutil
 import sys
@@ -30,12 +33,11 @@ DEFAULT_SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobi
 
 
 def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
+    """Render + one PNG encode per frame, nothing else: the floor to compare the pipeline with."""
     cfg = RenderConfig()
     r = SapienRenderer(cfg)
-    r.load(
-        root / str(manifest.objects[0].model_id) / "mobility.urdf",
-        plan_object(cfg, 0, manifest.objects[0], 1).light,
-    )
+    first = manifest.objects[0]
+    r.load(root / str(first.model_id) / "mobility.urdf", plan_object(cfg, 0, first, 1).light)
     r.render(np.eye(4))  # first frame: pipeline set-up, not counted
     n, t_render, t_encode = 0, 0.0, 0.0
     for rec in manifest.objects:
@@ -46,7 +48,7 @@ def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
             t0 = time.perf_counter()
             frame = r.render(np.array(item.view.T_world_cam))
             t1 = time.perf_counter()
-            ok, _ = cv2.imencode(".png", frame.rgb, [cv2.IMWRITE_PNG_COMPRESSION, cfg.png_compression])
+            cv2.imencode(".png", frame.rgb, [cv2.IMWRITE_PNG_COMPRESSION, cfg.png_compression])
             t_encode += time.perf_counter() - t1
             t_render += t1 - t0
             n += 1
@@ -59,7 +61,23 @@ def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
     }
 
 
+def _raw_in_subprocess(root: Path) -> dict:
+    return raw_floor(root, relabel_parts(root), 25)
+
+
+def raw_parallel(root: Path, processes: int) -> dict:
+    """The raw floor in `processes` concurrent processes: how far rendering itself scales on this machine."""
+    with mp.get_context("spawn").Pool(processes) as pool:
+        parts = pool.map(_raw_in_subprocess, [root] * processes)
+    return {
+        "processes": processes,
+        "renders_per_s": sum(p["renders_per_s"] for p in parts),
+        "ms_per_render": [p["ms_per_render"] for p in parts],
+    }
+
+
 def memory_flat(root: Path, manifest, renders: int) -> dict:
+    """RSS after 100 and after `renders` renders in one process, swapping objects in one scene."""
     cfg = RenderConfig()
     r = SapienRenderer(cfg)
     rss, n = {}, 0
@@ -78,11 +96,7 @@ def memory_flat(root: Path, manifest, renders: int) -> dict:
             if n >= renders:
                 break
     r.close()
-    return {
-        "rss_mb_at_100": rss[100],
-        f"rss_mb_at_{renders}": rss[renders],
-        "growth": rss[renders] / rss[100] - 1.0,
-    }
+    return {"rss_mb_at_100": rss[100], f"rss_mb_at_{renders}": rss[renders], "growth": rss[renders] / rss[100] - 1.0}
 
 
 def repeated_root(samples: Path, repeat: int, into: Path) -> Path:
@@ -96,32 +110,37 @@ def repeated_root(samples: Path, repeat: int, into: Path) -> Path:
     return into
 
 
-def pipeline(root: Path, workers: int, out: Path) -> dict:
+def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2) -> dict:
     shutil.rmtree(out, ignore_errors=True)
+    cfg = RenderConfig(encode_threads=encode_threads)
     t0 = time.perf_counter()
-    rep = run_render(RunConfig(out=out, data_root=root, objects="all", workers=workers, seed=0))
+    rep = run_render(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=workers, seed=0))
     wall = time.perf_counter() - t0
     report = json.loads(rep.report_path.read_text())
     t = report["timings"]
+    shutil.rmtree(out, ignore_errors=True)
     return {
         "workers": workers,
+        "encode_threads": encode_threads,
         "images": report["images"],
+        "renders": t["renders"],
         "seconds": wall,
         "images_per_s": report["images"] / wall,
         "ms_per_render": 1000 * t["render_s"] / t["renders"],
         "ms_per_render_for_annotate_and_encode": 1000 * t["encode_s"] / t["renders"],
-        "renders": t["renders"],
-        "peak_rss_mb_per_worker": max(r["peak_rss_mb"] for r in report["per_object"]),
+        "peak_rss_mb_per_worker": max(r["peak_rss_mb"] for r in report["per_object"] if r["ok"]),
     }
+
+
+def ratio(a: dict, b: dict) -> float:
+    return a["images_per_s"] / b["images_per_s"]
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--samples", type=Path, default=DEFAULT_SAMPLES)
     ap.add_argument("--memory-renders", type=int, default=1000)
-    ap.add_argument(
-        "--repeat", type=int, default=3, help="render the samples this many times (amortises start-up)"
-    )
+    ap.add_argument("--repeat", type=int, default=3, help="render the samples this many times")
     ap.add_argument("--out", type=Path, default=Path("out/bench_render.json"))
     args = ap.parse_args()
     manifest = relabel_parts(args.samples)
@@ -130,13 +149,16 @@ def main() -> int:
     res = {
         "cpu_count": os.cpu_count(),
         "objects": len(manifest.objects) * args.repeat,
-        "repeat": args.repeat,
         "load_average_before": os.getloadavg(),
     }
     res["raw"] = raw_floor(args.samples, manifest, 25)
+    res["raw_2_processes"] = raw_parallel(args.samples, 2)
     res["pipeline_inprocess"] = pipeline(root, 0, tmp / "w0")
     res["pipeline_1_worker"] = pipeline(root, 1, tmp / "w1")
     res["pipeline_2_workers"] = pipeline(root, 2, tmp / "w2")
+    # Without encoder threads each worker uses about one core, which isolates the executor's own scaling.
+    res["pipeline_1_worker_inline_encode"] = pipeline(root, 1, tmp / "w1i", encode_threads=0)
+    res["pipeline_2_workers_inline_encode"] = pipeline(root, 2, tmp / "w2i", encode_threads=0)
     res["memory"] = memory_flat(args.samples, manifest, args.memory_renders)
     floor = 0.5 * 5 * res["raw"]["renders_per_s"]
     best1 = max(res["pipeline_inprocess"]["images_per_s"], res["pipeline_1_worker"]["images_per_s"])
@@ -144,8 +166,15 @@ def main() -> int:
         "pipeline_images_per_s_1_process": best1,
         "target_images_per_s (0.5 x 5 x raw renders/s)": floor,
         "pipeline_vs_target": best1 / floor,
-        "scaling_2_vs_1_workers": res["pipeline_2_workers"]["images_per_s"]
-        / res["pipeline_1_worker"]["images_per_s"],
+        "scaling_2_vs_1_workers": ratio(res["pipeline_2_workers"], res["pipeline_1_worker"]),
+        "scaling_2_vs_1_workers_inline_encode": ratio(
+            res["pipeline_2_workers_inline_encode"], res["pipeline_1_worker_inline_encode"]
+        ),
+        "best_2_workers_vs_best_1_worker": max(
+            res["pipeline_2_workers"]["images_per_s"], res["pipeline_2_workers_inline_encode"]["images_per_s"]
+        )
+        / max(res["pipeline_1_worker"]["images_per_s"], res["pipeline_1_worker_inline_encode"]["images_per_s"]),
+        "raw_render_scaling_2_processes": res["raw_2_processes"]["renders_per_s"] / res["raw"]["renders_per_s"],
         "memory_growth_over_renders": res["memory"]["growth"],
     }
     shutil.rmtree(tmp, ignore_errors=True)

@@ -56,6 +56,7 @@ def render_cmd(
     timeout: float = typer.Option(900.0, "--timeout", help="Seconds per object before its worker is stopped."),
     force: bool = typer.Option(False, "--force", help="Re-render objects that are already complete."),
     max_mesh_mb: float = typer.Option(1024.0, "--max-mesh-mb", help="Skip objects whose meshes are larger."),
+    encode_threads: int = typer.Option(2, "--encode-threads", help="PNG encoder threads per worker; 0 = inline."),
     h5: bool = typer.Option(False, "--h5", help="Also write the OPD h5 layout."),
 ) -> None:
     """Render articulated objects to an OPD-compatible COCO dataset."""
@@ -73,6 +74,7 @@ def render_cmd(
             min_part_pixels=min_part_pixels,
             rle=rle,
             max_mesh_mb=max_mesh_mb,
+            encode_threads=encode_threads,
         )
         cfg = RunConfig(
             out=out,

@@ -91,9 +91,15 @@ def _bridge_holes(outer: np.ndarray, holes: list[np.ndarray]) -> np.ndarray:
 
 def mask_to_polygons(mask: np.ndarray, tolerance_px: float = 0.0) -> list[list[float]]:
     """COCO polygons (x, y), vertices on pixel corners; holes are kept by bridging them into the outer ring."""
-    m = np.ascontiguousarray(mask.astype(np.uint8))
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return []
+    y0, x0 = int(ys.min()), int(xs.min())
+    m = np.zeros((int(ys.max()) - y0 + 3, int(xs.max()) - x0 + 3), np.uint8)  # the bbox with a 1 px frame
+    m[ys - y0 + 1, xs - x0 + 1] = 1
     # Upsample 2x with nearest so contour vertices can sit on pixel corners rather than centres.
     m2 = cv2.resize(m, (m.shape[1] * 2, m.shape[0] * 2), interpolation=cv2.INTER_NEAREST)
+    offset = np.array([x0 - 1, y0 - 1], np.float64)
     contours, hierarchy = cv2.findContours(m2, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     if hierarchy is None:
         return []
@@ -102,7 +108,7 @@ def mask_to_polygons(mask: np.ndarray, tolerance_px: float = 0.0) -> list[list[f
     def points(c) -> np.ndarray:
         if tolerance_px > 0:
             c = cv2.approxPolyDP(c, tolerance_px * 2, True)
-        return (c.reshape(-1, 2).astype(np.float64) + 0.5) / 2.0  # 2x-grid pixel centres -> pixel corners
+        return (c.reshape(-1, 2).astype(np.float64) + 0.5) / 2.0 + offset  # 2x-grid centres -> pixel corners
 
     polys = []
     for k, c in enumerate(contours):
@@ -119,7 +125,7 @@ def mask_to_polygons(mask: np.ndarray, tolerance_px: float = 0.0) -> list[list[f
         if len(ring) < 3:
             continue
         ring = _bridge_holes(ring, holes)
-        polys.append([round(float(v), 2) for v in ring.reshape(-1)])
+        polys.append(np.round(ring.reshape(-1), 2).tolist())
     return polys
 
 

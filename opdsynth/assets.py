@@ -164,13 +164,14 @@ class ObjectAsset:
 
 def load_object(object_dir: Path | str) -> ObjectAsset:
     """Read a PartNet-Mobility folder; raises AssetError naming the object, the file and the problem."""
-    root = Path(object_dir).resolve()
+    given = Path(object_dir)
+    root = given.resolve()  # symlinked folders are fine; mesh paths are checked against the real folder
     if not root.is_dir():
-        raise AssetError(root, ".", "not a directory")
+        raise AssetError(given, ".", "not a directory")
     try:
-        model_id = int(root.name)
+        model_id = int(given.name)  # the name the user gave it, not the symlink's target
     except ValueError:
-        raise AssetError(root, ".", f"folder name {root.name!r} is not an integer model id") from None
+        raise AssetError(given, ".", f"folder name {given.name!r} is not an integer model id") from None
     meta = _read_json(root, "meta.json")
     category = meta.get("model_cat") if isinstance(meta, dict) else None
     if not isinstance(category, str) or not category:

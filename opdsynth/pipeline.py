@@ -60,9 +60,13 @@ class ObjectResult:
     peak_rss_mb: float = 0.0  # of the process that rendered it
 
 
+NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change a written byte
+
+
 def config_hash(config: RenderConfig, seed: int, backgrounds: list[Background], extra: dict | None = None) -> str:
     h = hashlib.sha256()
-    h.update(json.dumps({"config": asdict(config), "seed": seed, "extra": extra or {}}, sort_keys=True).encode())
+    output_config = {k: v for k, v in asdict(config).items() if k not in NOT_IN_OUTPUT}
+    h.update(json.dumps({"config": output_config, "seed": seed, "extra": extra or {}}, sort_keys=True).encode())
     for bg in backgrounds:
         h.update(bg.name.encode())
         h.update(hashlib.sha256(bg.rgb.tobytes()).digest())
@@ -122,7 +126,8 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
             f"{cfg.max_mesh_mb:.2f} MB (RenderConfig.max_mesh_mb / --max-mesh-mb)"
         )
     urdf = Path(task.object_dir) / "mobility.urdf"
-    writers = ThreadPoolExecutor(max_workers=2)  # PNG encoding releases the GIL: overlap it with rendering
+    # PNG encoding releases the GIL: overlap it with rendering
+    writers = ThreadPoolExecutor(max_workers=cfg.encode_threads) if cfg.encode_threads > 0 else None
     renderer.load(urdf, plan.light)
     try:
         limits = renderer.qlimits()
@@ -178,19 +183,13 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
                 continue  # no openable part visible: the view is dropped
             stem = item.stem(obj.model_id)
             names = [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
-            pending.append(
-                writers.submit(
-                    _write_variants,
-                    tmp_paths,
-                    obj.split,
-                    names,
-                    frame,
-                    [backgrounds[b] for b in item.backgrounds],
-                    cfg.png_compression,
-                )
-            )
-            if len(pending) > 8:  # bounded: frames waiting to be encoded hold memory
-                pending.pop(0).result()
+            job = (tmp_paths, obj.split, names, frame, [backgrounds[b] for b in item.backgrounds], cfg.png_compression)
+            if writers is None:
+                _write_variants(*job)
+            else:
+                pending.append(writers.submit(_write_variants, *job))
+                if len(pending) > 8:  # bounded: frames waiting to be encoded hold memory
+                    pending.pop(0).result()
             for name, b in zip(names, (None, *item.backgrounds), strict=True):
                 image_id = len(images) + 1
                 extra = {
@@ -226,7 +225,8 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
         encode_s += time.perf_counter() - t0
     finally:
         renderer.unload()
-        writers.shutdown(wait=True)
+        if writers is not None:
+            writers.shutdown(wait=True)
     shard = {
         "version": SHARD_VERSION,
         "model_id": obj.model_id,

@@ -36,6 +36,7 @@ class RenderConfig:
     png_compression: int = 1  # zlib level of written PNGs (0-9): speed over size
     polygon_tolerance: float = 0.0  # px; 0 keeps every contour vertex (cv2 CHAIN_APPROX_SIMPLE)
     rle: bool = False  # write RLE instead of polygons
+    encode_threads: int = 2  # PNG encoding overlapped with rendering; 0 = encode inline (does not change output)
     max_mesh_mb: float = 1024.0  # an object whose mesh files exceed this is skipped, not loaded
     ambient_range: tuple[float, float] = (0.35, 0.6)
     light_range: tuple[float, float] = (0.6, 1.1)

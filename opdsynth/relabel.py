@@ -7,6 +7,7 @@ human overrides file. Pure given the object folders: no SAPIEN.
 from __future__ import annotations
 
 import json
+import os
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -132,8 +133,11 @@ def closed_value_from_geometry(asset: ObjectAsset, joint_name: str, samples: int
     return float(values[best[0]])  # the lowest value among equally good ones
 
 
-def relabel_object(asset: ObjectAsset, table: LabelTable, data_root: Path) -> ObjectRecord:
-    """Pass one for one object; the split is filled in later ("" here)."""
+def relabel_object(
+    asset: ObjectAsset, table: LabelTable, data_root: Path, folder: Path | None = None
+) -> ObjectRecord:
+    """Pass one for one object; the split is filled in later ("" here). `folder` is the object's folder as
+    found under the data root (it may be a symlink; the record keeps that name, not its target)."""
     parts, excluded, flags = [], [], []
     for joint in asset.moving_joints:
         link = asset.link(joint.child)
@@ -201,7 +205,7 @@ def relabel_object(asset: ObjectAsset, table: LabelTable, data_root: Path) -> Ob
             asset.model_id,
             asset.category,
             "",
-            _relpath(asset.root, data_root),
+            _relpath(folder if folder is not None else asset.root, data_root),
             tuple(parts),
             tuple(excluded),
             tuple(flags),
@@ -223,10 +227,11 @@ def _with_bbox(asset: ObjectAsset, rec: ObjectRecord) -> ObjectRecord:
 
 
 def _relpath(path: Path, root: Path) -> str:
+    path, root = Path(os.path.abspath(path)), Path(os.path.abspath(root))  # lexical: symlinks stay as named
     try:
-        return str(path.resolve().relative_to(Path(root).resolve()))
+        return str(path.relative_to(root))
     except ValueError:
-        return str(path.resolve())
+        return str(path)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -352,7 +357,7 @@ def relabel_parts(
     for folder in find_object_dirs(data_root, ids):
         try:
             asset = load_object(folder)
-            rec = relabel_object(asset, table, data_root)
+            rec = relabel_object(asset, table, data_root, folder)
             mine = [o for o in overrides if o.model_id == asset.model_id]
             if mine:
                 rec = apply_overrides(asset, rec, mine, table)

@@ -72,10 +72,15 @@ def atomic_write_json(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, separators=(",", ":")) + "\n")
 
 
+def _png_params(compression: int) -> list[int]:
+    # The 'up' row filter instead of libpng's adaptive choice: half the encode time, about the same size.
+    return [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+
+
 def write_rgb_png(path: Path, rgb: np.ndarray, compression: int) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(
-        str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, compression]
+        str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), _png_params(compression)
     ):
         raise OSError(f"could not write {path}")
 
@@ -86,7 +91,7 @@ def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
 
 def write_depth_png(path: Path, depth_m: np.ndarray, compression: int) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), depth_to_mm(depth_m), [cv2.IMWRITE_PNG_COMPRESSION, compression]):
+    if not cv2.imwrite(str(path), depth_to_mm(depth_m), _png_params(compression)):
         raise OSError(f"could not write {path}")
 
 
