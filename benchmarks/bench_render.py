@@ -96,7 +96,11 @@ def memory_flat(root: Path, manifest, renders: int) -> dict:
             if n >= renders:
                 break
     r.close()
-    return {"rss_mb_at_100": rss[100], f"rss_mb_at_{renders}": rss[renders], "growth": rss[renders] / rss[100] - 1.0}
+    return {
+        "rss_mb_at_100": rss[100],
+        f"rss_mb_at_{renders}": rss[renders],
+        "growth": rss[renders] / rss[100] - 1.0,
+    }
 
 
 def repeated_root(samples: Path, repeat: int, into: Path) -> Path:

@@ -183,7 +183,14 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
                 continue  # no openable part visible: the view is dropped
             stem = item.stem(obj.model_id)
             names = [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
-            job = (tmp_paths, obj.split, names, frame, [backgrounds[b] for b in item.backgrounds], cfg.png_compression)
+            job = (
+                tmp_paths,
+                obj.split,
+                names,
+                frame,
+                [backgrounds[b] for b in item.backgrounds],
+                cfg.png_compression,
+            )
             if writers is None:
                 _write_variants(*job)
             else:

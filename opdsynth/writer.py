@@ -79,9 +79,7 @@ def _png_params(compression: int) -> list[int]:
 
 def write_rgb_png(path: Path, rgb: np.ndarray, compression: int) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(
-        str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), _png_params(compression)
-    ):
+    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), _png_params(compression)):
         raise OSError(f"could not write {path}")
 
 

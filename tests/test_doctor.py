@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from opdsynth_cli.main import app
 from typer.testing import CliRunner
 
 from opdsynth import doctor
+from opdsynth_cli.main import app
 
 
 def test_doctor_passes_here(require_renderer):

@@ -246,8 +246,9 @@ def test_prediction_arrows_are_coloured_by_axis_error(dataset, tmp_path, rotate_
 
 @render
 def test_preview_cli(dataset, tmp_path):
-    from opdsynth_cli.main import app
     from typer.testing import CliRunner
+
+    from opdsynth_cli.main import app
 
     png = tmp_path / "cli.png"
     r = CliRunner().invoke(
@@ -316,8 +317,9 @@ def test_stats_match_the_annotation_files(dataset, tmp_path):
 
 @render
 def test_stats_cli(dataset, tmp_path):
-    from opdsynth_cli.main import app
     from typer.testing import CliRunner
+
+    from opdsynth_cli.main import app
 
     r = CliRunner().invoke(app, ["stats", str(dataset["out"]), "--out-dir", str(tmp_path)])
     assert r.exit_code == 0, r.output

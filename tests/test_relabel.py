@@ -118,8 +118,9 @@ def test_bad_override_names_the_problem(samples_root, tmp_path):
 
 
 def test_cli_writes_manifest_csv_and_table(samples_root, tmp_path):
-    from opdsynth_cli.main import app
     from typer.testing import CliRunner
+
+    from opdsynth_cli.main import app
 
     out = tmp_path / "assets_manifest" / "samples.json"
     r = CliRunner().invoke(app, ["relabel-parts", "--data-root", str(samples_root), "--out", str(out)])

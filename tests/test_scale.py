@@ -137,8 +137,9 @@ def test_broken_objects_never_break_the_batch(require_renderer, samples_root, tm
     d = write_tiny_object(root, 14)
     (d / "textured_objs" / "body.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 9\n")  # face index out of range
     out = tmp_path / "out"
-    from opdsynth_cli.main import app
     from typer.testing import CliRunner
+
+    from opdsynth_cli.main import app
 
     r = CliRunner().invoke(
         app,
