@@ -111,7 +111,7 @@ def test_train_evaluate_predict(data_dir, tmp_path):
 def test_cli_errors_are_clear(data_dir, tmp_path):
     result = CliRunner().invoke(
         app,
-        ["train", "--data", str(data_dir), "--out", str(tmp_path / "r"), "--model", "opdrcnn-x", "--steps", "1"],
+        ["train", "--data", str(data_dir), "--out", str(tmp_path / "r"), "--model", "opdrcnn-x", "--steps", "2"],
     )
     assert result.exit_code == 1 and "valid models" in result.output
     result = CliRunner().invoke(
@@ -127,7 +127,7 @@ def test_cli_errors_are_clear(data_dir, tmp_path):
             "--pretrained",
             "coco",
             "--steps",
-            "1",
+            "2",
         ],
     )
     assert result.exit_code == 1 and "resnet50 only" in result.output
@@ -142,7 +142,7 @@ def test_cli_errors_are_clear(data_dir, tmp_path):
             "--pretrained",
             str(tmp_path / "none.pth"),
             "--steps",
-            "1",
+            "2",
         ],
     )
     assert result.exit_code == 1 and "none.pth" in result.output
