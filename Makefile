@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.opdsynth-installed
 DEMO_OUT ?= out/demo
 
-.PHONY: setup system demo test test-fast lint format bench clean
+.PHONY: setup system demo test test-fast lint format bench overfit clean
 
 setup: system $(STAMP)
 
@@ -40,6 +40,15 @@ format: setup
 bench: setup
 	$(BIN)/python benchmarks/bench_render.py
 	$(BIN)/python benchmarks/bench_train.py
+
+# Overfit check of the trainer on a tiny rendered set (slow: about 7 minutes on 2 CPU cores).
+overfit: setup
+	rm -rf out/overfit && mkdir -p out/overfit/objects
+	ln -sfn $(abspath ../shared/partnet_mobility_samples/20279) out/overfit/objects/20279
+	ln -sfn $(abspath ../shared/partnet_mobility_samples/7236) out/overfit/objects/7236
+	$(BIN)/opdsynth render --data-root out/overfit/objects --objects all --out out/overfit/data --size 128 \
+		--views 2 --random-states 1 --backgrounds-per-image 1 --workers 0
+	$(BIN)/python benchmarks/overfit.py out/overfit/data --steps 600 --model opdrcnn-c --input rgb
 
 clean:
 	rm -rf out build *.egg-info

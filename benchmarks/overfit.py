@@ -3,7 +3,8 @@ PDet should reach >= 80. Not a test.
 
     python benchmarks/overfit.py DATA_DIR [--make-fixture] [--steps 300] [--backbone resnet18]
 
-`--make-fixture` first writes the tests' fixture dataset into DATA_DIR.
+`--make-fixture` first writes the tests' fixture dataset into DATA_DIR. `make overfit` renders a tiny set of two
+real samples (20279, 7236) at 128 px, 24 images, and runs this on it with 600 steps.
 """
 
 from __future__ import annotations
