@@ -448,6 +448,7 @@ def test_closed_parts_sit_in_front_or_on_top(loaded):
 # --- SAPIEN reads the same kinematics ------------------------------------------------------------------------
 def test_sapien_loads_the_same_joints(loaded):
     import sapien
+
     picks = [
         next(x for x in loaded if x.g.category == "Safe"),  # a door with children: a nested chain
         next(x for x in loaded if any(p.lower < 0 for p in x.g.parts)),  # parts closed at lower < 0

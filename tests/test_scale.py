@@ -56,6 +56,7 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
     run_render(RunConfig(out=two, render=SMALL, data_root=small_root, objects="all", workers=2))
     assert tree_digest(two) == ref
     import ray  # noqa: F401 - part of the test environment (requirements.lock): a missing ray fails, not skips
+
     ray_out = tmp_path / "ray"
     rep = run_render(
         RunConfig(out=ray_out, render=SMALL, data_root=small_root, objects="all", workers=2, executor="ray")
