@@ -11,7 +11,7 @@ import json
 import math
 import re
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -338,14 +338,8 @@ def _fill_axes_obj(asset: ObjectAsset) -> None:
     for j in asset.joints:
         T = poses[j.child]  # the child frame is the joint frame (URDF)
         axis = T[:3, :3] @ np.array(j.axis_joint)
-        filled.append(_replace(j, axis_obj=_tuple3(axis / np.linalg.norm(axis)), origin_obj=_tuple3(T[:3, 3])))
+        filled.append(replace(j, axis_obj=_tuple3(axis / np.linalg.norm(axis)), origin_obj=_tuple3(T[:3, 3])))
     object.__setattr__(asset, "joints", tuple(filled))
-
-
-def _replace(joint: Joint, **kw) -> Joint:
-    from dataclasses import replace
-
-    return replace(joint, **kw)
 
 
 def _tuple3(v) -> tuple[float, float, float]:

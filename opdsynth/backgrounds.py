@@ -78,6 +78,7 @@ def make_room_backgrounds(out_dir: Path, count: int = 12, seed: int = 0, size: i
     import sapien
 
     from .plan import look_at_T_world_cam
+    from .render_sapien import entity_pose_from_T_world_cam
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -121,10 +122,7 @@ def make_room_backgrounds(out_dir: Path, count: int = 12, seed: int = 0, size: i
         tilt = i % 2 == 1  # alternate 'straight ahead' and 'downward tilt'
         eye = np.array([-W / 2 + 0.4, rng.uniform(-0.5, 0.5), rng.uniform(1.3, 1.7)])
         target = eye + np.array([1.0, rng.uniform(-0.4, 0.4), -0.6 if tilt else 0.0])
-        T = look_at_T_world_cam(eye, target)
-        pose = np.eye(4)
-        pose[:3, :3], pose[:3, 3] = np.stack([-T[:3, 2], -T[:3, 0], T[:3, 1]], axis=1), eye
-        cam.set_entity_pose(sapien.Pose(pose))
+        cam.set_entity_pose(sapien.Pose(entity_pose_from_T_world_cam(look_at_T_world_cam(eye, target))))
         scene.update_render()
         cam.take_picture()
         rgb = (np.clip(cam.get_picture("Color")[..., :3], 0, 1) * 255).round().astype(np.uint8)

@@ -37,6 +37,15 @@ class JointPose:
     origin_obj: np.ndarray
 
 
+def entity_pose_from_T_world_cam(T_world_cam: np.ndarray) -> np.ndarray:
+    """OpenGL camera-to-world (x right, y up, z back) -> SAPIEN camera entity pose (x forward, y left, z up)."""
+    T = np.asarray(T_world_cam, float)
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([-T[:3, 2], -T[:3, 0], T[:3, 1]], axis=1)
+    pose[:3, 3] = T[:3, 3]
+    return pose
+
+
 def _import_sapien():
     try:
         import sapien
@@ -119,12 +128,7 @@ class SapienRenderer:
 
     # ---- pictures -----------------------------------------------------------------------------------
     def render(self, T_world_cam: np.ndarray) -> Frame:
-        T = np.asarray(T_world_cam, float)
-        # OpenGL camera (x right, y up, z back) -> SAPIEN camera entity (x forward, y left, z up).
-        R = np.stack([-T[:3, 2], -T[:3, 0], T[:3, 1]], axis=1)
-        pose = np.eye(4)
-        pose[:3, :3], pose[:3, 3] = R, T[:3, 3]
-        self.camera.set_entity_pose(self.sapien.Pose(pose))
+        self.camera.set_entity_pose(self.sapien.Pose(entity_pose_from_T_world_cam(T_world_cam)))
         self.scene.update_render()
         self.camera.take_picture()
         color = self.camera.get_picture("Color")
