@@ -136,6 +136,16 @@ def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2) -> di
     }
 
 
+def pipeline_on_one_core(root: Path, out: Path) -> dict:
+    """One worker confined to one core (the spawned worker inherits the affinity): the per-core baseline."""
+    cores = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cores)})
+    try:
+        return pipeline(root, 1, out)
+    finally:
+        os.sched_setaffinity(0, cores)
+
+
 def ratio(a: dict, b: dict) -> float:
     return a["images_per_s"] / b["images_per_s"]
 
@@ -163,6 +173,7 @@ def main() -> int:
     # Without encoder threads each worker uses about one core, which isolates the executor's own scaling.
     res["pipeline_1_worker_inline_encode"] = pipeline(root, 1, tmp / "w1i", encode_threads=0)
     res["pipeline_2_workers_inline_encode"] = pipeline(root, 2, tmp / "w2i", encode_threads=0)
+    res["pipeline_1_worker_on_1_core"] = pipeline_on_one_core(root, tmp / "w1c")
     res["memory"] = memory_flat(args.samples, manifest, args.memory_renders)
     floor = 0.5 * 5 * res["raw"]["renders_per_s"]
     best1 = max(res["pipeline_inprocess"]["images_per_s"], res["pipeline_1_worker"]["images_per_s"])
@@ -178,6 +189,9 @@ def main() -> int:
             res["pipeline_2_workers"]["images_per_s"], res["pipeline_2_workers_inline_encode"]["images_per_s"]
         )
         / max(res["pipeline_1_worker"]["images_per_s"], res["pipeline_1_worker_inline_encode"]["images_per_s"]),
+        "scaling_2_workers_on_2_cores_vs_1_worker_on_1_core": ratio(
+            res["pipeline_2_workers"], res["pipeline_1_worker_on_1_core"]
+        ),
         "raw_render_scaling_2_processes": res["raw_2_processes"]["renders_per_s"] / res["raw"]["renders_per_s"],
         "memory_growth_over_renders": res["memory"]["growth"],
     }

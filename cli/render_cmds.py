@@ -39,7 +39,9 @@ def render_cmd(
     manifest: Path = typer.Option(None, "--manifest", help="Manifest from relabel-parts (default: relabel now)."),
     objects: str = typer.Option("demo", "--objects", help="'demo' (opdsynth's own objects), 'all', or ids."),
     seed: int = typer.Option(0, "--seed"),
-    workers: int = typer.Option(os.cpu_count() or 1, "--workers", help="Renderer processes; 0 = this process."),
+    workers: int = typer.Option(
+        len(os.sched_getaffinity(0)), "--workers", help="Renderer processes; 0 = this process."
+    ),
     executor: str = typer.Option("local", "--executor", help="local | ray"),
     ray_address: str = typer.Option(None, "--ray-address", help="Existing Ray cluster (default: start one)."),
     shard: str = typer.Option(None, "--shard", help="I/N: render the I-th of N slices of the objects (0-based)."),

@@ -107,7 +107,7 @@ def run_pool(
     pending = list(range(len(tasks)))
     attempts = [0] * len(tasks)
     n_workers = max(1, min(workers, len(tasks)))
-    lp_threads = max(1, (os.cpu_count() or 1) // n_workers)
+    lp_threads = max(1, len(os.sched_getaffinity(0)) // n_workers)  # the cores this process may use
     pool = [_Worker(ctx, result_q, lp_threads) for _ in range(n_workers)]
     done = 0
     try:
