@@ -165,7 +165,7 @@ def merge_cmd(out: Path = typer.Argument(..., help="Dataset folder whose shards/
     from opdsynth.writer import merge_shards
 
     counts = merge_shards(out)
-    console.print(f"merged: images per split {counts}")
+    console.print(f"merged: images per split {counts.images}, annotations per split {counts.annotations}")
 
 
 def validate_cmd(out: Path = typer.Argument(..., help="Dataset folder to check.")) -> None:

@@ -16,7 +16,7 @@ from .backgrounds import load_backgrounds
 from .manifest import Manifest, load_manifest
 from .pipeline import ObjectResult, ObjectTask, config_hash, shard_status
 from .plan import RenderConfig
-from .writer import DatasetPaths, atomic_write_json, merge_shards, read_shards
+from .writer import DatasetPaths, atomic_write_json, merge_shards
 
 EXECUTORS = ("local", "ray")
 DEMO_COUNT = 11  # one object of each category
@@ -191,7 +191,8 @@ def run_render(
         if on_result:
             on_result(result)
     shutil.rmtree(paths.tmp_dir, ignore_errors=True)
-    counts = merge_shards(out) if cfg.merge else {}
+    merged = merge_shards(out) if cfg.merge else None
+    counts = merged.images if merged else {}
     report = {
         "config": {**asdict(cfg), "out": str(out)},
         "config_hash": chash,
@@ -205,7 +206,7 @@ def run_render(
         },
         "images_per_split": counts,
         "images": sum(counts.values()),
-        "annotations": sum(len(s["annotations"]) for s in read_shards(paths)) if cfg.merge else None,
+        "annotations": sum(merged.annotations.values()) if merged else None,
         "failures": [
             {"model_id": r.model_id, "category": r.category, "error": r.error} for r in results if not r.ok
         ],

@@ -192,14 +192,20 @@ def read_shards(paths: DatasetPaths) -> list[dict]:
     return shards
 
 
-def merge_shards(root: Path) -> dict[str, int]:
-    """Build annotations/MotionNet_{split}.json and urdf-attr.json from the shards; returns images per split.
+@dataclass(frozen=True)
+class MergeCounts:
+    images: dict[str, int]  # per split
+    annotations: dict[str, int]
+
+
+def merge_shards(root: Path) -> MergeCounts:
+    """Build annotations/MotionNet_{split}.json and urdf-attr.json from the shards; returns the counts per split.
 
     Image ids are 1..N in sorted file-name order per split; annotation ids follow in the same order.
     """
     paths = DatasetPaths(Path(root))
     shards = read_shards(paths)
-    counts = {}
+    counts = MergeCounts({}, {})
     for split in SPLITS:
         entries = []
         for shard in shards:
@@ -223,7 +229,8 @@ def merge_shards(root: Path) -> dict[str, int]:
             "annotations": annotations,
         }
         atomic_write_json(paths.annotations(split), coco)
-        counts[split] = len(images)
+        counts.images[split] = len(images)
+        counts.annotations[split] = len(annotations)
     attrs = {str(s["model_id"]): s["urdf_attr"] for s in shards}
     atomic_write_json(paths.urdf_attr, dict(sorted(attrs.items(), key=lambda kv: int(kv[0]))))
     return counts
