@@ -17,51 +17,50 @@ from .manifest import SPLITS
 from .writer import DatasetPaths
 
 
-def export_h5(root: Path) -> list[Path]:
+def _write_h5(out: Path, key: str, names: list[str], files: list[Path], dtype, read) -> None:
+    """`<key>_images` (N x H x W x C, `dtype`) and `<key>_filenames`, one chunk per image, as OPD's converter."""
     import h5py
 
+    first = read(files[0])
+    with h5py.File(out, "w") as f:
+        ds = f.create_dataset(
+            f"{key}_images",
+            (len(files), *first.shape),
+            dtype,
+            chunks=(1, *first.shape),
+            compression="gzip",
+            compression_opts=4,
+            shuffle=True,
+        )
+        for i, path in enumerate(files):
+            ds[i] = read(path)
+        f.create_dataset(f"{key}_filenames", data=np.array(names, dtype=h5py.string_dtype("utf-8")))
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+
+
+def _read_depth_mm(path: Path) -> np.ndarray:
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32)[..., None]
+
+
+def export_h5(root: Path) -> list[Path]:
     paths = DatasetPaths(Path(root))
     written = []
-    depth_names, depth_arrays = [], []
+    depth_names, depth_files = [], []
     for split in SPLITS:
         coco = json.loads(paths.annotations(split).read_text())
         names = [img["file_name"] for img in coco["images"]]
         if not names:
             continue
-        h, w = coco["images"][0]["height"], coco["images"][0]["width"]
         out = paths.root / f"{split}.h5"
-        with h5py.File(out, "w") as f:
-            ds = f.create_dataset(
-                f"{split}_images",
-                (len(names), h, w, 3),
-                np.uint8,
-                chunks=(1, h, w, 3),
-                compression="gzip",
-                compression_opts=4,
-                shuffle=True,
-            )
-            for i, name in enumerate(names):
-                ds[i] = cv2.cvtColor(cv2.imread(str(paths.image(split, name[:-4]))), cv2.COLOR_BGR2RGB)
-            f.create_dataset(f"{split}_filenames", data=np.array(names, dtype=h5py.string_dtype("utf-8")))
+        _write_h5(out, split, names, [paths.image(split, n[:-4]) for n in names], np.uint8, _read_rgb)
         written.append(out)
-        for img in coco["images"]:
-            depth_names.append(img["depth_file_name"])
-            depth_arrays.append(paths.root / "depth" / img["depth_file_name"])
+        depth_names += [img["depth_file_name"] for img in coco["images"]]
+        depth_files += [paths.root / "depth" / img["depth_file_name"] for img in coco["images"]]
     if depth_names:
         out = paths.root / "depth.h5"
-        h, w = cv2.imread(str(depth_arrays[0]), cv2.IMREAD_UNCHANGED).shape
-        with h5py.File(out, "w") as f:
-            ds = f.create_dataset(
-                "depth_images",
-                (len(depth_names), h, w, 1),
-                np.float32,
-                chunks=(1, h, w, 1),
-                compression="gzip",
-                compression_opts=4,
-                shuffle=True,
-            )
-            for i, p in enumerate(depth_arrays):
-                ds[i] = cv2.imread(str(p), cv2.IMREAD_UNCHANGED).astype(np.float32)[..., None]
-            f.create_dataset("depth_filenames", data=np.array(depth_names, dtype=h5py.string_dtype("utf-8")))
+        _write_h5(out, "depth", depth_names, depth_files, np.float32, _read_depth_mm)
         written.append(out)
     return written
