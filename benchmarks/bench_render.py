@@ -1,11 +1,16 @@
 """Render throughput on the seven real PartNet-Mobility samples (make bench).
 
 Reports, in one run: the raw SAPIEN render + PNG encode rate (the floor) in one and in two concurrent
-processes, the pipeline's images per second, ms per render and per encode, peak memory per worker, scaling at
-1 and 2 worker processes (with and without encoder threads), and memory growth over 1,000 renders in one
-process. Targets: pipeline images/s >= 0.5 x 5 x raw renders/s (each render yields five images); 2 workers
->= 1.7 x 1 worker; memory growth < 10% over 1,000 renders. The samples are rendered `--repeat` times under
-distinct model ids so that process start-up (about 8 s: imports and the first frame of a scene) is amortised.
+processes, the one-off cost of a renderer process (its first frame), the pipeline's images per second, ms per
+render and per encode, CPU time per image and the cores each configuration keeps busy, peak memory per worker,
+scaling at 1 and 2 worker processes (end to end and in steady state), and memory growth over 1,000 renders in
+one process. Targets: pipeline images/s >= 0.5 x 5 x raw renders/s (each render yields five images); 2 workers
+>= 1.7 x 1 worker; memory growth < 10% over 1,000 renders.
+
+The samples are rendered `--repeat` times under distinct model ids. Steady-state rates are marginal: the extra
+images over the extra seconds between a run of `--repeat` and one of 2 x `--repeat` copies, so that the
+per-process start-up and the tail cancel out. The scaling that a machine allows is bounded by the cores one
+worker leaves idle: `ceiling_2_vs_1_workers = min(2, cpu_count / cores_busy of 1 worker)`.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import resource
 import shutil
 import sys
 import tempfile
@@ -38,7 +44,9 @@ def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
     r = SapienRenderer(cfg)
     first = manifest.objects[0]
     r.load(root / str(first.model_id) / "mobility.urdf", plan_object(cfg, 0, first, 1).light)
-    r.render(np.eye(4))  # first frame: pipeline set-up, not counted
+    w0, c0 = time.perf_counter(), time.process_time()
+    r.render(np.eye(4))  # first frame of a process: SAPIEN's one-off GPU set-up, not counted in the rate
+    first_s, first_cpu_s = time.perf_counter() - w0, time.process_time() - c0
     n, t_render, t_encode = 0, 0.0, 0.0
     for rec in manifest.objects:
         plan = plan_object(cfg, 0, rec, 1)
@@ -58,6 +66,8 @@ def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
         "renders_per_s": n / (t_render + t_encode),
         "ms_per_render": 1000 * t_render / n,
         "ms_per_encode": 1000 * t_encode / n,
+        "first_frame_s": first_s,
+        "first_frame_cpu_s": first_cpu_s,
     }
 
 
@@ -114,36 +124,84 @@ def repeated_root(samples: Path, repeat: int, into: Path) -> Path:
     return into
 
 
-def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2) -> dict:
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its finished children (pool workers are joined when a run ends)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2, one_core: bool = False) -> dict:
+    """One `run_render` over `root`; with `one_core` the run (and the workers it spawns) may use one core only."""
     shutil.rmtree(out, ignore_errors=True)
     cfg = RenderConfig(encode_threads=encode_threads)
-    t0 = time.perf_counter()
-    rep = run_render(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=workers, seed=0))
-    wall = time.perf_counter() - t0
+    cores = os.sched_getaffinity(0)
+    if one_core:
+        os.sched_setaffinity(0, {min(cores)})
+    try:
+        cpu0, t0 = _cpu_s(), time.perf_counter()
+        rep = run_render(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=workers, seed=0))
+        wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    finally:
+        os.sched_setaffinity(0, cores)
     report = json.loads(rep.report_path.read_text())
     t = report["timings"]
+    done = [r for r in report["per_object"] if r["ok"]]
+    last_end = {}
+    for r in done:
+        last_end[r["pid"]] = max(last_end.get(r["pid"], 0.0), r["end_unix_s"])
     shutil.rmtree(out, ignore_errors=True)
     return {
         "workers": workers,
         "encode_threads": encode_threads,
+        "cores_allowed": 1 if one_core else len(cores),
+        "objects": len(done),
         "images": report["images"],
         "renders": t["renders"],
         "seconds": wall,
         "images_per_s": report["images"] / wall,
         "ms_per_render": 1000 * t["render_s"] / t["renders"],
         "ms_per_render_for_annotate_and_encode": 1000 * t["encode_s"] / t["renders"],
-        "peak_rss_mb_per_worker": max(r["peak_rss_mb"] for r in report["per_object"] if r["ok"]),
+        "cpu_s": cpu,
+        "cores_busy": cpu / wall,
+        "cpu_ms_per_image": 1000 * cpu / report["images"],
+        # how long the first worker to run out of objects waited for the last one
+        "tail_s": max(last_end.values()) - min(last_end.values()),
+        "peak_rss_mb_per_worker": max(r["peak_rss_mb"] for r in done),
     }
 
 
-def pipeline_on_one_core(root: Path, out: Path) -> dict:
-    """One worker confined to one core (the spawned worker inherits the affinity): the per-core baseline."""
-    cores = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(cores)})
-    try:
-        return pipeline(root, 1, out)
-    finally:
-        os.sched_setaffinity(0, cores)
+def marginal(small: dict, big: dict) -> dict:
+    """Steady-state rate between two runs of the same configuration: start-up and tail cancel out."""
+    d_images, d_s, d_cpu = (
+        big["images"] - small["images"],
+        big["seconds"] - small["seconds"],
+        big["cpu_s"] - small["cpu_s"],
+    )
+    return {
+        "images_per_s": d_images / d_s,
+        "cores_busy": d_cpu / d_s,
+        "cpu_ms_per_image": 1000 * d_cpu / d_images,
+    }
+
+
+def summary(res: dict) -> str:
+    rows = [f"{'run':<34}{'images/s':>9}{'cores busy':>11}{'CPU ms/img':>11}{'tail s':>8}"]
+    for key, v in res.items():
+        if key.startswith("pipeline_"):
+            rows.append(
+                f"{key[9:]:<34}{v['images_per_s']:>9.1f}{v['cores_busy']:>11.2f}{v['cpu_ms_per_image']:>11.2f}"
+                f"{v['tail_s']:>8.1f}"
+            )
+    for key, v in res["steady_state"].items():
+        rows.append(
+            f"{'steady ' + key:<34}{v['images_per_s']:>9.1f}{v['cores_busy']:>11.2f}{v['cpu_ms_per_image']:>11.2f}"
+        )
+    rows.append(
+        f"raw {res['raw']['renders_per_s']:.1f} renders/s; first frame of a process "
+        f"{res['raw']['first_frame_s']:.1f} s ({res['raw']['first_frame_cpu_s']:.1f} CPU s)"
+    )
+    rows += [f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}" for k, v in res["targets"].items()]
+    return "\n".join(rows)
 
 
 def ratio(a: dict, b: dict) -> float:
@@ -162,6 +220,7 @@ def main() -> int:
     root = repeated_root(args.samples, args.repeat, tmp / "objects")
     res = {
         "cpu_count": os.cpu_count(),
+        "cores_allowed": len(os.sched_getaffinity(0)),
         "objects": len(manifest.objects) * args.repeat,
         "load_average_before": os.getloadavg(),
     }
@@ -173,24 +232,41 @@ def main() -> int:
     # Without encoder threads each worker uses about one core, which isolates the executor's own scaling.
     res["pipeline_1_worker_inline_encode"] = pipeline(root, 1, tmp / "w1i", encode_threads=0)
     res["pipeline_2_workers_inline_encode"] = pipeline(root, 2, tmp / "w2i", encode_threads=0)
-    res["pipeline_1_worker_on_1_core"] = pipeline_on_one_core(root, tmp / "w1c")
+    # The per-core baseline: one worker confined to one core (the spawned worker inherits the affinity).
+    res["pipeline_1_worker_on_1_core"] = pipeline(root, 1, tmp / "w1c", one_core=True)
+    # Twice the objects, for the steady-state (marginal) rates.
+    big = repeated_root(args.samples, 2 * args.repeat, tmp / "objects_x2")
+    res["pipeline_1_worker_x2"] = pipeline(big, 1, tmp / "w1x")
+    res["pipeline_2_workers_x2"] = pipeline(big, 2, tmp / "w2x")
+    res["pipeline_1_worker_on_1_core_x2"] = pipeline(big, 1, tmp / "w1cx", one_core=True)
+    steady = {
+        "1_worker": marginal(res["pipeline_1_worker"], res["pipeline_1_worker_x2"]),
+        "2_workers": marginal(res["pipeline_2_workers"], res["pipeline_2_workers_x2"]),
+        "1_worker_on_1_core": marginal(res["pipeline_1_worker_on_1_core"], res["pipeline_1_worker_on_1_core_x2"]),
+    }
+    res["steady_state"] = steady
     res["memory"] = memory_flat(args.samples, manifest, args.memory_renders)
     floor = 0.5 * 5 * res["raw"]["renders_per_s"]
     best1 = max(res["pipeline_inprocess"]["images_per_s"], res["pipeline_1_worker"]["images_per_s"])
+    cpu_count = len(os.sched_getaffinity(0))
+    scaling = ratio(res["pipeline_2_workers"], res["pipeline_1_worker"])
     res["targets"] = {
         "pipeline_images_per_s_1_process": best1,
         "target_images_per_s (0.5 x 5 x raw renders/s)": floor,
         "pipeline_vs_target": best1 / floor,
-        "scaling_2_vs_1_workers": ratio(res["pipeline_2_workers"], res["pipeline_1_worker"]),
+        "scaling_2_vs_1_workers": scaling,
+        "scaling_2_vs_1_workers_target_1.7_met": scaling >= 1.7,
+        "steady_scaling_2_vs_1_workers": ratio(steady["2_workers"], steady["1_worker"]),
+        "cores_busy_1_worker_steady": steady["1_worker"]["cores_busy"],
+        "ceiling_2_vs_1_workers_on_this_machine": min(2.0, cpu_count / steady["1_worker"]["cores_busy"]),
         "scaling_2_vs_1_workers_inline_encode": ratio(
             res["pipeline_2_workers_inline_encode"], res["pipeline_1_worker_inline_encode"]
         ),
-        "best_2_workers_vs_best_1_worker": max(
-            res["pipeline_2_workers"]["images_per_s"], res["pipeline_2_workers_inline_encode"]["images_per_s"]
-        )
-        / max(res["pipeline_1_worker"]["images_per_s"], res["pipeline_1_worker_inline_encode"]["images_per_s"]),
         "scaling_2_workers_on_2_cores_vs_1_worker_on_1_core": ratio(
             res["pipeline_2_workers"], res["pipeline_1_worker_on_1_core"]
+        ),
+        "steady_scaling_2_workers_on_2_cores_vs_1_worker_on_1_core": ratio(
+            steady["2_workers"], steady["1_worker_on_1_core"]
         ),
         "raw_render_scaling_2_processes": res["raw_2_processes"]["renders_per_s"] / res["raw"]["renders_per_s"],
         "memory_growth_over_renders": res["memory"]["growth"],
@@ -198,7 +274,8 @@ def main() -> int:
     shutil.rmtree(tmp, ignore_errors=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=1))
-    print(json.dumps(res, indent=1))
+    print(summary(res))
+    print(f"all numbers: {args.out}")
     return 0
 
 

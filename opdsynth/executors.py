@@ -13,6 +13,7 @@ import queue
 import time
 import traceback
 from collections.abc import Iterator, Sequence
+from dataclasses import replace
 
 from .pipeline import ObjectResult, ObjectTask, render_object
 
@@ -48,6 +49,12 @@ def _inject_fault(model_id: int) -> None:
 
 def run_task(task: ObjectTask) -> ObjectResult:
     """Render one object; any error becomes a failed result so the batch goes on."""
+    start = time.time()
+    result = _run_task(task)
+    return replace(result, pid=os.getpid(), start_unix_s=start, end_unix_s=time.time())
+
+
+def _run_task(task: ObjectTask) -> ObjectResult:
     t0 = time.perf_counter()
     _inject_fault(task.record.model_id)
     try:

@@ -58,6 +58,9 @@ class ObjectResult:
     encode_s: float = 0.0
     skipped: bool = False  # already complete under the same config
     peak_rss_mb: float = 0.0  # of the process that rendered it
+    pid: int = 0  # the process that rendered it (one per worker)
+    start_unix_s: float = 0.0  # when that process began the object, wall clock
+    end_unix_s: float = 0.0
 
 
 NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change a written byte

@@ -141,6 +141,17 @@ def versions() -> dict:
     return out
 
 
+def planned_renders(record, render: RenderConfig) -> int:
+    """Renders of one object: each view all closed, then per part fully open and `random_states` states."""
+    return render.views * (1 + len(record.parts) * (1 + render.random_states))
+
+
+def longest_first(tasks: list[ObjectTask]) -> list[ObjectTask]:
+    """Objects with the most renders first (ties by id): the last to start are the small ones, so workers finish
+    together instead of one rendering a four-part cabinet while the others wait. Output does not depend on it."""
+    return sorted(tasks, key=lambda t: (-planned_renders(t.record, t.config), t.record.model_id))
+
+
 def run_render(
     cfg: RunConfig,
     on_plan: Callable[[int, int], None] | None = None,
@@ -174,10 +185,9 @@ def run_render(
         folder = (root / o.path).resolve()
         bg_dir = str(Path(cfg.backgrounds).resolve()) if cfg.backgrounds else None
         tasks.append(ObjectTask(o, str(folder), cfg.render, cfg.seed, str(out), bg_dir, chash))
+    tasks = longest_first(tasks)
     per_render = 1 + min(cfg.render.backgrounds_per_image, len(backgrounds))
-    planned = sum(
-        cfg.render.views * (1 + len(t.record.parts) * (1 + cfg.render.random_states)) * per_render for t in tasks
-    )
+    planned = sum(planned_renders(t.record, cfg.render) * per_render for t in tasks)
     if on_plan:
         on_plan(len(tasks), planned)
     if cfg.executor == "ray":

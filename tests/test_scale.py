@@ -55,6 +55,9 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
     two = tmp_path / "two"
     run_render(RunConfig(out=two, render=SMALL, data_root=small_root, objects="all", workers=2))
     assert tree_digest(two) == ref
+    per_object = json.loads((two / "report.json").read_text())["per_object"]
+    assert len({r["pid"] for r in per_object}) == 2 and os.getpid() not in {r["pid"] for r in per_object}
+    assert all(r["start_unix_s"] < r["end_unix_s"] for r in per_object)
     import ray  # noqa: F401 - part of the test environment (requirements.lock): a missing ray fails, not skips
 
     ray_out = tmp_path / "ray"
@@ -63,6 +66,21 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
     )
     assert not rep.failed, rep.failed
     assert tree_digest(ray_out) == ref
+
+
+def test_objects_start_longest_first(samples_root):
+    """The executors get the objects with the most renders first, so that workers finish together."""
+    from opdsynth.pipeline import ObjectTask
+    from opdsynth.relabel import relabel_parts
+    from opdsynth.runner import longest_first, planned_renders
+
+    records = relabel_parts(samples_root).objects
+    tasks = [ObjectTask(r, "", SMALL, 0, "", None, "") for r in records]
+    ordered = [(-planned_renders(t.record, SMALL), t.record.model_id) for t in longest_first(tasks)]
+    assert len({n for n, _ in ordered}) > 1, ordered  # the samples have one or two parts
+    assert ordered == sorted(ordered)  # most renders first, ties by id
+    assert [t.record.model_id for t in longest_first(tasks[::-1])] == [m for _, m in ordered]
+    assert planned_renders(records[0], SMALL) == 2 * (1 + 2 * len(records[0].parts))
 
 
 def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path):
