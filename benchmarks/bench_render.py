@@ -5,12 +5,12 @@ processes, the one-off cost of a renderer process (its first frame), the pipelin
 render and per encode, CPU time per image and the cores each configuration keeps busy, peak memory per worker,
 scaling at 1 and 2 worker processes (end to end and in steady state), and memory growth over 1,000 renders in
 one process. Targets: pipeline images/s >= 0.5 x 5 x raw renders/s (each render yields five images); 2 workers
->= 1.7 x 1 worker; memory growth < 10% over 1,000 renders.
+>= 1.7 x 1 worker; memory growth < 10% over 1,000 renders. A second worker can only add what the first leaves
+idle: on a machine where one worker keeps most cores busy (`cores_busy`), 1.7x is out of reach by construction.
 
 The samples are rendered `--repeat` times under distinct model ids. Steady-state rates are marginal: the extra
 images over the extra seconds between a run of `--repeat` and one of 2 x `--repeat` copies, so that the
-per-process start-up and the tail cancel out. The scaling that a machine allows is bounded by the cores one
-worker leaves idle: `ceiling_2_vs_1_workers = min(2, cpu_count / cores_busy of 1 worker)`.
+per-process start-up and the tail cancel out; being differences of two runs they vary more from run to run.
 """
 
 from __future__ import annotations
@@ -248,7 +248,6 @@ def main() -> int:
     res["memory"] = memory_flat(args.samples, manifest, args.memory_renders)
     floor = 0.5 * 5 * res["raw"]["renders_per_s"]
     best1 = max(res["pipeline_inprocess"]["images_per_s"], res["pipeline_1_worker"]["images_per_s"])
-    cpu_count = len(os.sched_getaffinity(0))
     scaling = ratio(res["pipeline_2_workers"], res["pipeline_1_worker"])
     res["targets"] = {
         "pipeline_images_per_s_1_process": best1,
@@ -258,7 +257,6 @@ def main() -> int:
         "scaling_2_vs_1_workers_target_1.7_met": scaling >= 1.7,
         "steady_scaling_2_vs_1_workers": ratio(steady["2_workers"], steady["1_worker"]),
         "cores_busy_1_worker_steady": steady["1_worker"]["cores_busy"],
-        "ceiling_2_vs_1_workers_on_this_machine": min(2.0, cpu_count / steady["1_worker"]["cores_busy"]),
         "scaling_2_vs_1_workers_inline_encode": ratio(
             res["pipeline_2_workers_inline_encode"], res["pipeline_1_worker_inline_encode"]
         ),
