@@ -51,7 +51,14 @@ def run_task(task: ObjectTask) -> ObjectResult:
     """Render one object; any error becomes a failed result so the batch goes on."""
     start = time.time()
     result = _run_task(task)
-    return replace(result, pid=os.getpid(), start_unix_s=start, end_unix_s=time.time())
+    lp = os.environ.get("LP_NUM_THREADS", "")
+    return replace(
+        result,
+        pid=os.getpid(),
+        start_unix_s=start,
+        end_unix_s=time.time(),
+        lavapipe_threads=int(lp) if lp.isdigit() else 0,
+    )
 
 
 def _run_task(task: ObjectTask) -> ObjectResult:
@@ -185,7 +192,9 @@ def run_ray(tasks: Sequence[ObjectTask], address: str | None, workers: int) -> I
         kwargs = {"address": address} if address else {"num_cpus": max(1, workers), "include_dashboard": False}
         ray.init(log_to_driver=False, configure_logging=False, **kwargs)
     try:
-        remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
+        # One CPU per task: lavapipe would otherwise start a raster thread per core of the node in every worker.
+        env = {"LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS", "1")}
+        remote = ray.remote(num_cpus=1, max_retries=1, runtime_env={"env_vars": env})(run_task)
         refs = {remote.remote(t): t for t in tasks}
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)

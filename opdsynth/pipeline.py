@@ -61,6 +61,7 @@ class ObjectResult:
     pid: int = 0  # the process that rendered it (one per worker)
     start_unix_s: float = 0.0  # when that process began the object, wall clock
     end_unix_s: float = 0.0
+    lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)
 
 
 NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change a written byte

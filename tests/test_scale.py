@@ -58,6 +58,7 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
     per_object = json.loads((two / "report.json").read_text())["per_object"]
     assert len({r["pid"] for r in per_object}) == 2 and os.getpid() not in {r["pid"] for r in per_object}
     assert all(r["start_unix_s"] < r["end_unix_s"] for r in per_object)
+    assert {r["lavapipe_threads"] for r in per_object} == {max(1, len(os.sched_getaffinity(0)) // 2)}
     import ray  # noqa: F401 - part of the test environment (requirements.lock): a missing ray fails, not skips
 
     ray_out = tmp_path / "ray"
@@ -66,6 +67,8 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
     )
     assert not rep.failed, rep.failed
     assert tree_digest(ray_out) == ref
+    # each Ray task holds one CPU, and its renderer is told so
+    assert {r["lavapipe_threads"] for r in json.loads((ray_out / "report.json").read_text())["per_object"]} == {1}
 
 
 def test_objects_start_longest_first(samples_root):
