@@ -83,7 +83,10 @@ def test_objects_start_longest_first(samples_root):
     assert len({n for n, _ in ordered}) > 1, ordered  # the samples have one or two parts
     assert ordered == sorted(ordered)  # most renders first, ties by id
     assert [t.record.model_id for t in longest_first(tasks[::-1])] == [m for _, m in ordered]
-    assert planned_renders(records[0], SMALL) == 2 * (1 + 2 * len(records[0].parts))
+    from opdsynth.plan import plan_object
+
+    for r in records:
+        assert planned_renders(r, SMALL) == len(plan_object(SMALL, 0, r, 1).items)
 
 
 def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path):
