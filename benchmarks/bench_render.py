@@ -8,7 +8,8 @@ one process. Targets: pipeline images/s >= 0.5 x 5 x raw renders/s (each render 
 >= 1.7 x 1 worker; memory growth < 10% over 1,000 renders. A second worker can only add what the first leaves
 idle: on a machine where one worker keeps most cores busy (`cores_busy`), 1.7x is out of reach by construction.
 
-The samples are rendered `--repeat` times under distinct model ids. Steady-state rates are marginal: the extra
+The samples are rendered `--repeat` times under distinct model ids. The 1- and 2-worker runs that the target
+compares are repeated `--trials` times, alternately, and the median of each is reported. Steady-state rates are marginal: the extra
 images over the extra seconds between a run of `--repeat` and one of 2 x `--repeat` copies, so that the
 per-process start-up and the tail cancel out; being differences of two runs they vary more from run to run.
 """
@@ -170,6 +171,11 @@ def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2, one_c
     }
 
 
+def median_run(runs: list[dict]) -> dict:
+    """The run with the median images per second (the lower middle one for an even count)."""
+    return sorted(runs, key=lambda r: r["images_per_s"])[(len(runs) - 1) // 2]
+
+
 def marginal(small: dict, big: dict) -> dict:
     """Steady-state rate between two runs of the same configuration: start-up and tail cancel out."""
     d_images, d_s, d_cpu = (
@@ -200,6 +206,8 @@ def summary(res: dict) -> str:
         f"raw {res['raw']['renders_per_s']:.1f} renders/s; first frame of a process "
         f"{res['raw']['first_frame_s']:.1f} s ({res['raw']['first_frame_cpu_s']:.1f} CPU s)"
     )
+    for key, runs in res["trials_images_per_s"].items():
+        rows.append(f"trials {key}: " + ", ".join(f"{x:.1f}" for x in runs) + " images/s (median kept)")
     rows += [f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}" for k, v in res["targets"].items()]
     return "\n".join(rows)
 
@@ -213,6 +221,7 @@ def main() -> int:
     ap.add_argument("--samples", type=Path, default=DEFAULT_SAMPLES)
     ap.add_argument("--memory-renders", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3, help="render the samples this many times")
+    ap.add_argument("--trials", type=int, default=3, help="runs of the 1- and 2-worker pair (median kept)")
     ap.add_argument("--out", type=Path, default=Path("out/bench_render.json"))
     args = ap.parse_args()
     manifest = relabel_parts(args.samples)
@@ -227,8 +236,13 @@ def main() -> int:
     res["raw"] = raw_floor(args.samples, manifest, 25)
     res["raw_2_processes"] = raw_parallel(args.samples, 2)
     res["pipeline_inprocess"] = pipeline(root, 0, tmp / "w0")
-    res["pipeline_1_worker"] = pipeline(root, 1, tmp / "w1")
-    res["pipeline_2_workers"] = pipeline(root, 2, tmp / "w2")
+    # The pair the scaling target compares, run alternately `--trials` times; the median run of each is kept.
+    trials = {1: [], 2: []}
+    for _ in range(args.trials):
+        for w in (1, 2):
+            trials[w].append(pipeline(root, w, tmp / f"w{w}"))
+    res["pipeline_1_worker"], res["pipeline_2_workers"] = median_run(trials[1]), median_run(trials[2])
+    res["trials_images_per_s"] = {f"{w}_workers": [t["images_per_s"] for t in trials[w]] for w in (1, 2)}
     # Without encoder threads each worker uses about one core, which isolates the executor's own scaling.
     res["pipeline_1_worker_inline_encode"] = pipeline(root, 1, tmp / "w1i", encode_threads=0)
     res["pipeline_2_workers_inline_encode"] = pipeline(root, 2, tmp / "w2i", encode_threads=0)
