@@ -5,48 +5,23 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-BOX_OBJ = """v -0.5 -0.5 -0.5
-v 0.5 -0.5 -0.5
-v 0.5 0.5 -0.5
-v -0.5 0.5 -0.5
-v -0.5 -0.5 0.5
-v 0.5 -0.5 0.5
-v 0.5 0.5 0.5
-v -0.5 0.5 0.5
-f 1 3 2
-f 1 4 3
-f 5 6 7
-f 5 7 8
-f 1 2 6
-f 1 6 5
-f 2 3 7
-f 2 7 6
-f 3 4 8
-f 3 8 7
-f 4 1 5
-f 4 5 8
-"""
-DOOR_OBJ = """v -0.5 -0.5 0.5
-v 0.5 -0.5 0.5
-v 0.5 0.5 0.5
-v -0.5 0.5 0.5
-v -0.5 -0.5 0.52
-v 0.5 -0.5 0.52
-v 0.5 0.5 0.52
-v -0.5 0.5 0.52
-f 1 3 2
-f 1 4 3
-f 5 6 7
-f 5 7 8
-f 1 2 6
-f 1 6 5
-f 2 3 7
-f 2 7 6
-f 3 4 8
-f 3 8 7
-f 4 1 5
-f 4 5 8
-"""
+_BOX_FACES = (
+    (1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5),
+    (2, 3, 7), (2, 7, 6), (3, 4, 8), (3, 8, 7), (4, 1, 5), (4, 5, 8),
+)  # fmt: skip
+
+
+def box_obj(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> str:
+    """An axis-aligned box from corner `lo` to `hi` (metres) as Wavefront OBJ text (12 triangles)."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    corners = [(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0)]
+    corners += [(x, y, z1) for x, y, _ in corners]
+    lines = [f"v {x:g} {y:g} {z:g}" for x, y, z in corners] + [f"f {a} {b} {c}" for a, b, c in _BOX_FACES]
+    return "\n".join(lines) + "\n"
+
+
+BOX_OBJ = box_obj((-0.5, -0.5, -0.5), (0.5, 0.5, 0.5))
+DOOR_OBJ = box_obj((-0.5, -0.5, 0.5), (0.5, 0.5, 0.52))  # a 2 cm slab on the body's +z face
 
 
 def urdf_text(
