@@ -146,6 +146,11 @@ def object_rng(seed: int, model_id: int, stream: str) -> np.random.Generator:
     return np.random.default_rng([seed, model_id, zlib.crc32(stream.encode())])
 
 
+def planned_renders(obj: ObjectRecord, config: RenderConfig) -> int:
+    """How many renders `plan_object` makes: each view all closed, then per part open and `random_states` states."""
+    return config.views * (1 + len(obj.parts) * (1 + config.random_states))
+
+
 def plan_object(config: RenderConfig, seed: int, obj: ObjectRecord, n_backgrounds: int) -> ObjectPlan:
     """Every render of one object: all closed; per part fully open and `random_states` random states."""
     lo, hi = np.array(obj.bbox_min_obj), np.array(obj.bbox_max_obj)

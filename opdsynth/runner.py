@@ -15,7 +15,7 @@ from . import __version__
 from .backgrounds import load_backgrounds
 from .manifest import Manifest, load_manifest
 from .pipeline import ObjectResult, ObjectTask, config_hash, shard_status
-from .plan import RenderConfig
+from .plan import RenderConfig, planned_renders
 from .writer import DatasetPaths, atomic_write_json, merge_shards
 
 EXECUTORS = ("local", "ray")
@@ -139,11 +139,6 @@ def versions() -> dict:
     out["mesa"] = mesa_version()
     out["vulkan_devices"] = [f"{n} [{t}]" for n, t in vulkan_devices()]
     return out
-
-
-def planned_renders(record, render: RenderConfig) -> int:
-    """Renders of one object: each view all closed, then per part fully open and `random_states` states."""
-    return render.views * (1 + len(record.parts) * (1 + render.random_states))
 
 
 def longest_first(tasks: list[ObjectTask]) -> list[ObjectTask]:

@@ -74,8 +74,9 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
 def test_objects_start_longest_first(samples_root):
     """The executors get the objects with the most renders first, so that workers finish together."""
     from opdsynth.pipeline import ObjectTask
+    from opdsynth.plan import plan_object, planned_renders
     from opdsynth.relabel import relabel_parts
-    from opdsynth.runner import longest_first, planned_renders
+    from opdsynth.runner import longest_first
 
     records = relabel_parts(samples_root).objects
     tasks = [ObjectTask(r, "", SMALL, 0, "", None, "") for r in records]
@@ -83,8 +84,6 @@ def test_objects_start_longest_first(samples_root):
     assert len({n for n, _ in ordered}) > 1, ordered  # the samples have one or two parts
     assert ordered == sorted(ordered)  # most renders first, ties by id
     assert [t.record.model_id for t in longest_first(tasks[::-1])] == [m for _, m in ordered]
-    from opdsynth.plan import plan_object
-
     for r in records:
         assert planned_renders(r, SMALL) == len(plan_object(SMALL, 0, r, 1).items)
 
