@@ -74,6 +74,8 @@ def tiny_render() -> tuple[bool, str]:
     try:
         import numpy as np
         import sapien
+
+        from .render_sapien import use_flat_brdf_lut
     except ImportError as e:
         return False, f"cannot import sapien: {e}"
     t0 = time.perf_counter()
@@ -84,6 +86,7 @@ def tiny_render() -> tuple[bool, str]:
         builder.add_box_visual(half_size=[0.5, 0.5, 0.5])
         builder.build_static(name="box")
         cam = scene.add_camera("doctor", 32, 32, np.deg2rad(50), 0.01, 100)
+        use_flat_brdf_lut(scene, cam)  # as the renderer does: not seconds of CPU for a table it does not need
         cam.set_local_pose(sapien.Pose([-3, 0, 0]))
         scene.update_render()
         cam.take_picture()
@@ -93,6 +96,36 @@ def tiny_render() -> tuple[bool, str]:
         return False, f"{e}"
     ok = abs(depth_m - 2.5) < 0.01
     return ok, f"a box face at 2.5 m rendered at depth {depth_m:.3f} m in {time.perf_counter() - t0:.1f} s"
+
+
+def render_device() -> str | None:
+    """The name of the Vulkan device SAPIEN renders on in this process (None when it finds none)."""
+    try:
+        import sapien
+
+        return sapien.Scene().render_system.device.name
+    except (ImportError, RuntimeError):
+        return None
+
+
+def render_device_check(name: str | None, devices: list[tuple[str, str]]) -> Check:
+    """Which device renders, and whether that is the CPU although a GPU is listed."""
+    if name is None:
+        return Check("render device", False, "SAPIEN found no device to render on", FIX_MESA)
+    kind = dict(devices).get(name, "type unknown")
+    detail = f"{name} [{kind}]"
+    gpus = [n for n, t in devices if t in ("DISCRETE_GPU", "INTEGRATED_GPU") and n != name]
+    if kind == "CPU":
+        detail += " (lavapipe: rendering runs on the CPU cores)"
+    if gpus and kind == "CPU":
+        return Check(
+            "render device",
+            False,
+            f"{detail}, although Vulkan lists {', '.join(gpus)}: SAPIEN ranks every GPU it can use above the "
+            "CPU, so it could not use that one (`python -c 'import sapien; print(sapien.render.get_device_summary())'`)",
+            "check the GPU's Vulkan driver: `vulkaninfo --summary` should show it with the NVIDIA (or Mesa) driver",
+        )
+    return Check("render device", True, detail)
 
 
 def run_doctor(render: bool = True) -> DoctorReport:
@@ -129,6 +162,8 @@ def run_doctor(render: bool = True) -> DoctorReport:
         ok, what = tiny_render()
         fix = FIX_MESA if "rendering device" in what else None
         checks.append(Check("test render", ok, what, fix, fatal=True))
+        if ok:
+            checks.append(render_device_check(render_device(), devices))
     cuda = "not checked"
     if torch_v is not None:
         import torch

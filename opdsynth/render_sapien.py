@@ -24,6 +24,25 @@ class RendererUnavailable(RuntimeError):
     pass
 
 
+def use_flat_brdf_lut(scene, camera) -> bool:
+    """Give `camera` a 1 x 1 zero BRDF lookup table instead of the one SAPIEN would compute; True if it did.
+
+    The first time a scene is drawn, SAPIEN's renderer (svulkan2) computes a 512 x 512 split-sum BRDF table
+    with a compute shader on the device: milliseconds on a GPU, seconds of CPU on lavapipe, paid once by
+    every renderer process. The table only scales the specular light sampled from the environment map. With
+    no environment map set, svulkan2 binds a black cubemap, that term is zero whatever finite values the
+    table holds, and the images are bit-identical (tests/test_first_frame.py compares the arrays). A scene
+    with an environment map keeps the computed table.
+    """
+    if scene.render_system.cubemap is not None:
+        return False
+    import sapien
+
+    zero = np.zeros((1, 1, 4), np.float32)
+    camera.set_texture("BRDFLUT", sapien.render.RenderTexture(zero, 2, "R32G32B32A32Sfloat", 1, "nearest", "edge"))
+    return True
+
+
 @dataclass(frozen=True)
 class Frame:
     rgb: np.ndarray  # H x W x 3 uint8, white where there is no object
@@ -57,7 +76,9 @@ def _import_sapien():
 class SapienRenderer:
     """Loads objects into a long-lived scene and renders Color, Position and Segmentation."""
 
-    def __init__(self, config: RenderConfig):
+    def __init__(self, config: RenderConfig, computed_brdf_lut: bool = False):
+        """`computed_brdf_lut` keeps SAPIEN's own BRDF table (seconds on lavapipe; same images, see
+        `use_flat_brdf_lut`)."""
         sapien = _import_sapien()
         self.sapien = sapien
         self.config = config
@@ -67,6 +88,7 @@ class SapienRenderer:
             raise RendererUnavailable(f"{e}. {INSTALL_HINT}") from None
         ss = config.size * config.supersample
         self.camera = self.scene.add_camera("opdsynth", ss, ss, math.radians(config.fov_deg), 0.01, 100.0)
+        self.flat_brdf_lut = False if computed_brdf_lut else use_flat_brdf_lut(self.scene, self.camera)
         self._lights = []
         self.articulation = None
         self.link_names: list[str] = []

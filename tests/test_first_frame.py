@@ -1,0 +1,67 @@
+"""The first frame of a renderer process: the flat BRDF table keeps every picture and removes most of the cost.
+
+Each measurement runs in a fresh interpreter (`opdsynth.warmup`), because a process computes SAPIEN's table
+once and keeps it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from opdsynth.warmup import PICTURES, first_frame_cost
+
+pytestmark = pytest.mark.render
+SAMPLE = 7179  # textured: Color depends on more than flat material colours
+VIEWS = 3
+
+
+@pytest.fixture(scope="module")
+def both(require_renderer, samples_root, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("first_frame")
+    urdf = samples_root / str(SAMPLE) / "mobility.urdf"
+    runs = {}
+    for computed in (False, True):
+        pictures = tmp / f"computed_{computed}.npz"
+        runs[computed] = (first_frame_cost(urdf, VIEWS, computed, pictures), np.load(pictures))
+    return runs
+
+
+def test_flat_brdf_lut_renders_the_same_pictures(both):
+    (flat, flat_pics), (computed, computed_pics) = both[False], both[True]
+    assert flat["flat_brdf_lut"] and not computed["flat_brdf_lut"]
+    assert (
+        sorted(flat_pics.files)
+        == sorted(computed_pics.files)
+        == sorted(f"{n}_{k}" for n in PICTURES for k in range(VIEWS))
+    )
+    for key in flat_pics.files:
+        a, b = flat_pics[key], computed_pics[key]
+        assert a.shape == b.shape and a.dtype == b.dtype, key
+        assert np.array_equal(a, b), f"{key}: {np.count_nonzero(a != b)} values differ"
+    on_object = flat_pics["Position_0"][..., 3] < 1.0
+    assert 0.05 < on_object.mean() < 0.95  # the object is in view: the comparison covers shaded pixels
+
+
+def test_flat_brdf_lut_cuts_the_first_frame(both):
+    flat, computed = both[False][0]["steps"]["first_frame"], both[True][0]["steps"]["first_frame"]
+    # CPU seconds rather than wall clock: other processes on the machine slow both alike
+    assert flat["cpu_s"] < 0.5 * computed["cpu_s"], (flat, computed)
+
+
+def test_environment_map_keeps_the_computed_table(require_renderer, tmp_path):
+    import cv2
+    import sapien
+
+    from opdsynth.render_sapien import use_flat_brdf_lut
+
+    faces = []
+    for name in ("px", "nx", "py", "ny", "pz", "nz"):
+        path = tmp_path / f"{name}.png"
+        cv2.imwrite(str(path), np.full((4, 4, 3), 128, np.uint8))
+        faces.append(str(path))
+    scene = sapien.Scene()
+    camera = scene.add_camera("c", 8, 8, 1.0, 0.01, 10.0)
+    assert use_flat_brdf_lut(scene, camera)
+    scene.render_system.cubemap = sapien.render.RenderCubemap(*faces)
+    assert not use_flat_brdf_lut(scene, camera)
