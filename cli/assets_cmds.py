@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.table import Table
+
+from .output import error, plain_table, say
 
 console = Console(stderr=True)
 
@@ -35,16 +36,12 @@ def make_objects_cmd(
         objs = make_objects(count, seed, out, cats)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
-    table = Table("model", "category", "openable parts", "distractors")
-    for o in objs:
-        table.add_row(
-            str(o.model_id),
-            o.category,
-            ", ".join(f"{p.link_name}:{p.label}" for p in o.parts),
-            str(len(o.distractor_links)),
-        )
-    console.print(table)
-    console.print(f"wrote {len(objs)} objects to {out}")
+    rows = [
+        (o.model_id, o.category, ", ".join(f"{p.link_name}:{p.label}" for p in o.parts), len(o.distractor_links))
+        for o in objs
+    ]
+    console.print(plain_table(("model", "category", "openable parts", "distractors"), rows))
+    say(console, f"wrote {len(objs)} objects to {out}")
 
 
 def relabel_parts_cmd(
@@ -59,31 +56,35 @@ def relabel_parts_cmd(
     """Map raw PartNet labels to drawer/door/lid, find closed states, split by object, write the manifest."""
     from opdsynth.relabel import relabel_parts
 
-    def report(name: str, error: str | None) -> None:
-        if error:
-            console.print(f"[red]skipped {name}[/red]: {error}")
+    def report(name: str, problem: str | None) -> None:
+        if problem:
+            say(console, (f"skipped {name}", "red"), ": ", problem)
 
     try:
         manifest = relabel_parts(data_root, parse_ids(objects), overrides, label_table, seed, on_object=report)
     except ValueError as e:
-        console.print(f"[red]error[/red]: {e}")
+        error(console, e)
         raise typer.Exit(2) from None
     written = manifest.save(out)
     typer.echo(manifest.table_markdown())
     for o in manifest.objects:
         for f in o.flags:
-            console.print(f"[yellow]flag[/yellow] {o.model_id}: {f}")
+            say(console, ("flag", "yellow"), f" {o.model_id}: ", f)
     for n in manifest.notes:
-        console.print(f"[yellow]note[/yellow]: {n}")
-    console.print("wrote " + ", ".join(str(p) for p in written))
+        say(console, ("note", "yellow"), ": ", n)
+    say(console, "wrote " + ", ".join(str(p) for p in written))
     if review is not None:
         from opdsynth.inspect.review import write_review_page
 
-        def rendered(model_id, error) -> None:
-            console.print(f"review: {model_id}" + (f" [red]failed[/red]: {error}" if error else " rendered"))
+        def rendered(model_id, problem) -> None:
+            say(
+                console,
+                f"review: {model_id} ",
+                *((("failed", "red"), f": {problem}") if problem else ("rendered",)),
+            )
 
         page = write_review_page(manifest, review, on_object=rendered)
-        console.print(f"review page: {page}")
+        say(console, f"review page: {page}")
     if manifest.failures:
         raise typer.Exit(1)
 
@@ -95,13 +96,15 @@ def doctor_cmd(
     from opdsynth.doctor import run_doctor
 
     report = run_doctor(render=not no_render)
-    table = Table("check", "status", "detail", "fix")
+    from rich.text import Text
+
+    rows = []
     for c in report.checks:
-        status = "[green]ok[/green]" if c.ok else ("[red]FAIL[/red]" if c.fatal else "[yellow]warn[/yellow]")
-        table.add_row(c.name, status, c.detail, "" if c.ok else (c.fix or ""))
-    Console().print(table)
+        status = Text("ok", "green") if c.ok else (Text("FAIL", "red") if c.fatal else Text("warn", "yellow"))
+        rows.append((c.name, status, c.detail, "" if c.ok else (c.fix or "")))
+    Console().print(plain_table(("check", "status", "detail", "fix"), rows))
     if not report.can_render:
-        Console().print("[red]rendering cannot work here[/red]: run the fixes above")
+        say(Console(), ("rendering cannot work here", "red"), ": run the fixes above")
         raise typer.Exit(1)
 
 

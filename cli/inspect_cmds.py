@@ -7,6 +7,8 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from .output import error, say
+
 console = Console(stderr=True)
 
 
@@ -30,9 +32,9 @@ def preview_cmd(
     try:
         result = write_preview(PreviewConfig(root, out, split, n, seed, predictions, min_score, tile))
     except ValueError as e:
-        console.print(f"[red]error[/red]: {e}")
+        error(console, e)
         raise typer.Exit(2) from None
-    console.print(f"wrote {result.path}: {result.rows} x {result.cols} cells, {result.width} x {result.height} px")
+    say(console, f"wrote {result.path}: {result.rows} x {result.cols} cells, {result.width} x {result.height} px")
 
 
 def stats_cmd(
@@ -47,10 +49,10 @@ def stats_cmd(
     try:
         stats, paths = write_stats(root, out_dir)
     except ValueError as e:
-        console.print(f"[red]error[/red]: {e}")
+        error(console, e)
         raise typer.Exit(2) from None
     typer.echo(stats_markdown(stats))
-    console.print("wrote " + ", ".join(str(p) for p in paths.values()))
+    say(console, "wrote " + ", ".join(str(p) for p in paths.values()))
 
 
 def review_serve_cmd(
@@ -61,12 +63,12 @@ def review_serve_cmd(
     from opdsynth.inspect.review import OVERRIDES_NAME, serve_review
 
     def ready(url: str) -> None:
-        console.print(f"review page: {url}  (saves go to {review_dir / OVERRIDES_NAME}; Ctrl-C stops)")
+        say(console, f"review page: {url}  (saves go to {review_dir / OVERRIDES_NAME}; Ctrl-C stops)")
 
     try:
         serve_review(review_dir, port, on_ready=ready)
     except (ValueError, OSError) as e:
-        console.print(f"[red]error[/red]: {e}")
+        error(console, e)
         raise typer.Exit(2) from None
     except KeyboardInterrupt:
         pass

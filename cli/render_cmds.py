@@ -16,7 +16,8 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
-from rich.table import Table
+
+from .output import error, plain_table, say
 
 console = Console(stderr=True)
 
@@ -60,6 +61,11 @@ def render_cmd(
     max_mesh_mb: float = typer.Option(1024.0, "--max-mesh-mb", help="Skip objects whose meshes are larger."),
     encode_threads: int = typer.Option(2, "--encode-threads", help="PNG encoder threads per worker; 0 = inline."),
     h5: bool = typer.Option(False, "--h5", help="Also write the OPD h5 layout."),
+    randomize_fixed_links: bool = typer.Option(
+        False,
+        "--randomize-fixed-links",
+        help="Turn knobs, dials and wheels (continuous joints) to a seeded angle per object instead of 0.",
+    ),
 ) -> None:
     """Render articulated objects to an OPD-compatible COCO dataset."""
     from opdsynth.plan import RenderConfig
@@ -77,6 +83,7 @@ def render_cmd(
             rle=rle,
             max_mesh_mb=max_mesh_mb,
             encode_threads=encode_threads,
+            randomize_fixed_links=randomize_fixed_links,
         )
         cfg = RunConfig(
             out=out,
@@ -113,7 +120,7 @@ def render_cmd(
 
         state["t0"] = time.perf_counter()
         state["task"] = progress.add_task("objects", total=n_objects, images=0, rate="")
-        console.print(f"rendering {n_objects} objects, up to {n_images} images")
+        say(console, f"rendering {n_objects} objects, up to {n_images} images")
 
     def on_result(r) -> None:
         import time
@@ -122,42 +129,48 @@ def render_cmd(
         rate = state["images"] / max(time.perf_counter() - state["t0"], 1e-9)
         progress.update(state["task"], advance=1, images=state["images"], rate=f"({rate:.1f}/s)")
         if not r.ok:
-            progress.console.print(f"[red]failed {r.model_id}[/red] ({r.category}): {r.error}")
+            say(progress.console, (f"failed {r.model_id}", "red"), f" ({r.category}): {r.error}")
 
     try:
         with progress:
             report = run_render(cfg, on_plan, on_result)
     except (ValueError, RuntimeError) as e:
-        console.print(f"[red]error[/red]: {e}")
+        error(console, e)
         raise typer.Exit(2) from None
     _summary(report)
     if h5 and cfg.merge:
         from opdsynth.h5export import export_h5
 
-        console.print(f"h5: {', '.join(str(p) for p in export_h5(out))}")
+        say(console, f"h5: {', '.join(str(p) for p in export_h5(out))}")
     if report.failed:
         raise typer.Exit(1)
 
 
 def _summary(report) -> None:
+    from opdsynth.coverage import coverage_table
+
     done = [r for r in report.results if r.ok and not r.skipped]
     skipped = [r for r in report.results if r.skipped]
-    table = Table("category", "objects", "images", "annotations", title="render summary")
     per = Counter()
     for r in done:
         per[(r.category, "objects")] += 1
         per[(r.category, "images")] += r.images
         per[(r.category, "annotations")] += r.annotations
-    for cat in sorted({r.category for r in done}):
-        table.add_row(cat, str(per[(cat, "objects")]), str(per[(cat, "images")]), str(per[(cat, "annotations")]))
-    table.add_row("total", str(len(done)), str(sum(r.images for r in done)), str(sum(r.annotations for r in done)))
-    console.print(table)
-    console.print(
+    rows = [
+        (cat, per[(cat, "objects")], per[(cat, "images")], per[(cat, "annotations")])
+        for cat in sorted({r.category for r in done})
+    ]
+    rows.append(("total", len(done), sum(r.images for r in done), sum(r.annotations for r in done)))
+    console.print(plain_table(("category", "objects", "images", "annotations"), rows, title="render summary"))
+    cov = coverage_table(report.coverage)
+    console.print(plain_table(cov[0], cov[1:], title="coverage: objects found, kept, dropped by reason"))
+    say(
+        console,
         f"{len(done)} rendered, {len(skipped)} already complete, {len(report.failed)} failed; "
-        f"images per split {report.counts}; {report.seconds:.1f} s; report {report.report_path}"
+        f"images per split {report.counts}; {report.seconds:.1f} s; report {report.report_path}",
     )
     for r in report.failed:
-        console.print(f"  [red]{r.model_id}[/red] ({r.category}): {r.error}")
+        say(console, "  ", (str(r.model_id), "red"), f" ({r.category}): {r.error}")
 
 
 def merge_cmd(out: Path = typer.Argument(..., help="Dataset folder whose shards/ to merge.")) -> None:
@@ -165,7 +178,7 @@ def merge_cmd(out: Path = typer.Argument(..., help="Dataset folder whose shards/
     from opdsynth.writer import merge_shards
 
     counts = merge_shards(out)
-    console.print(f"merged: images per split {counts.images}, annotations per split {counts.annotations}")
+    say(console, f"merged: images per split {counts.images}, annotations per split {counts.annotations}")
 
 
 def validate_cmd(out: Path = typer.Argument(..., help="Dataset folder to check.")) -> None:
@@ -174,8 +187,8 @@ def validate_cmd(out: Path = typer.Argument(..., help="Dataset folder to check."
 
     ok, problems = validate_dataset(out)
     for p in problems:
-        console.print(f"[red]problem[/red]: {p}")
-    console.print("dataset is valid" if ok else f"{len(problems)} problem(s)")
+        say(console, ("problem", "red"), ": ", p)
+    say(console, "dataset is valid" if ok else f"{len(problems)} problem(s)")
     if not ok:
         raise typer.Exit(1)
 
@@ -190,7 +203,7 @@ def make_backgrounds_cmd(
     from opdsynth.backgrounds import make_room_backgrounds
 
     paths = make_room_backgrounds(out, count, seed, size)
-    console.print(f"wrote {len(paths)} backgrounds to {out}")
+    say(console, f"wrote {len(paths)} backgrounds to {out}")
 
 
 def register(app: typer.Typer) -> None:

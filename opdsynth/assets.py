@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, replace
@@ -18,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 URDF_NAME = "mobility.urdf"
-SUPPORTED_JOINT_TYPES = ("revolute", "prismatic", "fixed")
-MOVING_JOINT_TYPES = ("revolute", "prismatic")
+SUPPORTED_JOINT_TYPES = ("revolute", "prismatic", "continuous", "fixed")
+MOVING_JOINT_TYPES = ("revolute", "prismatic", "continuous")
+ROTATING_JOINT_TYPES = ("revolute", "continuous")
 _FORBIDDEN_XML = re.compile(rb"<!\s*(DOCTYPE|ENTITY)", re.IGNORECASE)
 
 
@@ -67,20 +69,30 @@ class Link:
 @dataclass(frozen=True)
 class Joint:
     name: str
-    type: str  # revolute | prismatic | fixed
+    type: str  # revolute | prismatic | continuous | fixed
     parent: str
     child: str
     xyz_parent: tuple[float, float, float]
     rpy_parent: tuple[float, float, float]
     axis_joint: tuple[float, float, float]  # unit, in the joint (= child) frame
-    lower: float  # rad or m; 0 for fixed
-    upper: float
+    lower: float  # rad or m; 0 for fixed; -inf for continuous (unbounded rotation)
+    upper: float  # +inf for continuous
     axis_obj: tuple[float, float, float]  # unit, object frame, with every joint at 0
     origin_obj: tuple[float, float, float]  # a point on the axis, object frame, every joint at 0
 
     @property
     def is_moving(self) -> bool:
         return self.type in MOVING_JOINT_TYPES
+
+    @property
+    def is_continuous(self) -> bool:
+        """An unlimited hinge (PartNet-Mobility `noLimit: true`): knobs, dials, wheels, turntables."""
+        return self.type == "continuous"
+
+    @property
+    def rest_value(self) -> float:
+        """Where a link that is not annotated is held: 0 on a continuous joint, else the lower limit."""
+        return 0.0 if self.is_continuous else self.lower
 
 
 @dataclass(frozen=True)
@@ -113,6 +125,22 @@ class ObjectAsset:
             out.append(name)
             todo.extend(j.child for j in self.joints if j.parent == name)
         return tuple(out)
+
+    def rigid_subtree(self, link_name: str) -> tuple[str, ...]:
+        """The link and the links fixed to it (through fixed joints only): what a part's mask covers.
+
+        A knob, dial or handle on its own joint below a door moves with the door but is not the door.
+        """
+        out, todo = [], [link_name]
+        while todo:
+            name = todo.pop(0)
+            out.append(name)
+            todo.extend(j.child for j in self.joints if j.parent == name and not j.is_moving)
+        return tuple(out)
+
+    def rest_qpos(self) -> dict[str, float]:
+        """Every moving joint at its rest value (lower limit; 0 for continuous joints)."""
+        return {j.name: j.rest_value for j in self.moving_joints}
 
     @cached_property
     def root_link(self) -> str:
@@ -187,6 +215,7 @@ def load_object(object_dir: Path | str) -> ObjectAsset:
         raise AssetError(root, URDF_NAME, "no <link> elements")
     link_names = {link.name for link in links}
     joints = _read_joints(root, tree, link_names)
+    _check_textures(root, {v.mesh_path for link in links for v in link.visuals})
     limits = {}
     for e in mv2:
         lim = (e.get("jointData") or {}).get("limit") if isinstance(e, dict) else None
@@ -286,13 +315,38 @@ def _read_link(root: Path, el: ET.Element, semantics: dict, mv2_by_link: dict) -
     return Link(name, tuple(visuals), sem_joint, sem_label, entry.get("name"), parts)
 
 
+_MTLLIB = re.compile(rb"^\s*mtllib\s+(.+?)\s*$", re.MULTILINE)
+_TEXTURE_MAPS = re.compile(r"^\s*(map_\w+|bump|disp|decal|norm)\s+(.+?)\s*$", re.MULTILINE)
+
+
+def _check_textures(root: Path, mesh_paths: set[Path]) -> None:
+    """Every texture an OBJ's materials name must exist inside the folder: SAPIEN stops on a missing one."""
+    checked: set[Path] = set()
+    for mesh in sorted(mesh_paths):
+        if mesh.suffix.lower() != ".obj":
+            continue
+        with mesh.open("rb") as f:
+            head = f.read(1 << 16)  # mtllib comes before the geometry in every exporter we know
+        for m in _MTLLIB.finditer(head):
+            mtl = (mesh.parent / m.group(1).decode("utf-8", "replace")).resolve()
+            if mtl in checked or not mtl.is_file():
+                continue  # a missing MTL only loses colours; the renderer carries on
+            checked.add(mtl)
+            for t in _TEXTURE_MAPS.finditer(mtl.read_text(encoding="utf-8", errors="replace")):
+                name = t.group(2).split()[-1]  # options such as -s 1 1 come before the file name
+                tex = (mtl.parent / name).resolve()
+                rel = os.path.relpath(mtl, root)
+                if root not in tex.parents:
+                    raise AssetError(root, rel, f"{t.group(1)} texture {name!r} escapes the object folder")
+                if not tex.is_file():
+                    raise AssetError(root, rel, f"{t.group(1)} texture {name!r} is missing ({tex})")
+
+
 def _read_joints(root: Path, tree: ET.Element, link_names: set[str]) -> tuple[Joint, ...]:
     joints = []
     for el in tree.findall("joint"):
         name, jtype = el.get("name"), el.get("type")
         where = f"joint {name!r}"
-        if jtype == "continuous":
-            raise AssetError(root, URDF_NAME, f"{where}: continuous joints (unbounded rotation) are not supported")
         if jtype not in SUPPORTED_JOINT_TYPES:
             raise AssetError(
                 root, URDF_NAME, f"{where}: unknown joint type {jtype!r}; valid: {SUPPORTED_JOINT_TYPES}"
@@ -315,6 +369,9 @@ def _read_joints(root: Path, tree: ET.Element, link_names: set[str]) -> tuple[Jo
             if norm < 1e-9:
                 raise AssetError(root, URDF_NAME, f"{where}: zero-length axis")
             axis = axis / norm
+        if jtype == "continuous":  # unbounded: a <limit> may give effort/velocity, never a range
+            lower, upper = -math.inf, math.inf
+        elif jtype in MOVING_JOINT_TYPES:
             limit = el.find("limit")
             if limit is None or limit.get("lower") is None or limit.get("upper") is None:
                 raise AssetError(root, URDF_NAME, f"{where}: a {jtype} joint needs <limit lower upper>")
@@ -375,7 +432,7 @@ def _pose_matrix(xyz, rpy) -> np.ndarray:
 
 def _joint_motion(joint: Joint, q: float) -> np.ndarray:
     T = np.eye(4)
-    if joint.type == "revolute":
+    if joint.type in ROTATING_JOINT_TYPES:
         T[:3, :3] = rotation_axis_angle(joint.axis_joint, q)
     elif joint.type == "prismatic":
         T[:3, 3] = np.array(joint.axis_joint) * q

@@ -12,9 +12,15 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from .coverage import NO_PART, CoverageRow, coverage_markdown, coverage_rows
+
 PART_LABELS = ("drawer", "door", "lid")
 SPLITS = ("train", "valid", "test")
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2  # 2: continuous and other held joints, closed state from geometry, failure reasons
+CLOSED_BY = ("urdf_lower", "geometry", "override")
+CLOSED_FLAG = (
+    "closed state"  # flags about a closed state say this after the link name: the review shows them first
+)
 
 
 @dataclass(frozen=True)
@@ -33,10 +39,28 @@ class PartRecord:
     open_value: float  # the far limit from closed: "fully open"
     links: tuple[str, ...]  # every link that moves with the part
     decisions: tuple[str, ...] = ()  # how label and closed value were decided, overrides included
+    closed_by: str = "urdf_lower"  # urdf_lower | geometry | override
+    # evidence of the geometric check: mean distance (m) of the part's vertices outside the static body's
+    # box with the part at its lower and at its upper limit; None when the body has no geometry
+    outside_at_limits_m: tuple[float, float] | None = None
 
     @property
     def range(self) -> float:
         return self.open_value - self.closed_value
+
+
+@dataclass(frozen=True)
+class HeldJoint:
+    """A moving joint that is not annotated (knob, wheel, button, handle, ...): held at `value` in every render."""
+
+    joint: str
+    link: str
+    type: str  # continuous | revolute | prismatic
+    value: float  # rad or m: 0 on a continuous joint, the lower limit otherwise
+
+    @property
+    def continuous(self) -> bool:
+        return self.type == "continuous"
 
 
 @dataclass(frozen=True)
@@ -59,15 +83,22 @@ class ObjectRecord:
     bbox_min_obj: tuple[float, float, float]  # all parts closed, metres
     bbox_max_obj: tuple[float, float, float]
     diagonal: float
+    held: tuple[HeldJoint, ...] = ()  # every moving joint that is not a part, at its rest value
 
     def closed_qpos(self) -> dict[str, float]:
         return {p.joint: p.closed_value for p in self.parts}
+
+    def rest_qpos(self) -> dict[str, float]:
+        """The joints that are not parts, at the values they are held at."""
+        return {h.joint: h.value for h in self.held}
 
 
 @dataclass(frozen=True)
 class Failure:
     object: str
     error: str
+    category: str = "?"  # meta.json model_cat when it could be read
+    reason: str = "broken file"  # the coverage table's column: broken file | unreadable
 
 
 @dataclass(frozen=True)
@@ -84,6 +115,12 @@ class Manifest:
             if o.model_id == model_id:
                 return o
         raise KeyError(f"model {model_id} is not in the manifest; it has {[o.model_id for o in self.objects]}")
+
+    def coverage(self) -> list[CoverageRow]:
+        """Per category: objects found, kept (an openable part), dropped by reason (no part, broken file)."""
+        outcomes = [(o.category, None if o.parts else NO_PART) for o in self.objects]
+        outcomes += [(f.category, f.reason) for f in self.failures]
+        return coverage_rows(outcomes)
 
     # ---- output --------------------------------------------------------------------------------------
     def to_json(self) -> dict:
@@ -131,6 +168,7 @@ class Manifest:
             lines.append(f"| {r['category']} | " + " | ".join(str(r[c]) for c in cols) + " |")
             total.update({c: r[c] for c in cols})
         lines.append("| **total** | " + " | ".join(str(total[c]) for c in cols) + " |")
+        lines += ["", "Coverage (objects found, kept, dropped by reason):", "", coverage_markdown(self.coverage())]
         if self.failures:
             lines += ["", f"{len(self.failures)} object(s) failed:"]
             lines += [f"- {f.object}: {f.error}" for f in self.failures]
@@ -144,7 +182,10 @@ def load_manifest(path: Path) -> Manifest:
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"manifest {path}: cannot read: {e}") from None
     if d.get("version") != MANIFEST_VERSION:
-        raise ValueError(f"manifest {path}: version {d.get('version')!r}, expected {MANIFEST_VERSION}")
+        raise ValueError(
+            f"manifest {path}: version {d.get('version')!r}, expected {MANIFEST_VERSION}: "
+            "re-run `opdsynth relabel-parts` on its data root"
+        )
     objects = []
     for o in d["objects"]:
         parts = tuple(_part_from(p) for p in o["parts"])
@@ -163,6 +204,7 @@ def load_manifest(path: Path) -> Manifest:
                 tuple(o["bbox_min_obj"]),
                 tuple(o["bbox_max_obj"]),
                 float(o["diagonal"]),
+                tuple(HeldJoint(h["joint"], h["link"], h["type"], float(h["value"])) for h in o["held"]),
             )
         )
     return Manifest(
@@ -191,6 +233,8 @@ def _part_from(p: dict) -> PartRecord:
         float(p["open_value"]),
         tuple(p["links"]),
         tuple(p.get("decisions", ())),
+        p["closed_by"],
+        None if p["outside_at_limits_m"] is None else tuple(p["outside_at_limits_m"]),
     )
 
 

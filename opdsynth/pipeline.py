@@ -20,6 +20,7 @@ import numpy as np
 from .annotate import annotate_part, build_motion
 from .assets import load_object
 from .backgrounds import Background, composite
+from .coverage import NO_PART, NOT_VISIBLE_ERROR
 from .manifest import ObjectRecord
 from .plan import RenderConfig, intrinsic_K, plan_object
 from .writer import (
@@ -62,6 +63,7 @@ class ObjectResult:
     start_unix_s: float = 0.0  # when that process began the object, wall clock
     end_unix_s: float = 0.0
     lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)
+    reason: str | None = None  # coverage reason of a failure when known at the source (else from `error`)
 
 
 NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change a written byte
@@ -110,83 +112,138 @@ def _write_variants(
         write_depth_png(paths.depth(name), depth_m, compression)
 
 
+class MeshTooLarge(ValueError):
+    """An object whose meshes exceed RenderConfig.max_mesh_mb: skipped before SAPIEN loads it."""
+
+
+@dataclass
+class _Rendered:
+    """What the render loop of one object produced."""
+
+    images: list[dict]
+    annotations: list[dict]
+    renders: int = 0
+    render_s: float = 0.0
+    encode_s: float = 0.0
+
+
 def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> ObjectResult:
+    """Plan, check, render every state and view, write into a private folder, move it into place, write the shard."""
     t_start = time.perf_counter()
     obj, cfg = task.record, task.config
     if not obj.parts:
-        return ObjectResult(obj.model_id, obj.category, False, error="no openable part")
-    root = Path(task.out_root)
-    paths = DatasetPaths(root)
-    tmp = paths.tmp_dir / f"{obj.model_id}.{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp_paths = DatasetPaths(tmp)
+        return ObjectResult(obj.model_id, obj.category, False, error=NO_PART)
     plan = plan_object(cfg, task.seed, obj, len(backgrounds))
-    K = intrinsic_K(cfg.size, cfg.fov_deg)
-    asset = load_object(task.object_dir)  # re-checked here: never hand SAPIEN a path that escapes the folder
+    urdf = _checked_urdf(task)
+    tmp = DatasetPaths(Path(task.out_root)).tmp_dir / f"{obj.model_id}.{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    encoder = _Encoder(cfg.encode_threads)
+    renderer.load(urdf, plan.light)
+    try:
+        _check_limits(renderer, obj)
+        out = _render_plan(renderer, task, plan, backgrounds, encoder, DatasetPaths(tmp))
+    finally:
+        renderer.unload()
+        encoder.close()
+    if not out.images:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return ObjectResult(
+            obj.model_id,
+            obj.category,
+            False,
+            renders=out.renders,
+            error=f"{NOT_VISIBLE_ERROR} in any of its {out.renders} renders (fewer than "
+            f"{max(cfg.min_part_pixels, 1)} pixels, --min-part-pixels)",
+        )
+    _commit(task, out, tmp)
+    return ObjectResult(
+        obj.model_id,
+        obj.category,
+        True,
+        len(out.images),
+        len(out.annotations),
+        out.renders,
+        None,
+        time.perf_counter() - t_start,
+        out.render_s,
+        out.encode_s,
+        peak_rss_mb=peak_rss_mb(),
+    )
+
+
+def _checked_urdf(task: ObjectTask) -> Path:
+    """Re-check the folder (never hand SAPIEN a path that escapes it) and the mesh size limit."""
+    obj, cfg = task.record, task.config
+    asset = load_object(task.object_dir)
     mesh_mb = sum(p.stat().st_size for p in {v.mesh_path for link in asset.links for v in link.visuals}) / 2**20
     if mesh_mb > cfg.max_mesh_mb:
-        raise ValueError(
+        raise MeshTooLarge(
             f"object {obj.model_id}: its meshes total {mesh_mb:.2f} MB, over the limit of "
             f"{cfg.max_mesh_mb:.2f} MB (RenderConfig.max_mesh_mb / --max-mesh-mb)"
         )
-    urdf = Path(task.object_dir) / "mobility.urdf"
-    # PNG encoding releases the GIL: overlap it with rendering
-    writers = ThreadPoolExecutor(max_workers=cfg.encode_threads) if cfg.encode_threads > 0 else None
-    renderer.load(urdf, plan.light)
-    try:
-        limits = renderer.qlimits()
-        for p in obj.parts:
-            lo, hi = limits.get(p.joint, (None, None))
-            if lo is None or abs(lo - p.lower) > 1e-4 or abs(hi - p.upper) > 1e-4:
-                raise ValueError(
-                    f"object {obj.model_id} {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest "
-                    f"says ({p.lower}, {p.upper}): re-run relabel-parts on this data"
-                )
-        renderer.set_qpos(obj.closed_qpos())
-        initial = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
-        link_index = {name: i + 1 for i, name in enumerate(renderer.link_names)}
-        part_link_ids = {p.part_id: np.array([link_index[n] for n in p.links]) for p in obj.parts}
-        images, annotations = [], []
-        pending: list = []
-        render_s = encode_s = 0.0
-        renders = 0
-        current_state = None
-        for item in plan.items:
-            qpos = dict(item.state.qpos)
-            if item.state != current_state:
-                renderer.set_qpos(qpos)
-                poses = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
-                current_state = item.state
-            T_world_cam = np.array(item.view.T_world_cam)
-            t0 = time.perf_counter()
-            frame = renderer.render(T_world_cam)
-            render_s += time.perf_counter() - t0
-            renders += 1
-            t0 = time.perf_counter()
-            anns = []
-            for p in obj.parts:
-                mask = np.isin(frame.link_ids, part_link_ids[p.part_id])
-                if int(mask.sum()) < max(cfg.min_part_pixels, 1):
-                    continue
-                motion = build_motion(
-                    p,
-                    p.label,
-                    poses[p.part_id].axis_obj,
-                    poses[p.part_id].origin_obj,
-                    initial[p.part_id].axis_obj,
-                    initial[p.part_id].origin_obj,
-                    qpos[p.joint],
-                    T_world_cam,
-                    obj.bbox_min_obj,
-                    obj.bbox_max_obj,
-                )
-                ann = annotate_part(mask, motion, cfg.rle, cfg.polygon_tolerance)
-                if ann is not None:
-                    anns.append(ann)
-            if not anns:
-                continue  # no openable part visible: the view is dropped
-            stem = item.stem(obj.model_id)
-            names = [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
+    return Path(task.object_dir) / "mobility.urdf"
+
+
+def _check_limits(renderer, obj: ObjectRecord) -> None:
+    limits = renderer.qlimits()
+    for p in obj.parts:
+        lo, hi = limits.get(p.joint, (None, None))
+        if lo is None or abs(lo - p.lower) > 1e-4 or abs(hi - p.upper) > 1e-4:
+            raise ValueError(
+                f"object {obj.model_id} {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest "
+                f"says ({p.lower}, {p.upper}): re-run relabel-parts on this data"
+            )
+
+
+class _Encoder:
+    """PNG encoding releases the GIL: overlap it with rendering on a few threads (0 = inline)."""
+
+    def __init__(self, threads: int):
+        self.pool = ThreadPoolExecutor(max_workers=threads) if threads > 0 else None
+        self.pending: list = []
+
+    def submit(self, *job) -> None:
+        if self.pool is None:
+            _write_variants(*job)
+            return
+        self.pending.append(self.pool.submit(_write_variants, *job))
+        if len(self.pending) > 8:  # bounded: frames waiting to be encoded hold memory
+            self.pending.pop(0).result()
+
+    def finish(self) -> None:
+        while self.pending:
+            self.pending.pop(0).result()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True)
+
+
+def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encoder, tmp_paths) -> _Rendered:
+    """Every item of the plan: articulate, render, annotate, queue the images; the held joints never move."""
+    obj, cfg = task.record, task.config
+    held = dict(plan.held_qpos)
+    renderer.set_qpos({**held, **obj.closed_qpos()})
+    initial = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
+    link_index = {name: i + 1 for i, name in enumerate(renderer.link_names)}
+    part_link_ids = {p.part_id: np.array([link_index[n] for n in p.links]) for p in obj.parts}
+    out = _Rendered([], [])
+    current_state, poses = None, {}
+    for item in plan.items:
+        qpos = dict(item.state.qpos)
+        if item.state != current_state:
+            renderer.set_qpos({**held, **qpos})
+            poses = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
+            current_state = item.state
+        T_world_cam = np.array(item.view.T_world_cam)
+        t0 = time.perf_counter()
+        frame = renderer.render(T_world_cam)
+        out.render_s += time.perf_counter() - t0
+        out.renders += 1
+        t0 = time.perf_counter()
+        anns = _annotate_frame(obj, cfg, frame, part_link_ids, poses, initial, qpos, T_world_cam)
+        if anns:  # no openable part visible: the view is dropped
+            names = _image_names(item, obj.model_id)
             job = (
                 tmp_paths,
                 obj.split,
@@ -195,49 +252,83 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
                 [backgrounds[b] for b in item.backgrounds],
                 cfg.png_compression,
             )
-            if writers is None:
-                _write_variants(*job)
-            else:
-                pending.append(writers.submit(_write_variants, *job))
-                if len(pending) > 8:  # bounded: frames waiting to be encoded hold memory
-                    pending.pop(0).result()
-            for name, b in zip(names, (None, *item.backgrounds), strict=True):
-                image_id = len(images) + 1
-                extra = {
-                    "model_id": obj.model_id,
-                    "part_id": None if item.state.part_id is None else str(item.state.part_id),
-                    "state_index": item.state.state_index,
-                    "view_index": item.view.index,
-                    "background": b,
-                    "background_file": None if b is None else backgrounds[b].name,
-                    "qpos": qpos,
-                }
-                images.append(
-                    image_record(
-                        image_id,
-                        name,
-                        cfg.size,
-                        cfg.fov_deg,
-                        K,
-                        T_world_cam,
-                        obj.category,
-                        obj.diagonal,
-                        task.seed,
-                        item.view,
-                        extra,
-                    )
-                )
-                for ann in anns:
-                    annotations.append(annotation_record(len(annotations) + 1, image_id, ann, cfg.size))
-            encode_s += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for f in pending:
-            f.result()
-        encode_s += time.perf_counter() - t0
-    finally:
-        renderer.unload()
-        if writers is not None:
-            writers.shutdown(wait=True)
+            encoder.submit(*job)
+            _add_records(out, task, item, names, backgrounds, qpos, held, T_world_cam, anns)
+        out.encode_s += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    encoder.finish()
+    out.encode_s += time.perf_counter() - t0
+    return out
+
+
+def _annotate_frame(obj, cfg, frame, part_link_ids, poses, initial, qpos, T_world_cam) -> list:
+    anns = []
+    for p in obj.parts:
+        mask = np.isin(frame.link_ids, part_link_ids[p.part_id])
+        if int(mask.sum()) < max(cfg.min_part_pixels, 1):
+            continue
+        pose, first = poses[p.part_id], initial[p.part_id]
+        motion = build_motion(
+            p,
+            p.label,
+            pose.axis_obj,
+            pose.origin_obj,
+            first.axis_obj,
+            first.origin_obj,
+            qpos[p.joint],
+            T_world_cam,
+            obj.bbox_min_obj,
+            obj.bbox_max_obj,
+        )
+        ann = annotate_part(mask, motion, cfg.rle, cfg.polygon_tolerance)
+        if ann is not None:
+            anns.append(ann)
+    return anns
+
+
+def _image_names(item, model_id: int) -> list[str]:
+    stem = item.stem(model_id)
+    return [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
+
+
+def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_world_cam, anns) -> None:
+    obj, cfg = task.record, task.config
+    K = intrinsic_K(cfg.size, cfg.fov_deg)
+    for name, b in zip(names, (None, *item.backgrounds), strict=True):
+        image_id = len(out.images) + 1
+        extra = {
+            "model_id": obj.model_id,
+            "part_id": None if item.state.part_id is None else str(item.state.part_id),
+            "state_index": item.state.state_index,
+            "view_index": item.view.index,
+            "background": b,
+            "background_file": None if b is None else backgrounds[b].name,
+            "qpos": qpos,
+            "held_qpos": held,
+        }
+        view = item.view
+        out.images.append(
+            image_record(
+                image_id,
+                name,
+                cfg.size,
+                cfg.fov_deg,
+                K,
+                T_world_cam,
+                obj.category,
+                obj.diagonal,
+                task.seed,
+                view,
+                extra,
+            )
+        )
+        for ann in anns:
+            out.annotations.append(annotation_record(len(out.annotations) + 1, image_id, ann, cfg.size))
+
+
+def _commit(task: ObjectTask, out: _Rendered, tmp: Path) -> None:
+    """Move the finished files into place, then write the shard: its presence marks the object complete."""
+    obj = task.record
     shard = {
         "version": SHARD_VERSION,
         "model_id": obj.model_id,
@@ -245,31 +336,19 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
         "split": obj.split,
         "config_hash": task.config_hash,
         "seed": task.seed,
-        "images": images,
-        "annotations": annotations,
+        "images": out.images,
+        "annotations": out.annotations,
         "urdf_attr": {
             "diameter": obj.diagonal,
             "min_bound": list(obj.bbox_min_obj),
             "max_bound": list(obj.bbox_max_obj),
         },
-        "renders": renders,
+        "renders": out.renders,
     }
+    root = Path(task.out_root)
     _move_into_place(tmp, root)
     shutil.rmtree(tmp, ignore_errors=True)
-    atomic_write_json(paths.shard(obj.model_id), shard)  # last: marks the object complete
-    return ObjectResult(
-        obj.model_id,
-        obj.category,
-        True,
-        len(images),
-        len(annotations),
-        renders,
-        None,
-        time.perf_counter() - t_start,
-        render_s,
-        encode_s,
-        peak_rss_mb=peak_rss_mb(),
-    )
+    atomic_write_json(DatasetPaths(root).shard(obj.model_id), shard)
 
 
 def peak_rss_mb() -> float:

@@ -38,6 +38,7 @@ class RenderConfig:
     rle: bool = False  # write RLE instead of polygons
     encode_threads: int = 2  # PNG encoding overlapped with rendering; 0 = encode inline (does not change output)
     max_mesh_mb: float = 1024.0  # an object whose mesh files exceed this is skipped, not loaded
+    randomize_fixed_links: bool = False  # a seeded angle per object for links on continuous joints (knobs, wheels)
     ambient_range: tuple[float, float] = (0.35, 0.6)
     light_range: tuple[float, float] = (0.6, 1.1)
 
@@ -97,6 +98,8 @@ class ObjectPlan:
     seed: int
     light: LightSpec
     items: tuple[RenderItem, ...] = field(default=())
+    # joints that are not parts (knobs, wheels, buttons, handles), the same in every render of the object
+    held_qpos: tuple[tuple[str, float], ...] = ()
 
 
 def bates(rng: np.random.Generator, n: int) -> float:
@@ -151,6 +154,17 @@ def planned_renders(obj: ObjectRecord, config: RenderConfig) -> int:
     return config.views * (1 + len(obj.parts) * (1 + config.random_states))
 
 
+def plan_held_qpos(config: RenderConfig, seed: int, obj: ObjectRecord) -> tuple[tuple[str, float], ...]:
+    """Rest values of the joints that are not parts; with `randomize_fixed_links`, continuous joints get one
+    seeded angle in [-pi, pi) per object (rad), shared by all its renders."""
+    rng = object_rng(seed, obj.model_id, "held")
+    values = {}
+    for h in obj.held:
+        angle = float(rng.uniform(-math.pi, math.pi))  # drawn for every held joint: order-free per object
+        values[h.joint] = angle if config.randomize_fixed_links and h.continuous else h.value
+    return tuple(sorted(values.items()))
+
+
 def plan_object(config: RenderConfig, seed: int, obj: ObjectRecord, n_backgrounds: int) -> ObjectPlan:
     """Every render of one object: all closed; per part fully open and `random_states` random states."""
     lo, hi = np.array(obj.bbox_min_obj), np.array(obj.bbox_max_obj)
@@ -185,4 +199,4 @@ def plan_object(config: RenderConfig, seed: int, obj: ObjectRecord, n_background
         tuple(dirs),
         tuple(float(light_rng.uniform(*config.light_range)) * w for w in (1.0, 0.5)),
     )
-    return ObjectPlan(obj.model_id, seed, light, tuple(items))
+    return ObjectPlan(obj.model_id, seed, light, tuple(items), plan_held_qpos(config, seed, obj))

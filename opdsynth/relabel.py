@@ -16,7 +16,18 @@ from pathlib import Path
 import numpy as np
 
 from .assets import AssetError, ObjectAsset, load_object
-from .manifest import PART_LABELS, SPLITS, ExcludedLink, Failure, Manifest, ObjectRecord, PartRecord
+from .coverage import BROKEN
+from .manifest import (
+    CLOSED_FLAG,
+    PART_LABELS,
+    SPLITS,
+    ExcludedLink,
+    Failure,
+    HeldJoint,
+    Manifest,
+    ObjectRecord,
+    PartRecord,
+)
 
 DEFAULT_LABEL_TABLE = Path(__file__).resolve().parent.parent / "assets_manifest" / "label_table.json"
 SPLIT_RATIOS = (0.70, 0.15, 0.15)
@@ -105,14 +116,44 @@ def classify_link(asset: ObjectAsset, link_name: str, table: LabelTable) -> tupl
     return None, f"raw labels {list(link.raw_labels)} are not openable for {asset.category}"
 
 
-def closed_value_from_geometry(asset: ObjectAsset, joint_name: str, samples: int = 25) -> float | None:
-    """The joint value at which the part sits most inside the bounding box of the static body.
+# The geometric closed-state check, as fractions of the static body's box diagonal: a part "sits flush" at a
+# limit when its vertices lie on average at most FLUSH outside the body's box, and is "clearly out" at the other
+# limit when they lie at least CLEAR outside it and CLEAR_RATIO times further than at the flush end.
+FLUSH_FRACTION = 0.02
+CLEAR_FRACTION = 0.05
+CLEAR_RATIO = 4.0
 
-    None when the body has no geometry to compare with. Other joints stay at their lower limits.
+
+@dataclass(frozen=True)
+class ClosedEvidence:
+    """What the geometry says about where a part is closed."""
+
+    outside_lower_m: float  # mean distance of the part's vertices outside the body's box, part at lower
+    outside_upper_m: float  # the same at the upper limit
+    best_value: float  # the sampled joint value where the part sits most inside the box (lowest of ties)
+    body_diagonal_m: float
+
+    @property
+    def flush_end(self) -> str | None:
+        """'lower' or 'upper' when the geometry is decisive (flush at that end, clearly out at the other)."""
+        flush, clear = FLUSH_FRACTION * self.body_diagonal_m, CLEAR_FRACTION * self.body_diagonal_m
+        for end, here, there in (
+            ("lower", self.outside_lower_m, self.outside_upper_m),
+            ("upper", self.outside_upper_m, self.outside_lower_m),
+        ):
+            if here <= flush and there >= max(clear, CLEAR_RATIO * here):
+                return end
+        return None
+
+
+def closed_state_evidence(asset: ObjectAsset, joint_name: str, samples: int = 25) -> ClosedEvidence | None:
+    """How far the part sticks out of the static body's bounding box along its range.
+
+    None when the body or the part has no geometry to compare. Other joints stay at their rest values.
     """
     moving = {link for j in asset.moving_joints for link in asset.subtree(j.child)}
     body = tuple(link.name for link in asset.links if link.name not in moving)
-    qpos = {j.name: j.lower for j in asset.moving_joints}
+    qpos = asset.rest_qpos()
     body_pts = asset.points_obj(qpos, body)
     if len(body_pts) == 0:
         return None
@@ -128,96 +169,157 @@ def closed_value_from_geometry(asset: ObjectAsset, joint_name: str, samples: int
         outside = np.maximum(np.maximum(lo - pts, pts - hi), 0.0)
         scores.append(float(np.linalg.norm(outside, axis=1).mean()))
     scores = np.array(scores)
-    tol = 1e-3 * float(np.linalg.norm(hi - lo))
-    best = np.flatnonzero(scores <= scores.min() + tol)
-    return float(values[best[0]])  # the lowest value among equally good ones
+    diagonal = float(np.linalg.norm(hi - lo))
+    best = np.flatnonzero(scores <= scores.min() + 1e-3 * diagonal)
+    return ClosedEvidence(float(scores[0]), float(scores[-1]), float(values[best[0]]), diagonal)
+
+
+def closed_value_from_geometry(asset: ObjectAsset, joint_name: str, samples: int = 25) -> float | None:
+    """The joint value at which the part sits most inside the bounding box of the static body."""
+    ev = closed_state_evidence(asset, joint_name, samples)
+    return None if ev is None else ev.best_value
+
+
+@dataclass(frozen=True)
+class ClosedDecision:
+    closed_value: float
+    open_value: float
+    closed_by: str  # urdf_lower | geometry
+    evidence: ClosedEvidence | None
+    decision: str  # for the part's decisions
+    flag: str | None  # for the reviewer
+
+
+def decide_closed_state(asset: ObjectAsset, joint, link_name: str) -> ClosedDecision:
+    """The geometry's end where it is decisive; otherwise the URDF lower limit, flagged when geometry disagrees."""
+    ev = closed_state_evidence(asset, joint.name)
+    lower, upper = joint.lower, joint.upper
+    end = ev.flush_end if ev is not None else None
+    if ev is not None:
+        seen = f"{ev.outside_lower_m:.3g} m at the lower limit, {ev.outside_upper_m:.3g} m at the upper"
+    if end == "upper":
+        return ClosedDecision(
+            upper,
+            lower,
+            "geometry",
+            ev,
+            f"closed {upper:.6g}: geometry, the URDF upper limit (the part sits flush with the body there and "
+            f"clearly out at the lower limit; outside the body box: {seen})",
+            f"{link_name}: {CLOSED_FLAG} at the URDF upper limit {upper:.4g}, decided by geometry ({seen})",
+        )
+    if end == "lower":
+        return ClosedDecision(
+            lower,
+            upper,
+            "geometry",
+            ev,
+            f"closed {lower:.6g}: geometry agrees with the URDF lower limit ({seen})",
+            None,
+        )
+    why = "no body geometry to compare" if ev is None else f"outside the body box: {seen}"
+    best = "" if ev is None else f", the geometry's best fit is {ev.best_value:.4g}"
+    flag = (
+        f"{link_name}: {CLOSED_FLAG} not decided by geometry ({why}{best}); using the URDF lower limit "
+        f"{lower:.4g} (correct it with set_closed)"
+    )
+    return ClosedDecision(lower, upper, "urdf_lower", ev, f"closed {lower:.6g}: the URDF lower limit; {why}", flag)
+
+
+def _exclusion(asset: ObjectAsset, joint, table: LabelTable) -> tuple[str | None, str | None, str | None]:
+    """(label, exclusion reason, flag) of one moving link: a reason means it is held, not annotated."""
+    link = asset.link(joint.child)
+    label, reason = classify_link(asset, joint.child, table)
+    if joint.is_continuous:
+        if label is not None:
+            why = (
+                f"{reason}, but its joint {joint.name!r} is continuous (unbounded rotation): it has no range "
+                f"to annotate, so it is held at {joint.rest_value:g} rad"
+            )
+            return label, why, f"{link.name}: openable label on a continuous joint, excluded: {why}"
+        why = f"continuous joint {joint.name!r} (a knob, dial, wheel or turntable): not an openable part"
+        return None, why, None
+    if label is None:
+        return None, reason, None
+    if link.part_id is None:
+        return label, f"link name {link.name!r} is not link_N, so it has no part id", None
+    if joint.upper - joint.lower <= 1e-6:
+        return label, f"degenerate limits [{joint.lower}, {joint.upper}]: the part cannot move", None
+    return label, None, None
+
+
+def _part_record(asset: ObjectAsset, joint, label: str, reason: str) -> tuple[PartRecord, list[str]]:
+    link = asset.link(joint.child)
+    closed = decide_closed_state(asset, joint, link.name)
+    flags = [closed.flag] if closed.flag else []
+    mv2 = asset.mobility_v2_limits.get(link.name)
+    if mv2 is not None:
+        lo2, hi2 = sorted(mv2)
+        if abs(lo2 - joint.lower) > 1e-3 or abs(hi2 - joint.upper) > 1e-3:
+            flags.append(
+                f"{link.name}: mobility_v2.json limits [{lo2:.4g}, {hi2:.4g}] differ from mobility.urdf "
+                f"[{joint.lower:.4g}, {joint.upper:.4g}]; using the URDF (what the renderer loads)"
+            )
+    ev = closed.evidence
+    part = PartRecord(
+        part_id=link.part_id,
+        link=link.name,
+        joint=joint.name,
+        raw_labels=link.raw_labels,
+        label=label,
+        joint_type=joint.type,
+        axis_obj=joint.axis_obj,
+        origin_obj=joint.origin_obj,
+        lower=joint.lower,
+        upper=joint.upper,
+        closed_value=closed.closed_value,
+        open_value=closed.open_value,
+        links=asset.rigid_subtree(link.name),
+        decisions=(f"label {label}: {reason}", closed.decision),
+        closed_by=closed.closed_by,
+        outside_at_limits_m=None if ev is None else (ev.outside_lower_m, ev.outside_upper_m),
+    )
+    return part, flags
 
 
 def relabel_object(
     asset: ObjectAsset, table: LabelTable, data_root: Path, folder: Path | None = None
 ) -> ObjectRecord:
     """Pass one for one object; the split is filled in later ("" here). `folder` is the object's folder as
-    found under the data root (it may be a symlink; the record keeps that name, not its target)."""
-    parts, excluded, flags = [], [], []
+    found under the data root (it may be a symlink; the record keeps that name, not its target).
+
+    Every moving link is either a part or excluded with its reason and held at its rest value in every render
+    (continuous joints at 0 rad, the others at their lower limit)."""
+    parts, excluded, held, flags = [], [], [], []
     for joint in asset.moving_joints:
         link = asset.link(joint.child)
-        label, reason = classify_link(asset, joint.child, table)
-        if label is None:
-            excluded.append(ExcludedLink(link.name, joint.name, link.raw_labels, reason))
+        label, why_not, flag = _exclusion(asset, joint, table)
+        if flag:
+            flags.append(flag)
+        if why_not is not None:
+            excluded.append(ExcludedLink(link.name, joint.name, link.raw_labels, why_not))
+            held.append(HeldJoint(joint.name, link.name, joint.type, joint.rest_value))
             continue
-        if link.part_id is None:
-            excluded.append(
-                ExcludedLink(
-                    link.name,
-                    joint.name,
-                    link.raw_labels,
-                    f"link name {link.name!r} is not link_N, so it has no part id",
-                )
-            )
-            continue
-        if joint.upper - joint.lower <= 1e-6:
-            excluded.append(
-                ExcludedLink(
-                    link.name,
-                    joint.name,
-                    link.raw_labels,
-                    f"degenerate limits [{joint.lower}, {joint.upper}]: the part cannot move",
-                )
-            )
-            continue
-        decisions = [f"label {label}: {reason}", f"closed {joint.lower:.6g}: the URDF lower limit"]
-        geo = closed_value_from_geometry(asset, joint.name)
-        if geo is not None and abs(geo - joint.lower) > 0.1 * (joint.upper - joint.lower):
-            flags.append(
-                f"{link.name}: geometry puts the closed state at {geo:.4g}, the URDF lower limit is "
-                f"{joint.lower:.4g}; using the lower limit (override with set_closed)"
-            )
-        mv2 = asset.mobility_v2_limits.get(link.name)
-        if mv2 is not None:
-            lo2, hi2 = sorted(mv2)
-            if abs(lo2 - joint.lower) > 1e-3 or abs(hi2 - joint.upper) > 1e-3:
-                note = (
-                    f"{link.name}: mobility_v2.json limits [{lo2:.4g}, {hi2:.4g}] differ from mobility.urdf "
-                    f"[{joint.lower:.4g}, {joint.upper:.4g}]; using the URDF (what the renderer loads)"
-                )
-                flags.append(note)
-        parts.append(
-            PartRecord(
-                part_id=link.part_id,
-                link=link.name,
-                joint=joint.name,
-                raw_labels=link.raw_labels,
-                label=label,
-                joint_type=joint.type,
-                axis_obj=joint.axis_obj,
-                origin_obj=joint.origin_obj,
-                lower=joint.lower,
-                upper=joint.upper,
-                closed_value=joint.lower,
-                open_value=joint.upper,
-                links=asset.subtree(link.name),
-                decisions=tuple(decisions),
-            )
-        )
-    return _with_bbox(
-        asset,
-        ObjectRecord(
-            asset.model_id,
-            asset.category,
-            "",
-            _relpath(folder if folder is not None else asset.root, data_root),
-            tuple(parts),
-            tuple(excluded),
-            tuple(flags),
-            (0.0,) * 3,
-            (0.0,) * 3,
-            0.0,
-        ),
+        part, part_flags = _part_record(asset, joint, label, classify_link(asset, joint.child, table)[1])
+        parts.append(part)
+        flags.extend(part_flags)
+    record = ObjectRecord(
+        asset.model_id,
+        asset.category,
+        "",
+        _relpath(folder if folder is not None else asset.root, data_root),
+        tuple(parts),
+        tuple(excluded),
+        tuple(flags),
+        (0.0,) * 3,
+        (0.0,) * 3,
+        0.0,
+        tuple(held),
     )
+    return _with_bbox(asset, record)
 
 
 def _with_bbox(asset: ObjectAsset, rec: ObjectRecord) -> ObjectRecord:
-    lo, hi = asset.bbox_obj({j.name: j.lower for j in asset.moving_joints} | rec.closed_qpos())
+    lo, hi = asset.bbox_obj(asset.rest_qpos() | rec.closed_qpos())
     return replace(
         rec,
         bbox_min_obj=tuple(map(float, lo)),
@@ -243,6 +345,7 @@ def apply_overrides(
 ) -> ObjectRecord:
     parts = {p.link: p for p in rec.parts}
     excluded = {e.link: e for e in rec.excluded}
+    held = {h.joint: h for h in rec.held}
     for o in overrides:
         tag = f"override {o.action}" + (f" ({o.note})" if o.note else "")
         if o.link not in parts and o.link not in excluded:
@@ -254,29 +357,22 @@ def apply_overrides(
             if o.link in parts:
                 p = parts.pop(o.link)
                 excluded[o.link] = ExcludedLink(p.link, p.joint, p.raw_labels, f"rejected by reviewer: {tag}")
+                joint = next(j for j in asset.joints if j.name == p.joint)
+                held[p.joint] = HeldJoint(joint.name, p.link, joint.type, joint.rest_value)
             continue
         if o.link in excluded and o.action in ("accept", "relabel"):
             e = excluded.pop(o.link)
             joint = next(j for j in asset.joints if j.name == e.joint)
+            if joint.is_continuous or asset.link(o.link).part_id is None:
+                raise ValueError(
+                    f"override {o.action} for model {o.model_id}: link {o.link!r} cannot be a part: {e.reason}"
+                )
             label = o.label or (
                 "drawer" if joint.type == "prismatic" else table.revolute_label_for(asset.category)
             )
-            parts[o.link] = PartRecord(
-                asset.link(o.link).part_id,
-                o.link,
-                joint.name,
-                e.raw_labels,
-                label,
-                joint.type,
-                joint.axis_obj,
-                joint.origin_obj,
-                joint.lower,
-                joint.upper,
-                joint.lower,
-                joint.upper,
-                asset.subtree(o.link),
-                (f"label {label}: {tag} (was excluded: {e.reason})",),
-            )
+            part, _ = _part_record(asset, joint, label, f"{tag} (was excluded: {e.reason})")
+            parts[o.link] = part
+            held.pop(joint.name, None)
             continue
         if o.link not in parts:
             raise ValueError(
@@ -299,9 +395,16 @@ def apply_overrides(
                 closed_value=o.closed_value,
                 open_value=far,
                 decisions=(*p.decisions, f"closed {o.closed_value:.6g}: {tag}"),
+                closed_by="override",
             )
     ordered = tuple(sorted(parts.values(), key=lambda p: p.part_id))
-    return _with_bbox(asset, replace(rec, parts=ordered, excluded=tuple(excluded[k] for k in sorted(excluded))))
+    rec = replace(
+        rec,
+        parts=ordered,
+        excluded=tuple(excluded[k] for k in sorted(excluded)),
+        held=tuple(held[k] for k in sorted(held)),
+    )
+    return _with_bbox(asset, rec)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -331,6 +434,15 @@ def assign_splits(objects: Sequence[tuple[int, str]], seed: int, ratios=SPLIT_RA
         counts[k] += 1
         out[model_id] = SPLITS[k]
     return out
+
+
+def _category_of(folder: Path) -> str:
+    """meta.json's model_cat of a folder that failed to load, for the coverage table; '?' when unreadable."""
+    try:
+        cat = json.loads((Path(folder) / "meta.json").read_text(encoding="utf-8")).get("model_cat")
+    except (OSError, ValueError, AttributeError):
+        return "?"
+    return cat if isinstance(cat, str) and cat else "?"
 
 
 def find_object_dirs(data_root: Path, ids: Sequence[int] | None = None) -> list[Path]:
@@ -367,7 +479,8 @@ def relabel_parts(
             if on_object:
                 on_object(folder.name, None)
         except (AssetError, OSError) as e:
-            failures.append(Failure(folder.name, str(e)))
+            reason = BROKEN if isinstance(e, AssetError) else "unreadable"
+            failures.append(Failure(folder.name, str(e), _category_of(folder), reason))
             if on_object:
                 on_object(folder.name, str(e))
     known = {r.model_id for r in records}

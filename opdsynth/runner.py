@@ -13,6 +13,7 @@ from pathlib import Path
 
 from . import __version__
 from .backgrounds import load_backgrounds
+from .coverage import NO_PART, CoverageRow, coverage_json, coverage_rows, drop_reason, result_outcomes
 from .manifest import Manifest, load_manifest
 from .pipeline import ObjectResult, ObjectTask, config_hash, shard_status
 from .plan import RenderConfig, planned_renders
@@ -58,6 +59,7 @@ class RunReport:
     counts: dict[str, int]
     seconds: float
     report_path: Path
+    coverage: list[CoverageRow] = field(default_factory=list)
 
     @property
     def failed(self) -> list[ObjectResult]:
@@ -164,12 +166,13 @@ def run_render(
     selected = shard_slice([o.model_id for o in manifest.objects], cfg.shard)
     tasks, results = [], []
     for f in manifest.failures:
-        results.append(ObjectResult(int(f.object) if f.object.isdigit() else -1, "?", False, error=f.error))
+        model_id = int(f.object) if f.object.isdigit() else -1
+        results.append(ObjectResult(model_id, f.category, False, error=f.error, reason=f.reason))
     for o in manifest.objects:
         if o.model_id not in selected:
             continue
         if not o.parts:
-            results.append(ObjectResult(o.model_id, o.category, False, error="no openable part"))
+            results.append(ObjectResult(o.model_id, o.category, False, error=NO_PART, reason=NO_PART))
             continue
         status = shard_status(out, o.model_id, chash)
         if status == "complete" and not cfg.force:
@@ -198,6 +201,7 @@ def run_render(
     shutil.rmtree(paths.tmp_dir, ignore_errors=True)
     merged = merge_shards(out) if cfg.merge else None
     counts = merged.images if merged else {}
+    coverage = coverage_rows(result_outcomes(results))
     report = {
         "config": {**asdict(cfg), "out": str(out)},
         "config_hash": chash,
@@ -209,11 +213,19 @@ def run_render(
             "skipped_complete": sum(r.skipped for r in results),
             "failed": sum(not r.ok for r in results),
         },
+        "coverage": coverage_json(coverage),
         "images_per_split": counts,
         "images": sum(counts.values()),
         "annotations": sum(merged.annotations.values()) if merged else None,
         "failures": [
-            {"model_id": r.model_id, "category": r.category, "error": r.error} for r in results if not r.ok
+            {
+                "model_id": r.model_id,
+                "category": r.category,
+                "reason": r.reason or drop_reason(r.error),
+                "error": r.error,
+            }
+            for r in results
+            if not r.ok
         ],
         "timings": {
             "seconds": time.perf_counter() - t0,
@@ -228,4 +240,4 @@ def run_render(
     }
     report_path = paths.report if cfg.shard is None else out / f"report.shard{cfg.shard[0]}of{cfg.shard[1]}.json"
     atomic_write_json(report_path, json.loads(json.dumps(report, default=str)))
-    return RunReport(results, counts, time.perf_counter() - t0, report_path)
+    return RunReport(results, counts, time.perf_counter() - t0, report_path, coverage)

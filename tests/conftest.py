@@ -12,6 +12,7 @@ SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_sam
 if not SAMPLES.is_dir():
     SAMPLES = Path(os.environ.get("OPDSYNTH_SAMPLES", "/work/shared/partnet_mobility_samples"))
 SAMPLE_IDS = (40147, 45780, 7179, 47645, 20279, 7236, 11700)
+MORE = SAMPLES.parent / "partnet_mobility_more"  # 23 more real objects, 8 of them with continuous joints
 
 _RENDER_OK: tuple[bool, str] | None = None
 
@@ -39,3 +40,15 @@ def samples_root() -> Path:
     if not SAMPLES.is_dir():
         pytest.fail(f"the PartNet-Mobility samples are missing at {SAMPLES}")
     return SAMPLES
+
+
+@pytest.fixture(scope="session")
+def real_root(samples_root, tmp_path_factory) -> Path:
+    """All 30 real objects (the samples and partnet_mobility_more) as symlinks in one data root."""
+    if not MORE.is_dir():
+        pytest.fail(f"the PartNet-Mobility objects of partnet_mobility_more are missing at {MORE}")
+    root = tmp_path_factory.mktemp("real30")
+    for folder in (*samples_root.iterdir(), *MORE.iterdir()):
+        if folder.is_dir() and folder.name.isdigit():
+            (root / folder.name).symlink_to(folder, target_is_directory=True)
+    return root

@@ -61,16 +61,6 @@ def test_closed_states(manifest):
     assert (hi0 - lo0)[0] > manifest.object(20279).bbox_max_obj[0] - manifest.object(20279).bbox_min_obj[0] + 0.1
 
 
-def test_geometry_disagreement_is_flagged(tmp_path):
-    from fixtures_objects import write_tiny_object
-
-    # The door opens outward towards -1.0 and is closed at the upper limit 0: geometry says 0, not -1.
-    write_tiny_object(tmp_path, 3, lower="-1.0", upper="0.0")
-    m = relabel_parts(tmp_path)
-    flags = [f for f in m.object(3).flags if "geometry puts the closed state at 0" in f]
-    assert len(flags) == 1 and "URDF lower limit is -1" in flags[0]
-
-
 def test_splits_deterministic_stratified():
     objs = [(i, "A") for i in range(40)] + [(100 + i, "B") for i in range(20)]
     s1, s2 = assign_splits(objs, seed=3), assign_splits(objs, seed=3)

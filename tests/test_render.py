@@ -7,15 +7,14 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from pycocotools import mask as mask_utils
+from motion_proof import K_of, T_world_cam_of, backproject, check_motion_proofs, decode, depth_m, load_all
 from pycocotools.coco import COCO
 
-from opdsynth.assets import load_object, rotation_axis_angle
+from opdsynth.assets import load_object
 from opdsynth.plan import RenderConfig, intrinsic_K, look_at_T_world_cam
 from opdsynth.runner import RunConfig, run_render
 
@@ -37,51 +36,9 @@ def dataset(require_renderer, samples_root, tmp_path_factory):
     return {"out": out, "root": root, "gen": gen, "report": report}
 
 
-def _load_all(out: Path) -> tuple[list[dict], list[dict]]:
-    images, anns = [], []
-    for split in ("train", "valid", "test"):
-        d = json.loads((out / "annotations" / f"MotionNet_{split}.json").read_text())
-        for img in d["images"]:
-            img["_split"] = split
-        by_id = {img["id"]: img for img in d["images"]}
-        for a in d["annotations"]:
-            a["_image"] = by_id[a["image_id"]]
-        images += d["images"]
-        anns += d["annotations"]
-    return images, anns
-
-
-def _decode(ann: dict) -> np.ndarray:
-    h, w = ann["height"], ann["width"]
-    return mask_utils.decode(mask_utils.merge(mask_utils.frPyObjects(ann["segmentation"], h, w))).astype(bool)
-
-
-def _depth_m(out: Path, img: dict) -> np.ndarray:
-    d = cv2.imread(str(out / "depth" / img["depth_file_name"]), cv2.IMREAD_UNCHANGED)
-    assert d.dtype == np.uint16
-    return d.astype(np.float64) / 1000.0
-
-
-def _backproject(mask: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """OpenGL camera-frame points of the masked pixels (pixel centres)."""
-    rows, cols = np.nonzero(mask & (depth_m > 0))
-    d = depth_m[rows, cols]
-    x = (cols + 0.5 - K[0, 2]) * d / K[0, 0]
-    y = -(rows + 0.5 - K[1, 2]) * d / K[1, 1]
-    return np.stack([x, y, -d], axis=1)
-
-
-def _K(img: dict) -> np.ndarray:
-    return np.array(img["camera"]["intrinsic"]["matrix"]).reshape(3, 3).T
-
-
-def _T_world_cam(img: dict) -> np.ndarray:
-    return np.array(img["camera"]["extrinsic"]["matrix"]).reshape(4, 4).T
-
-
 def test_counts_files_and_coco(dataset):
     out = dataset["out"]
-    images, anns = _load_all(out)
+    images, anns = load_all(out)
     # 40147: 2 parts -> 25 + 100 x 2; the generated cabinet: 25 + 100 x parts, minus dropped views
     parts = len(dataset["gen"].parts)
     assert len(images) <= 225 + 25 + 100 * parts and len(images) >= 200
@@ -106,9 +63,9 @@ def test_counts_files_and_coco(dataset):
 
 
 def test_camera_frame_is_object_frame_mapped_by_extrinsic(dataset):
-    _, anns = _load_all(dataset["out"])
+    _, anns = load_all(dataset["out"])
     for a in anns[::7]:
-        m, T = a["motion"], _T_world_cam(a["_image"])
+        m, T = a["motion"], T_world_cam_of(a["_image"])
         T_cam = np.linalg.inv(T)
         np.testing.assert_allclose(T_cam[:3, :3] @ m["axis_obj"], m["current_axis"], atol=1e-6)
         np.testing.assert_allclose(T_cam[:3, :3] @ m["origin_obj"] + T_cam[:3, 3], m["current_origin"], atol=1e-6)
@@ -125,58 +82,15 @@ def test_camera_frame_is_object_frame_mapped_by_extrinsic(dataset):
         np.testing.assert_allclose(a_back / np.linalg.norm(a_back), m["axis_obj"], atol=1e-6)
 
 
-def _move(points: np.ndarray, m: dict, delta: float) -> np.ndarray:
-    axis, origin = np.array(m["initial_axis"]), np.array(m["initial_origin"])
-    if m["type"] == "translation":
-        return points + delta * axis
-    R = rotation_axis_angle(axis, delta)
-    return (points - origin) @ R.T + origin
-
-
-def _nn_median(moved_a: np.ndarray, b: np.ndarray) -> float:
-    """Median nearest-neighbour distance between the moved state-A points and the state-B points.
-
-    Taken in the direction that is not hurt by occlusion: the smaller of A->B and B->A (a part seen edge-on
-    in B shows few of A's points; a part that turns shows in B a face that A did not see)."""
-    from scipy.spatial import cKDTree
-
-    return min(float(np.median(cKDTree(b).query(moved_a)[0])), float(np.median(cKDTree(moved_a).query(b)[0])))
-
-
 def test_annotated_motion_moves_pixels_onto_the_other_state(dataset):
     """Back-project a part in the closed state, move it by the annotated motion, land on the part in another state."""
-    out = dataset["out"]
-    images, anns = _load_all(out)
-    plain = {a["_image"]["file_name"]: [] for a in anns if a["_image"]["opdsynth"]["background"] is None}
-    for a in anns:
-        if a["_image"]["file_name"] in plain:
-            plain[a["_image"]["file_name"]].append(a)
-    checked = {"rotation": 0, "translation": 0}
-    for name, state_anns in sorted(plain.items()):
-        img = state_anns[0]["_image"]
-        meta = img["opdsynth"]
-        if meta["state_index"] not in (1, 2) or checked["rotation"] + checked["translation"] >= 16:
-            continue
-        model, pid, view = meta["model_id"], meta["part_id"], meta["view_index"]
-        closed_name = f"{model}-0-{view}.png"
-        ann_b = next((a for a in state_anns if a["motion"]["partId"] == pid), None)
-        ann_a = next((a for a in plain.get(closed_name, []) if a["motion"]["partId"] == pid), None)
-        if ann_a is None or ann_b is None or ann_a["area"] < 300 or ann_b["area"] < 300:
-            continue
-        K = _K(img)
-        pts_a = _backproject(_decode(ann_a), _depth_m(out, ann_a["_image"]), K)
-        pts_b = _backproject(_decode(ann_b), _depth_m(out, img), K)
-        m = ann_a["motion"]
-        delta = ann_b["motion"]["value"] - m["value"]
-        if abs(delta) < 0.05:
-            continue
-        diag = img["diagonal"]
-        right = _nn_median(_move(pts_a, m, delta), pts_b) / diag
-        wrong_sign = _nn_median(_move(pts_a, m, -delta), pts_b) / diag
-        assert right < 0.02, (name, right)
-        assert wrong_sign > 2 * right and wrong_sign > 0.02, (name, right, wrong_sign)
-        checked[m["type"]] += 1
-    assert checked["rotation"] >= 2 and checked["translation"] >= 2, checked
+    checked = check_motion_proofs(dataset["out"], max_per_part=4)
+    _, anns = load_all(dataset["out"])
+    types = {(a["_image"]["opdsynth"]["model_id"], a["motion"]["partId"]): a["motion"]["type"] for a in anns}
+    per_type = {"rotation": 0, "translation": 0}
+    for key, n in checked.items():
+        per_type[types[key]] += n
+    assert per_type["rotation"] >= 2 and per_type["translation"] >= 2, per_type
 
 
 def _mesh_at(asset, qpos: dict):
@@ -198,12 +112,12 @@ def _mesh_at(asset, qpos: dict):
 
 def test_depth_backprojects_onto_the_surface(dataset):
     out, root = dataset["out"], dataset["root"]
-    images, _ = _load_all(out)
+    images, _ = load_all(out)
     for model in (REAL_ID, dataset["gen"].model_id):
         img = next(i for i in images if i["file_name"] == f"{model}-0-1.png")
-        depth = _depth_m(out, img)
-        pts_cam = _backproject(depth > 0, depth, _K(img))[::7]
-        T = _T_world_cam(img)
+        depth = depth_m(out, img)
+        pts_cam = backproject(depth > 0, depth, K_of(img))[::7]
+        T = T_world_cam_of(img)
         pts_obj = pts_cam @ T[:3, :3].T + T[:3, 3]
         asset = load_object(root / str(model))
         mesh = _mesh_at(asset, img["opdsynth"]["qpos"])
@@ -219,7 +133,7 @@ def test_polygons_match_raw_masks_and_background_depth(dataset):
     from opdsynth.render_sapien import SapienRenderer
 
     out, root = dataset["out"], dataset["root"]
-    images, anns = _load_all(out)
+    images, anns = load_all(out)
     manifest = relabel_parts(root)
     cfg = RenderConfig()
     renderer = SapienRenderer(cfg)
@@ -247,14 +161,14 @@ def test_polygons_match_raw_masks_and_background_depth(dataset):
                     if raw.sum() < cfg.min_part_pixels:
                         assert ann is None
                         continue
-                    dec = _decode(ann)
+                    dec = decode(ann)
                     iou = (dec & raw).sum() / (dec | raw).sum()
                     assert iou >= 0.95, (stem, p.part_id, iou)
                     assert ann["area"] == raw.sum()
                 # composite depth: the object's where it is, background never in front of it
                 img = next((i for i in images if i["file_name"] == f"{stem}+bg0.png"), None)
                 if img is not None:
-                    d_bg = _depth_m(out, img)
+                    d_bg = depth_m(out, img)
                     on = frame.link_ids > 0
                     np.testing.assert_allclose(d_bg[on], np.round(frame.depth_m[on] * 1000) / 1000, atol=1e-9)
                     assert d_bg[~on & (d_bg > 0)].min() >= d_bg[on].max()
@@ -265,7 +179,7 @@ def test_polygons_match_raw_masks_and_background_depth(dataset):
 
 def test_procedural_hinges_are_exact(dataset):
     gen = dataset["gen"]
-    _, anns = _load_all(dataset["out"])
+    _, anns = load_all(dataset["out"])
     by_part = {}
     for a in anns:
         if a["_image"]["opdsynth"]["model_id"] == gen.model_id:

@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..manifest import Manifest, ObjectRecord
+from ..manifest import CLOSED_FLAG, Manifest, ObjectRecord
 from ..plan import LightSpec, RenderConfig, look_at_T_world_cam
 
 TEMPLATE = Path(__file__).with_name("review_template.html")
@@ -112,7 +112,7 @@ def review_candidates(renderer, manifest: Manifest, rec: ObjectRecord, cfg: Revi
     folder = object_folder(manifest, rec)
     asset = load_object(folder)
     joints = {j.name: j for j in asset.joints}
-    base = {j.name: j.lower for j in asset.moving_joints} | rec.closed_qpos()
+    base = rec.rest_qpos() | rec.closed_qpos()
     specs = []  # (candidate fields without frames, links)
     for p in rec.parts:
         specs.append(
@@ -144,6 +144,8 @@ def review_candidates(renderer, manifest: Manifest, rec: ObjectRecord, cfg: Revi
                 f"{folder / 'mobility.urdf'} does not have; joints: {sorted(joints)}"
             )
         link = asset.link(e.link)
+        # a continuous joint has no range: the frames show one turn, and the page gets no infinite limits
+        lo_q, hi_q = (0.0, 2 * math.pi) if j.is_continuous else (j.lower, j.upper)
         specs.append(
             (
                 dict(
@@ -155,10 +157,10 @@ def review_candidates(renderer, manifest: Manifest, rec: ObjectRecord, cfg: Revi
                     label=None,
                     default_label="drawer" if j.type == "prismatic" else "door",
                     joint_type=j.type,
-                    lower=j.lower,
-                    upper=j.upper,
-                    closed_value=j.lower,
-                    open_value=j.upper,
+                    lower=lo_q,
+                    upper=hi_q,
+                    closed_value=lo_q,
+                    open_value=hi_q,
                     reason=e.reason,
                     decisions=(),
                 ),
@@ -192,18 +194,24 @@ def review_candidates(renderer, manifest: Manifest, rec: ObjectRecord, cfg: Revi
 # The page
 
 
+def _review_order(rec: ObjectRecord) -> tuple[int, int]:
+    """Objects whose closed state needs a look first, then any other flag, then the rest (stable by id)."""
+    closed = any(CLOSED_FLAG in f for f in rec.flags)
+    return (0 if closed else 1 if rec.flags else 2, rec.model_id)
+
+
 def review_data(
     manifest: Manifest, objects: list[tuple[ObjectRecord, list[Candidate], str | None]], cfg: ReviewConfig
 ) -> dict:
     rows = []
-    for rec, cands, error in objects:
+    for rec, cands, error in sorted(objects, key=lambda o: _review_order(o[0])):
         rows.append(
             {
                 "model_id": rec.model_id,
                 "category": rec.category,
                 "split": rec.split,
                 "path": rec.path,
-                "flags": list(rec.flags),
+                "flags": sorted(rec.flags, key=lambda f: CLOSED_FLAG not in f),
                 "error": error,
                 "candidates": [asdict(c) for c in cands],
             }
