@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from opdsynth.evaluation.evaluator import EvaluateConfig, run_evaluation
+from opdsynth.evaluation.run import EvaluateConfig, run_evaluation
 from opdsynth.train import TrainConfig, train
 
 METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import typer
@@ -36,22 +37,84 @@ def _fail(error: Exception) -> typer.Exit:
     return typer.Exit(1)
 
 
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        TextColumn("{task.fields[info]}"),
-        console=console,
-        transient=False,
-    )
+def _clock(seconds: float | None) -> str:
+    if seconds is None or seconds != seconds or seconds == float("inf"):
+        return "-:--:--"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class Reporter:
+    """Progress of a long loop: a rich bar on a terminal; anywhere else (a pipe, a file, CI) a plain line
+    for the first and last update and then every `every` units or `seconds` seconds, whichever comes
+    first: done/total, what it is at, seconds per unit, elapsed time and ETA. Text carrying user data
+    goes out as plain text, never as rich markup."""
+
+    def __init__(self, label: str, unit: str, every: int = 10, seconds: float = 30.0, out: Console = console):
+        self.label, self.unit, self.every, self.seconds, self.console = label, unit, max(1, every), seconds, out
+        self.terminal = out.is_terminal
+        self._bar: Progress | None = None
+        self._task = None
+        self._t0: float | None = None
+        self._done0 = 0
+        self._last_done = 0
+        self._last_time = 0.0
+
+    def __enter__(self) -> Reporter:
+        if self.terminal:
+            self._bar = Progress(
+                TextColumn("{task.description}", markup=False),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}", markup=False),
+                console=self.console,
+                transient=False,
+            )
+            self._bar.__enter__()
+            self._task = self._bar.add_task(self.label, total=None, info="")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+
+    def message(self, text: str) -> None:
+        target = self._bar.console if self._bar is not None else self.console
+        target.print(text, markup=False, highlight=False, soft_wrap=True)
+        target.file.flush()
+
+    def update(self, done: int, total: int | None, where: str = "", info: str = "") -> None:
+        now = time.monotonic()
+        if self._t0 is None:  # the rate counts from the first update, so start-up costs are not in the ETA
+            self._t0, self._done0, self._last_time = now, done, now
+            first = True
+        else:
+            first = False
+        elapsed = now - self._t0
+        rate = elapsed / (done - self._done0) if done > self._done0 else None
+        eta = rate * (total - done) if rate is not None and total is not None else None
+        if self._bar is not None:
+            self._bar.update(self._task, completed=done, total=total, description=where or self.label, info=info)
+            return
+        last = total is not None and done >= total
+        if not (first or last or done - self._last_done >= self.every or now - self._last_time >= self.seconds):
+            return
+        self._last_done, self._last_time = done, now
+        per = f"{rate:.2f} s/{self.unit}" if rate is not None else f"- s/{self.unit}"
+        parts = [f"{self.label} {done}/{total if total is not None else '?'} {self.unit}s", where, info, per]
+        parts.append(f"elapsed {_clock(elapsed)} ETA {_clock(eta) if eta is not None else '-:--:--'}")
+        self.message(" | ".join(p for p in parts if p))
+
+
+def _image_progress(reporter: Reporter):
+    return lambda done, total: reporter.update(done, total)
 
 
 def train(
     data: Path = typer.Option(..., "--data", help="dataset directory (opdsynth format)"),
-    out: Path = typer.Option(..., "--out", help="run directory: checkpoint.pt, log.csv"),
+    out: Path = typer.Option(..., "--out", help="run directory: checkpoint.pt, log.csv, valid.csv"),
     model: str = typer.Option("opdrcnn-c", help="opdrcnn-c | opdrcnn-o"),
     input: str = typer.Option("rgb", "--input", help="rgb | depth | rgbd"),
     steps: int = typer.Option(1000, help="training steps (both stages together)"),
@@ -61,7 +124,8 @@ def train(
         2,
         help="2 (the paper): detection only, then all losses from the best detection weights; 1: all losses from the start",
     ),
-    device: str = typer.Option("cpu", help="cpu | cuda"),
+    device: str = typer.Option("auto", help="auto (CUDA when available) | cpu | cuda | cuda:N"),
+    amp: bool | None = typer.Option(None, "--amp/--no-amp", help="mixed precision (default: on with CUDA)"),
     backbone: str = typer.Option("resnet50", help="resnet50 (paper) | resnet18 | resnet34 | resnet101"),
     pretrained: str = typer.Option(
         "none", help="none | coco | imagenet (torchvision cache) | PATH; never downloads"
@@ -73,52 +137,78 @@ def train(
     grad_clip: float | None = typer.Option(None, help="clip the gradient norm (off by default, as OPD)"),
     warmup_steps: int = typer.Option(500, help="linear warm-up steps (capped to the stage's steps)"),
     checkpoint_every: int = typer.Option(500, help="steps between checkpoints"),
+    select_images: int = typer.Option(200, help="valid images (a fixed, seeded subset) that validation evaluates"),
+    select_max: int = typer.Option(10, help="validations per run at most"),
+    select_every: int = typer.Option(100, help="steps between two validations at least"),
+    valid_curve: bool = typer.Option(False, help="also validate in stage 2 / a one-stage run (learning curve)"),
     augment: bool = typer.Option(True, help="random flip, brightness and contrast"),
-    num_workers: int = typer.Option(0, help="data loader workers"),
+    num_workers: int | None = typer.Option(
+        None, help="data loader processes (default: half the cores, 1+ on CUDA)"
+    ),
+    log_every: int = typer.Option(10, help="without a terminal: a progress line every N steps (or 30 s)"),
     seed: int = typer.Option(0),
 ) -> None:
     """Train OpdRcnn-C or OpdRcnn-O."""
-    from opdsynth.train import NonFiniteLossError, TrainConfig
+    from opdsynth.train import NonFiniteLossError, TrainConfig, TrainProgress, TrainStatus, ValidationDone
     from opdsynth.train import train as run_train
 
-    config = TrainConfig(
-        data_dir=data,
-        out_dir=out,
-        model=model,
-        input=input,
-        backbone=backbone,
-        pretrained=pretrained,
-        steps=steps,
-        batch_size=batch_size,
-        lr=lr,
-        stages=stages,
-        motion_weights=motion_weights,
-        extrinsic_weight=extrinsic_weight,
-        state_head=state_head,
-        device=device,
-        seed=seed,
-        resume=resume,
-        grad_clip=grad_clip,
-        warmup_steps=warmup_steps,
-        checkpoint_every=checkpoint_every,
-        augment=augment,
-        num_workers=num_workers,
-    )
-    with _progress() as bar:
-        task = bar.add_task("train", total=steps, info="")
+    try:
+        config = TrainConfig(
+            data_dir=data,
+            out_dir=out,
+            model=model,
+            input=input,
+            backbone=backbone,
+            pretrained=pretrained,
+            steps=steps,
+            batch_size=batch_size,
+            lr=lr,
+            stages=stages,
+            motion_weights=motion_weights,
+            extrinsic_weight=extrinsic_weight,
+            state_head=state_head,
+            device=device,
+            amp=amp,
+            seed=seed,
+            resume=resume,
+            grad_clip=grad_clip,
+            warmup_steps=warmup_steps,
+            checkpoint_every=checkpoint_every,
+            select_images=select_images,
+            select_max=select_max,
+            select_every=select_every,
+            valid_curve=valid_curve,
+            augment=augment,
+            num_workers=num_workers,
+        )
+        with Reporter("train", "step", every=log_every) as reporter:
 
-        def report(p) -> None:
-            info = " ".join(f"{short}={p.losses[k]:.3f}" for k, short in SHOWN_LOSSES.items() if k in p.losses)
-            bar.update(task, completed=p.step, description=f"stage {p.stage}", info=f"lr={p.lr:.2e} {info}")
+            def report(event) -> None:
+                if isinstance(event, TrainStatus):
+                    reporter.message(event.message)
+                elif isinstance(event, ValidationDone):
+                    shown = "  ".join(
+                        f"{k} {'-' if v is None else f'{v:.1f}'}" for k, v in event.metrics.items() if "+" not in k
+                    )
+                    reporter.message(
+                        f"validation after step {event.step} ({event.purpose}): {shown} on {event.images} valid "
+                        f"images in {event.seconds:.1f} s{' (new best)' if event.best else ''}"
+                    )
+                elif isinstance(event, TrainProgress):
+                    p = event
+                    info = " ".join(
+                        f"{short} {p.losses[k]:.3f}" for k, short in SHOWN_LOSSES.items() if k in p.losses
+                    )
+                    reporter.update(p.step, p.total_steps, f"stage {p.stage}", f"lr {p.lr:.2e} {info}")
 
-        try:
             result = run_train(config, progress=report)
-        except (ValueError, FileNotFoundError, NonFiniteLossError) as error:
-            raise _fail(error) from error
-    console.print(f"checkpoint: {result.checkpoint}")
+    except (ValueError, FileNotFoundError, NonFiniteLossError) as error:
+        raise _fail(error) from error
+    console.print(f"checkpoint: {result.checkpoint}", markup=False, highlight=False)
     if result.stage1_best:
         b = result.stage1_best
-        console.print(f"stage 2 started from step {b['step']} ({b['metric']} {b['score']:.3f})")
+        score = "" if b["score"] is None else f" {b['score']:.3f}"
+        console.print(f"stage 2 started from step {b['step']} ({b['metric']}{score})", markup=False)
 
 
 def _print_results(result: dict) -> None:
@@ -127,7 +217,7 @@ def _print_results(result: dict) -> None:
     def fmt(x) -> str:
         return "-" if x is None else f"{x:.1f}"
 
-    table = Table(title=f"{result['source']} ({result['split']})")
+    table = Table(title=escape(f"{result['source']} ({result['split']})"))
     for name in ("", *PART_METRICS, *MOTION_METRICS):
         table.add_column(name, justify="right")
     table.add_row("all", *(fmt(result[k]) for k in PART_METRICS), *(fmt(result[k]) for k in MOTION_METRICS))
@@ -161,11 +251,13 @@ def evaluate(
         "(of --predictions/--checkpoint, else the GT boxes)",
     ),
     out: Path | None = typer.Option(None, "--out", help="write all metrics as JSON"),
-    device: str = typer.Option("cpu"),
+    device: str = typer.Option("auto", help="auto (CUDA when available) | cpu | cuda"),
+    batch_size: int = typer.Option(4, help="images per forward pass (with --checkpoint)"),
+    num_workers: int | None = typer.Option(None, help="image reader processes (default: automatic)"),
     seed: int = typer.Option(0, help="RandMot's seed"),
 ) -> None:
     """Part- and motion-averaged mAP (OPD's PDet, +M, +MA, +MAO, MDet, +MA, +MAO) and COCO AP."""
-    from opdsynth.evaluation.evaluator import EvaluateConfig, run_evaluation
+    from opdsynth.evaluation.run import EvaluateConfig, run_evaluation
 
     config = EvaluateConfig(
         data_dir=data,
@@ -176,19 +268,20 @@ def evaluate(
         out=out,
         device=device,
         seed=seed,
+        batch_size=batch_size,
+        num_workers=num_workers,
     )
     try:
         if checkpoint is None:
             result = run_evaluation(config)
         else:
-            with _progress() as bar:
-                task = bar.add_task("predict", total=None, info="")
-                result = run_evaluation(config, lambda done, total: bar.update(task, completed=done, total=total))
+            with Reporter("predict", "image", every=50) as reporter:
+                result = run_evaluation(config, _image_progress(reporter))
     except (ValueError, FileNotFoundError, KeyError) as error:
         raise _fail(error) from error
     _print_results(result)
     if out is not None:
-        console.print(f"metrics: {out}")
+        console.print(f"metrics: {out}", markup=False, highlight=False)
 
 
 def predict(
@@ -198,8 +291,9 @@ def predict(
     data: Path | None = typer.Option(None, "--data", help="dataset directory"),
     split: str = typer.Option("test"),
     depth: Path | None = typer.Option(None, help="depth PNG (mm) of IMAGE, for depth/rgbd models"),
-    device: str = typer.Option("cpu"),
-    batch_size: int = typer.Option(2),
+    device: str = typer.Option("auto", help="auto (CUDA when available) | cpu | cuda"),
+    batch_size: int = typer.Option(4, help="images per forward pass"),
+    num_workers: int | None = typer.Option(None, help="image reader processes (default: automatic)"),
     fov: float = typer.Option(50.0, help="vertical field of view of IMAGE (degrees), to project axes"),
     score_threshold: float = typer.Option(0.5, help="parts drawn on IMAGE"),
 ) -> None:
@@ -219,19 +313,24 @@ def predict(
                     score_threshold=score_threshold,
                 )
             )
-            console.print(f"{len(records)} parts drawn into {out}")
+            console.print(f"{len(records)} parts drawn into {out}", markup=False, highlight=False)
             return
         if data is None:
             raise ValueError("give IMAGE or --data DIR (with --split)")
         config = PredictConfig(
-            data_dir=data, checkpoint=checkpoint, split=split, out=out, device=device, batch_size=batch_size
+            data_dir=data,
+            checkpoint=checkpoint,
+            split=split,
+            out=out,
+            device=device,
+            batch_size=batch_size,
+            num_workers=num_workers,
         )
-        with _progress() as bar:
-            task = bar.add_task("predict", total=None, info="")
-            records = predict_split(config, lambda done, total: bar.update(task, completed=done, total=total))
+        with Reporter("predict", "image", every=50) as reporter:
+            records = predict_split(config, _image_progress(reporter))
     except (ValueError, FileNotFoundError) as error:
         raise _fail(error) from error
-    console.print(f"{len(records)} predictions written to {out}")
+    console.print(f"{len(records)} predictions written to {out}", markup=False, highlight=False)
 
 
 def register(app: typer.Typer) -> None:

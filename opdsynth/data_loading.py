@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -255,6 +256,37 @@ def build_target(coco: COCO, info: dict[str, Any], anns: list[dict[str, Any]]) -
         "extrinsic": torch.tensor(vec12, dtype=torch.float32),
         "image_id": torch.tensor(int(info["id"])),
     }
+
+
+class ImagesOf(torch.utils.data.Dataset):
+    """`(index, image)` of some images of an OpdDataset, for inference (no target, no augmentation)."""
+
+    def __init__(self, dataset: OpdDataset, indices: list[int] | None = None) -> None:
+        self.dataset = dataset
+        self.indices = list(range(len(dataset))) if indices is None else [int(i) for i in indices]
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, k: int) -> tuple[int, torch.Tensor]:
+        return self.indices[k], self.dataset.read_image(self.indices[k])
+
+
+def usable_cpus() -> int:
+    """The cores this process may run on (its affinity, as under Slurm), else the machine's."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def default_num_workers(device: str | torch.device) -> int:
+    """Reader processes: decoding PNGs and building masks overlap the model's work. On the CPU the
+    model uses the cores too, so half of them read (one on a 2-core machine); on CUDA up to 8."""
+    cpus = usable_cpus()
+    if torch.device(device).type == "cuda":
+        return max(1, min(8, cpus - 1))
+    return max(0, min(4, cpus // 2))
 
 
 def collate(batch: list[tuple[torch.Tensor, dict[str, torch.Tensor]]]) -> tuple[list, list]:

@@ -25,13 +25,15 @@ from pycocotools import mask as mask_utils
 from opdsynth.data_loading import (
     CATEGORY_NAMES,
     MOTION_TYPE_NAMES,
+    ImagesOf,
     OpdDataset,
+    default_num_workers,
     intrinsic_matrix,
     project_points_cam,
     read_channels,
 )
 from opdsynth.model.frames import matrix_from_vector12
-from opdsynth.model.opdrcnn import OpdRcnn, load_checkpoint_model
+from opdsynth.model.opdrcnn import OpdRcnn, load_checkpoint_model, resolve_device
 
 MASK_THRESHOLD = 0.5
 DRAW_COLOURS = {1: (230, 60, 50), 2: (40, 170, 80), 3: (60, 90, 230)}
@@ -43,8 +45,9 @@ class PredictConfig:
     checkpoint: Path
     split: str = "test"
     out: Path | None = None  # the JSON list; None: return only
-    device: str = "cpu"
-    batch_size: int = 2
+    device: str = "auto"
+    batch_size: int = 4
+    num_workers: int | None = None  # image reader processes; None: automatic
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,7 @@ class PredictImageConfig:
     checkpoint: Path
     out: Path  # PNG
     depth: Path | None = None
-    device: str = "cpu"
+    device: str = "auto"
     fov_deg: float = 50.0  # vertical field of view for K (cx, cy at the image centre)
     score_threshold: float = 0.5  # parts drawn
 
@@ -95,33 +98,54 @@ def detections_to_records(output: dict[str, torch.Tensor], image_id: int) -> lis
     return records
 
 
-@torch.no_grad()
+def _first(batch: list[tuple[int, torch.Tensor]]) -> list[tuple[int, torch.Tensor]]:
+    return batch
+
+
 def predict_dataset(
     model: OpdRcnn,
     dataset: OpdDataset,
-    device: str = "cpu",
-    batch_size: int = 2,
+    device: str | torch.device = "cpu",
+    batch_size: int = 4,
     progress: Callable[[int, int], None] | None = None,
+    indices: list[int] | None = None,
+    num_workers: int | None = None,
 ) -> list[dict[str, Any]]:
-    """Records of every image of a dataset (no augmentation), in image-id order."""
+    """Records of the images of a dataset (all, or `indices`; no augmentation), in image-id order.
+    Images are read by `num_workers` processes (None: automatic) while the model runs on batches;
+    `progress(done, total)` after each batch. The model is left in eval mode."""
+    device = torch.device(device)
+    images = ImagesOf(dataset, sorted(indices) if indices is not None else None)
+    workers = default_num_workers(device) if num_workers is None else num_workers
+    loader = torch.utils.data.DataLoader(
+        images,
+        batch_size=max(1, batch_size),
+        shuffle=False,
+        num_workers=workers if len(images) > batch_size else 0,
+        collate_fn=_first,
+        pin_memory=device.type == "cuda",
+    )
     model.eval()
     records: list[dict[str, Any]] = []
-    for start in range(0, len(dataset), batch_size):
-        indices = list(range(start, min(start + batch_size, len(dataset))))
-        outputs = model([dataset.read_image(i).to(device) for i in indices])
-        for i, output in zip(indices, outputs, strict=True):
-            records += detections_to_records(output, dataset.image_info(i)["id"])
-        if progress is not None:
-            progress(indices[-1] + 1, len(dataset))
+    done = 0
+    with torch.inference_mode():
+        for batch in loader:
+            outputs = model([x.to(device, non_blocking=True) for _, x in batch])
+            for (i, _), output in zip(batch, outputs, strict=True):
+                records += detections_to_records(output, dataset.image_info(i)["id"])
+            done += len(batch)
+            if progress is not None:
+                progress(done, len(images))
     return records
 
 
 def predict_split(
     config: PredictConfig, progress: Callable[[int, int], None] | None = None
 ) -> list[dict[str, Any]]:
-    model, _ = load_checkpoint_model(config.checkpoint, config.device)
+    device = resolve_device(config.device)
+    model, _ = load_checkpoint_model(config.checkpoint, device)
     dataset = OpdDataset(config.data_dir, config.split, model.config.input)
-    records = predict_dataset(model, dataset, config.device, config.batch_size, progress)
+    records = predict_dataset(model, dataset, device, config.batch_size, progress, num_workers=config.num_workers)
     if config.out is not None:
         Path(config.out).parent.mkdir(parents=True, exist_ok=True)
         Path(config.out).write_text(json.dumps(records))
@@ -168,12 +192,13 @@ def draw_predictions(rgb: np.ndarray, records: list[dict[str, Any]], K: np.ndarr
 @torch.no_grad()
 def predict_image(config: PredictImageConfig) -> list[dict[str, Any]]:
     """Predict one image (and its depth) and draw the parts scoring >= score_threshold into `out`."""
-    model, _ = load_checkpoint_model(config.checkpoint, config.device)
+    device = resolve_device(config.device)
+    model, _ = load_checkpoint_model(config.checkpoint, device)
     image_file = Path(config.image)
     if not image_file.is_file():
         raise FileNotFoundError(f"image not found: {image_file}")
     x = torch.from_numpy(read_channels(image_file, config.depth, model.config.input))
-    output = model([x.to(config.device)])[0]
+    output = model([x.to(device)])[0]
     records = [r for r in detections_to_records(output, 0) if r["score"] >= config.score_threshold]
     rgb = np.asarray(Image.open(image_file).convert("RGB"))
     K = intrinsic_matrix(None, rgb.shape[0], rgb.shape[1], config.fov_deg)

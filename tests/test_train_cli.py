@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 
 import pytest
 import torch
@@ -11,7 +12,15 @@ from fixtures_dataset import write_fixture_dataset
 from PIL import Image
 from typer.testing import CliRunner
 
-from opdsynth.train import NonFiniteLossError, TrainConfig, lr_factor, train
+from opdsynth.train import (
+    DETECTION_LOSSES,
+    NonFiniteLossError,
+    TrainConfig,
+    ValidationDone,
+    lr_factor,
+    train,
+    validation_steps,
+)
 
 try:
     from opdsynth_cli.main import app
@@ -55,9 +64,15 @@ def test_train_evaluate_predict(data_dir, tmp_path):
         "--stages",
         "2",
     ]
-    _invoke(["train", *common, "--steps", "2"])
+    result = _invoke(["train", *common, "--steps", "2"])
+    # CliRunner's stdout is no terminal: plain progress lines, the first and the last step
+    lines = [line for line in result.output.splitlines() if line.startswith("train ")]
+    assert [line.split(" | ")[0] for line in lines] == ["train 1/2 steps", "train 2/2 steps"], result.output
+    assert "stage 2" in lines[-1] and "s/step" in lines[-1] and "ETA" in lines[-1]
     ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
-    assert ckpt["step"] == 2 and ckpt["stage"] == 2 and ckpt["stage1_best"]["metric"] == "valid PDet"
+    # one stage-1 step is one candidate: taken without evaluating the valid split
+    assert ckpt["step"] == 2 and ckpt["stage"] == 2 and ckpt["stage1_best"]["metric"].startswith("the only")
+    assert not (run / "valid.csv").exists()
     assert len(ckpt["channel_mean"]) == 4 and ckpt["model_config"]["model"] == "opdrcnn-o"
     assert (run / "stage1_best.pt").is_file()
 
@@ -180,12 +195,145 @@ def test_two_stages_without_a_valid_split_pick_the_lowest_detection_loss(tmp_pat
         data_dir=data,
         out_dir=tmp_path / "run",
         backbone="resnet18",
-        steps=2,
+        steps=4,
         stages=2,
+        select_every=1,
+        select_max=2,
+        representation_size=128,
+        box_batch_size_per_image=32,
+        num_workers=0,
+    )
+    result = train(config)
+    with (tmp_path / "run" / "log.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["stage"] for r in rows] == ["1", "1", "2", "2"]
+    det = [sum(float(r[k]) for k in DETECTION_LOSSES) for r in rows[:2]]
+    expected_step = 2 if (det[0] + det[1]) / 2 < det[0] else 1  # the moving window of the detection loss
+    assert result.stage1_best["metric"] == "-train det loss" and result.stage1_best["step"] == expected_step
+    assert not (tmp_path / "run" / "valid.csv").exists()
+
+
+@pytest.mark.parametrize("stages", [1, 2])
+@pytest.mark.parametrize("valid_curve", [False, True])
+@pytest.mark.parametrize("steps", [2, 10, 20, 99, 1000, 7777, 200_000])
+def test_validation_is_capped_spaced_and_ends_stage_one(stages, valid_curve, steps):
+    config = TrainConfig(
+        data_dir=".",
+        out_dir=".",
+        steps=steps,
+        stages=stages,
+        valid_curve=valid_curve,
+        select_max=10,
+        select_every=100,
+    )
+    points = validation_steps(config)
+    first_stage = steps // 2 if stages == 2 else steps
+    assert len(points) <= 10
+    assert [s for s, _, _ in points] == sorted({s for s, _, _ in points})
+    for stage in (1, 2):
+        at = [s for s, st, _ in points if st == stage]
+        assert all(b - a >= 100 for a, b in zip(at, at[1:], strict=False)), at
+    if stages == 2:
+        select = [s for s, _, p in points if p == "select"]
+        assert select and select[-1] == first_stage and all(s <= first_stage for s in select)
+        assert all(p == "curve" for s, _, p in points if s > first_stage)
+    else:
+        assert all(p == "curve" for _, _, p in points) and bool(points) == valid_curve
+    if steps >= 2000 and (stages == 2 or valid_curve):
+        assert len(points) == 10  # long runs use the whole budget
+    if valid_curve:
+        assert points[-1][0] == steps
+
+
+def test_validation_evaluates_the_seeded_subset_at_most_select_max_times(tmp_path):
+    data = write_fixture_dataset(
+        tmp_path / "data", size=64, views=3, models={"train": (101,), "valid": (201, 202)}
+    )
+    events = []
+    config = TrainConfig(
+        data_dir=data,
+        out_dir=tmp_path / "run",
+        backbone="resnet18",
+        steps=6,
+        stages=2,
+        select_every=1,
+        select_max=2,
+        select_images=4,
+        representation_size=128,
+        box_batch_size_per_image=32,
+        num_workers=0,
+    )
+    result = train(config, progress=events.append)
+    done = [e for e in events if isinstance(e, ValidationDone)]
+    # 3 stage-1 steps, at most 2 validations: after step 2 and at the end of stage 1
+    assert [e.step for e in done] == [2, 3] and all(e.purpose == "select" and e.images == 4 for e in done)
+    with (tmp_path / "run" / "valid.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [2, 3] and all(float(r["seconds"]) > 0 for r in rows)
+    assert result.stage1_best["metric"] == "valid PDet" and result.stage1_best["step"] in (2, 3)
+    best_rows = [int(r["step"]) for r in rows if r["best"] == "1"]
+    assert best_rows[-1] == result.stage1_best["step"]
+    # the same seed picks the same subset; it is a proper subset of the 6 valid images
+    from opdsynth.train import _Validator
+
+    a, b = _Validator(config, torch.device("cpu")), _Validator(config, torch.device("cpu"))
+    assert a.indices == b.indices and len(a.indices) == 4 and len(a.dataset) == 6
+    assert sorted(a.gt.image_ids) == sorted(a.dataset.image_ids[i] for i in a.indices)
+
+
+def test_plain_progress_lines_every_n_steps_or_seconds(monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    try:
+        from opdsynth_cli.train_cmds import Reporter
+    except ImportError:
+        from cli.train_cmds import Reporter
+
+    buffer = io.StringIO()
+    clock = iter(float(t) for t in range(1000))
+    monkeypatch.setattr("time.monotonic", lambda: next(clock))
+    with Reporter("train", "step", every=10, seconds=1e9, out=Console(file=buffer, width=300)) as r:
+        assert not r.terminal
+        for step in range(1, 26):
+            r.update(step, 25, "stage 1", "loss 1.000")
+    lines = buffer.getvalue().splitlines()
+    assert [line.split(" | ")[0] for line in lines] == [f"train {n}/25 steps" for n in (1, 11, 21, 25)]
+    assert lines[1].endswith("1.00 s/step | elapsed 0:00:10 ETA 0:00:14")
+    buffer.seek(0)
+    buffer.truncate()
+    with Reporter("predict", "image", every=1000, seconds=3.0, out=Console(file=buffer, width=300)) as r:
+        for done in range(2, 21, 2):
+            r.update(done, 20)
+    assert [line.split(" | ")[0] for line in buffer.getvalue().splitlines()] == [
+        f"predict {n}/20 images" for n in (2, 8, 14, 20)
+    ]
+
+
+def test_mixed_precision_loader_workers_and_a_learning_curve(data_dir, tmp_path):
+    """The CUDA path's autocast (here bfloat16 on the CPU), a worker process, and validation in a
+    one-stage run: float32 losses, a log row per step with its data wait, a valid.csv row per point."""
+    config = TrainConfig(
+        data_dir=data_dir,
+        out_dir=tmp_path / "run",
+        model="opdrcnn-o",
+        input="rgbd",
+        backbone="resnet18",
+        steps=2,
+        stages=1,
+        amp=True,
+        num_workers=1,
+        valid_curve=True,
+        select_every=1,
         representation_size=128,
         box_batch_size_per_image=32,
     )
     result = train(config)
-    assert result.stage1_best["metric"] == "-train det loss" and result.stage1_best["step"] == 1
+    assert all(math.isfinite(v) for v in result.final_losses.values())
     with (tmp_path / "run" / "log.csv").open() as f:
-        assert [r["stage"] for r in csv.DictReader(f)] == ["1", "2"]
+        assert [float(r["data_seconds"]) >= 0 for r in csv.DictReader(f)] == [True, True]
+    with (tmp_path / "run" / "valid.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["step"], r["purpose"]) for r in rows] == [("1", "curve"), ("2", "curve")]
+    assert result.stage1_best is None

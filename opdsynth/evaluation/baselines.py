@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from opdsynth.data_loading import CATEGORY_NAMES, MOTION_TYPES, extrinsic_matrix
-from opdsynth.evaluation.evaluator import GroundTruth
+from opdsynth.evaluation.ground_truth import GroundTruth
 
 BASELINES = ("randmot", "mostfreq")
 ANOCS_CANDIDATES = np.array(list(itertools.product((-0.5, 0.0, 0.5), repeat=3)), dtype=np.float64)  # (27, 3)

@@ -15,28 +15,17 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
-import json
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pycocotools import mask as mask_utils
-from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from opdsynth.data_loading import (
-    CATEGORY_NAMES,
-    MOTION_TYPE_NAMES,
-    MOTION_TYPES,
-    annotation_path,
-    coco_from_dict,
-    load_coco,
-    load_model_attributes,
-    model_id_of,
-)
+from opdsynth.data_loading import CATEGORY_NAMES, MOTION_TYPE_NAMES, MOTION_TYPES
+from opdsynth.evaluation.ground_truth import GroundTruth, check_predictions
 from opdsynth.evaluation.metrics import (
     average_precision,
     axis_error_deg,
@@ -57,56 +46,6 @@ class EvalConfig:
     origin_threshold: float = 0.25  # fraction of the object diagonal
     max_detections: int = 100  # per image and category, as pycocotools' maxDets[-1]
     coco_metrics: bool = True  # also pycocotools bbox/segm AP
-
-
-class GroundTruth:
-    """The GT of one split: a pycocotools COCO plus the per-model diagonals of urdf-attr.json."""
-
-    def __init__(self, coco: COCO, model_attr: dict[str, dict[str, Any]]) -> None:
-        self.coco = coco
-        self.model_attr = model_attr
-        self.image_ids = sorted(coco.imgs)
-
-    @classmethod
-    def from_dir(cls, data_dir: Path, split: str) -> GroundTruth:
-        return cls(load_coco(annotation_path(data_dir, split)), load_model_attributes(data_dir))
-
-    @classmethod
-    def from_dict(cls, dataset: dict[str, Any], model_attr: dict[str, dict[str, Any]]) -> GroundTruth:
-        return cls(coco_from_dict(copy.deepcopy(dataset)), model_attr)
-
-    def annotations(self, image_id: int) -> list[dict[str, Any]]:
-        return self.coco.imgToAnns.get(image_id, [])
-
-    def model_attributes(self, image_id: int) -> dict[str, Any]:
-        file_name = self.coco.imgs[image_id]["file_name"]
-        key = str(model_id_of(file_name))
-        if key not in self.model_attr:
-            raise KeyError(f"model {key} of image {file_name!r} is missing from urdf-attr.json")
-        return self.model_attr[key]
-
-    def diagonal(self, image_id: int) -> float:
-        return float(self.model_attributes(image_id)["diameter"])
-
-
-def check_predictions(predictions: Iterable[dict[str, Any]], gt: GroundTruth) -> list[dict[str, Any]]:
-    """Validate prediction records; raises naming the first bad one."""
-    out = list(predictions)
-    known = set(gt.image_ids)
-    for i, p in enumerate(out):
-        missing = [k for k in ("image_id", "category_id", "score", "segmentation", "motion") if k not in p]
-        if missing:
-            raise ValueError(f"prediction {i} lacks {missing}")
-        if p["image_id"] not in known:
-            raise ValueError(f"prediction {i}: image_id {p['image_id']} is not an image of the ground truth")
-        m = p["motion"]
-        if m.get("type") not in MOTION_TYPES:
-            raise ValueError(
-                f"prediction {i}: motion.type must be one of {list(MOTION_TYPES)}, got {m.get('type')!r}"
-            )
-        if np.shape(m.get("axis")) != (3,) or np.shape(m.get("origin")) != (3,):
-            raise ValueError(f"prediction {i}: motion.axis and motion.origin need 3 numbers each")
-    return out
 
 
 def _rle(segmentation: Any, height: int, width: int) -> dict[str, Any]:
@@ -316,60 +255,3 @@ class MotionEvaluator:
 
     def evaluate(self) -> dict[str, Any]:
         return evaluate_predictions(self.gt, self._predictions, self.config)
-
-
-@dataclass(frozen=True)
-class EvaluateConfig:
-    """What `opdsynth evaluate` runs: predictions from a checkpoint or a file (or GT boxes for a
-    baseline), optionally with their motion replaced by a baseline."""
-
-    data_dir: Path
-    split: str = "test"
-    checkpoint: Path | None = None
-    predictions: Path | None = None
-    baseline: str | None = None  # randmot | mostfreq
-    out: Path | None = None
-    device: str = "cpu"
-    seed: int = 0
-    metrics: EvalConfig = EvalConfig()
-
-
-def run_evaluation(config: EvaluateConfig, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    from opdsynth.evaluation.baselines import BASELINES, gt_detections, run_baseline
-
-    if config.checkpoint is not None and config.predictions is not None:
-        raise ValueError("give either a checkpoint or a prediction file, not both")
-    if config.baseline is not None and config.baseline not in BASELINES:
-        raise ValueError(f"unknown baseline {config.baseline!r}; valid baselines: {', '.join(BASELINES)}")
-    gt = GroundTruth.from_dir(config.data_dir, config.split)
-    if config.checkpoint is not None:
-        from opdsynth.predict import PredictConfig, predict_split
-
-        preds = predict_split(
-            PredictConfig(config.data_dir, config.checkpoint, config.split, device=config.device), progress
-        )
-        source = f"checkpoint {config.checkpoint}"
-    elif config.predictions is not None:
-        path = Path(config.predictions)
-        if not path.is_file():
-            raise FileNotFoundError(f"prediction file not found: {path}")
-        preds = json.loads(path.read_text())
-        if not isinstance(preds, list):
-            raise ValueError(f"{path} must hold a JSON list of prediction records")
-        source = f"predictions {path}"
-    elif config.baseline is not None:
-        preds = gt_detections(gt)
-        source = "ground-truth detections"
-    else:
-        raise ValueError("nothing to evaluate: give a checkpoint, a prediction file or a baseline")
-    if config.baseline is not None:
-        train_gt = GroundTruth.from_dir(config.data_dir, "train") if config.baseline == "mostfreq" else None
-        preds = run_baseline(config.baseline, preds, gt, train_gt, config.seed)
-        source = f"{config.baseline} on {source}"
-    result = evaluate_predictions(gt, preds, config.metrics)
-    result["source"] = source
-    result["split"] = config.split
-    if config.out is not None:
-        Path(config.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(config.out).write_text(json.dumps(result, indent=2))
-    return result

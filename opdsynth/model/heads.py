@@ -236,7 +236,7 @@ class MotionRoIHeads(RoIHeads):
             if extrinsics is not None:
                 r["extrinsic"] = extrinsics[i]
                 if self.motion_frame == "world":
-                    cam_from_world = affine_inverse(matrix_from_vector12(extrinsics[i]))
+                    cam_from_world = affine_inverse(matrix_from_vector12(extrinsics[i].float()))
                     m["motion_axis"], m["motion_origin"] = transform_motion(
                         m["motion_axis"], m["motion_origin"], cam_from_world, normalise=True
                     )

@@ -47,6 +47,9 @@ def motion_loss(
             raise ValueError(f"{name} must have shape ({p}, {cols}), got {tuple(t.shape)}")
     if gt_type.shape != (p,):
         raise ValueError(f"gt_type must have shape ({p},), got {tuple(gt_type.shape)}")
+    # float32 whatever autocast made the head outputs: the losses are small sums that half precision rounds
+    type_logits, axis_pred, origin_pred = type_logits.float(), axis_pred.float(), origin_pred.float()
+    gt_axis, gt_origin = gt_axis.float(), gt_origin.float()
     norm = float(max(int(num_sampled), 1))
     w_type, w_axis, w_origin = weights
     loss_type = F.cross_entropy(type_logits, gt_type, reduction="sum") / norm
@@ -65,6 +68,7 @@ def motion_loss(
         if gt_state is None:
             raise ValueError("state_logits given without gt_state")
         known = gt_state >= 0
+        state_logits = state_logits.float()
         loss_state = F.cross_entropy(state_logits[known], gt_state[known], reduction="sum") / norm
         losses["loss_motion_state"] = state_weight * loss_state
     return losses
@@ -78,6 +82,7 @@ def extrinsic_loss(
         raise ValueError(
             f"pred and gt must both have shape (B, 12), got {tuple(pred.shape)} and {tuple(gt.shape)}"
         )
+    pred, gt = pred.float(), gt.float()
     valid = valid.to(torch.bool) & torch.isfinite(gt).all(dim=1)
     if not bool(valid.any()):
         return {"loss_motion_extrinsic": pred.sum() * 0.0 + 0.0}  # + 0.0 turns a -0.0 into 0.0

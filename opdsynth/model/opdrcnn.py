@@ -56,7 +56,11 @@ class OpdRcnnConfig:
     anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 192)  # one per FPN level (OPD's sizes)
     score_thresh: float = 0.05
     nms_thresh: float = 0.5
-    detections_per_img: int = 100
+    # Test-time counts sized for three classes and a few parts per image: torchvision's 1000 proposals
+    # and 100 detections cost most of the CPU time of inference (the mask head runs on every detection).
+    detections_per_img: int = 20
+    rpn_pre_nms_top_n_test: int = 500
+    rpn_post_nms_top_n_test: int = 200
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -130,6 +134,8 @@ class OpdRcnn(MaskRCNN):
             box_nms_thresh=config.nms_thresh,
             box_detections_per_img=config.detections_per_img,
             box_batch_size_per_image=config.box_batch_size_per_image,
+            rpn_pre_nms_top_n_test=config.rpn_pre_nms_top_n_test,
+            rpn_post_nms_top_n_test=config.rpn_post_nms_top_n_test,
             mask_predictor=MaskRCNNPredictor(256, 256, config.num_classes + 1),
         )
         self.config = config
@@ -162,6 +168,20 @@ class OpdRcnn(MaskRCNN):
 
 def build_opdrcnn(config: OpdRcnnConfig) -> OpdRcnn:
     return OpdRcnn(config)
+
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def resolve_device(device: str) -> torch.device:
+    """'auto' is CUDA when available, else the CPU; 'cuda' without CUDA raises with the fix."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not (device == "cpu" or device == "cuda" or device.startswith("cuda:")):
+        raise ValueError(f"unknown device {device!r}; valid devices: {', '.join(DEVICES)} (or cuda:N)")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} asked for but CUDA is not available; use --device cpu or auto")
+    return torch.device(device)
 
 
 # --------------------------------------------------------------------------------------------- weights
@@ -232,7 +252,7 @@ def load_pretrained(model: OpdRcnn, path: Path) -> dict[str, list[str]]:
     return {"loaded": sorted(loadable), "skipped": sorted(set(state) - set(loadable))}
 
 
-def load_checkpoint_model(checkpoint: Path, device: str = "cpu") -> tuple[OpdRcnn, dict[str, Any]]:
+def load_checkpoint_model(checkpoint: Path, device: str | torch.device = "cpu") -> tuple[OpdRcnn, dict[str, Any]]:
     """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode."""
     path = Path(checkpoint)
     if path.is_dir():
