@@ -119,9 +119,9 @@ def classify_link(asset: ObjectAsset, link_name: str, table: LabelTable) -> tupl
 # The geometric closed-state check, as fractions of the static body's box diagonal: a part "sits flush" at a
 # limit when its vertices lie on average at most FLUSH outside the body's box, and is "clearly out" at the other
 # limit when they lie at least CLEAR outside it and CLEAR_RATIO times further than at the flush end.
-FLUSH_FRACTION = 0.02
+FLUSH_FRACTION = 0.1
 CLEAR_FRACTION = 0.05
-CLEAR_RATIO = 4.0
+CLEAR_RATIO = 2.5
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from fixtures_objects import write_tiny_object
+from fixtures_objects import DOOR_OBJ, write_tiny_object
 
 from opdsynth.assets import AssetError, load_object
 from opdsynth.relabel import relabel_parts
@@ -50,6 +50,11 @@ def test_revolute_axis_and_origin_in_object_frame(tmp_path):
     np.testing.assert_allclose(j.origin_obj, (-0.5, 0.5, 0), atol=1e-9)
 
 
+def _door_material(d, map_line: str) -> None:
+    (d / "textured_objs" / "door.mtl").write_text(f"newmtl m\n{map_line}\n")
+    (d / "textured_objs" / "door.obj").write_text("mtllib door.mtl\n" + DOOR_OBJ)
+
+
 BAD_CASES = {
     "missing urdf": (lambda d: (d / "mobility.urdf").unlink(), "mobility.urdf: missing"),
     "missing meta": (lambda d: (d / "meta.json").unlink(), "meta.json: missing"),
@@ -61,6 +66,14 @@ BAD_CASES = {
     ),
     "missing mesh": (lambda d: (d / "textured_objs" / "door.obj").unlink(), "mesh missing"),
     "bad meta json": (lambda d: (d / "meta.json").write_text("{nope"), "malformed JSON"),
+    "missing texture": (
+        lambda d: _door_material(d, "map_Kd ../images/gone.jpg"),
+        "map_Kd texture '../images/gone.jpg' is missing",
+    ),
+    "texture escaping the folder": (
+        lambda d: _door_material(d, "map_Kd -s 1 1 ../../../x.jpg"),
+        "escapes the object folder",
+    ),
 }
 URDF_CASES = {
     "entity expansion": (
@@ -70,7 +83,6 @@ URDF_CASES = {
     "absolute mesh path": ({"door_mesh": "/etc/passwd"}, "is absolute"),
     "escaping mesh path": ({"door_mesh": "../../outside.obj"}, "escapes the object folder"),
     "unknown joint type": ({"joint_type": "planar"}, "unknown joint type 'planar'"),
-    "continuous joint": ({"joint_type": "continuous"}, "continuous joints"),
     "nan limit": ({"lower": "nan"}, "not finite"),
     "inverted limits": ({"lower": "1.0", "upper": "0.5"}, "inverted limits"),
 }
@@ -97,9 +109,18 @@ def test_bad_urdf_give_clear_errors(tmp_path, case):
     assert "object 8" in str(e.value) and "mobility.urdf" in str(e.value)
 
 
+def test_continuous_joints_load_unbounded(tmp_path):
+    a = load_object(write_tiny_object(tmp_path, 9, joint_type="continuous"))
+    (j,) = a.moving_joints
+    assert j.is_continuous and (j.lower, j.upper, j.rest_value) == (-math.inf, math.inf, 0.0)
+    # it turns like a hinge: a quarter turn about the joint's axis moves the door's points
+    closed, turned = a.points_obj({j.name: 0.0}, ("link_0",)), a.points_obj({j.name: math.pi / 2}, ("link_0",))
+    assert abs(closed - turned).max() > 0.5
+
+
 def test_batch_goes_on_past_bad_objects(tmp_path):
     write_tiny_object(tmp_path, 1)
-    write_tiny_object(tmp_path, 2, joint_type="continuous")
+    write_tiny_object(tmp_path, 2, lower="2", upper="1")
     write_tiny_object(tmp_path, 3, door_mesh="../../x.obj")
     write_tiny_object(tmp_path, 4, lower="nan")
     d5 = write_tiny_object(tmp_path, 5)
@@ -109,6 +130,6 @@ def test_batch_goes_on_past_bad_objects(tmp_path):
     assert [o.model_id for o in m.objects] == [1, 6]
     assert {f.object for f in m.failures} == {"2", "3", "4", "5"}
     errors = {f.object: f.error for f in m.failures}
-    assert "continuous" in errors["2"] and "escapes" in errors["3"] and "not finite" in errors["4"]
+    assert "inverted limits" in errors["2"] and "escapes" in errors["3"] and "not finite" in errors["4"]
     assert "malformed XML" in errors["5"]
     assert all(math.isfinite(o.diagonal) for o in m.objects)

@@ -77,6 +77,13 @@ def parse_urdf(path: Path) -> tuple[dict[str, list[tuple[np.ndarray, str]]], dic
     return links, joints
 
 
+def _urdf_type(sem_joint: str, urdf_type: str) -> str:
+    """The URDF type semantics.txt implies: a hinge is revolute, or continuous when it is a knob/wheel/dial."""
+    if sem_joint == "hinge" and urdf_type == "continuous":
+        return "continuous"
+    return SEM_TO_URDF[sem_joint]
+
+
 def rot_rpy(rpy) -> np.ndarray:
     r, p, y = rpy
     rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
@@ -269,18 +276,20 @@ def test_folder_format(loaded):
         sem = [ln.split() for ln in (folder / "semantics.txt").read_text().splitlines()]
         assert sorted(s[0] for s in sem) == sorted(k for k in o.links if k != "base")
         for name, joint, _label in sem:
-            assert SEM_TO_URDF[joint] == by_child[name].type
+            assert _urdf_type(joint, by_child[name].type) == by_child[name].type
         # mobility_v2.json: ids = link indices, limits in degrees for hinges, absolute origins
         mob = json.loads((folder / "mobility_v2.json").read_text())
         assert len(mob) == len(sem)
         for e in mob:
             j = by_child[f"link_{e['id']}"]
-            assert SEM_TO_URDF[e["joint"]] == j.type
+            assert _urdf_type(e["joint"], j.type) == j.type
+            # knobs, dials, wheels and turntables are unlimited hinges, as in PartNet-Mobility
+            assert e["jointData"].get("limit", {}).get("noLimit", False) == (j.type == "continuous")
             if j.type == "fixed":
                 assert e["parent"] == -1 and e["jointData"] == {}
                 continue
             assert f"link_{e['parent']}" == j.parent
-            unit = 180 / np.pi if j.type == "revolute" else 1.0
+            unit = 180 / np.pi if e["joint"] == "hinge" else 1.0
             assert e["jointData"]["limit"]["a"] == pytest.approx(j.lower * unit, abs=1e-6)
             assert e["jointData"]["limit"]["b"] == pytest.approx(j.upper * unit, abs=1e-6)
             np.testing.assert_allclose(e["jointData"]["axis"]["direction"], j.axis, atol=1e-9)
@@ -463,7 +472,8 @@ def test_sapien_loads_the_same_joints(loaded):
         art = builders[0].build()
         joints = art.get_active_joints()
         ours = [o.joints[j.name] for j in joints]
-        np.testing.assert_allclose(art.get_qlimits(), [[j.lower, j.upper] for j in ours], atol=1e-5)
+        limits = [[-np.inf, np.inf] if j.type == "continuous" else [j.lower, j.upper] for j in ours]
+        np.testing.assert_allclose(art.get_qlimits(), limits, atol=1e-5)
         for frac in (0.0, 0.7):
             q = np.array([j.lower + frac * (j.upper - j.lower) for j in ours])
             art.set_qpos(q)

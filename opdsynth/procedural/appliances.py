@@ -154,7 +154,7 @@ def microwave(b: ObjectBuilder) -> None:
     if rng.random() < 0.6:  # the glass turntable: 'hinge rotation_tray', not openable
         r = 0.42 * min(cavity.x1 - cavity.x0, zf - 0.03 - zb)
         c = (cavity.cx, cavity.y0 + 0.01, (zb + zf - 0.03) / 2)
-        ln = b.link("hinge", "rotation_tray", "tray", (0, 1, 0), c, 0.0, 2 * np.pi)
+        ln = b.link("hinge", "rotation_tray", "tray", (0, 1, 0), c, 0.0, 0.0, continuous=True)
         b.part(ln, "tray", [cylinder((c[0], c[1] + 0.003, c[2]), r, 0.006, 1, look.glass)])
 
 
@@ -191,7 +191,7 @@ def washing_machine(b: ObjectBuilder) -> None:
     # controls on the strip: one program knob, some buttons
     zc = zf + 0.01
     yc = h - cs / 2
-    knob(b, -w / 2 + 0.12, yc, zc, min(0.035, cs * 0.35), look, upper_rad=(1.5, 3.0))
+    knob(b, -w / 2 + 0.12, yc, zc, min(0.035, cs * 0.35), look)
     n_buttons = int(rng.integers(1, 4))
     for bx0, bx1 in split(w * 0.05, w / 2 - 0.05, [1.0] * n_buttons, 0.015):
         button(b, (bx0 + bx1) / 2, yc, zc, bx1 - bx0, cs * 0.25, look)

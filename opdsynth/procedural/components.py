@@ -245,12 +245,11 @@ def knob(
     radius: float,
     look: Look,
     parent: LinkSpec | None = None,
-    upper_rad: tuple[float, float] = (0.8, 2.4),
 ) -> LinkSpec:
-    """A rotary knob on a front face: 'hinge knob', a distractor in every category's table."""
+    """A rotary knob or dial on a front face: 'hinge knob' on a continuous joint, as PartNet-Mobility has them
+    (`noLimit: true`); a distractor in every category's table."""
     depth = radius * 0.9
-    upper = float(b.rng.uniform(*upper_rad))
-    ln = b.link("hinge", "knob", "knob", (0, 0, 1), (x, y, z_face), 0.0, upper, None, parent)
+    ln = b.link("hinge", "knob", "knob", (0, 0, 1), (x, y, z_face), 0.0, 0.0, None, parent, continuous=True)
     pointer = box(
         (x - radius * 0.12, y + radius * 0.3, z_face + depth),
         (x + radius * 0.12, y + radius * 0.85, z_face + depth + 0.002),
@@ -306,9 +305,9 @@ def tray(
 
 
 def wheel(b: ObjectBuilder, centre, radius: float, width: float, axis: int, look: Look) -> LinkSpec:
-    """A caster or luggage wheel spinning about its own axle: 'hinge wheel', a distractor."""
+    """A caster or luggage wheel spinning about its own axle: 'hinge wheel' on a continuous joint, a distractor."""
     direction = np.zeros(3)
     direction[axis] = 1.0
-    ln = b.link("hinge", "wheel", "wheel", direction, centre, -np.pi, np.pi, None)
+    ln = b.link("hinge", "wheel", "wheel", direction, centre, 0.0, 0.0, None, continuous=True)
     b.part(ln, "wheel", [cylinder(centre, radius, width, axis, look.dark, segments=16)])
     return ln

@@ -119,7 +119,7 @@ def oven(b: ObjectBuilder) -> None:
     spacing = (-0.1 - front.x0 - 0.06) / max(n_left - 1, 1)
     r = min(0.028, cs * 0.3, 0.4 * spacing)  # knobs never touch each other
     for x in [*left, *right]:
-        knob(b, float(x), yc, zf, r, look, upper_rad=(1.5, 4.7))
+        knob(b, float(x), yc, zf, r, look)
 
 
 def safe(b: ObjectBuilder) -> None:
@@ -149,7 +149,7 @@ def safe(b: ObjectBuilder) -> None:
     dial_x = front.cx + free * 0.1 * (front.x1 - front.x0)
     dial_y = front.cy + 0.15 * (front.y1 - front.y0)
     if rng.random() < 0.6:  # a combination dial: 'hinge knob', child of the door
-        knob(b, dial_x, dial_y, zf, min(0.04, 0.12 * w), look, parent=door, upper_rad=(1.5, 3.1))
+        knob(b, dial_x, dial_y, zf, min(0.04, 0.12 * w), look, parent=door)
     else:  # a keypad: 'slider button' x3, children of the door
         panel(
             b,

@@ -44,10 +44,11 @@ class LinkSpec:
     upper: float = 0.0
     openable: str | None = None  # ground truth: drawer | door | lid, None for distractors/body
     has_children: bool = False
+    continuous: bool = False  # an unlimited hinge (knob, dial, wheel, turntable): `noLimit: true`, no <limit>
 
     @property
     def joint_type(self) -> str:
-        return SEM_TO_URDF[self.sem_joint]
+        return "continuous" if self.continuous else SEM_TO_URDF[self.sem_joint]
 
 
 class ObjectBuilder:
@@ -89,6 +90,7 @@ class ObjectBuilder:
         upper: float,
         openable: str | None = None,
         parent: LinkSpec | None = None,
+        continuous: bool = False,
     ) -> LinkSpec:
         axis = np.asarray(axis_mesh, dtype=float)
         axis = axis / np.linalg.norm(axis)
@@ -104,6 +106,7 @@ class ObjectBuilder:
             lower=float(lower),
             upper=float(upper),
             openable=openable,
+            continuous=continuous,
         )
         self.moving.append(ln)
         return ln

@@ -128,7 +128,7 @@ def _urdf_text(
                 f'\t\t<axis xyz="{fmt3(ln.axis_mesh)}"/>',
                 f'\t\t<child link="{name}"/>',
                 f'\t\t<parent link="{names[id(ln.parent)]}"/>',
-                f'\t\t<limit lower="{fmt(ln.lower)}" upper="{fmt(ln.upper)}"/>',
+                *([] if ln.continuous else [f'\t\t<limit lower="{fmt(ln.lower)}" upper="{fmt(ln.upper)}"/>']),
                 "\t</joint>",
             ]
     out.append("</robot>")
@@ -145,7 +145,7 @@ def _mobility(links: list[LinkSpec], index: dict[int, int]) -> list[dict]:
             parent = -1
         else:
             parent = index[id(ln.parent)]
-            to_unit = 180.0 / np.pi if ln.joint_type == "revolute" else 1.0
+            to_unit = 180.0 / np.pi if ln.sem_joint == "hinge" else 1.0
             joint_data = {
                 "axis": {
                     "origin": [_json_num(x) for x in ln.origin_mesh_m],
@@ -154,7 +154,7 @@ def _mobility(links: list[LinkSpec], index: dict[int, int]) -> list[dict]:
                 "limit": {
                     "a": _json_num(ln.lower * to_unit),
                     "b": _json_num(ln.upper * to_unit),
-                    "noLimit": False,
+                    "noLimit": ln.continuous,
                 },
             }
         entries.append(
