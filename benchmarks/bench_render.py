@@ -1,6 +1,13 @@
 """Render throughput on the seven real PartNet-Mobility samples (make bench).
 
-Reports, in one run: the raw SAPIEN render + PNG encode rate (the floor) in one and in two concurrent
+The headline, `seven_samples`: `opdsynth render --workers 2` over the seven samples as a user runs it (a fresh
+CLI process, the manifest made beforehand and not timed), against 0.5 x 5 x the raw renders/s measured just
+before each trial; `first_frame`: the start-up of a fresh renderer process with SAPIEN's computed BRDF table
+(what every process paid before) and with the flat one opdsynth now gives it; `cpu_per_image_2_vs_1_workers`:
+the CPU per image of 2 workers over that of 1 (target <= 1.15); `views_together`: one camera moved per view
+against one camera per view drawn after a single scene update.
+
+Also reports: the raw SAPIEN render + PNG encode rate (the floor) in one and in two concurrent
 processes, the one-off cost of a renderer process (its first frame), the pipeline's images per second, ms per
 render and per encode, CPU time per image and the cores each configuration keeps busy, peak memory per worker,
 scaling at 1 and 2 worker processes (end to end and in steady state), and memory growth over 1,000 renders in
@@ -22,6 +29,7 @@ import multiprocessing as mp
 import os
 import resource
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,6 +45,7 @@ from opdsynth.render_sapien import SapienRenderer
 from opdsynth.runner import RunConfig, run_render
 
 DEFAULT_SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_samples"
+FIRST_FRAME_SAMPLE = 7179  # textured; its first frame also uploads its textures
 
 
 def raw_floor(root: Path, manifest, renders_per_object: int) -> dict:
@@ -85,6 +94,126 @@ def raw_parallel(root: Path, processes: int) -> dict:
         "renders_per_s": sum(p["renders_per_s"] for p in parts),
         "ms_per_render": [p["ms_per_render"] for p in parts],
     }
+
+
+def first_frame(samples: Path, model_id: int, trials: int) -> dict:
+    """A fresh renderer process's first frame, with SAPIEN's own BRDF table (before) and the flat one (now)."""
+    from opdsynth.warmup import first_frame_cost
+
+    urdf = samples / str(model_id) / "mobility.urdf"
+    runs: dict[str, list[dict]] = {"computed_brdf_lut": [], "flat_brdf_lut": []}
+    for _ in range(trials):
+        for key in runs:
+            runs[key].append(first_frame_cost(urdf, views=2, computed_brdf_lut=key == "computed_brdf_lut"))
+    out = {"model_id": model_id, "trials": trials}
+    for key, rs in runs.items():
+        out[key] = {
+            "first_frame_s": float(np.median([r["steps"]["first_frame"]["s"] for r in rs])),
+            "first_frame_cpu_s": float(np.median([r["steps"]["first_frame"]["cpu_s"] for r in rs])),
+            "process_s": float(np.median([r["process_s"] for r in rs])),  # interpreter start to exit
+            "steps_of_median_run": sorted(rs, key=lambda r: r["steps"]["first_frame"]["s"])[len(rs) // 2]["steps"],
+        }
+    return out
+
+
+def seven_samples_cli(samples: Path, manifest_path: Path, out: Path, workers: int = 2) -> dict:
+    """`opdsynth render --workers N` over the samples in a fresh process: interpreter, imports, pool, merge."""
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-m", "opdsynth_cli.main", "render", "--data-root", str(samples), "--manifest"]
+    cmd += [str(manifest_path), "--objects", "all", "--out", str(out), "--workers", str(workers)]
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the CLI and the workers it waited for
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    report = json.loads((out / "report.json").read_text())
+    shutil.rmtree(out, ignore_errors=True)
+    cpu = (after.ru_utime + after.ru_stime) - (kids.ru_utime + kids.ru_stime)
+    return {
+        "command": " ".join(["opdsynth", *cmd[3:]]),
+        "workers": workers,
+        "images": report["images"],
+        "renders": report["timings"]["renders"],
+        "seconds": wall,
+        "images_per_s": report["images"] / wall,
+        "cpu_s": cpu,
+        "cpu_ms_per_image": 1000 * cpu / report["images"],
+    }
+
+
+def seven_samples(samples: Path, manifest, out: Path, trials: int) -> dict:
+    """Each trial: the raw floor, then the seven samples end to end; the target is 0.5 x 5 x that raw rate."""
+    manifest_path = out.parent / "seven_samples_manifest.json"
+    manifest.save(manifest_path)
+    trials_out = []
+    for _ in range(trials):
+        raw = raw_floor(samples, manifest, 25)
+        run = seven_samples_cli(samples, manifest_path, out)
+        target = 0.5 * 5 * raw["renders_per_s"]
+        trials_out.append({**run, "raw_renders_per_s": raw["renders_per_s"], "target_images_per_s": target})
+    for t in trials_out:
+        t["vs_target"] = t["images_per_s"] / t["target_images_per_s"]
+    median = sorted(trials_out, key=lambda t: t["vs_target"])[(len(trials_out) - 1) // 2]
+    return {"median": median, "trials": trials_out}
+
+
+def views_together(samples: Path, manifest, views: int = 5, rounds: int = 8) -> dict:
+    """CPU ms per render of one camera moved to each view in turn (what the renderer does) against `views`
+    cameras, one per view, drawn after a single scene update; and whether both give the same pictures."""
+    import math
+
+    import sapien
+
+    from opdsynth.render_sapien import entity_pose_from_T_world_cam, use_flat_brdf_lut
+
+    cfg = RenderConfig(views=views)
+    rec = manifest.objects[0]
+    plan = plan_object(cfg, 0, rec, 1)
+    r = SapienRenderer(cfg)
+    r.load(samples / str(rec.model_id) / "mobility.urdf", plan.light)
+    first_state = [item for item in plan.items if item.state == plan.items[0].state]
+    r.set_qpos(dict(first_state[0].state.qpos))
+    poses = [sapien.Pose(entity_pose_from_T_world_cam(np.array(it.view.T_world_cam))) for it in first_state]
+    cams = [r.camera]
+    for k in range(1, len(poses)):
+        cam = r.scene.add_camera(f"view{k}", cfg.size, cfg.size, math.radians(cfg.fov_deg), 0.01, 100.0)
+        use_flat_brdf_lut(r.scene, cam)
+        cams.append(cam)
+    names = ("Color", "Position", "Segmentation")
+
+    def one_camera() -> list:
+        out = []
+        for pose in poses:
+            r.camera.set_entity_pose(pose)
+            r.scene.update_render()
+            r.camera.take_picture()
+            out.append([r.camera.get_picture(n) for n in names])
+        return out
+
+    def together() -> list:
+        for cam, pose in zip(cams, poses, strict=True):
+            cam.set_entity_pose(pose)
+        r.scene.update_render()
+        for cam in cams:
+            cam.take_picture()
+        return [[cam.get_picture(n) for n in names] for cam in cams]
+
+    same = all(
+        np.array_equal(a, b)
+        for va, vb in zip(one_camera(), together(), strict=True)
+        for a, b in zip(va, vb, strict=True)
+    )
+    cpu = {"one_camera_moved": [], "one_camera_per_view": []}
+    for _ in range(rounds):  # alternated, so that other load on the machine hits both alike
+        for key, fn in (("one_camera_moved", one_camera), ("one_camera_per_view", together)):
+            c0 = time.process_time()
+            fn()
+            cpu[key].append(1000 * (time.process_time() - c0) / len(poses))
+    r.close()
+    res = {k: float(np.median(v)) for k, v in cpu.items()}
+    return {"model_id": rec.model_id, "views": len(poses), "cpu_ms_per_render": res, "same_pictures": same}
 
 
 def memory_flat(root: Path, manifest, renders: int) -> dict:
@@ -206,6 +335,30 @@ def summary(res: dict) -> str:
         f"raw {res['raw']['renders_per_s']:.1f} renders/s; first frame of a process "
         f"{res['raw']['first_frame_s']:.1f} s ({res['raw']['first_frame_cpu_s']:.1f} CPU s)"
     )
+    ff = res["first_frame"]
+    rows.append(
+        "first frame of a fresh renderer process (median of {n}, sample {m}): {a:.2f} s ({b:.2f} CPU s) with "
+        "SAPIEN's computed BRDF table, {c:.2f} s ({d:.2f} CPU s) with the flat one".format(
+            n=ff["trials"],
+            m=ff["model_id"],
+            a=ff["computed_brdf_lut"]["first_frame_s"],
+            b=ff["computed_brdf_lut"]["first_frame_cpu_s"],
+            c=ff["flat_brdf_lut"]["first_frame_s"],
+            d=ff["flat_brdf_lut"]["first_frame_cpu_s"],
+        )
+    )
+    for t in res["seven_samples"]["trials"]:
+        rows.append(
+            f"seven samples, {t['command'].split(' --out')[0]} ...: {t['images']} images in {t['seconds']:.2f} s = "
+            f"{t['images_per_s']:.1f} images/s ({t['cpu_ms_per_image']:.1f} CPU ms/image); raw "
+            f"{t['raw_renders_per_s']:.1f} renders/s -> target {t['target_images_per_s']:.1f}: {t['vs_target']:.2f}x"
+        )
+    vt = res["views_together"]
+    rows.append(
+        f"views of one state ({vt['views']}, sample {vt['model_id']}), CPU ms per render: one camera moved "
+        f"{vt['cpu_ms_per_render']['one_camera_moved']:.2f}, one camera per view after one scene update "
+        f"{vt['cpu_ms_per_render']['one_camera_per_view']:.2f}; same pictures: {vt['same_pictures']}"
+    )
     for key, runs in res["trials_images_per_s"].items():
         rows.append(f"trials {key}: " + ", ".join(f"{x:.1f}" for x in runs) + " images/s (median kept)")
     rows += [f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}" for k, v in res["targets"].items()]
@@ -222,6 +375,7 @@ def main() -> int:
     ap.add_argument("--memory-renders", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3, help="render the samples this many times")
     ap.add_argument("--trials", type=int, default=3, help="runs of the 1- and 2-worker pair (median kept)")
+    ap.add_argument("--first-frame-trials", type=int, default=3, help="fresh processes per BRDF table choice")
     ap.add_argument("--out", type=Path, default=Path("out/bench_render.json"))
     args = ap.parse_args()
     manifest = relabel_parts(args.samples)
@@ -234,6 +388,9 @@ def main() -> int:
         "load_average_before": os.getloadavg(),
     }
     res["raw"] = raw_floor(args.samples, manifest, 25)
+    res["first_frame"] = first_frame(args.samples, FIRST_FRAME_SAMPLE, args.first_frame_trials)
+    res["seven_samples"] = seven_samples(args.samples, manifest, tmp / "seven", args.trials)
+    res["views_together"] = views_together(args.samples, manifest)
     res["raw_2_processes"] = raw_parallel(args.samples, 2)
     res["pipeline_inprocess"] = pipeline(root, 0, tmp / "w0")
     # The pair the scaling target compares, run alternately `--trials` times; the median run of each is kept.
@@ -263,7 +420,22 @@ def main() -> int:
     floor = 0.5 * 5 * res["raw"]["renders_per_s"]
     best1 = max(res["pipeline_inprocess"]["images_per_s"], res["pipeline_1_worker"]["images_per_s"])
     scaling = ratio(res["pipeline_2_workers"], res["pipeline_1_worker"])
+    seven = res["seven_samples"]["median"]
+    cpu_ratio = res["pipeline_2_workers"]["cpu_ms_per_image"] / res["pipeline_1_worker"]["cpu_ms_per_image"]
+    ff = res["first_frame"]
     res["targets"] = {
+        "seven_samples_images_per_s (render --workers 2, median trial)": seven["images_per_s"],
+        "seven_samples_target (0.5 x 5 x raw renders/s of that trial)": seven["target_images_per_s"],
+        "seven_samples_vs_target": seven["vs_target"],
+        "seven_samples_target_met": seven["vs_target"] >= 1.0,
+        "cpu_ms_per_image_1_worker": res["pipeline_1_worker"]["cpu_ms_per_image"],
+        "cpu_ms_per_image_2_workers": res["pipeline_2_workers"]["cpu_ms_per_image"],
+        "cpu_per_image_2_vs_1_workers": cpu_ratio,
+        "cpu_per_image_2_vs_1_workers_at_most_1.15": cpu_ratio <= 1.15,
+        "first_frame_s_computed_brdf_lut": ff["computed_brdf_lut"]["first_frame_s"],
+        "first_frame_s_flat_brdf_lut": ff["flat_brdf_lut"]["first_frame_s"],
+        "first_frame_cpu_s_computed_brdf_lut": ff["computed_brdf_lut"]["first_frame_cpu_s"],
+        "first_frame_cpu_s_flat_brdf_lut": ff["flat_brdf_lut"]["first_frame_cpu_s"],
         "pipeline_images_per_s_1_process": best1,
         "target_images_per_s (0.5 x 5 x raw renders/s)": floor,
         "pipeline_vs_target": best1 / floor,
