@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -178,18 +179,24 @@ def annotation_record(local_id: int, image_id: int, ann: PartAnnotation, size: i
     }
 
 
-def read_shards(paths: DatasetPaths) -> list[dict]:
+def shard_files(paths: DatasetPaths) -> list[Path]:
+    """The shard files in merge order: by model id (names that are not ids first, in directory order)."""
     if not paths.shards_dir.is_dir():
         return []
-    shards = []
-    for p in sorted(paths.shards_dir.glob("*.json"), key=lambda p: int(p.stem) if p.stem.isdigit() else -1):
-        try:
-            shards.append(json.loads(p.read_text()))
-        except json.JSONDecodeError as e:
-            raise ValueError(
-                f"shard {p} is corrupt ({e}); delete it and rerun the render to redo that object"
-            ) from None
-    return shards
+    return sorted(paths.shards_dir.glob("*.json"), key=lambda p: int(p.stem) if p.stem.isdigit() else -1)
+
+
+def read_shard(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(
+            f"shard {path} is corrupt ({e}); delete it and rerun the render to redo that object"
+        ) from None
+
+
+def read_shards(paths: DatasetPaths) -> list[dict]:
+    return [read_shard(p) for p in shard_files(paths)]
 
 
 @dataclass(frozen=True)
@@ -198,39 +205,103 @@ class MergeCounts:
     annotations: dict[str, int]
 
 
+_JSON = json.JSONEncoder(separators=(",", ":"))  # what atomic_write_json writes, record by record
+# Ids are known only once every file name is: records are encoded with these in their place (JSON strings that
+# no rendered record holds), then the ids are put in their place as text.
+_ID, _IMAGE_ID = "\x00opdsynth:id\x00", "\x00opdsynth:image_id\x00"
+_ID_B, _IMAGE_ID_B = _JSON.encode(_ID).encode(), _JSON.encode(_IMAGE_ID).encode()
+
+
 def merge_shards(root: Path) -> MergeCounts:
     """Build annotations/MotionNet_{split}.json and urdf-attr.json from the shards; returns the counts per split.
 
     Image ids are 1..N in sorted file-name order per split; annotation ids follow in the same order.
+    Streamed, so that memory does not grow with the dataset: each shard is read once and its records, encoded,
+    go to a spill file per split (next to the output, as large as it) while only each image's file name and
+    spill offset stay in memory; each split file is then written in file-name order from the spill. The bytes
+    are those of `atomic_write_json` on the whole COCO dict.
     """
     paths = DatasetPaths(Path(root))
-    shards = read_shards(paths)
-    counts = MergeCounts({}, {})
-    for split in SPLITS:
-        entries = []
-        for shard in shards:
-            if shard["split"] != split:
-                continue
-            anns_by_image: dict[int, list[dict]] = {}
-            for a in shard["annotations"]:
-                anns_by_image.setdefault(a["image_id"], []).append(a)
-            entries.extend((img, anns_by_image.get(img["id"], [])) for img in shard["images"])
-        entries.sort(key=lambda e: e[0]["file_name"])
-        images, annotations = [], []
-        for image_id, (img, anns) in enumerate(entries, start=1):
-            images.append({**img, "id": image_id})
-            for a in anns:
-                annotations.append({**a, "id": len(annotations) + 1, "image_id": image_id})
-        coco = {
-            "info": {"description": "opdsynth", "version": "1", "format": "docs/dataset_format.md"},
-            "licenses": [{"id": 0, "name": "see the asset licenses"}],
-            "categories": CATEGORIES,
-            "images": images,
-            "annotations": annotations,
-        }
-        atomic_write_json(paths.annotations(split), coco)
-        counts.images[split] = len(images)
-        counts.annotations[split] = len(annotations)
-    attrs = {str(s["model_id"]): s["urdf_attr"] for s in shards}
+    spill_dir = paths.root / f".merge.{os.getpid()}"
+    spill_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        spills = {split: open(spill_dir / split, "w+b") for split in SPLITS}
+        try:
+            keys, attrs = _spill_shards(shard_files(paths), spills)
+            counts = MergeCounts({}, {})
+            for split in SPLITS:
+                keys[split].sort()  # by file name; ties in shard order, then in the shard's own order
+                n_images, n_anns = _write_split(paths.annotations(split), spills[split], keys[split], spill_dir)
+                counts.images[split], counts.annotations[split] = n_images, n_anns
+        finally:
+            for f in spills.values():
+                f.close()
+    finally:
+        shutil.rmtree(spill_dir, ignore_errors=True)
     atomic_write_json(paths.urdf_attr, dict(sorted(attrs.items(), key=lambda kv: int(kv[0]))))
     return counts
+
+
+def _encoded(record: dict, path: Path, **markers: str) -> bytes:
+    text = _JSON.encode({**record, **markers}).encode()  # ASCII: the encoder escapes the rest
+    if any(text.count(m) != 1 for m in (_ID_B, _IMAGE_ID_B)[: len(markers)]):
+        raise ValueError(f"shard {path}: a string in it is opdsynth's merge placeholder {_ID!r} or {_IMAGE_ID!r}")
+    return text
+
+
+def _spill_shards(files: list[Path], spills: dict) -> tuple[dict[str, list[tuple[str, int, int, int]]], dict]:
+    """Per split: (file name, order, offset, length) of each image's chunk, its record and then its
+    annotations' records, one per line; and the urdf attributes of every shard."""
+    keys: dict[str, list[tuple[str, int, int, int]]] = {split: [] for split in spills}
+    offsets = dict.fromkeys(spills, 0)
+    attrs = {}
+    for path in files:
+        shard = read_shard(path)
+        attrs[str(shard["model_id"])] = shard["urdf_attr"]
+        split = shard["split"]
+        if split not in spills:
+            continue
+        anns_by_image: dict[int, list[dict]] = {}
+        for a in shard["annotations"]:
+            anns_by_image.setdefault(a["image_id"], []).append(a)
+        for img in shard["images"]:
+            lines = [_encoded(img, path, id=_ID)]
+            lines += [_encoded(a, path, id=_ID, image_id=_IMAGE_ID) for a in anns_by_image.get(img["id"], [])]
+            chunk = b"\n".join(lines)  # encoded JSON has no raw newline
+            spills[split].write(chunk)
+            keys[split].append((img["file_name"], len(keys[split]), offsets[split], len(chunk)))
+            offsets[split] += len(chunk)
+    return keys, attrs
+
+
+def _write_split(path: Path, spill, keys: list[tuple[str, int, int, int]], spill_dir: Path) -> tuple[int, int]:
+    header = {
+        "info": {"description": "opdsynth", "version": "1", "format": "docs/dataset_format.md"},
+        "licenses": [{"id": 0, "name": "see the asset licenses"}],
+        "categories": CATEGORIES,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    n_anns = 0
+    try:
+        with open(tmp, "wb") as f, open(spill_dir / "annotations", "w+b") as anns_f:
+            f.write(_JSON.encode(header)[:-1].encode() + b',"images":[')
+            for image_id, (_, _, offset, length) in enumerate(keys, start=1):
+                spill.seek(offset)
+                img, *anns = spill.read(length).split(b"\n")
+                image_id_b = str(image_id).encode()
+                f.write((b"," if image_id > 1 else b"") + img.replace(_ID_B, image_id_b))
+                for a in anns:
+                    n_anns += 1
+                    a = a.replace(_ID_B, str(n_anns).encode()).replace(_IMAGE_ID_B, image_id_b)
+                    anns_f.write((b"," if n_anns > 1 else b"") + a)
+            f.write(b'],"annotations":[')
+            anns_f.seek(0)
+            shutil.copyfileobj(anns_f, f)
+            f.write(b"]}\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return len(keys), n_anns
