@@ -7,6 +7,7 @@ camera entity wants x forward, y left, z up.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +19,9 @@ INSTALL_HINT = (
     "SAPIEN needs a Vulkan device: on a CPU-only Debian machine run `make system` (Mesa lavapipe >= 24.3), "
     "then `opdsynth doctor`"
 )
+
+
+PICTURES = ("Color", "Position", "Segmentation")  # what a render reads back
 
 
 class RendererUnavailable(RuntimeError):
@@ -94,6 +98,20 @@ class SapienRenderer:
         self.link_names: list[str] = []
         self._entity_to_link: np.ndarray | None = None
 
+    def warm_up(self) -> dict[str, float]:
+        """Pay this process's one-off costs now, before any object: import SAPIEN's URDF parser (trimesh, scipy)
+        and draw the empty scene once (pipelines, render targets, Mesa's shader cache). A worker that calls this
+        while its parent is still planning renders its first object sooner; the pictures do not change.
+        Returns the seconds of each step."""
+        t0 = time.perf_counter()
+        self.scene.create_urdf_loader()
+        t1 = time.perf_counter()
+        self.scene.update_render()
+        self.camera.take_picture()
+        for name in PICTURES:
+            self.camera.get_picture(name)
+        return {"import_urdf_loader_s": t1 - t0, "empty_frame_s": time.perf_counter() - t1}
+
     # ---- objects ------------------------------------------------------------------------------------
     def load(self, urdf_path: Path, light: LightSpec) -> None:
         self.unload()
@@ -153,9 +171,7 @@ class SapienRenderer:
         self.camera.set_entity_pose(self.sapien.Pose(entity_pose_from_T_world_cam(T_world_cam)))
         self.scene.update_render()
         self.camera.take_picture()
-        color = self.camera.get_picture("Color")
-        position = self.camera.get_picture("Position")
-        seg = self.camera.get_picture("Segmentation")
+        color, position, seg = (self.camera.get_picture(name) for name in PICTURES)
         ss = self.config.supersample
         on = position[..., 3] < 1.0
         depth = np.where(on, -position[..., 2], 0.0).astype(np.float32)

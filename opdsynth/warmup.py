@@ -1,6 +1,6 @@
 """What a renderer process pays before its first picture, measured in a fresh process.
 
-`python -m opdsynth.warmup URDF [--computed-brdf-lut] [--pictures OUT.npz]` starts SAPIEN, loads one object,
+`python -m opdsynth.warmup URDF [--computed-brdf-lut] [--warm-up] [--pictures OUT.npz]` starts SAPIEN, loads one object,
 renders `--views` frames and prints, as JSON, the wall-clock and CPU seconds of each step: importing SAPIEN,
 making the renderer, loading the object, the first frame and the later ones. `first_frame_cost` runs it in a new
 interpreter (a process pays its one-off costs once, so they can only be measured in a fresh one).
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-PICTURES = ("Color", "Position", "Segmentation")
+from .render_sapien import PICTURES
 
 
 class _Clock:
@@ -45,9 +45,15 @@ def views_around(n: int, distance_m: float = 3.0) -> list[np.ndarray]:
 
 
 def measure_here(
-    urdf: Path, views: int = 3, computed_brdf_lut: bool = False, size: int = 256, pictures: Path | None = None
+    urdf: Path,
+    views: int = 3,
+    computed_brdf_lut: bool = False,
+    size: int = 256,
+    pictures: Path | None = None,
+    warm_up: bool = False,
 ) -> dict:
-    """The steps of a renderer's start in this process (meaningful only as the first renderer of the process)."""
+    """The steps of a renderer's start in this process (meaningful only as the first renderer of the process);
+    with `warm_up`, `SapienRenderer.warm_up` runs between making the renderer and loading the object."""
     clock = _Clock()
     clock.step("import_sapien", lambda: __import__("sapien"))
     from .plan import LightSpec, RenderConfig
@@ -55,6 +61,8 @@ def measure_here(
 
     cfg = RenderConfig(size=size)
     r = clock.step("make_renderer", lambda: SapienRenderer(cfg, computed_brdf_lut=computed_brdf_lut))
+    if warm_up:
+        clock.step("warm_up", r.warm_up)
     light = LightSpec(0.45, ((0.3, 0.6, -1.0), (-0.5, -0.2, -1.0)), (0.9, 0.5))
     clock.step("load_object", lambda: r.load(urdf, light))
     saved: dict[str, np.ndarray] = {}
@@ -85,6 +93,7 @@ def first_frame_cost(
     views: int = 3,
     computed_brdf_lut: bool = False,
     pictures: Path | None = None,
+    warm_up: bool = False,
     env: dict[str, str] | None = None,
     timeout_s: float = 600.0,
 ) -> dict:
@@ -94,6 +103,8 @@ def first_frame_cost(
         cmd.append("--computed-brdf-lut")
     if pictures is not None:
         cmd += ["--pictures", str(pictures)]
+    if warm_up:
+        cmd.append("--warm-up")
     w0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env={**os.environ, **(env or {})})
     if p.returncode != 0:
@@ -110,8 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--computed-brdf-lut", action="store_true", help="let SAPIEN compute its BRDF table")
     ap.add_argument("--pictures", type=Path, help="save the raw Color/Position/Segmentation arrays here (.npz)")
+    ap.add_argument("--warm-up", action="store_true", help="call SapienRenderer.warm_up before loading the object")
     a = ap.parse_args(argv)
-    res = measure_here(a.urdf, a.views, a.computed_brdf_lut, a.size, a.pictures)
+    res = measure_here(a.urdf, a.views, a.computed_brdf_lut, a.size, a.pictures, a.warm_up)
     print(json.dumps(res))
     return 0
 

@@ -65,3 +65,32 @@ def test_environment_map_keeps_the_computed_table(require_renderer, tmp_path):
     assert use_flat_brdf_lut(scene, camera)
     scene.render_system.cubemap = sapien.render.RenderCubemap(*faces)
     assert not use_flat_brdf_lut(scene, camera)
+
+
+def test_warm_up_keeps_the_pictures(require_renderer, samples_root):
+    from opdsynth.plan import LightSpec, RenderConfig
+    from opdsynth.render_sapien import SapienRenderer
+    from opdsynth.warmup import views_around
+
+    urdf = samples_root / str(SAMPLE) / "mobility.urdf"
+    light = LightSpec(0.45, ((0.3, 0.6, -1.0),), (0.9,))
+    frames = {}
+    for warm in (True, False):
+        r = SapienRenderer(RenderConfig())
+        if warm:
+            steps = r.warm_up()
+            assert set(steps) == {"import_urdf_loader_s", "empty_frame_s"}
+        r.load(urdf, light)
+        frames[warm] = [r.render(T) for T in views_around(2)]
+        r.close()
+    for a, b in zip(frames[True], frames[False], strict=True):
+        assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth_m, b.depth_m)
+        assert np.array_equal(a.link_ids, b.link_ids) and a.link_ids.max() > 0
+
+
+def test_warm_up_takes_the_urdf_loader_import_off_the_first_object(require_renderer, samples_root):
+    urdf = samples_root / "47645" / "mobility.urdf"  # no textures: its load is mostly the parser's import
+    cold = first_frame_cost(urdf, views=1)["steps"]
+    warm = first_frame_cost(urdf, views=1, warm_up=True)["steps"]
+    assert "warm_up" in warm and "warm_up" not in cold
+    assert warm["load_object"]["cpu_s"] < 0.5 * cold["load_object"]["cpu_s"], (warm, cold)
