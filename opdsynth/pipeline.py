@@ -79,6 +79,14 @@ def config_hash(config: RenderConfig, seed: int, backgrounds: list[Background], 
     return h.hexdigest()[:16]
 
 
+def object_hash(chash: str, record: ObjectRecord) -> str:
+    """The run's config hash and everything the manifest says of one object (parts, closed states, held joints,
+    split, box): relabelling an object differently (an override, a new closed state) makes its shard stale."""
+    h = hashlib.sha256(chash.encode())
+    h.update(json.dumps(asdict(record), sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
 def shard_status(out_root: Path, model_id: int, chash: str) -> str:
     """'missing', 'complete' (same config) or 'stale' (made under another config)."""
     path = DatasetPaths(out_root).shard(model_id)
@@ -152,6 +160,7 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
             obj.category,
             False,
             renders=out.renders,
+            reason="not visible",
             error=f"{NOT_VISIBLE_ERROR} in any of its {out.renders} renders (fewer than "
             f"{max(cfg.min_part_pixels, 1)} pixels, --min-part-pixels)",
         )
@@ -306,7 +315,6 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
             "qpos": qpos,
             "held_qpos": held,
         }
-        view = item.view
         out.images.append(
             image_record(
                 image_id,
@@ -318,7 +326,7 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
                 obj.category,
                 obj.diagonal,
                 task.seed,
-                view,
+                item.view,
                 extra,
             )
         )

@@ -15,7 +15,7 @@ from . import __version__
 from .backgrounds import load_backgrounds
 from .coverage import NO_PART, CoverageRow, coverage_json, coverage_rows, drop_reason, result_outcomes
 from .manifest import Manifest, load_manifest
-from .pipeline import ObjectResult, ObjectTask, config_hash, shard_status
+from .pipeline import ObjectResult, ObjectTask, config_hash, object_hash, shard_status
 from .plan import RenderConfig, planned_renders
 from .writer import DatasetPaths, atomic_write_json, merge_shards
 
@@ -174,7 +174,8 @@ def run_render(
         if not o.parts:
             results.append(ObjectResult(o.model_id, o.category, False, error=NO_PART, reason=NO_PART))
             continue
-        status = shard_status(out, o.model_id, chash)
+        ohash = object_hash(chash, o)
+        status = shard_status(out, o.model_id, ohash)
         if status == "complete" and not cfg.force:
             results.append(ObjectResult(o.model_id, o.category, True, skipped=True))
             continue
@@ -182,7 +183,7 @@ def run_render(
             _remove_object_files(paths, o.model_id)
         folder = (root / o.path).resolve()
         bg_dir = str(Path(cfg.backgrounds).resolve()) if cfg.backgrounds else None
-        tasks.append(ObjectTask(o, str(folder), cfg.render, cfg.seed, str(out), bg_dir, chash))
+        tasks.append(ObjectTask(o, str(folder), cfg.render, cfg.seed, str(out), bg_dir, ohash))
     tasks = longest_first(tasks)
     per_render = 1 + min(cfg.render.backgrounds_per_image, len(backgrounds))
     planned = sum(planned_renders(t.record, cfg.render) * per_render for t in tasks)

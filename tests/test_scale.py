@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -133,6 +134,26 @@ def test_rerun_skips_complete_and_rerenders_other_config(reference, small_root, 
     names = {p.name for p in (out / "depth").iterdir()}
     assert not any("+bg1" in n for n in names), "files of the old config are removed"
     assert validate_dataset(out)[0]
+
+
+def test_rerun_rerenders_an_object_whose_manifest_record_changed(reference, small_root, tmp_path):
+    from opdsynth.manifest import load_manifest
+    from opdsynth.relabel import relabel_parts
+
+    manifest_path = tmp_path / "m.json"
+    relabel_parts(small_root).save(manifest_path)
+    out = tmp_path / "relabelled"
+    cfg = RunConfig(out=out, render=SMALL, data_root=small_root, manifest=manifest_path, objects="all", workers=0)
+    run_render(cfg)
+    # a reviewer moves the closed state of 20279's drawer: only that object is rendered again
+    m = load_manifest(manifest_path)
+    drawer = m.object(20279).parts[0]
+    moved = replace(m.object(20279), parts=(replace(drawer, closed_value=drawer.closed_value + 0.05),))
+    replace(m, objects=tuple(moved if o.model_id == 20279 else o for o in m.objects)).save(manifest_path)
+    rep = run_render(cfg)
+    assert {r.model_id for r in rep.results if not r.skipped} == {20279} and not rep.failed
+    closed = json.loads((out / "shards" / "20279.json").read_text())["annotations"][0]["motion"]["closedValue"]
+    assert closed == pytest.approx(drawer.closed_value + 0.05)
 
 
 def test_shards_then_merge_equal_one_run(reference, small_root, tmp_path):
