@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +27,23 @@ PICTURES = ("Color", "Position", "Segmentation")  # what a render reads back
 
 class RendererUnavailable(RuntimeError):
     pass
+
+
+@contextmanager
+def _picture_format(name: str, fmt: str | None, sapien):
+    """Cameras made inside get `fmt` for picture `name`; SAPIEN's float default is put back for those made after
+    (the setting is process-wide and read when a camera is added to a scene)."""
+    if fmt is None:
+        yield
+        return
+    sapien.render.set_picture_format(name, fmt)
+    try:
+        yield
+    finally:
+        sapien.render.set_picture_format(name, SAPIEN_DEFAULT_FORMATS[name])
+
+
+SAPIEN_DEFAULT_FORMATS = {"Color": "r32g32b32a32sfloat"}
 
 
 def use_flat_brdf_lut(scene, camera) -> bool:
@@ -80,9 +98,11 @@ def _import_sapien():
 class SapienRenderer:
     """Loads objects into a long-lived scene and renders Color, Position and Segmentation."""
 
-    def __init__(self, config: RenderConfig, computed_brdf_lut: bool = False):
+    def __init__(self, config: RenderConfig, computed_brdf_lut: bool = False, float_color: bool = False):
         """`computed_brdf_lut` keeps SAPIEN's own BRDF table (seconds on lavapipe; same images, see
-        `use_flat_brdf_lut`)."""
+        `use_flat_brdf_lut`). Without supersampling the camera reads Color back as 8-bit (the device's rounding
+        of the same shaded values: the same bytes as rounding the float picture, tests/test_first_frame.py) unless
+        `float_color`; supersampled renders keep float Color to average it."""
         sapien = _import_sapien()
         self.sapien = sapien
         self.config = config
@@ -91,7 +111,9 @@ class SapienRenderer:
         except RuntimeError as e:
             raise RendererUnavailable(f"{e}. {INSTALL_HINT}") from None
         ss = config.size * config.supersample
-        self.camera = self.scene.add_camera("opdsynth", ss, ss, math.radians(config.fov_deg), 0.01, 100.0)
+        self.color_u8 = config.supersample == 1 and not float_color
+        with _picture_format("Color", "r8g8b8a8unorm" if self.color_u8 else None, sapien):
+            self.camera = self.scene.add_camera("opdsynth", ss, ss, math.radians(config.fov_deg), 0.01, 100.0)
         self.flat_brdf_lut = False if computed_brdf_lut else use_flat_brdf_lut(self.scene, self.camera)
         self._lights = []
         self.articulation = None
@@ -174,10 +196,11 @@ class SapienRenderer:
         color, position, seg = (self.camera.get_picture(name) for name in PICTURES)
         ss = self.config.supersample
         on = position[..., 3] < 1.0
-        depth = np.where(on, -position[..., 2], 0.0).astype(np.float32)
-        eid = seg[..., 1].astype(np.int64)
-        eid = np.where(eid < len(self._entity_to_link), eid, 0)
-        link_ids = self._entity_to_link[eid]
+        depth = np.where(on, -position[..., 2], np.float32(0.0))
+        eid = seg[..., 1]
+        link_ids = self._entity_to_link[np.where(eid < len(self._entity_to_link), eid, 0)]
+        if self.color_u8:
+            return Frame(np.where(on[..., None], color[..., :3], np.uint8(255)), depth, link_ids)
         rgb = np.clip(color[..., :3], 0.0, 1.0)
         alpha = on[..., None].astype(np.float32)
         rgb = (rgb * alpha + (1.0 - alpha)) * 255.0

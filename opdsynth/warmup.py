@@ -60,7 +60,11 @@ def measure_here(
     from .render_sapien import SapienRenderer
 
     cfg = RenderConfig(size=size)
-    r = clock.step("make_renderer", lambda: SapienRenderer(cfg, computed_brdf_lut=computed_brdf_lut))
+    # saved pictures keep float Color, so that comparisons see every bit the shader wrote
+    r = clock.step(
+        "make_renderer",
+        lambda: SapienRenderer(cfg, computed_brdf_lut=computed_brdf_lut, float_color=pictures is not None),
+    )
     if warm_up:
         clock.step("warm_up", r.warm_up)
     light = LightSpec(0.45, ((0.3, 0.6, -1.0), (-0.5, -0.2, -1.0)), (0.9, 0.5))

@@ -94,3 +94,38 @@ def test_warm_up_takes_the_urdf_loader_import_off_the_first_object(require_rende
     warm = first_frame_cost(urdf, views=1, warm_up=True)["steps"]
     assert "warm_up" in warm and "warm_up" not in cold
     assert warm["load_object"]["cpu_s"] < 0.5 * cold["load_object"]["cpu_s"], (warm, cold)
+
+
+def test_8_bit_color_gives_the_same_frames_on_every_sample(require_renderer, samples_root):
+    """The renderer reads Color back as 8-bit; the frames are those of rounding the float picture, and cameras
+    made afterwards still get float Color."""
+    from opdsynth.plan import RenderConfig, plan_object
+    from opdsynth.relabel import relabel_parts
+    from opdsynth.render_sapien import SapienRenderer
+
+    manifest = relabel_parts(samples_root)
+    cfg = RenderConfig()
+    u8, f32 = SapienRenderer(cfg), SapienRenderer(cfg, float_color=True)
+    assert u8.color_u8 and not f32.color_u8
+    checked = 0
+    for rec in manifest.objects:
+        plan = plan_object(cfg, 0, rec, 1)
+        urdf = samples_root / str(rec.model_id) / "mobility.urdf"
+        for r in (u8, f32):
+            r.load(urdf, plan.light)
+        for item in plan.items[::4]:
+            frames = []
+            for r in (u8, f32):
+                r.set_qpos(dict(item.state.qpos))
+                frames.append(r.render(np.array(item.view.T_world_cam)))
+            a, b = frames
+            assert a.rgb.dtype == b.rgb.dtype == np.uint8 and a.rgb.shape == b.rgb.shape
+            assert np.array_equal(a.rgb, b.rgb), (
+                f"{rec.model_id}: {np.count_nonzero(a.rgb != b.rgb)} values differ"
+            )
+            assert np.array_equal(a.depth_m, b.depth_m) and a.depth_m.dtype == b.depth_m.dtype == np.float32
+            assert np.array_equal(a.link_ids, b.link_ids) and a.link_ids.dtype == b.link_ids.dtype == np.int32
+            checked += int((a.link_ids > 0).sum())
+    assert checked > 100_000  # object pixels compared
+    assert u8.camera.get_picture("Color").dtype == np.uint8
+    assert f32.camera.get_picture("Color").dtype == np.float32  # made after u8: SAPIEN's default is back
