@@ -7,7 +7,8 @@ make 151,375 images and 303,875 annotations. Records come from writer.image_reco
 cameras and motions and polygons of the length that 256 px part masks give, so the shards weigh what real ones do.
 
 The merge runs in a fresh child process; its peak RSS (ru_maxrss) is reported with the RSS the child has after its
-imports, before merging. Targets: under 60 s and a few GB. Results go to out/bench_merge.json.
+imports, before merging, and the peak RSS of its worker processes (merge_shards decodes and encodes the shards in
+one process per core); CPU seconds are those of the child and its workers. Targets: under 60 s and a few GB. Results go to out/bench_merge.json.
 
     python benchmarks/bench_merge.py                      # the paper's size, shards in a temporary folder
     python benchmarks/bench_merge.py --shards /tmp/s      # keep (and on later runs reuse) the shards there
@@ -138,18 +139,26 @@ def make_shards(root: Path, parts_mix: dict[int, int], seed: int) -> dict:
     return {"objects": len(parts), "images": images, "annotations": annotations}
 
 
-def merge_child(root: Path) -> None:
-    """In a fresh process: import, note the RSS, merge, print seconds and peak RSS as JSON."""
+def merge_child(root: Path, workers: int | None) -> None:
+    """In a fresh process: import, merge, print wall and CPU seconds and peak RSS (its own and that of its
+    worker processes, the largest of them) as JSON."""
     from opdsynth.writer import merge_shards
 
-    before_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    before = resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()
-    counts = merge_shards(root)
+    counts = merge_shards(root, workers=workers)
     seconds = time.perf_counter() - t0
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(
-        json.dumps({"seconds": seconds, "peak_rss_mb": peak_mb, "rss_after_imports_mb": before_mb, **vars(counts)})
-    )
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = me.ru_utime + me.ru_stime - before.ru_utime - before.ru_stime + kids.ru_utime + kids.ru_stime
+    result = {
+        "seconds": seconds,
+        "cpu_s": cpu_s,
+        "peak_rss_mb": me.ru_maxrss / 1024,
+        "rss_after_imports_mb": before.ru_maxrss / 1024,
+        "worker_peak_rss_mb": kids.ru_maxrss / 1024,
+        **vars(counts),
+    }
+    print(json.dumps(result))
 
 
 def main() -> None:
@@ -158,11 +167,14 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=1.0, help="fraction of the paper's object count (quick runs)")
     ap.add_argument("--repeat", type=int, default=3, help="merges to time (the median is reported)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--workers", type=int, default=None, help="merge processes (default: merge_shards' own choice)"
+    )
     ap.add_argument("--out", type=Path, default=Path("out/bench_merge.json"))
     ap.add_argument("--merge-child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.merge_child is not None:
-        merge_child(args.merge_child)
+        merge_child(args.merge_child, args.workers)
         return
     mix = {p: max(1, round(n * args.scale)) for p, n in PARTS_MIX.items()}
     tmp = None
@@ -183,11 +195,11 @@ def main() -> None:
             gen_s = time.perf_counter() - t0
             stamp.write_text(json.dumps({"params": wanted, "made": made}))
         shard_bytes = sum(p.stat().st_size for p in (root / "shards").glob("*.json"))
-        runs = []
+        cmd = [sys.executable, __file__, "--merge-child", str(root)]
+        cmd += ["--workers", str(args.workers)] if args.workers else []
+        runs, load_before = [], os.getloadavg()
         for _ in range(args.repeat):
-            child = subprocess.run(
-                [sys.executable, __file__, "--merge-child", str(root)], capture_output=True, text=True, check=True
-            )
+            child = subprocess.run(cmd, capture_output=True, text=True, check=True)
             runs.append(json.loads(child.stdout.strip().splitlines()[-1]))
         out_bytes = sum(p.stat().st_size for p in (root / "annotations").glob("*.json"))
         assert sum(runs[-1]["images"].values()) == made["images"], (runs[-1], made)
@@ -200,14 +212,23 @@ def main() -> None:
             "merge_s_median": median["seconds"],
             "merge_s_all": [r["seconds"] for r in runs],
             "merge_cpu_s_all": [r["cpu_s"] for r in runs],
-            "load_average": os.getloadavg(),  # the machine is shared: wall time grows with the load, CPU time less
+            # the machine may be shared: wall time grows with its load (1-minute averages), CPU time much less
+            "load_average_before_after": [load_before[0], os.getloadavg()[0]],
+            "cores": len(os.sched_getaffinity(0)),
+            "workers": args.workers,
             "peak_rss_mb_max": max(r["peak_rss_mb"] for r in runs),
+            "worker_peak_rss_mb_max": max(r["worker_peak_rss_mb"] for r in runs),
             "rss_after_imports_mb": median["rss_after_imports_mb"],
             "images_per_split": median["images"],
             "annotations_per_split": median["annotations"],
             "targets": {"merge_s": 60, "peak_rss_mb": 4096},
         }
-        result["ok"] = result["merge_s_median"] < 60 and result["peak_rss_mb_max"] < 4096
+        # at most: the merging process plus every worker at its peak at once
+        cores_used = args.workers or min(result["cores"], made["objects"] // 32)
+        result["peak_rss_mb_bound"] = (
+            result["peak_rss_mb_max"] + (cores_used if cores_used > 1 else 0) * result["worker_peak_rss_mb_max"]
+        )
+        result["ok"] = result["merge_s_median"] < 60 and result["peak_rss_mb_bound"] < 4096
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)

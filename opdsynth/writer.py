@@ -212,30 +212,43 @@ _ID, _IMAGE_ID = "\x00opdsynth:id\x00", "\x00opdsynth:image_id\x00"
 _ID_B, _IMAGE_ID_B = _JSON.encode(_ID).encode(), _JSON.encode(_IMAGE_ID).encode()
 
 
-def merge_shards(root: Path) -> MergeCounts:
+def merge_shards(root: Path, workers: int | None = None) -> MergeCounts:
     """Build annotations/MotionNet_{split}.json and urdf-attr.json from the shards; returns the counts per split.
 
     Image ids are 1..N in sorted file-name order per split; annotation ids follow in the same order.
     Streamed, so that memory does not grow with the dataset: each shard is read once and its records, encoded,
-    go to a spill file per split (next to the output, as large as it) while only each image's file name and
+    go to spill files per split (next to the output, as large as it) while only each image's file name and
     spill offset stay in memory; each split file is then written in file-name order from the spill. The bytes
-    are those of `atomic_write_json` on the whole COCO dict.
+    are those of `atomic_write_json` on the whole COCO dict. Decoding and encoding the records is nearly all the
+    time: `workers` processes (default: the cores this process may use, one per 32 shards at most) share it, each
+    a contiguous slice of the shards.
     """
     paths = DatasetPaths(Path(root))
+    files = shard_files(paths)
+    if workers is None:
+        workers = min(len(os.sched_getaffinity(0)), len(files) // 32)  # a process start-up must pay for itself
+    n = max(1, min(workers, len(files)))
+    slices = [files[k * len(files) // n : (k + 1) * len(files) // n] for k in range(n)]
     spill_dir = paths.root / f".merge.{os.getpid()}"
     spill_dir.mkdir(parents=True, exist_ok=True)
     try:
-        spills = {split: open(spill_dir / split, "w+b") for split in SPLITS}
-        try:
-            keys, attrs = _spill_shards(shard_files(paths), spills)
-            counts = MergeCounts({}, {})
-            for split in SPLITS:
-                keys[split].sort()  # by file name; ties in shard order, then in the shard's own order
-                n_images, n_anns = _write_split(paths.annotations(split), spills[split], keys[split], spill_dir)
-                counts.images[split], counts.annotations[split] = n_images, n_anns
-        finally:
-            for f in spills.values():
-                f.close()
+        if n == 1:
+            spilled = [_spill_shards(files, spill_dir, 0)]
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+                spilled = list(pool.map(_spill_shards, slices, [spill_dir] * n, range(n)))
+        attrs = {}
+        for _, part_attrs in spilled:
+            attrs.update(part_attrs)
+        counts = MergeCounts({}, {})
+        for split in SPLITS:
+            # by file name; ties in shard order (slices are in order), then in the shard's own order
+            keys = sorted((name, part, *rest) for part, (k, _) in enumerate(spilled) for name, *rest in k[split])
+            n_images, n_anns = _write_split(paths.annotations(split), split, keys, spill_dir, n)
+            counts.images[split], counts.annotations[split] = n_images, n_anns
     finally:
         shutil.rmtree(spill_dir, ignore_errors=True)
     atomic_write_json(paths.urdf_attr, dict(sorted(attrs.items(), key=lambda kv: int(kv[0]))))
@@ -249,32 +262,38 @@ def _encoded(record: dict, path: Path, **markers: str) -> bytes:
     return text
 
 
-def _spill_shards(files: list[Path], spills: dict) -> tuple[dict[str, list[tuple[str, int, int, int]]], dict]:
-    """Per split: (file name, order, offset, length) of each image's chunk, its record and then its
-    annotations' records, one per line; and the urdf attributes of every shard."""
-    keys: dict[str, list[tuple[str, int, int, int]]] = {split: [] for split in spills}
-    offsets = dict.fromkeys(spills, 0)
+def _spill_shards(files: list[Path], spill_dir: Path, part: int) -> tuple[dict[str, list[tuple]], dict]:
+    """Encode the records of these shards into `<split>.<part>` spill files. Returns per split (file name, order,
+    offset, length) of each image's chunk (its record, then its annotations' records, one per line), and the
+    urdf attributes of every shard."""
+    keys: dict[str, list[tuple]] = {split: [] for split in SPLITS}
+    offsets = dict.fromkeys(SPLITS, 0)
     attrs = {}
-    for path in files:
-        shard = read_shard(path)
-        attrs[str(shard["model_id"])] = shard["urdf_attr"]
-        split = shard["split"]
-        if split not in spills:
-            continue
-        anns_by_image: dict[int, list[dict]] = {}
-        for a in shard["annotations"]:
-            anns_by_image.setdefault(a["image_id"], []).append(a)
-        for img in shard["images"]:
-            lines = [_encoded(img, path, id=_ID)]
-            lines += [_encoded(a, path, id=_ID, image_id=_IMAGE_ID) for a in anns_by_image.get(img["id"], [])]
-            chunk = b"\n".join(lines)  # encoded JSON has no raw newline
-            spills[split].write(chunk)
-            keys[split].append((img["file_name"], len(keys[split]), offsets[split], len(chunk)))
-            offsets[split] += len(chunk)
+    spills = {split: open(spill_dir / f"{split}.{part}", "wb") for split in SPLITS}
+    try:
+        for path in files:
+            shard = read_shard(path)
+            attrs[str(shard["model_id"])] = shard["urdf_attr"]
+            split = shard["split"]
+            if split not in spills:
+                continue
+            anns_by_image: dict[int, list[dict]] = {}
+            for a in shard["annotations"]:
+                anns_by_image.setdefault(a["image_id"], []).append(a)
+            for img in shard["images"]:
+                lines = [_encoded(img, path, id=_ID)]
+                lines += [_encoded(a, path, id=_ID, image_id=_IMAGE_ID) for a in anns_by_image.get(img["id"], [])]
+                chunk = b"\n".join(lines)  # encoded JSON has no raw newline
+                spills[split].write(chunk)
+                keys[split].append((img["file_name"], len(keys[split]), offsets[split], len(chunk)))
+                offsets[split] += len(chunk)
+    finally:
+        for f in spills.values():
+            f.close()
     return keys, attrs
 
 
-def _write_split(path: Path, spill, keys: list[tuple[str, int, int, int]], spill_dir: Path) -> tuple[int, int]:
+def _write_split(path: Path, split: str, keys: list[tuple], spill_dir: Path, parts: int) -> tuple[int, int]:
     header = {
         "info": {"description": "opdsynth", "version": "1", "format": "docs/dataset_format.md"},
         "licenses": [{"id": 0, "name": "see the asset licenses"}],
@@ -283,12 +302,13 @@ def _write_split(path: Path, spill, keys: list[tuple[str, int, int, int]], spill
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     n_anns = 0
+    spills = [open(spill_dir / f"{split}.{part}", "rb") for part in range(parts)]
     try:
         with open(tmp, "wb") as f, open(spill_dir / "annotations", "w+b") as anns_f:
             f.write(_JSON.encode(header)[:-1].encode() + b',"images":[')
-            for image_id, (_, _, offset, length) in enumerate(keys, start=1):
-                spill.seek(offset)
-                img, *anns = spill.read(length).split(b"\n")
+            for image_id, (_, part, _, offset, length) in enumerate(keys, start=1):
+                spills[part].seek(offset)
+                img, *anns = spills[part].read(length).split(b"\n")
                 image_id_b = str(image_id).encode()
                 f.write((b"," if image_id > 1 else b"") + img.replace(_ID_B, image_id_b))
                 for a in anns:
@@ -303,5 +323,7 @@ def _write_split(path: Path, spill, keys: list[tuple[str, int, int, int]], spill
             os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
+        for spill in spills:
+            spill.close()
         tmp.unlink(missing_ok=True)
     return len(keys), n_anns

@@ -88,13 +88,14 @@ def _outputs(root: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in [*(paths.annotations(s) for s in SPLITS), paths.urdf_attr]}
 
 
-def test_streamed_merge_writes_the_in_memory_bytes(tmp_path):
+@pytest.mark.parametrize("workers", [1, 3])  # 3: slices of two shards; shards 7 and 100 share a name
+def test_streamed_merge_writes_the_in_memory_bytes(tmp_path, workers):
     _write_awkward_shards(tmp_path)
     expected_counts = in_memory_merge(tmp_path)
     expected = _outputs(tmp_path)
     for p in DatasetPaths(tmp_path).root.glob("annotations/*"):
         p.unlink()
-    counts = merge_shards(tmp_path)
+    counts = merge_shards(tmp_path, workers=workers)
     assert _outputs(tmp_path) == expected
     assert {s: (counts.images[s], counts.annotations[s]) for s in SPLITS} == expected_counts
     train = json.loads(expected["MotionNet_train.json"])
