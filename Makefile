@@ -52,3 +52,15 @@ overfit: setup
 
 clean:
 	rm -rf out build *.egg-info
+
+# `opdsynth train --steps 20` with default options on the demo render (rendered first if missing), its output
+# piped to a file: wall time (target <= 3 minutes on 2 CPU cores) and the progress lines it printed.
+.PHONY: bench-train-steps bench-transfer
+bench-train-steps: setup
+	test -f $(DEMO_OUT)/report.json || $(BIN)/opdsynth render --objects demo --out $(DEMO_OUT)
+	$(BIN)/python benchmarks/bench_train.py --demo $(DEMO_OUT) --demo-steps 20
+
+# Transfer: OpdRcnn-O RGBD trained on the 30 real objects of ../shared, on opdsynth's own objects and on both,
+# evaluated on the real objects' test split (slow: about an hour on 2 CPU cores; results in out/transfer/).
+bench-transfer: setup
+	$(BIN)/python benchmarks/transfer.py --out out/transfer

@@ -1,15 +1,19 @@
 """Seconds per training step of OpdRcnn-O (RGBD) against plain torchvision Mask R-CNN (RGB), same backbone,
 batch, image size and detection hyper-parameters, measured in the same run (interleaved). Target: at most
-20% overhead. Not a test.
+20% overhead. Then OpdRcnn-O inference in images per second (eval mode, batches of --batch-size). Not a test.
 
     python benchmarks/bench_train.py --backbone resnet50 --size 256 --batch-size 2 --steps 10 --device cuda
+    python benchmarks/bench_train.py --demo out/demo     # `opdsynth train --steps 20` piped to a file, timed
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import torch
 from torchvision.models.detection import MaskRCNN
@@ -78,8 +82,49 @@ def step_seconds(model, images, targets, optimizer, device: str) -> float:
     return time.perf_counter() - tic
 
 
+def predict_images_per_second(model, size: int, batch: int, channels: int, device: str, repeats: int) -> float:
+    """Images per second of a model in eval mode on random images (after one untimed batch)."""
+    generator = torch.Generator().manual_seed(1)
+    images = [(torch.rand(channels, size, size, generator=generator) * 255).to(device) for _ in range(batch)]
+    model.eval()
+    with torch.inference_mode():
+        model(images)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        tic = time.perf_counter()
+        for _ in range(repeats):
+            model(images)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+    return repeats * batch / (time.perf_counter() - tic)
+
+
+def demo_steps(data: Path, steps: int, limit_s: float) -> int:
+    """`opdsynth train --data DATA --steps N --out ...` with default options, its output going to a file (no
+    terminal): the wall time and the progress lines it printed."""
+    out = Path("out") / "bench_train_steps"
+    log = out.with_suffix(".log")
+    log.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "opdsynth_cli.main", "train", "--data", str(data), "--steps", str(steps)]
+    cmd += ["--out", str(out)]
+    tic = time.perf_counter()
+    with log.open("w") as f:
+        rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, check=False).returncode
+    wall = time.perf_counter() - tic
+    lines = log.read_text().splitlines()
+    progress = [line for line in lines if line.startswith("train ")]
+    print(f"$ {' '.join(cmd[2:])} > {log}")
+    print("\n".join(lines[-4:]))
+    print(f"exit {rc}; {wall:.0f} s wall ({limit_s:.0f} s allowed); {len(progress)} progress lines in {log}")
+    return 0 if rc == 0 and wall <= limit_s and progress else 1
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--demo", type=Path, default=None, help="time `opdsynth train --steps` on this dataset")
+    parser.add_argument("--demo-steps", type=int, default=20)
+    parser.add_argument("--demo-limit-s", type=float, default=180.0)
+    parser.add_argument("--predict-repeats", type=int, default=5)
     parser.add_argument("--backbone", default="resnet50")
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--batch-size", type=int, default=2)
@@ -87,6 +132,8 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=2, help="untimed steps per model")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     args = parser.parse_args()
+    if args.demo is not None:
+        sys.exit(demo_steps(args.demo, args.demo_steps, args.demo_limit_s))
 
     torch.manual_seed(0)
     config = OpdRcnnConfig(model="opdrcnn-o", input="rgbd", backbone=args.backbone)
@@ -115,6 +162,13 @@ def main() -> None:
     print(f"  plain Mask R-CNN (RGB): {base:.4f} s/step")
     print(f"  OpdRcnn-O (RGBD):       {ours:.4f} s/step")
     print(f"  overhead: {100 * (ours / base - 1):+.1f}% (target <= +20%)")
+    ips = predict_images_per_second(
+        models["opdrcnn-o-rgbd"], args.size, args.batch_size, 4, args.device, args.predict_repeats
+    )
+    print(
+        f"  OpdRcnn-O (RGBD) predict: {ips:.2f} images/s (untrained weights, so the full "
+        f"{config.detections_per_img} detections per image; batches of {args.batch_size})"
+    )
 
 
 if __name__ == "__main__":

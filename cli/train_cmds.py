@@ -137,6 +137,9 @@ def train(
     grad_clip: float | None = typer.Option(None, help="clip the gradient norm (off by default, as OPD)"),
     warmup_steps: int = typer.Option(500, help="linear warm-up steps (capped to the stage's steps)"),
     checkpoint_every: int = typer.Option(500, help="steps between checkpoints"),
+    max_minutes: float | None = typer.Option(
+        None, help="stop after this many minutes (checkpoint and, with --valid-curve, a last validation)"
+    ),
     select_images: int = typer.Option(200, help="valid images (a fixed, seeded subset) that validation evaluates"),
     select_max: int = typer.Option(10, help="validations per run at most"),
     select_every: int = typer.Option(100, help="steps between two validations at least"),
@@ -174,6 +177,7 @@ def train(
             grad_clip=grad_clip,
             warmup_steps=warmup_steps,
             checkpoint_every=checkpoint_every,
+            max_seconds=None if max_minutes is None else 60.0 * max_minutes,
             select_images=select_images,
             select_max=select_max,
             select_every=select_every,
@@ -204,7 +208,7 @@ def train(
             result = run_train(config, progress=report)
     except (ValueError, FileNotFoundError, NonFiniteLossError) as error:
         raise _fail(error) from error
-    console.print(f"checkpoint: {result.checkpoint}", markup=False, highlight=False)
+    console.print(f"checkpoint: {result.checkpoint} ({result.steps} steps)", markup=False, highlight=False)
     if result.stage1_best:
         b = result.stage1_best
         score = "" if b["score"] is None else f" {b['score']:.3f}"

@@ -81,6 +81,7 @@ class TrainConfig:
     seed: int = 0
     resume: Path | None = None
     checkpoint_every: int = 500
+    max_seconds: float | None = None  # stop (checkpoint, last validation) after the step that passes it
     select_images: int = 200  # the seeded subset of the valid split that validation evaluates
     select_max: int = 10  # evaluations per run at most
     select_every: int = 100  # steps between two evaluations at least
@@ -92,6 +93,8 @@ class TrainConfig:
     trainable_layers: int | None = None  # None: 3 with pretrained weights, else 5
     representation_size: int = 1024
     box_batch_size_per_image: int = 256
+    mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)  # Mask R-CNN's; (128, 128) for CPU work
+    fpn_channels: int = 256  # torchvision's; 128 for CPU work
 
 
 @dataclass(frozen=True)
@@ -128,7 +131,7 @@ VALID_METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MD
 @dataclass(frozen=True)
 class TrainResult:
     checkpoint: Path
-    steps: int
+    steps: int  # done (fewer than asked when max_seconds stopped the run)
     final_losses: dict[str, float]
     stage1_best: dict[str, Any] | None
 
@@ -247,6 +250,8 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         trainable_layers=config.trainable_layers or (3 if pretrained else 5),
         representation_size=config.representation_size,
         box_batch_size_per_image=config.box_batch_size_per_image,
+        mask_head_channels=tuple(config.mask_head_channels),
+        fpn_channels=config.fpn_channels,
     )
 
 
@@ -426,6 +431,8 @@ def train(config: TrainConfig, progress: Callable[[TrainEvent], None] | None = N
             )
             emit(ValidationDone(done, stage, purpose, images, seconds, metrics, is_best))
 
+    t_start = time.perf_counter()
+    done = start
     try:
         for stage, first, n in _stage_plan(config):
             if first + n <= start:
@@ -475,9 +482,13 @@ def train(config: TrainConfig, progress: Callable[[TrainEvent], None] | None = N
                 )
                 window.append(sum(losses_f.get(k, 0.0) for k in DETECTION_LOSSES))
                 done = step + 1
+                stop = config.max_seconds is not None and time.perf_counter() - t_start >= config.max_seconds
+                stop = stop and done < config.steps
                 if done in at_step:
                     validate(done, *at_step[done], window)
-                if done % config.checkpoint_every == 0 or done == config.steps:
+                elif stop and config.valid_curve:
+                    validate(done, stage, "curve", window)
+                if done % config.checkpoint_every == 0 or done == config.steps or stop:
                     _save(
                         out / "checkpoint.pt",
                         {
@@ -496,6 +507,11 @@ def train(config: TrainConfig, progress: Callable[[TrainEvent], None] | None = N
                         },
                     )
                 emit(TrainProgress(done, config.steps, stage, lr, losses_f, seconds, data_seconds))
+                if stop:
+                    emit(TrainStatus(f"time limit of {config.max_seconds:.0f} s: stopped after step {done}"))
+                    break
+            if done < first + n:  # stopped by the time limit
+                break
     finally:
         batches.close()  # stops the loader's worker processes
-    return TrainResult(out / "checkpoint.pt", config.steps, losses_f, best)
+    return TrainResult(out / "checkpoint.pt", done, losses_f, best)

@@ -16,6 +16,7 @@ from opdsynth.train import (
     DETECTION_LOSSES,
     NonFiniteLossError,
     TrainConfig,
+    TrainStatus,
     ValidationDone,
     lr_factor,
     train,
@@ -337,3 +338,25 @@ def test_mixed_precision_loader_workers_and_a_learning_curve(data_dir, tmp_path)
         rows = list(csv.DictReader(f))
     assert [(r["step"], r["purpose"]) for r in rows] == [("1", "curve"), ("2", "curve")]
     assert result.stage1_best is None
+
+
+def test_time_limit_stops_with_a_checkpoint_and_a_last_validation(data_dir, tmp_path):
+    events = []
+    config = TrainConfig(
+        data_dir=data_dir,
+        out_dir=tmp_path / "run",
+        backbone="resnet18",
+        steps=50,
+        stages=2,
+        max_seconds=0.0,
+        valid_curve=True,
+        representation_size=128,
+        box_batch_size_per_image=32,
+        num_workers=0,
+    )
+    result = train(config, progress=events.append)
+    assert result.steps == 1
+    ckpt = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["step"] == 1 and ckpt["stage"] == 1
+    assert [(e.step, e.purpose) for e in events if isinstance(e, ValidationDone)] == [(1, "curve")]
+    assert any("time limit" in e.message for e in events if isinstance(e, TrainStatus))

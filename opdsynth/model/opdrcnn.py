@@ -14,12 +14,14 @@ from typing import Any
 
 import torch
 from torch import nn
+from torchvision.models import resnet
 from torchvision.models.detection import MaskRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
-from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
+from torchvision.models.detection.backbone_utils import BackboneWithFPN
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
-from torchvision.models.detection.mask_rcnn import MaskRCNNPredictor
+from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
+from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from opdsynth.data_loading import INPUT_CHANNELS, check_input
@@ -53,6 +55,12 @@ class OpdRcnnConfig:
     trainable_layers: int = 5
     representation_size: int = 1024
     box_batch_size_per_image: int = 256
+    # Mask R-CNN's mask head: 4 convolutions of 256 channels. On the CPU it is most of a step's cost (it runs on
+    # every positive RoI while training and every detection at test time); (128, 128) is about 5x cheaper.
+    mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)
+    # FPN width (torchvision's 256). Its 3x3 convolutions and the RPN's on the stride-4 level cost more than a
+    # ResNet-18 itself at 128 px; 128 halves a CPU step.
+    fpn_channels: int = 256
     anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 192)  # one per FPN level (OPD's sizes)
     score_thresh: float = 0.05
     nms_thresh: float = 0.5
@@ -72,6 +80,12 @@ class OpdRcnnConfig:
             value = getattr(self, name)
             if value is not None and len(value) != n:
                 raise ValueError(f"{name} needs {n} values for input {self.input!r}, got {len(value)}")
+        if not self.mask_head_channels or min(self.mask_head_channels) < 1:
+            raise ValueError(
+                f"mask_head_channels needs at least one positive width, got {self.mask_head_channels}"
+            )
+        if self.fpn_channels < 1:
+            raise ValueError(f"fpn_channels must be >= 1, got {self.fpn_channels}")
         if len(self.anchor_sizes) != 5:
             raise ValueError(f"anchor_sizes needs one size per FPN level (5), got {self.anchor_sizes}")
 
@@ -105,10 +119,25 @@ class NoResizeTransform(GeneralizedRCNNTransform):
 
 
 def build_backbone(config: OpdRcnnConfig) -> nn.Module:
-    """ResNet-FPN with its first convolution adapted to the input's channel count."""
+    """ResNet-FPN (torchvision's `resnet_fpn_backbone`, same parameter names, with `fpn_channels`) with its
+    first convolution adapted to the input's channel count."""
     norm = FrozenBatchNorm2d if config.frozen_bn else nn.BatchNorm2d
-    backbone = resnet_fpn_backbone(
-        backbone_name=config.backbone, weights=None, norm_layer=norm, trainable_layers=config.trainable_layers
+    body = getattr(resnet, config.backbone)(weights=None, norm_layer=norm)
+    if not 0 <= config.trainable_layers <= 5:
+        raise ValueError(f"trainable_layers must be in 0..5, got {config.trainable_layers}")
+    trained = ["layer4", "layer3", "layer2", "layer1", "conv1"][: config.trainable_layers]
+    if config.trainable_layers == 5:
+        trained.append("bn1")
+    for name, parameter in body.named_parameters():
+        if not any(name.startswith(layer) for layer in trained):
+            parameter.requires_grad_(False)
+    stage2 = body.inplanes // 8
+    backbone = BackboneWithFPN(
+        body,
+        {f"layer{k}": str(k - 1) for k in (1, 2, 3, 4)},
+        [stage2 * 2 ** (k - 1) for k in (1, 2, 3, 4)],
+        config.fpn_channels,
+        extra_blocks=LastLevelMaxPool(),
     )
     if config.in_channels != 3:
         conv = nn.Conv2d(config.in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
@@ -136,7 +165,10 @@ class OpdRcnn(MaskRCNN):
             box_batch_size_per_image=config.box_batch_size_per_image,
             rpn_pre_nms_top_n_test=config.rpn_pre_nms_top_n_test,
             rpn_post_nms_top_n_test=config.rpn_post_nms_top_n_test,
-            mask_predictor=MaskRCNNPredictor(256, 256, config.num_classes + 1),
+            mask_head=MaskRCNNHeads(backbone.out_channels, list(config.mask_head_channels), 1),
+            mask_predictor=MaskRCNNPredictor(
+                config.mask_head_channels[-1], config.mask_head_channels[-1], config.num_classes + 1
+            ),
         )
         self.config = config
         self.transform = NoResizeTransform(1, 1, list(config.mean), list(config.std))

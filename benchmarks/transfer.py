@@ -1,0 +1,558 @@
+"""Does opdsynth's data generalize? Train OpdRcnn-O (RGBD) on real objects, on opdsynth's own objects and on
+both; evaluate each on the test split of the real objects (objects none of them saw) and of the own objects.
+Not a test.
+
+    python benchmarks/transfer.py                      # reduced CPU settings (make bench-transfer)
+    python benchmarks/transfer.py --preset paper --device cuda
+
+Steps, each reused when its output is complete (rerun after a crash, or `--fresh` to redo all):
+ 1. objects: symlinks to the real PartNet-Mobility folders (`--real-root`, repeatable) and `--own-count`
+    objects of opdsynth's own (`opdsynth make-objects`);
+ 2. `opdsynth relabel-parts` per set (each its own object-level split) and `opdsynth render`: whatever
+    renders is used, failures are reported;
+ 3. training sets real, own and both (both: the two datasets' train and valid splits side by side, files
+    linked); `opdsynth.train.train` on each, with a learning curve on its own valid split;
+ 4. each model on the real test split and the own test split, with MostFreq (statistics of that model's
+    training split) and RandMot on the model's own detections;
+ 5. `transfer.md` (the table), `results.json`, `learning_curve.png`, and `opdsynth predict` of one real test
+    image with each checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO")
+HEADERS = ("PDet", "+M", "+MA", "+MAO", "MDet", "+MA", "+MAO")
+TRAIN_SETS = ("real", "own", "both")
+
+
+@dataclass(frozen=True)
+class Settings:
+    # rendering
+    size: int = 128
+    real_views: int = 4
+    real_random_states: int = 2
+    real_backgrounds: int = 2
+    own_count: int = 300
+    own_views: int = 2
+    own_random_states: int = 1
+    own_backgrounds: int = 1
+    # training
+    backbone: str = "resnet18"
+    stages: int = 1
+    steps: int = 1000
+    batch_size: int = 4
+    lr: float = 0.02
+    warmup_steps: int = 100
+    grad_clip: float | None = 10.0
+    representation_size: int = 256
+    box_batch_size_per_image: int = 64
+    mask_head_channels: tuple[int, ...] = (64, 64)
+    fpn_channels: int = 64
+    select_images: int = 100
+    select_max: int = 6
+    select_every: int = 100
+    train_minutes: float | None = 14.0  # per training set: stop there (the table says how many steps ran)
+    own_test_images: int | None = 250  # a seeded subset of the own objects' test split; None: all
+
+
+PRESETS = {
+    # a 2-core CPU in under an hour: ResNet-18 from scratch, 128 px, one stage
+    "cpu": Settings(),
+    # the paper's model and renders (ResNet-50, 256 px, two stages, 5 views x 3 random states x 4
+    # backgrounds); meant for a GPU (--device cuda)
+    "paper": Settings(
+        size=256,
+        real_views=5,
+        real_random_states=3,
+        real_backgrounds=4,
+        own_views=5,
+        own_random_states=3,
+        own_backgrounds=4,
+        backbone="resnet50",
+        stages=2,
+        steps=20000,
+        batch_size=8,
+        lr=0.01,
+        warmup_steps=500,
+        representation_size=1024,
+        box_batch_size_per_image=256,
+        mask_head_channels=(256, 256, 256, 256),
+        fpn_channels=256,
+        select_images=200,
+        select_max=10,
+        select_every=500,
+        train_minutes=None,
+        own_test_images=None,
+    ),
+}
+
+
+def say(text: str) -> None:
+    print(text, flush=True)
+
+
+def opdsynth(*args: Any) -> int:
+    """Run the opdsynth CLI; its output streams through."""
+    cmd = [sys.executable, "-m", "opdsynth_cli.main", *[str(a) for a in args]]
+    say("$ opdsynth " + " ".join(str(a) for a in args))
+    return subprocess.run(cmd, cwd=REPO, check=False).returncode
+
+
+# ------------------------------------------------------------------------------------------------ data
+def link_real_objects(roots: list[Path], ids: set[int] | None, out: Path) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    for root in roots:
+        if not root.is_dir():
+            raise FileNotFoundError(f"real object folder not found: {root}")
+        for folder in sorted(p for p in root.iterdir() if (p / "mobility.urdf").is_file()):
+            if ids is not None and int(folder.name) not in ids:
+                continue
+            link = out / folder.name
+            if not link.exists():
+                link.symlink_to(folder.resolve(), target_is_directory=True)
+    return out
+
+
+def render_set(name: str, root: Path, out: Path, s: Settings, views: int, states: int, bgs: int) -> Path:
+    manifest = out / f"manifest_{name}.json"
+    if not manifest.is_file() and opdsynth("relabel-parts", "--data-root", root, "--out", manifest) != 0:
+        raise RuntimeError(f"relabel-parts failed for {root}")
+    data = out / f"data_{name}"
+    rc = opdsynth(
+        "render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data,
+        "--size", s.size, "--views", views, "--random-states", states, "--backgrounds-per-image", bgs,
+    )  # fmt: skip
+    report = data / "report.json"
+    if not report.is_file():
+        raise RuntimeError(f"render of {name} wrote no report (exit code {rc})")
+    r = json.loads(report.read_text())
+    failed = r.get("failures", [])
+    say(
+        f"{name}: {r.get('images_per_split')} images; {len(failed)} objects failed"
+        + (f" (exit {rc})" if rc else "")
+    )
+    for f in failed:
+        say(f"  failed {f.get('model_id')}: {str(f.get('error'))[:160]}")
+    return data
+
+
+def _link(src: Path, dst: Path) -> None:
+    if not dst.exists():
+        dst.symlink_to(src.resolve())
+
+
+def compose(sources: list[Path], out: Path, splits=("train", "valid", "test")) -> Path:
+    """One dataset of several: their splits side by side (image files linked, ids renumbered)."""
+    (out / "annotations").mkdir(parents=True, exist_ok=True)
+    (out / "depth").mkdir(exist_ok=True)
+    attrs: dict[str, Any] = {}
+    for src in sources:
+        attrs.update(json.loads((src / "urdf-attr.json").read_text()))
+    (out / "urdf-attr.json").write_text(json.dumps(attrs))
+    for split in splits:
+        (out / split).mkdir(exist_ok=True)
+        images, top = [], None
+        for src in sources:
+            path = src / "annotations" / f"MotionNet_{split}.json"
+            if not path.is_file():
+                continue
+            coco = json.loads(path.read_text())
+            top = top or {k: v for k, v in coco.items() if k not in ("images", "annotations")}
+            by_image: dict[int, list] = {}
+            for a in coco["annotations"]:
+                by_image.setdefault(a["image_id"], []).append(a)
+            for image in coco["images"]:
+                _link(src / split / image["file_name"], out / split / image["file_name"])
+                if "depth_file_name" in image:
+                    _link(src / "depth" / image["depth_file_name"], out / "depth" / image["depth_file_name"])
+                images.append((image, by_image.get(image["id"], [])))
+        images.sort(key=lambda t: t[0]["file_name"])
+        coco_images, coco_anns = [], []
+        for new_id, (image, anns) in enumerate(images, start=1):
+            coco_images.append(dict(image, id=new_id))
+            coco_anns += [dict(a, image_id=new_id, id=len(coco_anns) + k + 1) for k, a in enumerate(anns)]
+        if top is not None:
+            (out / "annotations" / f"MotionNet_{split}.json").write_text(
+                json.dumps({**top, "images": coco_images, "annotations": coco_anns})
+            )
+    return out
+
+
+def split_counts(data: Path) -> dict[str, dict[str, int]]:
+    out = {}
+    for split in ("train", "valid", "test"):
+        path = data / "annotations" / f"MotionNet_{split}.json"
+        coco = json.loads(path.read_text()) if path.is_file() else {"images": [], "annotations": []}
+        models = {int(i["file_name"].split("-")[0]) for i in coco["images"]}
+        out[split] = {"objects": len(models), "images": len(coco["images"]), "parts": len(coco["annotations"])}
+    return out
+
+
+# -------------------------------------------------------------------------------------------- training
+def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
+    from opdsynth.train import TrainConfig
+
+    return TrainConfig(
+        data_dir=data,
+        out_dir=run,
+        model="opdrcnn-o",
+        input="rgbd",
+        backbone=s.backbone,
+        steps=s.steps,
+        stages=s.stages,
+        batch_size=s.batch_size,
+        lr=s.lr,
+        warmup_steps=s.warmup_steps,
+        grad_clip=s.grad_clip,
+        representation_size=s.representation_size,
+        box_batch_size_per_image=s.box_batch_size_per_image,
+        mask_head_channels=s.mask_head_channels,
+        fpn_channels=s.fpn_channels,
+        select_images=s.select_images,
+        select_max=s.select_max,
+        select_every=s.select_every,
+        valid_curve=True,
+        device=device,
+        seed=seed,
+        checkpoint_every=max(100, s.steps // 4),
+        max_seconds=None if s.train_minutes is None else 60.0 * s.train_minutes,
+    )
+
+
+def _complete(run: Path, config) -> bool:
+    import torch
+
+    from opdsynth.train import _config_dict
+
+    path = run / "checkpoint.pt"
+    if not path.is_file():
+        return False
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    done = ckpt["step"] >= config.steps or config.max_seconds is not None  # a time-limited run is final
+    return done and ckpt["config"] == _config_dict(config)
+
+
+def train_one(name: str, config) -> float:
+    from opdsynth.train import TrainProgress, TrainStatus, ValidationDone, train
+
+    if _complete(Path(config.out_dir), config):
+        say(f"[{name}] trained already: {config.out_dir}")
+        return 0.0
+    tic = time.perf_counter()
+    last = [0.0]
+
+    def report(e) -> None:
+        if isinstance(e, TrainStatus):
+            say(f"[{name}] {e.message}")
+        elif isinstance(e, ValidationDone):
+            say(
+                f"[{name}] valid after step {e.step}: PDet {e.metrics['PDet'] or 0:.1f} ({e.images} images, {e.seconds:.0f} s)"
+            )
+        elif isinstance(e, TrainProgress):
+            now = time.perf_counter()
+            if e.step == 1 or e.step == e.total_steps or e.step % 50 == 0 or now - last[0] > 30:
+                last[0] = now
+                eta = (now - tic) / e.step * (e.total_steps - e.step)
+                say(
+                    f"[{name}] step {e.step}/{e.total_steps} loss {e.losses['loss']:.3f} "
+                    f"{e.seconds_per_step:.2f} s/step elapsed {now - tic:.0f} s ETA {eta:.0f} s"
+                )
+
+    train(config, progress=report)
+    return time.perf_counter() - tic
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+def evaluate_model(
+    run: Path, train_data: Path, eval_data: Path, device: str, seed: int, max_images: int | None = None
+) -> dict[str, Any]:
+    """The model, MostFreq and RandMot (both on the model's detections) on the test split of eval_data (all of
+    it, or a seeded subset of `max_images`)."""
+    import numpy as np
+
+    from opdsynth.data_loading import OpdDataset
+    from opdsynth.evaluation.baselines import run_baseline
+    from opdsynth.evaluation.evaluator import EvalConfig, evaluate_predictions
+    from opdsynth.evaluation.ground_truth import GroundTruth
+    from opdsynth.model.opdrcnn import load_checkpoint_model, resolve_device
+    from opdsynth.predict import predict_dataset
+
+    gt = GroundTruth.from_dir(eval_data, "test")
+    if not gt.image_ids:
+        return {"images": 0}
+    dev = resolve_device(device)
+    model, ckpt = load_checkpoint_model(run, dev)
+    dataset = OpdDataset(eval_data, "test", model.config.input)
+    indices = None
+    if max_images is not None and max_images < len(dataset):
+        rng = np.random.default_rng(seed)
+        indices = sorted(int(i) for i in rng.choice(len(dataset), size=max_images, replace=False))
+        gt = gt.subset(dataset.image_ids[i] for i in indices)
+    tic = time.perf_counter()
+    preds = predict_dataset(model, dataset, dev, indices=indices)
+    seconds = time.perf_counter() - tic
+    train_gt = GroundTruth.from_dir(train_data, "train")
+    config = EvalConfig(coco_metrics=False)
+    rows = {
+        "OpdRcnn-O": evaluate_predictions(gt, preds, config),
+        "MostFreq": evaluate_predictions(gt, run_baseline("mostfreq", preds, gt, train_gt), config),
+        "RandMot": evaluate_predictions(gt, run_baseline("randmot", preds, gt, None, seed), config),
+    }
+    return {
+        "images": len(gt.image_ids),
+        "of_images": len(dataset),
+        "steps_trained": int(ckpt["step"]),
+        "predict_seconds": seconds,
+        "rows": {k: {m: v[m] for m in METRICS} | {"errors": v["errors"]} for k, v in rows.items()},
+    }
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.1f}"
+
+
+def table(results: dict[str, Any]) -> str:
+    lines = [
+        "| trained on (steps) | evaluated on (test split) | method | "
+        + " | ".join(HEADERS)
+        + " | axis err (deg) |",
+        "|---|---|---|" + "---:|" * (len(HEADERS) + 1),
+    ]
+    for name in TRAIN_SETS:
+        for eval_name, ev in results["evaluations"].get(name, {}).items():
+            for method, row in ev.get("rows", {}).items():
+                err = row["errors"]["axis_deg_mean"]
+                of = f" of {ev['of_images']}" if ev["of_images"] != ev["images"] else ""
+                lines.append(
+                    f"| {name} ({ev['steps_trained']}) | {eval_name} ({ev['images']}{of} images) | {method} | "
+                    + " | ".join(_fmt(row[m]) for m in METRICS)
+                    + f" | {_fmt(err)} |"
+                )
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------- figure
+COLOURS = {"real": (200, 60, 50), "own": (40, 120, 200), "both": (40, 160, 70)}
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _panel(draw, box, series, title: str, ylabel: str) -> None:
+    """A line chart of {name: [(x, y)]} inside box (x0, y0, x1, y1) with axes, ticks and a legend."""
+    x0, y0, x1, y1 = box
+    left, bottom, top, right = x0 + 55, y1 - 40, y0 + 30, x1 - 15
+    points = [p for pts in series.values() for p in pts]
+    draw.text((x0 + 55, y0 + 8), title, fill=(0, 0, 0))
+    draw.rectangle([left, top, right, bottom], outline=(0, 0, 0))
+    if not points:
+        draw.text((left + 10, top + 10), "no data", fill=(0, 0, 0))
+        return
+    xmax = max(p[0] for p in points) or 1
+    ymin = min(0.0, min(p[1] for p in points))
+    ymax = max(p[1] for p in points)
+    ymax = ymax + 0.05 * (ymax - ymin) if ymax > ymin else ymin + 1
+
+    def sx(x: float) -> float:
+        return left + (right - left) * x / xmax
+
+    def sy(y: float) -> float:
+        return bottom - (bottom - top) * (y - ymin) / (ymax - ymin)
+
+    for k in range(6):
+        xv, yv = xmax * k / 5, ymin + (ymax - ymin) * k / 5
+        draw.line([sx(xv), bottom, sx(xv), bottom + 4], fill=(0, 0, 0))
+        draw.text((sx(xv) - 12, bottom + 6), f"{xv:.0f}", fill=(0, 0, 0))
+        draw.line([left - 4, sy(yv), left, sy(yv)], fill=(0, 0, 0))
+        draw.text((x0 + 5, sy(yv) - 6), f"{yv:.2f}" if ymax < 10 else f"{yv:.0f}", fill=(0, 0, 0))
+    draw.text(((left + right) / 2 - 10, bottom + 22), "step", fill=(0, 0, 0))
+    draw.text((left + 5, top + 4), ylabel, fill=(90, 90, 90))
+    for i, (name, pts) in enumerate(series.items()):
+        colour = COLOURS.get(name, (0, 0, 0))
+        xy = [(sx(x), sy(y)) for x, y in pts]
+        if len(xy) > 1:
+            draw.line(xy, fill=colour, width=2)
+        for x, y in xy if len(xy) < 30 else []:
+            draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colour)
+        draw.line([right - 90, top + 12 + 14 * i, right - 70, top + 12 + 14 * i], fill=colour, width=3)
+        draw.text((right - 65, top + 6 + 14 * i), name, fill=(0, 0, 0))
+
+
+def learning_curve(runs: dict[str, Path], out: Path, smooth: int = 25) -> Path:
+    from PIL import Image, ImageDraw
+
+    losses, pdet = {}, {}
+    for name, run in runs.items():
+        rows = _read_csv(run / "log.csv")
+        values = [float(r["loss"]) for r in rows]
+        avg = [
+            sum(values[max(0, i - smooth + 1) : i + 1]) / len(values[max(0, i - smooth + 1) : i + 1])
+            for i in range(len(values))
+        ]
+        losses[name] = [(int(r["step"]), a) for r, a in zip(rows, avg, strict=True)]
+        pdet[name] = [(int(r["step"]), float(r["PDet"] or 0)) for r in _read_csv(run / "valid.csv")]
+    image = Image.new("RGB", (1200, 440), "white")
+    draw = ImageDraw.Draw(image)
+    _panel(draw, (0, 0, 600, 440), losses, f"training loss (all terms, mean of {smooth} steps)", "loss")
+    _panel(draw, (600, 0, 1200, 440), pdet, "valid PDet (its own valid split, seeded subset)", "PDet (%)")
+    image.save(out)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ main
+def _test_image(data: Path) -> tuple[Path, Path] | None:
+    path = data / "annotations" / "MotionNet_test.json"
+    if not path.is_file():
+        return None
+    coco = json.loads(path.read_text())
+    with_parts = {a["image_id"] for a in coco["annotations"]}
+    for image in sorted(coco["images"], key=lambda i: ("+bg" not in i["file_name"], i["file_name"])):
+        if image["id"] in with_parts:
+            return data / "test" / image["file_name"], data / "depth" / image["depth_file_name"]
+    return None
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=REPO / "out" / "transfer")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    parser.add_argument(
+        "--real-root",
+        type=Path,
+        action="append",
+        help="folder of real PartNet-Mobility objects (repeatable; default: ../shared's two folders)",
+    )
+    parser.add_argument("--real-objects", default=None, help="comma-separated ids (default: all)")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fresh", action="store_true", help="redo every step")
+    parser.add_argument("--data-only", action="store_true", help="stop after rendering and composing")
+    for f in dataclasses.fields(Settings):
+        parser.add_argument(
+            "--" + f.name.replace("_", "-"), type=float if f.type == "float" else None, default=None
+        )
+    args = parser.parse_args()
+    overrides = {}
+    for f in dataclasses.fields(Settings):
+        value = getattr(args, f.name)
+        if value is not None:
+            kind = {
+                "int": int,
+                "float": float,
+                "str": str,
+                "float | None": float,
+                "tuple[int, ...]": lambda v: tuple(int(t) for t in v.split(",")),
+            }[f.type]
+            overrides[f.name] = kind(value)
+    s = dataclasses.replace(PRESETS[args.preset], **overrides)
+    out = args.out.resolve()
+    if args.fresh and out.exists():
+        import shutil
+
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    roots = args.real_root or [
+        REPO.parent / "shared" / "partnet_mobility_samples",
+        REPO.parent / "shared" / "partnet_mobility_more",
+    ]
+    ids = {int(t) for t in args.real_objects.split(",")} if args.real_objects else None
+    say(
+        f"settings ({args.preset}{', overridden: ' + ', '.join(overrides) if overrides else ''}): {dataclasses.asdict(s)}"
+    )
+    say(f"device {args.device}, {os.cpu_count()} CPUs, seed {args.seed}")
+    timings: dict[str, float] = {}
+
+    tic = time.perf_counter()
+    real_root = link_real_objects([Path(r) for r in roots], ids, out / "real_objects")
+    own_root = out / "own_objects"
+    if not (own_root / "generated_truth.json").is_file():
+        if opdsynth("make-objects", "--count", s.own_count, "--seed", args.seed, "--out", own_root) != 0:
+            raise RuntimeError("make-objects failed")
+    data = {
+        "real": render_set("real", real_root, out, s, s.real_views, s.real_random_states, s.real_backgrounds),
+        "own": render_set("own", own_root, out, s, s.own_views, s.own_random_states, s.own_backgrounds),
+    }
+    data["both"] = compose([data["real"], data["own"]], out / "data_both")
+    timings["data_s"] = time.perf_counter() - tic
+    counts = {k: split_counts(v) for k, v in data.items()}
+    for k, c in counts.items():
+        say(
+            f"{k}: "
+            + ", ".join(
+                f"{sp} {v['objects']} objects / {v['images']} images / {v['parts']} parts" for sp, v in c.items()
+            )
+        )
+
+    if args.data_only:
+        return 0
+    runs = {name: out / "runs" / name for name in TRAIN_SETS}
+    for name in TRAIN_SETS:
+        timings[f"train_{name}_s"] = train_one(
+            name, train_config(data[name], runs[name], s, args.device, args.seed)
+        )
+
+    evaluations: dict[str, dict[str, Any]] = {}
+    tic = time.perf_counter()
+    for name in TRAIN_SETS:
+        evaluations[name] = {}
+        for eval_name in ("real", "own"):
+            say(f"[{name}] evaluating on the {eval_name} test split")
+            evaluations[name][eval_name] = evaluate_model(
+                runs[name], data[name], data[eval_name], args.device, args.seed
+            )
+    timings["evaluate_s"] = time.perf_counter() - tic
+
+    results = {
+        "preset": args.preset,
+        "settings": dataclasses.asdict(s),
+        "device": args.device,
+        "counts": counts,
+        "evaluations": evaluations,
+        "timings": timings,
+    }
+    text = table(results)
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "transfer.md").write_text(text + "\n")
+    learning_curve(runs, out / "learning_curve.png")
+    sample = _test_image(data["real"])
+    if sample is not None:
+        for name in TRAIN_SETS:
+            opdsynth(
+                "predict",
+                sample[0],
+                "--depth",
+                sample[1],
+                "--checkpoint",
+                runs[name],
+                "--out",
+                out / f"predict_{name}.png",
+                "--score-threshold",
+                "0.3",
+                "--device",
+                args.device,
+            )
+    say(text)
+    say(f"timings (s): {json.dumps({k: round(v) for k, v in timings.items()})}")
+    say(f"wrote {out / 'transfer.md'}, {out / 'results.json'}, {out / 'learning_curve.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

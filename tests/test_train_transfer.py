@@ -1,0 +1,50 @@
+"""benchmarks/transfer.py end to end at tiny settings: the seven samples and seven own objects rendered at
+64 px, three 2-step trainings, the table, the learning curve and `opdsynth predict` of a real test image."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+pytestmark = pytest.mark.render
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path):
+    out = tmp_path / "transfer"
+    tiny = {
+        "--size": 64, "--real-views": 1, "--real-random-states": 1, "--real-backgrounds": 0, "--own-count": 8,
+        "--own-views": 1, "--own-random-states": 1, "--own-backgrounds": 0, "--steps": 2, "--batch-size": 2,
+        "--warmup-steps": 1, "--representation-size": 64, "--box-batch-size-per-image": 16, "--select-images": 3,
+        "--select-every": 1, "--select-max": 2,
+    }  # fmt: skip
+    cmd = [sys.executable, str(REPO / "benchmarks" / "transfer.py"), "--out", str(out)]
+    cmd += ["--real-root", str(samples_root), "--device", "cpu"]
+    cmd += [str(a) for kv in tiny.items() for a in kv]
+    run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    results = json.loads((out / "results.json").read_text())
+    assert results["settings"]["steps"] == 2 and results["settings"]["size"] == 64
+    # "both" holds exactly the train images of the two sets
+    train = {k: results["counts"][k]["train"]["images"] for k in ("real", "own", "both")}
+    assert train["both"] == train["real"] + train["own"] > 0
+    for name in ("real", "own", "both"):
+        assert (out / "runs" / name / "log.csv").read_text().count("\n") == 3  # header and two steps
+        for eval_name in ("real", "own"):
+            ev = results["evaluations"][name][eval_name]
+            if ev["images"] == 0:
+                continue
+            assert set(ev["rows"]) == {"OpdRcnn-O", "MostFreq", "RandMot"}
+            assert all(0.0 <= (row["PDet"] or 0.0) <= 100.0 for row in ev["rows"].values())
+            # MostFreq keeps the model's detections and categories: the same PDet
+            assert ev["rows"]["MostFreq"]["PDet"] == pytest.approx(ev["rows"]["OpdRcnn-O"]["PDet"])
+    table = (out / "transfer.md").read_text()
+    assert table.count("| OpdRcnn-O |") >= 3 and "PDet" in table
+    assert Image.open(out / "learning_curve.png").size == (1200, 440)
+    assert all(Image.open(out / f"predict_{n}.png").size[0] >= 256 for n in ("real", "own", "both"))
+    assert "| real (2) | real" in run.stdout
