@@ -132,7 +132,7 @@ def ray_cluster():
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
     env.update(RAY_AUTH_TOKEN_PATH=str(token), RAY_USAGE_STATS_ENABLED="0")
     gcs, dashboard, head_agent, node_agent, client = _free_ports(5)
-    common = ["--num-cpus", "1", "--object-store-memory", str(STORE_BYTES), "--disable-usage-stats"]
+    common = ["--num-cpus", "1", "--object-store-memory", str(STORE_BYTES)]
     head = [ray_bin, "start", "--head", "--port", str(gcs), "--temp-dir", str(root / "h"), *common]
     head += ["--include-dashboard", "false", "--dashboard-port", str(dashboard)]
     head += ["--dashboard-agent-listen-port", str(head_agent), "--ray-client-server-port", str(client)]
