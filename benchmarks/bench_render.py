@@ -159,14 +159,12 @@ def seven_samples(samples: Path, manifest, out: Path, trials: int) -> dict:
     return {"median": median, "trials": trials_out}
 
 
-def views_together(samples: Path, manifest, views: int = 5, rounds: int = 8) -> dict:
+def views_together(samples: Path, manifest, views: int = 5, rounds: int = 5) -> dict:
     """CPU ms per render of one camera moved to each view in turn (what the renderer does) against `views`
     cameras, one per view, drawn after a single scene update; and whether both give the same pictures."""
-    import math
-
     import sapien
 
-    from opdsynth.render_sapien import entity_pose_from_T_world_cam, use_flat_brdf_lut
+    from opdsynth.render_sapien import entity_pose_from_T_world_cam
 
     cfg = RenderConfig(views=views)
     rec = manifest.objects[0]
@@ -176,11 +174,7 @@ def views_together(samples: Path, manifest, views: int = 5, rounds: int = 8) -> 
     first_state = [item for item in plan.items if item.state == plan.items[0].state]
     r.set_qpos(dict(first_state[0].state.qpos))
     poses = [sapien.Pose(entity_pose_from_T_world_cam(np.array(it.view.T_world_cam))) for it in first_state]
-    cams = [r.camera]
-    for k in range(1, len(poses)):
-        cam = r.scene.add_camera(f"view{k}", cfg.size, cfg.size, math.radians(cfg.fov_deg), 0.01, 100.0)
-        use_flat_brdf_lut(r.scene, cam)
-        cams.append(cam)
+    cams = [r.camera] + [r.add_camera(f"view{k}") for k in range(1, len(poses))]
     names = ("Color", "Position", "Segmentation")
 
     def one_camera() -> list:
@@ -375,7 +369,7 @@ def main() -> int:
     ap.add_argument("--memory-renders", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3, help="render the samples this many times")
     ap.add_argument("--trials", type=int, default=3, help="runs of the 1- and 2-worker pair (median kept)")
-    ap.add_argument("--first-frame-trials", type=int, default=3, help="fresh processes per BRDF table choice")
+    ap.add_argument("--first-frame-trials", type=int, default=2, help="fresh processes per BRDF table choice")
     ap.add_argument("--out", type=Path, default=Path("out/bench_render.json"))
     args = ap.parse_args()
     manifest = relabel_parts(args.samples)

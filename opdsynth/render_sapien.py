@@ -110,15 +110,22 @@ class SapienRenderer:
             self.scene = sapien.Scene()
         except RuntimeError as e:
             raise RendererUnavailable(f"{e}. {INSTALL_HINT}") from None
-        ss = config.size * config.supersample
         self.color_u8 = config.supersample == 1 and not float_color
-        with _picture_format("Color", "r8g8b8a8unorm" if self.color_u8 else None, sapien):
-            self.camera = self.scene.add_camera("opdsynth", ss, ss, math.radians(config.fov_deg), 0.01, 100.0)
-        self.flat_brdf_lut = False if computed_brdf_lut else use_flat_brdf_lut(self.scene, self.camera)
+        self._computed_brdf_lut = computed_brdf_lut
+        self.flat_brdf_lut = False  # set by add_camera: whether the cameras got the flat table
+        self.camera = self.add_camera("opdsynth")
         self._lights = []
         self.articulation = None
         self.link_names: list[str] = []
         self._entity_to_link: np.ndarray | None = None
+
+    def add_camera(self, name: str):
+        """A camera of this renderer's kind in its scene: image size, field of view, Color format, BRDF table."""
+        ss = self.config.size * self.config.supersample
+        with _picture_format("Color", "r8g8b8a8unorm" if self.color_u8 else None, self.sapien):
+            camera = self.scene.add_camera(name, ss, ss, math.radians(self.config.fov_deg), 0.01, 100.0)
+        self.flat_brdf_lut = not self._computed_brdf_lut and use_flat_brdf_lut(self.scene, camera)
+        return camera
 
     def warm_up(self) -> dict[str, float]:
         """Pay this process's one-off costs now, before any object: import SAPIEN's URDF parser (trimesh, scipy)
