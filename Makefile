@@ -40,6 +40,7 @@ format: setup
 bench: setup
 	$(BIN)/python benchmarks/bench_render.py
 	$(BIN)/python benchmarks/bench_train.py
+	$(BIN)/python benchmarks/bench_merge.py
 
 # Overfit check of the trainer on a tiny rendered set (slow: about 7 minutes on 2 CPU cores).
 overfit: setup

@@ -4,7 +4,8 @@ OPDSynth has 683 objects, 151,375 images and about 300k annotations. The shards 
 each object gets 25 + 100 x parts images (5 views, each plain and on 4 backgrounds; all parts closed, then 4
 states per part) and one annotation per part in every image; 43 objects of one part, 620 of two and 20 of three
 make 151,375 images and 303,875 annotations. Records come from writer.image_record / annotation_record with random
-cameras and motions and polygons of the length that 256 px part masks give, so the shards weigh what real ones do.
+cameras and motions and polygons of the length that 256 px part masks give (2.1 kB a mask on average, as in a
+render of the seven samples), so that records weigh what real ones do: 1.1 kB an image, 3.3 kB an annotation.
 
 The merge runs in a fresh child process; its peak RSS (ru_maxrss) is reported with the RSS the child has after its
 imports, before merging, and the peak RSS of its worker processes (merge_shards decodes and encodes the shards in
@@ -37,7 +38,7 @@ SIZE = 256
 
 
 def _polygon(rng: np.random.Generator) -> list[list[float]]:
-    n = int(rng.integers(20, 90))  # vertices: 450-1200 characters of polygon, as real part masks
+    n = int(rng.integers(60, 285))  # vertices: 2.1 kB of polygon on average, as the seven samples' masks at 256 px
     return [[float(v) for v in np.round(rng.uniform(0, SIZE, 2 * n) * 4) / 4 + 0.25]]
 
 
