@@ -105,13 +105,37 @@ def first_frame(samples: Path, model_id: int, trials: int) -> dict:
     for _ in range(trials):
         for key in runs:
             runs[key].append(first_frame_cost(urdf, views=2, computed_brdf_lut=key == "computed_brdf_lut"))
-    out = {"model_id": model_id, "trials": trials}
+    out = {"model_id": model_id, "trials": trials, "later_objects": later_objects(samples, trials)}
     for key, rs in runs.items():
         out[key] = {
             "first_frame_s": float(np.median([r["steps"]["first_frame"]["s"] for r in rs])),
             "first_frame_cpu_s": float(np.median([r["steps"]["first_frame"]["cpu_s"] for r in rs])),
             "process_s": float(np.median([r["process_s"] for r in rs])),  # interpreter start to exit
             "steps_of_median_run": sorted(rs, key=lambda r: r["steps"]["first_frame"]["s"])[len(rs) // 2]["steps"],
+        }
+    return out
+
+
+LATER_ORDER = (7179, 45780, 40147, 47645, 7236, 20279, 11700)  # the most texture memory first
+
+
+def later_objects(samples: Path, trials: int) -> dict:
+    """The first frames of objects 2..7 loaded in turn into one fresh renderer process, with glibc's default
+    allocator settings and with `reuse_freed_memory`: CPU seconds and minor page faults, medians of `trials`."""
+    from opdsynth.warmup import first_frame_cost
+
+    first, *more = (samples / str(i) / "mobility.urdf" for i in LATER_ORDER)
+    out = {"order": list(LATER_ORDER)}
+    for reuse in (False, True):
+        cpu, faults = [], []
+        for _ in range(trials):
+            steps = first_frame_cost(first, views=1, more=tuple(more), reuse_memory=reuse)["steps"]
+            later = [v for k, v in steps.items() if k.startswith("first_frame_")]
+            cpu.append(sum(v["cpu_s"] for v in later))
+            faults.append(sum(v["minor_faults"] for v in later))
+        out["reuse_freed_memory" if reuse else "glibc_defaults"] = {
+            "cpu_s": float(np.median(cpu)),
+            "minor_faults": float(np.median(faults)),
         }
     return out
 
@@ -339,6 +363,16 @@ def summary(res: dict) -> str:
             b=ff["computed_brdf_lut"]["first_frame_cpu_s"],
             c=ff["flat_brdf_lut"]["first_frame_s"],
             d=ff["flat_brdf_lut"]["first_frame_cpu_s"],
+        )
+    )
+    lo = ff["later_objects"]
+    rows.append(
+        "first frames of objects 2-7 in one process: {a:.2f} CPU s, {b:.0f} page faults with glibc's defaults; "
+        "{c:.2f} CPU s, {d:.0f} page faults with reuse_freed_memory".format(
+            a=lo["glibc_defaults"]["cpu_s"],
+            b=lo["glibc_defaults"]["minor_faults"],
+            c=lo["reuse_freed_memory"]["cpu_s"],
+            d=lo["reuse_freed_memory"]["minor_faults"],
         )
     )
     for t in res["seven_samples"]["trials"]:

@@ -129,3 +129,21 @@ def test_8_bit_color_gives_the_same_frames_on_every_sample(require_renderer, sam
     assert checked > 100_000  # object pixels compared
     assert u8.camera.get_picture("Color").dtype == np.uint8
     assert f32.camera.get_picture("Color").dtype == np.float32  # made after u8: SAPIEN's default is back
+
+
+def test_reuse_freed_memory_spares_later_objects_their_page_faults(require_renderer, samples_root, tmp_path):
+    # the most texture memory first: later objects fit in what it freed
+    first, *more = (
+        samples_root / str(i) / "mobility.urdf" for i in (7179, 45780, 40147, 47645, 7236, 20279, 11700)
+    )
+    runs = {}
+    for reuse in (False, True):
+        pictures = tmp_path / f"reuse_{reuse}.npz"
+        runs[reuse] = first_frame_cost(first, 2, pictures=pictures, more=tuple(more), reuse_memory=reuse)
+        runs[reuse]["pictures"] = np.load(pictures)
+    assert runs[True]["reuse_freed_memory"] and not runs[False]["reuse_freed_memory"]
+    later = [f"first_frame_{i}" for i in range(2, 2 + len(more))]
+    faults = {reuse: sum(runs[reuse]["steps"][k]["minor_faults"] for k in later) for reuse in runs}
+    assert faults[True] < 0.5 * faults[False], faults
+    a, b = runs[True]["pictures"], runs[False]["pictures"]
+    assert all(np.array_equal(a[k], b[k]) for k in a.files) and len(a.files) == 2 * len(PICTURES)
