@@ -401,7 +401,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--samples", type=Path, default=DEFAULT_SAMPLES)
     ap.add_argument("--memory-renders", type=int, default=1000)
-    ap.add_argument("--repeat", type=int, default=3, help="render the samples this many times")
+    ap.add_argument("--repeat", type=int, default=2, help="render the samples this many times")
     ap.add_argument("--trials", type=int, default=3, help="runs of the 1- and 2-worker pair (median kept)")
     ap.add_argument("--first-frame-trials", type=int, default=2, help="fresh processes per BRDF table choice")
     ap.add_argument("--out", type=Path, default=Path("out/bench_render.json"))
