@@ -1,6 +1,9 @@
 """A real two-node Ray cluster on this machine (`ray start --head`, `ray start --address`, as the README shows):
-render with `--executor ray --ray-address`, SIGKILL the second node's raylet while it renders, and the job still
-finishes, its lost task retried on the head node, with the same bytes as a local run."""
+render with `--executor ray --ray-address`, SIGKILL the second node (its raylet and every process under it) while
+it renders, and the job still finishes, its lost task retried on the head node, with the same bytes as a local run.
+
+The raylet alone is not enough to lose a task: a worker whose raylet died finishes the object it holds and its
+result still reaches the driver (seen here: 2 s after the kill); a machine that goes away takes its workers too."""
 
 from __future__ import annotations
 
@@ -115,6 +118,17 @@ def _kill_cluster(root: Path, starter_pids: list[int]) -> None:
         time.sleep(1)
 
 
+def _kill_node(raylet: int, temp_dir: Path) -> None:
+    """SIGKILL a node as a machine loss would: its raylet, then everything under it and naming its temp dir."""
+    procs = _processes()
+    rest = {p.pid for p in procs.values() if p.ppid == raylet or f"{temp_dir}/" in p.cmdline} - {raylet}
+    for pid in (raylet, *rest):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
 @dataclass(frozen=True)
 class Cluster:
     address: str
@@ -174,9 +188,9 @@ def test_cluster_survives_losing_a_node(reference, small_root, ray_cluster, tmp_
             victims = _workers_of(node_raylet)
             head_workers |= _workers_of(head_raylet, "ray::")
             time.sleep(0.1)
-        time.sleep(1.5)
+        time.sleep(0.3)  # into the object; a fresh worker takes over a second to start its renderer
         assert render.poll() is None and _workers_of(node_raylet) == victims, "the kill should land mid-object"
-        os.kill(node_raylet, signal.SIGKILL)
+        _kill_node(node_raylet, ray_cluster.node_dir)
         deadline = time.monotonic() + 240
         while render.poll() is None:
             assert time.monotonic() < deadline, (
@@ -189,7 +203,7 @@ def test_cluster_survives_losing_a_node(reference, small_root, ray_cluster, tmp_
         if render.poll() is None:
             os.killpg(render.pid, signal.SIGKILL)
             render.wait()
-    assert not _alive(node_raylet)
+    assert not _alive(node_raylet) and not any(_alive(pid) for pid in victims)
     assert tree_digest(out) == tree_digest(reference)  # nothing lost, same bytes as the local run
     report = json.loads((out / "report.json").read_text())
     per_object = report["per_object"]
