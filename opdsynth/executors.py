@@ -22,15 +22,19 @@ _WORKER_STATE: dict = {}
 
 def _renderer_for(task: ObjectTask):
     """One renderer and background set per process, made on first use and reused."""
+    return _renderer_of(task.config, task.backgrounds_dir)
+
+
+def _renderer_of(config, backgrounds_dir: str | None):
     from .backgrounds import load_backgrounds
     from .render_sapien import SapienRenderer
 
-    key = (task.config, task.backgrounds_dir)
+    key = (config, backgrounds_dir)
     if _WORKER_STATE.get("key") != key:
         if "renderer" in _WORKER_STATE:
             _WORKER_STATE["renderer"].close()
-        _WORKER_STATE["renderer"] = SapienRenderer(task.config)
-        _WORKER_STATE["backgrounds"] = load_backgrounds(task.backgrounds_dir, task.config.size)
+        _WORKER_STATE["renderer"] = SapienRenderer(config)
+        _WORKER_STATE["backgrounds"] = load_backgrounds(backgrounds_dir, config.size)
         _WORKER_STATE["key"] = key
     return _WORKER_STATE["renderer"], _WORKER_STATE["backgrounds"]
 
@@ -81,10 +85,21 @@ def run_inprocess(tasks: Sequence[ObjectTask]) -> Iterator[ObjectResult]:
         yield run_task(task)
 
 
-def _worker_main(task_q, result_q, lp_threads: int) -> None:
+def _worker_main(task_q, result_q, lp_threads: int, warm: tuple | None = None) -> None:
     # Before the renderer starts: lavapipe spawns one raster thread per core in every process; N workers
     # on N cores each get their share instead of oversubscribing the machine.
     os.environ.setdefault("LP_NUM_THREADS", str(lp_threads))
+    from .warmup import reuse_freed_memory
+
+    reuse_freed_memory()  # later objects' mesh buffers reuse the first one's pages; pictures cannot change
+    if warm is not None:  # started ahead of its tasks: pay the start-up while the parent relabels and plans
+        t0 = time.perf_counter()
+        try:
+            _renderer_of(*warm)[0].warm_up()
+            result_q.put(("ready", os.getpid(), time.perf_counter() - t0))
+        except Exception as e:  # noqa: BLE001 - the first task makes the renderer again and reports the error
+            _WORKER_STATE.clear()
+            result_q.put(("ready", os.getpid(), f"{type(e).__name__}: {e}"))
     while True:
         item = task_q.get()
         if item is None:
@@ -95,9 +110,10 @@ def _worker_main(task_q, result_q, lp_threads: int) -> None:
 
 
 class _Worker:
-    def __init__(self, ctx, result_q, lp_threads: int):
+    def __init__(self, ctx, result_q, lp_threads: int, warm: tuple | None = None):
         self.task_q = ctx.Queue()
-        self.proc = ctx.Process(target=_worker_main, args=(self.task_q, result_q, lp_threads), daemon=True)
+        args = (self.task_q, result_q, lp_threads, warm)
+        self.proc = ctx.Process(target=_worker_main, args=args, daemon=True)
         self.proc.start()
         self.index: int | None = None
         self.started: float | None = None
@@ -113,20 +129,47 @@ class _Worker:
             self.proc.join()
 
 
+class WorkerPool:
+    """Renderer processes; started ahead of their tasks with `warm` = (RenderConfig, backgrounds dir), each makes
+    its renderer and draws one empty frame while the parent is still relabelling and planning."""
+
+    def __init__(self, workers: int, warm: tuple | None = None):
+        self.ctx = mp.get_context("spawn")  # a fresh interpreter: no Vulkan state inherited through fork
+        self.result_q = self.ctx.Queue()
+        self.lp_threads = max(1, len(os.sched_getaffinity(0)) // max(1, workers))  # the cores we may use
+        self.warm = warm
+        self.workers = [self._new() for _ in range(max(1, workers))]
+
+    def _new(self) -> _Worker:
+        return _Worker(self.ctx, self.result_q, self.lp_threads, self.warm)
+
+    def replace(self, i: int) -> None:
+        self.workers[i].stop(kill=True)
+        self.workers[i] = self._new()
+
+    def close(self) -> None:
+        for w in self.workers:
+            w.stop(kill=w.index is not None)
+
+
 def run_pool(
-    tasks: Sequence[ObjectTask], workers: int, timeout_s: float | None = None, retries: int = 1
+    tasks: Sequence[ObjectTask],
+    workers: int,
+    timeout_s: float | None = None,
+    retries: int = 1,
+    pool: WorkerPool | None = None,
 ) -> Iterator[ObjectResult]:
-    ctx = mp.get_context("spawn")  # a fresh interpreter: no Vulkan state inherited through fork
-    result_q = ctx.Queue()
+    """Tasks over `pool` (closed by its owner), or over a pool of min(workers, tasks) made and closed here."""
+    own = pool is None
+    if own:
+        pool = WorkerPool(max(1, min(workers, len(tasks))))
+    result_q = pool.result_q
     pending = list(range(len(tasks)))
     attempts = [0] * len(tasks)
-    n_workers = max(1, min(workers, len(tasks)))
-    lp_threads = max(1, len(os.sched_getaffinity(0)) // n_workers)  # the cores this process may use
-    pool = [_Worker(ctx, result_q, lp_threads) for _ in range(n_workers)]
     done = 0
     try:
         while done < len(tasks):
-            for w in pool:
+            for w in pool.workers:
                 if w.index is None and pending:
                     w.index = pending.pop(0)
                     w.started = None
@@ -137,16 +180,16 @@ def run_pool(
             except queue.Empty:
                 msg = None
             if msg is not None and msg[0] == "start":
-                for w in pool:
+                for w in pool.workers:
                     if w.index == msg[1]:
                         w.started = time.monotonic()
             elif msg is not None and msg[0] == "done":
-                for w in pool:
+                for w in pool.workers:
                     if w.index == msg[1]:
                         w.index, w.started = None, None
                 done += 1
                 yield msg[2]
-            for i, w in enumerate(pool):
+            for i, w in enumerate(pool.workers):
                 if w.index is None:
                     continue
                 task = tasks[w.index]
@@ -156,8 +199,7 @@ def run_pool(
                 died = not w.proc.is_alive()
                 if not (timed_out or died):
                     continue
-                w.stop(kill=True)
-                pool[i] = _Worker(ctx, result_q, lp_threads)
+                pool.replace(i)
                 if timed_out:
                     done += 1
                     yield ObjectResult(
@@ -178,8 +220,8 @@ def run_pool(
                         f"{attempts[w.index]} times on this object",
                     )
     finally:
-        for w in pool:
-            w.stop(kill=w.index is not None)
+        if own:
+            pool.close()
 
 
 def run_ray(tasks: Sequence[ObjectTask], address: str | None, workers: int) -> Iterator[ObjectResult]:

@@ -149,22 +149,44 @@ def longest_first(tasks: list[ObjectTask]) -> list[ObjectTask]:
     return sorted(tasks, key=lambda t: (-planned_renders(t.record, t.config), t.record.model_id))
 
 
-def run_render(
-    cfg: RunConfig,
-    on_plan: Callable[[int, int], None] | None = None,
-    on_result: Callable[[ObjectResult], None] | None = None,
-) -> RunReport:
-    """Render every selected object, then merge the shards into the split files and write report.json."""
-    from .executors import run_inprocess, run_pool, run_ray
+def _expected_objects(cfg: RunConfig) -> int:
+    """A cheap upper bound of the objects a run renders, known before relabelling (0: unknown)."""
+    if cfg.objects == "demo":
+        n = cfg.demo_count
+    elif cfg.objects != "all":
+        n = len(cfg.objects.replace(",", " ").split())
+    elif cfg.manifest is not None and Path(cfg.manifest).is_file():
+        try:
+            n = len(json.loads(Path(cfg.manifest).read_text()).get("objects", []))
+        except (OSError, ValueError):
+            return 0
+    elif cfg.data_root is not None and Path(cfg.data_root).is_dir():
+        n = sum(1 for p in Path(cfg.data_root).iterdir() if p.is_dir() and p.name.isdigit())
+    else:
+        return 0
+    if cfg.shard is not None:
+        n = len(range(cfg.shard[0], n, cfg.shard[1]))
+    return n
 
-    t0 = time.perf_counter()
-    out = Path(cfg.out).resolve()
-    paths = DatasetPaths(out)
-    manifest, root = resolve_objects(cfg)
-    backgrounds = load_backgrounds(cfg.backgrounds, cfg.render.size)
-    chash = config_hash(cfg.render, cfg.seed, backgrounds)
-    selected = shard_slice([o.model_id for o in manifest.objects], cfg.shard)
+
+def _prestarted_pool(cfg: RunConfig, bg_dir: str | None):
+    """Local renderer processes started before relabelling and planning, so that their start-up (SAPIEN, the
+    Vulkan device, an empty first frame) overlaps the parent's work; None for in-process and Ray runs."""
+    if cfg.executor != "local" or cfg.workers < 1:
+        return None
+    n = min(cfg.workers, _expected_objects(cfg))
+    if n < 1:
+        return None
+    from .executors import WorkerPool
+
+    return WorkerPool(n, warm=(cfg.render, bg_dir))
+
+
+def _tasks_and_known_results(cfg, manifest, root, out, chash, selected, bg_dir):
+    """The objects to render (longest first), and the results known without rendering: failures of the
+    manifest, objects without a part, objects already complete under the same config and record."""
     tasks, results = [], []
+    paths = DatasetPaths(out)
     for f in manifest.failures:
         model_id = int(f.object) if f.object.isdigit() else -1
         results.append(ObjectResult(model_id, f.category, False, error=f.error, reason=f.reason))
@@ -182,23 +204,46 @@ def run_render(
         if status != "missing":
             _remove_object_files(paths, o.model_id)
         folder = (root / o.path).resolve()
-        bg_dir = str(Path(cfg.backgrounds).resolve()) if cfg.backgrounds else None
         tasks.append(ObjectTask(o, str(folder), cfg.render, cfg.seed, str(out), bg_dir, ohash))
-    tasks = longest_first(tasks)
-    per_render = 1 + min(cfg.render.backgrounds_per_image, len(backgrounds))
-    planned = sum(planned_renders(t.record, cfg.render) * per_render for t in tasks)
-    if on_plan:
-        on_plan(len(tasks), planned)
-    if cfg.executor == "ray":
-        stream = run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
-    elif cfg.workers >= 1:
-        stream = run_pool(tasks, cfg.workers, cfg.timeout_s)
-    else:
-        stream = run_inprocess(tasks)
-    for result in stream:
-        results.append(result)
-        if on_result:
-            on_result(result)
+    return longest_first(tasks), results
+
+
+def run_render(
+    cfg: RunConfig,
+    on_plan: Callable[[int, int], None] | None = None,
+    on_result: Callable[[ObjectResult], None] | None = None,
+) -> RunReport:
+    """Render every selected object, then merge the shards into the split files and write report.json."""
+    from .executors import run_inprocess, run_pool, run_ray
+
+    t0 = time.perf_counter()
+    out = Path(cfg.out).resolve()
+    paths = DatasetPaths(out)
+    bg_dir = str(Path(cfg.backgrounds).resolve()) if cfg.backgrounds else None
+    pool = _prestarted_pool(cfg, bg_dir)
+    try:
+        manifest, root = resolve_objects(cfg)
+        backgrounds = load_backgrounds(cfg.backgrounds, cfg.render.size)
+        chash = config_hash(cfg.render, cfg.seed, backgrounds)
+        selected = shard_slice([o.model_id for o in manifest.objects], cfg.shard)
+        tasks, results = _tasks_and_known_results(cfg, manifest, root, out, chash, selected, bg_dir)
+        per_render = 1 + min(cfg.render.backgrounds_per_image, len(backgrounds))
+        planned = sum(planned_renders(t.record, cfg.render) * per_render for t in tasks)
+        if on_plan:
+            on_plan(len(tasks), planned)
+        if cfg.executor == "ray":
+            stream = run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
+        elif cfg.workers >= 1:
+            stream = run_pool(tasks, cfg.workers, cfg.timeout_s, pool=pool)
+        else:
+            stream = run_inprocess(tasks)
+        for result in stream:
+            results.append(result)
+            if on_result:
+                on_result(result)
+    finally:
+        if pool is not None:
+            pool.close()
     shutil.rmtree(paths.tmp_dir, ignore_errors=True)
     merged = merge_shards(out) if cfg.merge else None
     counts = merged.images if merged else {}

@@ -283,3 +283,21 @@ def test_supersampled_render_and_h5_export(require_renderer, small_root, tmp_pat
         d = f["depth_images"]
         assert d.dtype == np.float32 and d.shape[1:] == (256, 256, 1)
         assert 1000 < float(d[0][d[0] > 0].mean()) < 10000  # millimetres
+
+
+def test_prestarted_workers_warm_up_before_their_first_task(require_renderer, small_root, tmp_path):
+    from opdsynth.executors import WorkerPool, run_pool
+    from opdsynth.pipeline import ObjectTask
+    from opdsynth.relabel import relabel_parts
+
+    pool = WorkerPool(1, warm=(SMALL, None))
+    try:
+        kind, pid, seconds = pool.result_q.get(timeout=120)  # before any task was sent
+        assert kind == "ready" and pid == pool.workers[0].proc.pid and isinstance(seconds, float), seconds
+        rec = relabel_parts(small_root, ids=[7236]).object(7236)
+        task = ObjectTask(rec, str((small_root / "7236").resolve()), SMALL, 0, str(tmp_path), None, "h")
+        (result,) = run_pool([task], 1, pool=pool)
+        assert result.ok and result.pid == pid  # the warmed process rendered it
+    finally:
+        pool.close()
+    assert not pool.workers[0].proc.is_alive()
