@@ -10,6 +10,8 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
+import socket
+import sys
 import time
 import traceback
 from collections.abc import Iterator, Sequence
@@ -59,10 +61,20 @@ def run_task(task: ObjectTask) -> ObjectResult:
     return replace(
         result,
         pid=os.getpid(),
+        node=_node_name(),
         start_unix_s=start,
         end_unix_s=time.time(),
         lavapipe_threads=int(lp) if lp.isdigit() else 0,
     )
+
+
+def _node_name() -> str:
+    """The host, and inside a Ray task the Ray node id: where an object was rendered (report.json)."""
+    host = socket.gethostname()
+    ray = sys.modules.get("ray")  # never imported here just to ask
+    if ray is not None and ray.is_initialized():
+        return f"{host}/{ray.get_runtime_context().get_node_id()}"
+    return host
 
 
 def _run_task(task: ObjectTask) -> ObjectResult:

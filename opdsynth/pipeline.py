@@ -60,6 +60,7 @@ class ObjectResult:
     skipped: bool = False  # already complete under the same config
     peak_rss_mb: float = 0.0  # of the process that rendered it
     pid: int = 0  # the process that rendered it (one per worker)
+    node: str = ""  # the host it ran on; under Ray "host/<Ray node id>"
     start_unix_s: float = 0.0  # when that process began the object, wall clock
     end_unix_s: float = 0.0
     lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)

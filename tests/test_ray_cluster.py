@@ -212,4 +212,7 @@ def test_cluster_survives_losing_a_node(reference, small_root, ray_cluster, tmp_
     # the object the killed node was rendering came back from a head-node worker, not from the dead one
     assert not pids & victims, (pids, victims)
     assert pids <= head_workers, (pids, head_workers)
+    # report.json names the Ray node: all three objects, the retried one included, on the head node
+    nodes = {r["node"] for r in per_object}
+    assert len(nodes) == 1 and nodes.pop().count("/") == 1, per_object
     assert report["images"] == json.loads((reference / "report.json").read_text())["images"]
