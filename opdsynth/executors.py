@@ -159,6 +159,12 @@ class WorkerPool:
         self.workers[i].stop(kill=True)
         self.workers[i] = self._new()
 
+    def release(self) -> None:
+        """Tell idle workers to exit without waiting for them (the parent merges meanwhile); `close` joins."""
+        for w in self.workers:
+            if w.index is None and w.proc.is_alive():
+                w.task_q.put(None)
+
     def close(self) -> None:
         for w in self.workers:
             w.stop(kill=w.index is not None)

@@ -8,6 +8,7 @@ import platform
 import shutil
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -221,6 +222,8 @@ def run_render(
     paths = DatasetPaths(out)
     bg_dir = str(Path(cfg.backgrounds).resolve()) if cfg.backgrounds else None
     pool = _prestarted_pool(cfg, bg_dir)
+    side = ThreadPoolExecutor(max_workers=1)  # the version probe (subprocesses) runs beside the rendering
+    probed = side.submit(versions)
     try:
         manifest, root = resolve_objects(cfg)
         backgrounds = load_backgrounds(cfg.backgrounds, cfg.render.size)
@@ -241,18 +244,21 @@ def run_render(
             results.append(result)
             if on_result:
                 on_result(result)
+        if pool is not None:
+            pool.release()  # the workers exit while the shards are merged
+        shutil.rmtree(paths.tmp_dir, ignore_errors=True)
+        merged = merge_shards(out) if cfg.merge else None
     finally:
         if pool is not None:
             pool.close()
-    shutil.rmtree(paths.tmp_dir, ignore_errors=True)
-    merged = merge_shards(out) if cfg.merge else None
+        side.shutdown(wait=False)
     counts = merged.images if merged else {}
     coverage = coverage_rows(result_outcomes(results))
     report = {
         "config": {**asdict(cfg), "out": str(out)},
         "config_hash": chash,
         "seed": cfg.seed,
-        "versions": versions(),
+        "versions": probed.result(),
         "objects": {
             "selected": len(selected),
             "rendered": sum(r.ok and not r.skipped for r in results),
