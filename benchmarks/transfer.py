@@ -52,24 +52,25 @@ class Settings:
     # training
     backbone: str = "resnet18"
     stages: int = 1
-    steps: int = 1000
-    batch_size: int = 4
-    lr: float = 0.02
-    warmup_steps: int = 100
+    steps: int = 600
+    batch_size: int = 2
+    lr: float = 0.01
+    warmup_steps: int = 50
     grad_clip: float | None = 10.0
     representation_size: int = 256
     box_batch_size_per_image: int = 64
     mask_head_channels: tuple[int, ...] = (64, 64)
     fpn_channels: int = 64
-    select_images: int = 100
-    select_max: int = 6
+    select_images: int = 60
+    select_max: int = 4
     select_every: int = 100
-    train_minutes: float | None = 14.0  # per training set: stop there (the table says how many steps ran)
-    own_test_images: int | None = 250  # a seeded subset of the own objects' test split; None: all
+    train_minutes: float | None = 22.0  # per training set: stop there (the table says how many steps ran)
+    own_test_images: int | None = None  # a seeded subset of the own objects' test split; None: all
 
 
 PRESETS = {
-    # a 2-core CPU in under an hour: ResNet-18 from scratch, 128 px, one stage
+    # a 2-core CPU (shared) in about 90 minutes: ResNet-18 from scratch with narrow FPN and mask head, 128 px,
+    # one stage, at most 22 minutes of training per set
     "cpu": Settings(),
     # the paper's model and renders (ResNet-50, 256 px, two stages, 5 views x 3 random states x 4
     # backgrounds); meant for a GPU (--device cuda)
@@ -229,6 +230,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         seed=seed,
         checkpoint_every=max(100, s.steps // 4),
         max_seconds=None if s.train_minutes is None else 60.0 * s.train_minutes,
+        stats_max_images=200,
     )
 
 
@@ -515,7 +517,12 @@ def main() -> int:
         for eval_name in ("real", "own"):
             say(f"[{name}] evaluating on the {eval_name} test split")
             evaluations[name][eval_name] = evaluate_model(
-                runs[name], data[name], data[eval_name], args.device, args.seed
+                runs[name],
+                data[name],
+                data[eval_name],
+                args.device,
+                args.seed,
+                s.own_test_images if eval_name == "own" else None,
             )
     timings["evaluate_s"] = time.perf_counter() - tic
 

@@ -130,6 +130,12 @@ def train(
     pretrained: str = typer.Option(
         "none", help="none | coco | imagenet (torchvision cache) | PATH; never downloads"
     ),
+    fpn_channels: int = typer.Option(256, help="FPN width (256: torchvision's; 64-128 for CPU work)"),
+    mask_head_channels: str = typer.Option(
+        "256,256,256,256", help="mask head convolution widths (Mask R-CNN's; e.g. 64,64 for CPU work)"
+    ),
+    representation_size: int = typer.Option(1024, help="box head width (1024; e.g. 256 for CPU work)"),
+    box_batch_size: int = typer.Option(256, help="RoIs sampled per image for the box, mask and motion heads"),
     resume: Path | None = typer.Option(None, help="checkpoint (or run directory) to continue"),
     motion_weights: tuple[float, float, float] = typer.Option((1.0, 8.0, 8.0), help="type, axis, origin"),
     extrinsic_weight: float = typer.Option(15.0, help="OpdRcnn-O extrinsic loss weight"),
@@ -156,6 +162,12 @@ def train(
     from opdsynth.train import train as run_train
 
     try:
+        try:
+            mask_widths = tuple(int(t) for t in mask_head_channels.split(","))
+        except ValueError:
+            raise ValueError(
+                f"--mask-head-channels: comma-separated integers, got {mask_head_channels!r}"
+            ) from None
         config = TrainConfig(
             data_dir=data,
             out_dir=out,
@@ -163,6 +175,10 @@ def train(
             input=input,
             backbone=backbone,
             pretrained=pretrained,
+            fpn_channels=fpn_channels,
+            mask_head_channels=mask_widths,
+            representation_size=representation_size,
+            box_batch_size_per_image=box_batch_size,
             steps=steps,
             batch_size=batch_size,
             lr=lr,
@@ -212,7 +228,9 @@ def train(
     if result.stage1_best:
         b = result.stage1_best
         score = "" if b["score"] is None else f" {b['score']:.3f}"
-        console.print(f"stage 2 started from step {b['step']} ({b['metric']}{score})", markup=False)
+        console.print(
+            f"stage 2 started from step {b['step']} ({b['metric']}{score})", markup=False, soft_wrap=True
+        )
 
 
 def _print_results(result: dict) -> None:

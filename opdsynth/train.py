@@ -407,7 +407,7 @@ def train(config: TrainConfig, progress: Callable[[TrainEvent], None] | None = N
         metrics: dict[str, float | None] | None = None
         seconds = 0.0
         if purpose == "select" and only_candidate:
-            score, metric = None, "the only candidate (stage 1 is shorter than two selection intervals)"
+            score, metric = None, "the only candidate: stage 1 is shorter than two selection intervals"
         elif validator.available:
             tic = time.perf_counter()
             metrics = validator(model)
