@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -20,6 +21,17 @@ class Background:
     name: str
     rgb: np.ndarray  # size x size x 3 uint8
     depth_m: np.ndarray | None  # size x size float32, 0 = unknown
+
+    @cached_property
+    def known(self) -> np.ndarray | None:
+        """Where the depth is known; computed once per background, not per composite."""
+        return None if self.depth_m is None else self.depth_m > 0
+
+    @cached_property
+    def nearest_known_m(self) -> float | None:
+        if self.known is None or not self.known.any():
+            return None
+        return float(self.depth_m[self.known].min())
 
 
 def _fit(img: np.ndarray, size: int, interpolation) -> np.ndarray:
@@ -56,20 +68,27 @@ def load_backgrounds(folder: Path | None, size: int) -> list[Background]:
 
 
 def composite(
-    rgb: np.ndarray, depth_m: np.ndarray, on_object: np.ndarray, bg: Background, margin_m: float = 0.1
+    rgb: np.ndarray,
+    depth_m: np.ndarray,
+    on_object: np.ndarray,
+    bg: Background,
+    margin_m: float = 0.1,
+    object_far_m: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The object's pixels over the background; depth: the object's where it is, the background's elsewhere.
 
     The background depth is shifted back as a whole, where needed, so that none of it is in front of the object.
+    `object_far_m`, the object's farthest depth, may be given by a caller compositing one frame many times.
     """
     out_rgb = np.where(on_object[..., None], rgb, bg.rgb)
     if bg.depth_m is None:
         return out_rgb, depth_m
     bg_depth = bg.depth_m
-    known = bg_depth > 0
-    if on_object.any() and known.any():
-        shift = max(0.0, float(depth_m[on_object].max()) + margin_m - float(bg_depth[known].min()))
-        bg_depth = np.where(known, bg_depth + shift, 0.0)
+    if bg.nearest_known_m is not None and on_object.any():
+        far = float(depth_m[on_object].max()) if object_far_m is None else object_far_m
+        shift = max(0.0, far + margin_m - bg.nearest_known_m)
+        if shift > 0.0:  # unknown pixels are 0 already and stay 0
+            bg_depth = np.where(bg.known, bg_depth + shift, 0.0)
     return out_rgb, np.where(on_object, depth_m, bg_depth).astype(np.float32)
 
 

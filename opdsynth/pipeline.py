@@ -115,8 +115,9 @@ def _write_variants(
     write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
     write_depth_png(paths.depth(names[0]), frame.depth_m, compression)
     on_object = frame.link_ids > 0
+    far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
     for name, bg in zip(names[1:], bgs, strict=True):
-        rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg)
+        rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far)
         write_rgb_png(paths.image(split, name), rgb, compression)
         write_depth_png(paths.depth(name), depth_m, compression)
 
