@@ -405,9 +405,25 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=3, help="runs of the 1- and 2-worker pair (median kept)")
     ap.add_argument("--first-frame-trials", type=int, default=2, help="fresh processes per BRDF table choice")
     ap.add_argument("--out", type=Path, default=Path("out/bench_render.json"))
+    ap.add_argument(
+        "--seven-samples-only",
+        action="store_true",
+        help="only the seven samples end to end against 0.5 x 5 x raw renders/s (--trials runs); print them",
+    )
     args = ap.parse_args()
     manifest = relabel_parts(args.samples)
     tmp = Path(tempfile.mkdtemp(prefix="opdsynth-bench-"))
+    if args.seven_samples_only:
+        seven = seven_samples(args.samples, manifest, tmp / "seven", args.trials)
+        for t in seven["trials"]:
+            print(
+                f"{t['images_per_s']:.1f} images/s, target {t['target_images_per_s']:.1f} "
+                f"(raw {t['raw_renders_per_s']:.1f} renders/s): {t['vs_target']:.2f}x; "
+                f"{t['seconds']:.2f} s, {t['cpu_s']:.1f} CPU s; load {os.getloadavg()[0]:.1f}"
+            )
+        print(f"median {seven['median']['vs_target']:.2f}x of the target")
+        shutil.rmtree(tmp, ignore_errors=True)
+        return 0
     root = repeated_root(args.samples, args.repeat, tmp / "objects")
     res = {
         "cpu_count": os.cpu_count(),

@@ -8,6 +8,7 @@ flipped). A wrong axis, origin, sign, frame or mask fails it.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import cv2
@@ -146,7 +147,15 @@ def check_motion_proofs(
                     undecided.append((model, pid, name, hidden))
                 continue
             assert wrong < 0.1 and on > 0.1, (name, right, wrong_sign, on, hidden, wrong)
-            # the flipped sign lands elsewhere, or (a drawer pushed into the body) out of sight, not on the part
-            assert wrong_flip > 2 * wrong + 0.1 or on_flip < 0.5 * on, (name, on, wrong, on_flip, wrong_flip)
+            # the flipped sign lands elsewhere, or (a drawer pushed into the body) out of sight, not on the part;
+            # a half turn cannot tell the signs apart (a lid opened by pi: +pi and -pi are the same rotation)
+            half_turn = m["type"] == "rotation" and abs(abs(delta) - math.pi) < 0.2
+            assert half_turn or wrong_flip > 2 * wrong + 0.1 or on_flip < 0.5 * on, (
+                name,
+                on,
+                wrong,
+                on_flip,
+                wrong_flip,
+            )
         checked[(model, pid)] = checked.get((model, pid), 0) + 1
     return checked
