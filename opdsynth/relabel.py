@@ -225,8 +225,9 @@ def decide_closed_state(asset: ObjectAsset, joint, link_name: str) -> ClosedDeci
     return ClosedDecision(lower, upper, "urdf_lower", ev, f"closed {lower:.6g}: the URDF lower limit; {why}", flag)
 
 
-def _exclusion(asset: ObjectAsset, joint, table: LabelTable) -> tuple[str | None, str | None, str | None]:
-    """(label, exclusion reason, flag) of one moving link: a reason means it is held, not annotated."""
+def _exclusion(asset: ObjectAsset, joint, table: LabelTable) -> tuple[str | None, str, str | None, str | None]:
+    """(label, the label's reason, exclusion reason, flag) of one moving link: an exclusion reason means it is
+    held, not annotated."""
     link = asset.link(joint.child)
     label, reason = classify_link(asset, joint.child, table)
     if joint.is_continuous:
@@ -235,16 +236,16 @@ def _exclusion(asset: ObjectAsset, joint, table: LabelTable) -> tuple[str | None
                 f"{reason}, but its joint {joint.name!r} is continuous (unbounded rotation): it has no range "
                 f"to annotate, so it is held at {joint.rest_value:g} rad"
             )
-            return label, why, f"{link.name}: openable label on a continuous joint, excluded: {why}"
+            return label, reason, why, f"{link.name}: openable label on a continuous joint, excluded: {why}"
         why = f"continuous joint {joint.name!r} (a knob, dial, wheel or turntable): not an openable part"
-        return None, why, None
+        return None, reason, why, None
     if label is None:
-        return None, reason, None
+        return None, reason, reason, None
     if link.part_id is None:
-        return label, f"link name {link.name!r} is not link_N, so it has no part id", None
+        return label, reason, f"link name {link.name!r} is not link_N, so it has no part id", None
     if joint.upper - joint.lower <= 1e-6:
-        return label, f"degenerate limits [{joint.lower}, {joint.upper}]: the part cannot move", None
-    return label, None, None
+        return label, reason, f"degenerate limits [{joint.lower}, {joint.upper}]: the part cannot move", None
+    return label, reason, None, None
 
 
 def _part_record(asset: ObjectAsset, joint, label: str, reason: str) -> tuple[PartRecord, list[str]]:
@@ -292,14 +293,14 @@ def relabel_object(
     parts, excluded, held, flags = [], [], [], []
     for joint in asset.moving_joints:
         link = asset.link(joint.child)
-        label, why_not, flag = _exclusion(asset, joint, table)
+        label, reason, why_not, flag = _exclusion(asset, joint, table)
         if flag:
             flags.append(flag)
         if why_not is not None:
             excluded.append(ExcludedLink(link.name, joint.name, link.raw_labels, why_not))
             held.append(HeldJoint(joint.name, link.name, joint.type, joint.rest_value))
             continue
-        part, part_flags = _part_record(asset, joint, label, classify_link(asset, joint.child, table)[1])
+        part, part_flags = _part_record(asset, joint, label, reason)
         parts.append(part)
         flags.extend(part_flags)
     record = ObjectRecord(
