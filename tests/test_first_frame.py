@@ -1,4 +1,6 @@
-"""The first frame of a renderer process: the flat BRDF table keeps every picture and removes most of the cost.
+"""The first frame of a renderer process: the flat BRDF table keeps every picture. What it saves is measured by
+`make bench` (`first_frame` in out/bench_render.json), not here: a timed test depends on the machine's load and on
+which run fills Mesa's shader cache first.
 
 Each measurement runs in a fresh interpreter (`opdsynth.warmup`), because a process computes SAPIEN's table
 once and keeps it.
@@ -41,12 +43,6 @@ def test_flat_brdf_lut_renders_the_same_pictures(both):
         assert np.array_equal(a, b), f"{key}: {np.count_nonzero(a != b)} values differ"
     on_object = flat_pics["Position_0"][..., 3] < 1.0
     assert 0.05 < on_object.mean() < 0.95  # the object is in view: the comparison covers shaded pixels
-
-
-def test_flat_brdf_lut_cuts_the_first_frame(both):
-    flat, computed = both[False][0]["steps"]["first_frame"], both[True][0]["steps"]["first_frame"]
-    # CPU seconds rather than wall clock: other processes on the machine slow both alike
-    assert flat["cpu_s"] < 0.5 * computed["cpu_s"], (flat, computed)
 
 
 def test_environment_map_keeps_the_computed_table(require_renderer, tmp_path):
