@@ -119,7 +119,8 @@ def train(
     input: str = typer.Option("rgb", "--input", help="rgb | depth | rgbd"),
     steps: int = typer.Option(1000, help="training steps (both stages together)"),
     batch_size: int = typer.Option(2, help="images per step"),
-    lr: float = typer.Option(0.001, help="base learning rate (SGD)"),
+    lr: float = typer.Option(0.001, help="base learning rate"),
+    optimizer: str = typer.Option("sgd", help="sgd (OPD's, momentum 0.9) | adamw (from scratch: far fewer steps)"),
     stages: int = typer.Option(
         2,
         help="2 (the paper): detection only, then all losses from the best detection weights; 1: all losses from the start",
@@ -182,6 +183,7 @@ def train(
             steps=steps,
             batch_size=batch_size,
             lr=lr,
+            optimizer=optimizer,
             stages=stages,
             motion_weights=motion_weights,
             extrinsic_weight=extrinsic_weight,

@@ -66,6 +66,7 @@ class TrainConfig:
     steps: int = 1000
     batch_size: int = 2
     lr: float = 0.001
+    optimizer: str = "sgd"  # sgd (OPD's, with momentum) | adamw (converges in far fewer steps from scratch)
     momentum: float = 0.9
     weight_decay: float = 1e-4
     grad_clip: float | None = None  # max gradient norm; None: no clipping (OPD's default)
@@ -125,6 +126,7 @@ class TrainStatus:
 
 
 TrainEvent = TrainProgress | ValidationDone | TrainStatus
+OPTIMIZERS = ("sgd", "adamw")
 VALID_METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO")
 
 
@@ -143,6 +145,8 @@ class NonFiniteLossError(RuntimeError):
 def _check(config: TrainConfig) -> None:
     if config.model not in MODELS:
         raise ValueError(f"unknown model {config.model!r}; valid models: {', '.join(MODELS)}")
+    if config.optimizer not in OPTIMIZERS:
+        raise ValueError(f"unknown optimizer {config.optimizer!r}; valid optimizers: {', '.join(OPTIMIZERS)}")
     if config.stages not in (1, 2):
         raise ValueError(f"stages must be 1 or 2, got {config.stages}")
     if config.steps < config.stages:
@@ -257,7 +261,14 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
 
 def _optimizer(model: OpdRcnn, config: TrainConfig, stage_steps: int):
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.SGD(params, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay)
+    if config.optimizer == "sgd":
+        optimizer = torch.optim.SGD(
+            params, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay
+        )
+    elif config.optimizer == "adamw":
+        optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+    else:
+        raise ValueError(f"unknown optimizer {config.optimizer!r}; valid optimizers: {', '.join(OPTIMIZERS)}")
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, stage_steps, config))
     return optimizer, scheduler
 

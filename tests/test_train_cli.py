@@ -164,6 +164,24 @@ def test_cli_errors_are_clear(data_dir, tmp_path):
     assert result.exit_code == 1 and "none.pth" in result.output
 
 
+def test_optimizer_choice(data_dir, tmp_path):
+    from opdsynth.model.opdrcnn import OpdRcnn, OpdRcnnConfig
+    from opdsynth.train import _optimizer
+
+    model = OpdRcnn(OpdRcnnConfig(backbone="resnet18"))
+    for name, cls in (("sgd", torch.optim.SGD), ("adamw", torch.optim.AdamW)):
+        config = TrainConfig(data_dir=data_dir, out_dir=tmp_path, optimizer=name, lr=0.003)
+        optimizer, _ = _optimizer(model, config, 10)
+        assert type(optimizer) is cls and optimizer.param_groups[0]["initial_lr"] == 0.003
+    with pytest.raises(ValueError, match="unknown optimizer 'adam'; valid optimizers: sgd, adamw"):
+        train(TrainConfig(data_dir=data_dir, out_dir=tmp_path / "r", optimizer="adam", steps=2))
+    result = CliRunner().invoke(
+        app,
+        ["train", "--data", str(data_dir), "--out", str(tmp_path / "c"), "--optimizer", "lion", "--steps", "2"],
+    )
+    assert result.exit_code == 1 and "unknown optimizer 'lion'" in result.output
+
+
 def test_non_finite_loss_stops_the_run(data_dir, tmp_path, monkeypatch):
     from opdsynth.model.opdrcnn import OpdRcnn
 
