@@ -51,26 +51,28 @@ class Settings:
     own_backgrounds: int = 1
     # training
     backbone: str = "resnet18"
-    stages: int = 1
-    steps: int = 600
+    optimizer: str = "adamw"
+    stages: int = 2
+    steps: int = 4000
     batch_size: int = 2
-    lr: float = 0.01
-    warmup_steps: int = 50
+    lr: float = 0.001
+    warmup_steps: int = 100
     grad_clip: float | None = 10.0
     representation_size: int = 256
     box_batch_size_per_image: int = 64
     mask_head_channels: tuple[int, ...] = (64, 64)
     fpn_channels: int = 64
-    select_images: int = 60
-    select_max: int = 4
-    select_every: int = 100
-    train_minutes: float | None = 22.0  # per training set: stop there (the table says how many steps ran)
+    select_images: int = 100
+    select_max: int = 8
+    select_every: int = 300
+    train_minutes: float | None = 20.0  # per training set: stop there (the table says how many steps ran)
     own_test_images: int | None = None  # a seeded subset of the own objects' test split; None: all
 
 
 PRESETS = {
-    # a 2-core CPU (shared) in about 90 minutes: ResNet-18 from scratch with narrow FPN and mask head, 128 px,
-    # one stage, at most 22 minutes of training per set
+    # a 2-core CPU in about 90 minutes: ResNet-18 from scratch with narrow FPN and mask head, 128 px, two
+    # stages of AdamW (SGD at lr 0.01 stayed at PDet < 1% after 600-1,600 steps), at most 20 minutes of training
+    # per set
     "cpu": Settings(),
     # the paper's model and renders (ResNet-50, 256 px, two stages, 5 views x 3 random states x 4
     # backgrounds); meant for a GPU (--device cuda)
@@ -83,6 +85,7 @@ PRESETS = {
         own_random_states=3,
         own_backgrounds=4,
         backbone="resnet50",
+        optimizer="sgd",
         stages=2,
         steps=20000,
         batch_size=8,
@@ -216,6 +219,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         stages=s.stages,
         batch_size=s.batch_size,
         lr=s.lr,
+        optimizer=s.optimizer,
         warmup_steps=s.warmup_steps,
         grad_clip=s.grad_clip,
         representation_size=s.representation_size,

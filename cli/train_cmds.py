@@ -135,6 +135,9 @@ def train(
     mask_head_channels: str = typer.Option(
         "256,256,256,256", help="mask head convolution widths (Mask R-CNN's; e.g. 64,64 for CPU work)"
     ),
+    anchor_sizes: str | None = typer.Option(
+        None, help="RPN anchor sizes in px, one per FPN level (default: OPD's 16,32,64,128,192)"
+    ),
     representation_size: int = typer.Option(1024, help="box head width (1024; e.g. 256 for CPU work)"),
     box_batch_size: int = typer.Option(256, help="RoIs sampled per image for the box, mask and motion heads"),
     resume: Path | None = typer.Option(None, help="checkpoint (or run directory) to continue"),
@@ -169,6 +172,10 @@ def train(
             raise ValueError(
                 f"--mask-head-channels: comma-separated integers, got {mask_head_channels!r}"
             ) from None
+        try:
+            anchors = None if anchor_sizes is None else tuple(int(t) for t in anchor_sizes.split(","))
+        except ValueError:
+            raise ValueError(f"--anchor-sizes: comma-separated integers, got {anchor_sizes!r}") from None
         config = TrainConfig(
             data_dir=data,
             out_dir=out,
@@ -178,6 +185,7 @@ def train(
             pretrained=pretrained,
             fpn_channels=fpn_channels,
             mask_head_channels=mask_widths,
+            **({} if anchors is None else {"anchor_sizes": anchors}),
             representation_size=representation_size,
             box_batch_size_per_image=box_batch_size,
             steps=steps,

@@ -96,6 +96,9 @@ class TrainConfig:
     box_batch_size_per_image: int = 256
     mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)  # Mask R-CNN's; (128, 128) for CPU work
     fpn_channels: int = 256  # torchvision's; 128 for CPU work
+    # RPN anchor sizes in px, one per FPN level: OPD's. Halving them for 128 px renders (parts often under 16 px)
+    # did worse on the transfer benchmark's own objects: valid PDet 3.2 against 10.1 after 2,100 steps.
+    anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 192)
 
 
 @dataclass(frozen=True)
@@ -256,6 +259,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         box_batch_size_per_image=config.box_batch_size_per_image,
         mask_head_channels=tuple(config.mask_head_channels),
         fpn_channels=config.fpn_channels,
+        anchor_sizes=tuple(config.anchor_sizes),
     )
 
 

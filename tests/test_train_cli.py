@@ -75,6 +75,7 @@ def test_train_evaluate_predict(data_dir, tmp_path):
     assert ckpt["step"] == 2 and ckpt["stage"] == 2 and ckpt["stage1_best"]["metric"].startswith("the only")
     assert not (run / "valid.csv").exists()
     assert len(ckpt["channel_mean"]) == 4 and ckpt["model_config"]["model"] == "opdrcnn-o"
+    assert tuple(ckpt["model_config"]["anchor_sizes"]) == (16, 32, 64, 128, 192)  # OPD's
     assert (run / "stage1_best.pt").is_file()
 
     _invoke(["train", *common, "--steps", "3", "--resume", run / "checkpoint.pt"])
@@ -162,6 +163,34 @@ def test_cli_errors_are_clear(data_dir, tmp_path):
         ],
     )
     assert result.exit_code == 1 and "none.pth" in result.output
+
+
+def test_anchor_sizes_option(data_dir, tmp_path):
+    run = tmp_path / "c"
+    common = ["train", "--data", str(data_dir), "--out", str(run), "--backbone", "resnet18", "--steps", "1"]
+    _invoke([*common, "--stages", "1", "--anchor-sizes", "8,16,32,64,96"])
+    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert tuple(ckpt["model_config"]["anchor_sizes"]) == (8, 16, 32, 64, 96)
+    result = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--data",
+            str(data_dir),
+            "--out",
+            str(tmp_path / "a"),
+            "--anchor-sizes",
+            "8,16,x",
+            "--steps",
+            "2",
+        ],
+    )
+    assert result.exit_code == 1 and "--anchor-sizes: comma-separated integers, got '8,16,x'" in result.output
+    result = CliRunner().invoke(
+        app,
+        ["train", "--data", str(data_dir), "--out", str(tmp_path / "b"), "--anchor-sizes", "8,16", "--steps", "2"],
+    )
+    assert result.exit_code == 1 and "one size per FPN level (5), got (8, 16)" in result.output
 
 
 def test_optimizer_choice(data_dir, tmp_path):
