@@ -53,9 +53,9 @@ class Settings:
     backbone: str = "resnet18"
     optimizer: str = "adamw"
     stages: int = 2
-    steps: int = 4000
+    steps: int = 2400
     batch_size: int = 2
-    lr: float = 0.001
+    lr: float = 0.0003
     warmup_steps: int = 100
     grad_clip: float | None = 10.0
     representation_size: int = 256
@@ -65,14 +65,15 @@ class Settings:
     select_images: int = 100
     select_max: int = 8
     select_every: int = 300
-    train_minutes: float | None = 20.0  # per training set: stop there (the table says how many steps ran)
+    train_minutes: float | None = 15.0  # per training set: stop there (the table says how many steps ran)
     own_test_images: int | None = None  # a seeded subset of the own objects' test split; None: all
 
 
 PRESETS = {
-    # a 2-core CPU in about 90 minutes: ResNet-18 from scratch with narrow FPN and mask head, 128 px, two
-    # stages of AdamW (SGD at lr 0.01 stayed at PDet < 1% after 600-1,600 steps), at most 20 minutes of training
-    # per set
+    # a 2-core CPU in under an hour: ResNet-18 from scratch with narrow FPN and mask head, 128 px, two stages of
+    # AdamW at lr 3e-4, at most 15 minutes of training per set. Tried on the own objects with
+    # benchmarks/recipe_trial.py: SGD at lr 0.01 stayed at PDet < 1% after 600-1,600 steps; AdamW at 1e-3 swung
+    # between runs; halved anchors did worse (README, "Does the data generalize?").
     "cpu": Settings(),
     # the paper's model and renders (ResNet-50, 256 px, two stages, 5 views x 3 random states x 4
     # backgrounds); meant for a GPU (--device cuda)
