@@ -29,6 +29,7 @@ def main() -> int:
     parser.add_argument("--stages", type=int, default=2)
     parser.add_argument("--optimizer", default=None, help="default: the cpu preset's")
     parser.add_argument("--lr", type=float, default=None, help="default: the cpu preset's")
+    parser.add_argument("--warmup-steps", type=int, default=None, help="default: the cpu preset's")
     parser.add_argument("--anchor-sizes", default=None, help="5 comma-separated px (default: OPD's)")
     parser.add_argument("--test-images", type=int, default=200)
     parser.add_argument("--device", default="cpu")
@@ -39,7 +40,15 @@ def main() -> int:
         steps=args.steps,
         stages=args.stages,
         train_minutes=None,
-        **{k: v for k, v in (("optimizer", args.optimizer), ("lr", args.lr)) if v is not None},
+        **{
+            k: v
+            for k, v in (
+                ("optimizer", args.optimizer),
+                ("lr", args.lr),
+                ("warmup_steps", args.warmup_steps),
+            )
+            if v is not None
+        },
     )
     config = transfer.train_config(args.data, args.run, s, args.device, args.seed)
     if args.anchor_sizes:
