@@ -112,6 +112,14 @@ def _image_progress(reporter: Reporter):
     return lambda done, total: reporter.update(done, total)
 
 
+def _int_list(option: str, value: str) -> tuple[int, ...]:
+    """A comma-separated option's integers; a ValueError names the option and the value."""
+    try:
+        return tuple(int(t) for t in value.split(","))
+    except ValueError:
+        raise ValueError(f"{option}: comma-separated integers, got {value!r}") from None
+
+
 def train(
     data: Path = typer.Option(..., "--data", help="dataset directory (opdsynth format)"),
     out: Path = typer.Option(..., "--out", help="run directory: checkpoint.pt, log.csv, valid.csv"),
@@ -166,16 +174,8 @@ def train(
     from opdsynth.train import train as run_train
 
     try:
-        try:
-            mask_widths = tuple(int(t) for t in mask_head_channels.split(","))
-        except ValueError:
-            raise ValueError(
-                f"--mask-head-channels: comma-separated integers, got {mask_head_channels!r}"
-            ) from None
-        try:
-            anchors = None if anchor_sizes is None else tuple(int(t) for t in anchor_sizes.split(","))
-        except ValueError:
-            raise ValueError(f"--anchor-sizes: comma-separated integers, got {anchor_sizes!r}") from None
+        mask_widths = _int_list("--mask-head-channels", mask_head_channels)
+        anchors = None if anchor_sizes is None else _int_list("--anchor-sizes", anchor_sizes)
         config = TrainConfig(
             data_dir=data,
             out_dir=out,

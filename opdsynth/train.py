@@ -129,7 +129,11 @@ class TrainStatus:
 
 
 TrainEvent = TrainProgress | ValidationDone | TrainStatus
-OPTIMIZERS = ("sgd", "adamw")
+_OPTIMIZERS = {
+    "sgd": lambda params, c: torch.optim.SGD(params, lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay),
+    "adamw": lambda params, c: torch.optim.AdamW(params, lr=c.lr, weight_decay=c.weight_decay),
+}
+OPTIMIZERS = tuple(_OPTIMIZERS)
 VALID_METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO")
 
 
@@ -265,14 +269,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
 
 def _optimizer(model: OpdRcnn, config: TrainConfig, stage_steps: int):
     params = [p for p in model.parameters() if p.requires_grad]
-    if config.optimizer == "sgd":
-        optimizer = torch.optim.SGD(
-            params, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay
-        )
-    elif config.optimizer == "adamw":
-        optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
-    else:
-        raise ValueError(f"unknown optimizer {config.optimizer!r}; valid optimizers: {', '.join(OPTIMIZERS)}")
+    optimizer = _OPTIMIZERS[config.optimizer](params, config)  # the name is checked by _check
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, stage_steps, config))
     return optimizer, scheduler
 

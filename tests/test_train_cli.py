@@ -47,6 +47,13 @@ def _invoke(args: list[str]):
     return result
 
 
+def _refused(data_dir, out, *options) -> str:
+    """`opdsynth train --data data_dir --out out OPTIONS`, which must exit 1; its output."""
+    result = CliRunner().invoke(app, ["train", "--data", str(data_dir), "--out", str(out), *map(str, options)])
+    assert result.exit_code == 1, result.output + repr(result.exception)
+    return result.output
+
+
 def test_train_evaluate_predict(data_dir, tmp_path):
     run = tmp_path / "run"
     common = [
@@ -126,43 +133,10 @@ def test_train_evaluate_predict(data_dir, tmp_path):
 
 
 def test_cli_errors_are_clear(data_dir, tmp_path):
-    result = CliRunner().invoke(
-        app,
-        ["train", "--data", str(data_dir), "--out", str(tmp_path / "r"), "--model", "opdrcnn-x", "--steps", "2"],
-    )
-    assert result.exit_code == 1 and "valid models" in result.output
-    result = CliRunner().invoke(
-        app,
-        [
-            "train",
-            "--data",
-            str(data_dir),
-            "--out",
-            str(tmp_path / "r"),
-            "--backbone",
-            "resnet18",
-            "--pretrained",
-            "coco",
-            "--steps",
-            "2",
-        ],
-    )
-    assert result.exit_code == 1 and "resnet50 only" in result.output
-    result = CliRunner().invoke(
-        app,
-        [
-            "train",
-            "--data",
-            str(data_dir),
-            "--out",
-            str(tmp_path / "r"),
-            "--pretrained",
-            str(tmp_path / "none.pth"),
-            "--steps",
-            "2",
-        ],
-    )
-    assert result.exit_code == 1 and "none.pth" in result.output
+    assert "valid models" in _refused(data_dir, tmp_path / "r", "--model", "opdrcnn-x", "--steps", 2)
+    output = _refused(data_dir, tmp_path / "r", "--backbone", "resnet18", "--pretrained", "coco", "--steps", 2)
+    assert "resnet50 only" in output
+    assert "none.pth" in _refused(data_dir, tmp_path / "r", "--pretrained", tmp_path / "none.pth", "--steps", 2)
 
 
 def test_anchor_sizes_option(data_dir, tmp_path):
@@ -171,26 +145,10 @@ def test_anchor_sizes_option(data_dir, tmp_path):
     _invoke([*common, "--stages", "1", "--anchor-sizes", "8,16,32,64,96"])
     ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
     assert tuple(ckpt["model_config"]["anchor_sizes"]) == (8, 16, 32, 64, 96)
-    result = CliRunner().invoke(
-        app,
-        [
-            "train",
-            "--data",
-            str(data_dir),
-            "--out",
-            str(tmp_path / "a"),
-            "--anchor-sizes",
-            "8,16,x",
-            "--steps",
-            "2",
-        ],
-    )
-    assert result.exit_code == 1 and "--anchor-sizes: comma-separated integers, got '8,16,x'" in result.output
-    result = CliRunner().invoke(
-        app,
-        ["train", "--data", str(data_dir), "--out", str(tmp_path / "b"), "--anchor-sizes", "8,16", "--steps", "2"],
-    )
-    assert result.exit_code == 1 and "one size per FPN level (5), got (8, 16)" in result.output
+    output = _refused(data_dir, tmp_path / "a", "--anchor-sizes", "8,16,x", "--steps", 2)
+    assert "--anchor-sizes: comma-separated integers, got '8,16,x'" in output
+    output = _refused(data_dir, tmp_path / "b", "--anchor-sizes", "8,16", "--steps", 2)
+    assert "one size per FPN level (5), got (8, 16)" in output
 
 
 def test_optimizer_choice(data_dir, tmp_path):
@@ -204,11 +162,7 @@ def test_optimizer_choice(data_dir, tmp_path):
         assert type(optimizer) is cls and optimizer.param_groups[0]["initial_lr"] == 0.003
     with pytest.raises(ValueError, match="unknown optimizer 'adam'; valid optimizers: sgd, adamw"):
         train(TrainConfig(data_dir=data_dir, out_dir=tmp_path / "r", optimizer="adam", steps=2))
-    result = CliRunner().invoke(
-        app,
-        ["train", "--data", str(data_dir), "--out", str(tmp_path / "c"), "--optimizer", "lion", "--steps", "2"],
-    )
-    assert result.exit_code == 1 and "unknown optimizer 'lion'" in result.output
+    assert "unknown optimizer 'lion'" in _refused(data_dir, tmp_path / "c", "--optimizer", "lion", "--steps", 2)
 
 
 def test_non_finite_loss_stops_the_run(data_dir, tmp_path, monkeypatch):
