@@ -43,7 +43,7 @@ def _polygon(rng: np.random.Generator) -> list[list[float]]:
 
 
 def _motion(rng: np.random.Generator, part_id: int, value: float):
-    from opdsynth.annotate import MotionRecord
+    from opdsynth.dataset.records import MotionRecord
 
     def v3():
         return tuple(float(x) for x in rng.normal(size=3))
@@ -62,9 +62,9 @@ def _motion(rng: np.random.Generator, part_id: int, value: float):
 
 
 def synthetic_shard(model_id: int, parts: int, split: str, rng: np.random.Generator) -> dict:
-    from opdsynth.annotate import PartAnnotation
-    from opdsynth.plan import intrinsic_K
-    from opdsynth.writer import SHARD_VERSION, annotation_record, image_record
+    from opdsynth.dataset.records import PartAnnotation
+    from opdsynth.dataset.writer import SHARD_VERSION, annotation_record, image_record
+    from opdsynth.render.plan import intrinsic_K
 
     K = intrinsic_K(SIZE, 50.0)
     states = [(None, 0, 0.0)] + [(p, s, float(rng.uniform(0, 1.57))) for p in range(parts) for s in range(1, 5)]
@@ -122,7 +122,7 @@ def synthetic_shard(model_id: int, parts: int, split: str, rng: np.random.Genera
 
 
 def make_shards(root: Path, parts_mix: dict[int, int], seed: int) -> dict:
-    from opdsynth.writer import DatasetPaths, atomic_write_json
+    from opdsynth.dataset.writer import DatasetPaths, atomic_write_json
 
     rng = np.random.default_rng(seed)
     parts = [p for p, n in sorted(parts_mix.items()) for _ in range(n)]
@@ -143,7 +143,7 @@ def make_shards(root: Path, parts_mix: dict[int, int], seed: int) -> dict:
 def merge_child(root: Path, workers: int | None) -> None:
     """In a fresh process: import, merge, print wall and CPU seconds and peak RSS (its own and that of its
     worker processes, the largest of them) as JSON."""
-    from opdsynth.writer import merge_shards
+    from opdsynth.dataset.writer import merge_shards
 
     before = resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()

@@ -38,11 +38,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from opdsynth.pipeline import current_rss_mb
-from opdsynth.plan import RenderConfig, plan_object
-from opdsynth.relabel import relabel_parts
-from opdsynth.render_sapien import SapienRenderer
-from opdsynth.runner import RunConfig, run_render
+from opdsynth.assets.relabel import relabel_parts
+from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.render.pipeline import current_rss_mb
+from opdsynth.render.plan import RenderConfig, plan_object
+from opdsynth.render.sapien_renderer import SapienRenderer
 
 DEFAULT_SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_samples"
 FIRST_FRAME_SAMPLE = 7179  # textured; its first frame also uploads its textures
@@ -98,7 +98,7 @@ def raw_parallel(root: Path, processes: int) -> dict:
 
 def first_frame(samples: Path, model_id: int, trials: int) -> dict:
     """A fresh renderer process's first frame, with SAPIEN's own BRDF table (before) and the flat one (now)."""
-    from opdsynth.warmup import first_frame_cost
+    from opdsynth.render.warmup import first_frame_cost
 
     urdf = samples / str(model_id) / "mobility.urdf"
     runs: dict[str, list[dict]] = {"computed_brdf_lut": [], "flat_brdf_lut": []}
@@ -122,7 +122,7 @@ LATER_ORDER = (7179, 45780, 40147, 47645, 7236, 20279, 11700)  # the most textur
 def later_objects(samples: Path, trials: int) -> dict:
     """The first frames of objects 2..7 loaded in turn into one fresh renderer process, with glibc's default
     allocator settings and with `reuse_freed_memory`: CPU seconds and minor page faults, medians of `trials`."""
-    from opdsynth.warmup import first_frame_cost
+    from opdsynth.render.warmup import first_frame_cost
 
     first, *more = (samples / str(i) / "mobility.urdf" for i in LATER_ORDER)
     out = {"order": list(LATER_ORDER)}
@@ -188,7 +188,7 @@ def views_together(samples: Path, manifest, views: int = 5, rounds: int = 5) -> 
     cameras, one per view, drawn after a single scene update; and whether both give the same pictures."""
     import sapien
 
-    from opdsynth.render_sapien import entity_pose_from_T_world_cam
+    from opdsynth.render.sapien_renderer import entity_pose_from_T_world_cam
 
     cfg = RenderConfig(views=views)
     rec = manifest.objects[0]

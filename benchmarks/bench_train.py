@@ -21,7 +21,7 @@ from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.models.detection.mask_rcnn import MaskRCNNPredictor
 
-from opdsynth.model.opdrcnn import NoResizeTransform, OpdRcnnConfig, build_backbone, build_opdrcnn
+from opdsynth.learn.model.opdrcnn import NoResizeTransform, OpdRcnnConfig, build_backbone, build_opdrcnn
 
 
 def plain_maskrcnn(config: OpdRcnnConfig) -> MaskRCNN:

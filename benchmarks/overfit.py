@@ -14,8 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from opdsynth.evaluation.run import EvaluateConfig, run_evaluation
-from opdsynth.train import TrainConfig, train
+from opdsynth.learn.evaluate import EvaluateConfig, run_evaluation
+from opdsynth.learn.train import TrainConfig, train
 
 METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO")
 

@@ -11,7 +11,7 @@ Steps, each reused when its output is complete (rerun after a crash, or `--fresh
  2. `opdsynth relabel-parts` per set (each its own object-level split) and `opdsynth render`: whatever
     renders is used, failures are reported;
  3. training sets real, own and both (both: the two datasets' train and valid splits side by side, files
-    linked); `opdsynth.train.train` on each, with a learning curve on its own valid split;
+    linked); `opdsynth.learn.train.train` on each, with a learning curve on its own valid split;
  4. each model on the real test split and the own test split, with MostFreq (statistics of that model's
     training split) and RandMot on the model's own detections;
  5. `transfer.md` (the table), `results.json`, `learning_curve.png`, and `opdsynth predict` of one real test
@@ -208,7 +208,7 @@ def split_counts(data: Path) -> dict[str, dict[str, int]]:
 
 # -------------------------------------------------------------------------------------------- training
 def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
-    from opdsynth.train import TrainConfig
+    from opdsynth.learn.train import TrainConfig
 
     return TrainConfig(
         data_dir=data,
@@ -242,7 +242,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
 def _complete(run: Path, config) -> bool:
     import torch
 
-    from opdsynth.train import _config_dict
+    from opdsynth.learn.train import _config_dict
 
     path = run / "checkpoint.pt"
     if not path.is_file():
@@ -253,7 +253,7 @@ def _complete(run: Path, config) -> bool:
 
 
 def train_one(name: str, config) -> float:
-    from opdsynth.train import TrainProgress, TrainStatus, ValidationDone, train
+    from opdsynth.learn.train import TrainProgress, TrainStatus, ValidationDone, train
 
     if _complete(Path(config.out_dir), config):
         say(f"[{name}] trained already: {config.out_dir}")
@@ -290,12 +290,12 @@ def evaluate_model(
     it, or a seeded subset of `max_images`)."""
     import numpy as np
 
-    from opdsynth.data_loading import OpdDataset
-    from opdsynth.evaluation.baselines import run_baseline
-    from opdsynth.evaluation.evaluator import EvalConfig, evaluate_predictions
-    from opdsynth.evaluation.ground_truth import GroundTruth
-    from opdsynth.model.opdrcnn import load_checkpoint_model, resolve_device
-    from opdsynth.predict import predict_dataset
+    from opdsynth.dataset.reader import OpdDataset
+    from opdsynth.learn.evaluation.baselines import run_baseline
+    from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
+    from opdsynth.learn.evaluation.ground_truth import GroundTruth
+    from opdsynth.learn.model.opdrcnn import load_checkpoint_model, resolve_device
+    from opdsynth.learn.predict import predict_dataset
 
     gt = GroundTruth.from_dir(eval_data, "test")
     if not gt.image_ids:

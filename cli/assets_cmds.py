@@ -29,7 +29,7 @@ def make_objects_cmd(
     categories: str = typer.Option(None, "--categories", help="Comma-separated subset of the 11 categories."),
 ) -> None:
     """Write procedural objects in the PartNet-Mobility format."""
-    from opdsynth.procedural import make_objects
+    from opdsynth.assets.procedural import make_objects
 
     cats = [c.strip() for c in categories.split(",")] if categories else None
     try:
@@ -54,7 +54,7 @@ def relabel_parts_cmd(
     review: Path = typer.Option(None, "--review", help="Also write a browser review page into this folder."),
 ) -> None:
     """Map raw PartNet labels to drawer/door/lid, find closed states, split by object, write the manifest."""
-    from opdsynth.relabel import relabel_parts
+    from opdsynth.assets.relabel import relabel_parts
 
     def report(name: str, problem: str | None) -> None:
         if problem:

@@ -68,8 +68,8 @@ def render_cmd(
     ),
 ) -> None:
     """Render articulated objects to an OPD-compatible COCO dataset."""
-    from opdsynth.plan import RenderConfig
-    from opdsynth.runner import RunConfig, run_render
+    from opdsynth.batch.runner import RunConfig, run_render
+    from opdsynth.render.plan import RenderConfig
 
     try:
         rcfg = RenderConfig(
@@ -139,7 +139,7 @@ def render_cmd(
         raise typer.Exit(2) from None
     _summary(report)
     if h5 and cfg.merge:
-        from opdsynth.h5export import export_h5
+        from opdsynth.dataset.h5export import export_h5
 
         say(console, f"h5: {', '.join(str(p) for p in export_h5(out))}")
     if report.failed:
@@ -147,7 +147,7 @@ def render_cmd(
 
 
 def _summary(report) -> None:
-    from opdsynth.coverage import coverage_table
+    from opdsynth.assets.coverage import coverage_table
 
     done = [r for r in report.results if r.ok and not r.skipped]
     skipped = [r for r in report.results if r.skipped]
@@ -175,7 +175,7 @@ def _summary(report) -> None:
 
 def merge_cmd(out: Path = typer.Argument(..., help="Dataset folder whose shards/ to merge.")) -> None:
     """Rebuild annotations/MotionNet_*.json and urdf-attr.json from the per-object shards."""
-    from opdsynth.writer import merge_shards
+    from opdsynth.dataset.writer import merge_shards
 
     counts = merge_shards(out)
     say(console, f"merged: images per split {counts.images}, annotations per split {counts.annotations}")
@@ -183,7 +183,7 @@ def merge_cmd(out: Path = typer.Argument(..., help="Dataset folder whose shards/
 
 def validate_cmd(out: Path = typer.Argument(..., help="Dataset folder to check.")) -> None:
     """Check a dataset; exit non-zero with a list of problems."""
-    from opdsynth.validate import validate_dataset
+    from opdsynth.dataset.validate import validate_dataset
 
     ok, problems = validate_dataset(out)
     for p in problems:
@@ -200,7 +200,7 @@ def make_backgrounds_cmd(
     size: int = typer.Option(384, "--size"),
 ) -> None:
     """Regenerate the bundled RGB-D room backgrounds with SAPIEN."""
-    from opdsynth.backgrounds import make_room_backgrounds
+    from opdsynth.render.backgrounds import make_room_backgrounds
 
     paths = make_room_backgrounds(out, count, seed, size)
     say(console, f"wrote {len(paths)} backgrounds to {out}")

@@ -170,8 +170,8 @@ def train(
     seed: int = typer.Option(0),
 ) -> None:
     """Train OpdRcnn-C or OpdRcnn-O."""
-    from opdsynth.train import NonFiniteLossError, TrainConfig, TrainProgress, TrainStatus, ValidationDone
-    from opdsynth.train import train as run_train
+    from opdsynth.learn.train import NonFiniteLossError, TrainConfig, TrainProgress, TrainStatus, ValidationDone
+    from opdsynth.learn.train import train as run_train
 
     try:
         mask_widths = _int_list("--mask-head-channels", mask_head_channels)
@@ -244,7 +244,7 @@ def train(
 
 
 def _print_results(result: dict) -> None:
-    from opdsynth.evaluation.evaluator import MOTION_METRICS, PART_METRICS
+    from opdsynth.learn.evaluation.evaluator import MOTION_METRICS, PART_METRICS
 
     def fmt(x) -> str:
         return "-" if x is None else f"{x:.1f}"
@@ -289,7 +289,7 @@ def evaluate(
     seed: int = typer.Option(0, help="RandMot's seed"),
 ) -> None:
     """Part- and motion-averaged mAP (OPD's PDet, +M, +MA, +MAO, MDet, +MA, +MAO) and COCO AP."""
-    from opdsynth.evaluation.run import EvaluateConfig, run_evaluation
+    from opdsynth.learn.evaluate import EvaluateConfig, run_evaluation
 
     config = EvaluateConfig(
         data_dir=data,
@@ -330,7 +330,7 @@ def predict(
     score_threshold: float = typer.Option(0.5, help="parts drawn on IMAGE"),
 ) -> None:
     """Predict openable parts and motions: a COCO-results JSON for a split, or a drawn PNG for IMAGE."""
-    from opdsynth.predict import PredictConfig, PredictImageConfig, predict_image, predict_split
+    from opdsynth.learn.predict import PredictConfig, PredictImageConfig, predict_image, predict_split
 
     try:
         if image is not None:

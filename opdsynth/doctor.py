@@ -75,7 +75,7 @@ def tiny_render() -> tuple[bool, str]:
         import numpy as np
         import sapien
 
-        from .render_sapien import use_flat_brdf_lut
+        from opdsynth.render.sapien_renderer import use_flat_brdf_lut
     except ImportError as e:
         return False, f"cannot import sapien: {e}"
     t0 = time.perf_counter()

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from opdsynth.assets import rotation_axis_angle
+from opdsynth.assets.partnet import rotation_axis_angle
 
 
 def load_all(out: Path) -> tuple[list[dict], list[dict]]:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from fixtures_objects import DOOR_OBJ, write_tiny_object
 
-from opdsynth.assets import AssetError, load_object
-from opdsynth.relabel import relabel_parts
+from opdsynth.assets.partnet import AssetError, load_object
+from opdsynth.assets.relabel import relabel_parts
 
 
 def test_real_sample_records(samples_root):

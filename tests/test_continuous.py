@@ -13,10 +13,10 @@ import pytest
 from fixtures_objects import box_obj, write_tiny_object
 from motion_proof import check_motion_proofs, load_all
 
-from opdsynth.manifest import load_manifest
-from opdsynth.plan import RenderConfig, plan_held_qpos
-from opdsynth.relabel import apply_overrides, load_label_table, relabel_parts
-from opdsynth.runner import RunConfig, run_render
+from opdsynth.assets.manifest import load_manifest
+from opdsynth.assets.relabel import apply_overrides, load_label_table, relabel_parts
+from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.render.plan import RenderConfig, plan_held_qpos
 
 SMALL = RenderConfig(size=96, views=3, random_states=1, backgrounds_per_image=0)
 OUTWARD = {"axis": "0 -1 0"}  # the tiny door opens outward for positive values about -y
@@ -50,8 +50,8 @@ def test_flipped_door_is_closed_at_the_upper_limit_by_geometry(tmp_path):
     assert any("upper limit" in d and "geometry" in d for d in flipped.decisions)
     assert any("closed state at the URDF upper limit" in f for f in m.object(5).flags)
     # a reviewer's set_closed still wins over the geometry
-    from opdsynth.assets import load_object
-    from opdsynth.relabel import Override
+    from opdsynth.assets.partnet import load_object
+    from opdsynth.assets.relabel import Override
 
     rec = apply_overrides(
         load_object(tmp_path / "b" / "5"),

@@ -2,7 +2,7 @@
 `make bench` (`first_frame` in out/bench_render.json), not here: a timed test depends on the machine's load and on
 which run fills Mesa's shader cache first.
 
-Each measurement runs in a fresh interpreter (`opdsynth.warmup`), because a process computes SAPIEN's table
+Each measurement runs in a fresh interpreter (`opdsynth.render.warmup`), because a process computes SAPIEN's table
 once and keeps it.
 """
 
@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from opdsynth.warmup import PICTURES, first_frame_cost
+from opdsynth.render.warmup import PICTURES, first_frame_cost
 
 pytestmark = pytest.mark.render
 SAMPLE = 7179  # textured: Color depends on more than flat material colours
@@ -53,7 +53,7 @@ def test_environment_map_keeps_the_computed_table(require_renderer, tmp_path):
     import cv2
     import sapien
 
-    from opdsynth.render_sapien import use_flat_brdf_lut
+    from opdsynth.render.sapien_renderer import use_flat_brdf_lut
 
     faces = []
     for name in ("px", "nx", "py", "ny", "pz", "nz"):
@@ -68,9 +68,9 @@ def test_environment_map_keeps_the_computed_table(require_renderer, tmp_path):
 
 
 def test_warm_up_keeps_the_pictures(require_renderer, samples_root):
-    from opdsynth.plan import LightSpec, RenderConfig
-    from opdsynth.render_sapien import SapienRenderer
-    from opdsynth.warmup import views_around
+    from opdsynth.render.plan import LightSpec, RenderConfig
+    from opdsynth.render.sapien_renderer import SapienRenderer
+    from opdsynth.render.warmup import views_around
 
     urdf = samples_root / str(SAMPLE) / "mobility.urdf"
     light = LightSpec(0.45, ((0.3, 0.6, -1.0),), (0.9,))
@@ -93,8 +93,8 @@ def test_warm_up_takes_the_urdf_loader_import_off_the_first_object(require_rende
     # This checks, in a fresh interpreter, that the parser's imports happen in warm_up, before any object.
     probe = (
         "import sys, json\n"
-        "from opdsynth.render_sapien import SapienRenderer\n"
-        "from opdsynth.plan import RenderConfig\n"
+        "from opdsynth.render.sapien_renderer import SapienRenderer\n"
+        "from opdsynth.render.plan import RenderConfig\n"
         "r = SapienRenderer(RenderConfig())\n"
         "names = ('sapien.wrapper.urdf_loader', 'trimesh')\n"
         "before = [n in sys.modules for n in names]\n"
@@ -111,9 +111,9 @@ def test_warm_up_takes_the_urdf_loader_import_off_the_first_object(require_rende
 def test_8_bit_color_gives_the_same_frames_on_every_sample(require_renderer, samples_root):
     """The renderer reads Color back as 8-bit; the frames are those of rounding the float picture, and cameras
     made afterwards still get float Color."""
-    from opdsynth.plan import RenderConfig, plan_object
-    from opdsynth.relabel import relabel_parts
-    from opdsynth.render_sapien import SapienRenderer
+    from opdsynth.assets.relabel import relabel_parts
+    from opdsynth.render.plan import RenderConfig, plan_object
+    from opdsynth.render.sapien_renderer import SapienRenderer
 
     manifest = relabel_parts(samples_root)
     cfg = RenderConfig()

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from pycocotools import mask as mask_utils
 
+from opdsynth.batch.runner import RunConfig, run_render
 from opdsynth.inspect import preview as pv
 from opdsynth.inspect.stats import dataset_stats, write_stats
-from opdsynth.plan import RenderConfig
-from opdsynth.runner import RunConfig, run_render
+from opdsynth.render.plan import RenderConfig
 
 IDS = (40147, 47645)  # door + drawer; lid
 render = pytest.mark.render

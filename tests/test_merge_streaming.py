@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from opdsynth import writer
-from opdsynth.manifest import SPLITS
-from opdsynth.writer import CATEGORIES, DatasetPaths, atomic_write_json, merge_shards, read_shards
+from opdsynth.assets.manifest import SPLITS
+from opdsynth.dataset.writer import CATEGORIES, DatasetPaths, atomic_write_json, merge_shards, read_shards
 
 
 def in_memory_merge(root: Path) -> dict[str, tuple[int, int]]:

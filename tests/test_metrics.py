@@ -11,9 +11,9 @@ import pytest
 from fixtures_dataset import write_fixture_dataset
 from pycocotools.cocoeval import COCOeval
 
-from opdsynth.evaluation.baselines import gt_detections, run_baseline
-from opdsynth.evaluation.evaluator import MOTION_METRICS, PART_METRICS, GroundTruth, evaluate_predictions
-from opdsynth.evaluation.metrics import average_precision, axis_error_deg, greedy_match, origin_error
+from opdsynth.learn.evaluation.baselines import gt_detections, run_baseline
+from opdsynth.learn.evaluation.evaluator import MOTION_METRICS, PART_METRICS, GroundTruth, evaluate_predictions
+from opdsynth.learn.evaluation.metrics import average_precision, axis_error_deg, greedy_match, origin_error
 
 ALL_METRICS = PART_METRICS + MOTION_METRICS
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 from fixtures_dataset import write_fixture_dataset
 
-from opdsynth.data_loading import (
+from opdsynth.dataset.reader import (
     OpdDataset,
     extrinsic_matrix,
     extrinsic_vector12,
@@ -17,9 +17,14 @@ from opdsynth.data_loading import (
     intrinsic_matrix,
     project_points_cam,
 )
-from opdsynth.model.frames import affine_inverse, matrix_from_vector12, transform_motion, vector12_from_matrix
-from opdsynth.model.losses import extrinsic_loss, motion_loss
-from opdsynth.model.opdrcnn import OpdRcnnConfig, build_opdrcnn, load_pretrained, pretrained_path
+from opdsynth.learn.model.frames import (
+    affine_inverse,
+    matrix_from_vector12,
+    transform_motion,
+    vector12_from_matrix,
+)
+from opdsynth.learn.model.losses import extrinsic_loss, motion_loss
+from opdsynth.learn.model.opdrcnn import OpdRcnnConfig, build_opdrcnn, load_pretrained, pretrained_path
 
 TINY = dict(backbone="resnet18", representation_size=128, box_batch_size_per_image=32)
 MOTION_KEYS = {"loss_motion_type", "loss_motion_axis", "loss_motion_origin"}

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from pycocotools import mask as mask_utils
 
-from opdsynth.annotate import direction_anocs, mask_to_polygons, point_anocs
-from opdsynth.backgrounds import Background, composite
-from opdsynth.manifest import ObjectRecord, PartRecord
-from opdsynth.plan import RenderConfig, look_at_T_world_cam, plan_object
+from opdsynth.assets.manifest import ObjectRecord, PartRecord
+from opdsynth.render.annotate import direction_anocs, mask_to_polygons, point_anocs
+from opdsynth.render.backgrounds import Background, composite
+from opdsynth.render.plan import RenderConfig, look_at_T_world_cam, plan_object
 
 
 def _record(n_parts: int = 2) -> ObjectRecord:

@@ -1,4 +1,4 @@
-"""Tests of opdsynth.procedural: the PartNet-Mobility folder format, labels and kinematics.
+"""Tests of opdsynth.assets.procedural: the PartNet-Mobility folder format, labels and kinematics.
 
 The kinematics are checked with a small forward-kinematics of our own (numpy, from the URDF text),
 independent of the generator's code; one object is also loaded with SAPIEN's URDF loader (physics
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from opdsynth.procedural import (
+from opdsynth.assets.procedural import (
     CATEGORIES,
     MODEL_ID_BASE,
     GeneratedObject,

@@ -8,8 +8,8 @@ from collections import Counter
 
 import pytest
 
-from opdsynth.manifest import load_manifest
-from opdsynth.relabel import assign_splits, relabel_parts
+from opdsynth.assets.manifest import load_manifest
+from opdsynth.assets.relabel import assign_splits, relabel_parts
 
 EXPECTED = {  # model: (category, {link: label}, excluded links)
     40147: ("StorageFurniture", {"link_0": "door", "link_1": "drawer"}, set()),
@@ -54,7 +54,7 @@ def test_closed_states(manifest):
         for p in o.parts:
             assert p.closed_value == p.lower
     # all-closed bbox: the drawer of 20279 is inside, so the box is smaller than at q = 0
-    from opdsynth.assets import load_object
+    from opdsynth.assets.partnet import load_object
 
     a = load_object(manifest.data_root + "/20279")
     lo0, hi0 = a.bbox_obj()
@@ -131,7 +131,7 @@ def test_cli_writes_manifest_csv_and_table(samples_root, tmp_path):
 
 
 def test_fifty_generated_objects_relabel_to_their_truth(tmp_path):
-    from opdsynth.procedural import make_objects
+    from opdsynth.assets.procedural import make_objects
 
     objs = make_objects(50, seed=11, out_dir=tmp_path)
     m = relabel_parts(tmp_path)

@@ -14,9 +14,9 @@ import pytest
 from motion_proof import K_of, T_world_cam_of, backproject, check_motion_proofs, decode, depth_m, load_all
 from pycocotools.coco import COCO
 
-from opdsynth.assets import load_object
-from opdsynth.plan import RenderConfig, intrinsic_K, look_at_T_world_cam
-from opdsynth.runner import RunConfig, run_render
+from opdsynth.assets.partnet import load_object
+from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.render.plan import RenderConfig, intrinsic_K, look_at_T_world_cam
 
 pytestmark = pytest.mark.render
 REAL_ID = 40147  # a door and a drawer
@@ -24,7 +24,7 @@ REAL_ID = 40147  # a door and a drawer
 
 @pytest.fixture(scope="session")
 def dataset(require_renderer, samples_root, tmp_path_factory):
-    from opdsynth.procedural import make_objects
+    from opdsynth.assets.procedural import make_objects
 
     root = tmp_path_factory.mktemp("data_root")
     (root / str(REAL_ID)).symlink_to(samples_root / str(REAL_ID), target_is_directory=True)
@@ -101,7 +101,7 @@ def _mesh_at(asset, qpos: dict):
     for link in asset.links:
         for vis in link.visuals:
             mesh = trimesh.load(vis.mesh_path, force="mesh", process=False)
-            from opdsynth.assets import rotation_rpy
+            from opdsynth.assets.partnet import rotation_rpy
 
             T_vis = np.eye(4)
             T_vis[:3, :3], T_vis[:3, 3] = rotation_rpy(vis.rpy_link), vis.xyz_link
@@ -127,10 +127,10 @@ def test_depth_backprojects_onto_the_surface(dataset):
 
 def test_polygons_match_raw_masks_and_background_depth(dataset):
     """Re-render two views with the same plan and compare the raw part masks with the written polygons."""
-    from opdsynth.manifest import load_manifest  # noqa: F401 - records come from the run's manifest
-    from opdsynth.plan import plan_object
-    from opdsynth.relabel import relabel_parts
-    from opdsynth.render_sapien import SapienRenderer
+    from opdsynth.assets.manifest import load_manifest  # noqa: F401 - records come from the run's manifest
+    from opdsynth.assets.relabel import relabel_parts
+    from opdsynth.render.plan import plan_object
+    from opdsynth.render.sapien_renderer import SapienRenderer
 
     out, root = dataset["out"], dataset["root"]
     images, anns = load_all(out)
@@ -200,15 +200,15 @@ def test_procedural_hinges_are_exact(dataset):
 
 @pytest.mark.parametrize("which", ["real", "procedural"])
 def test_azimuth_zero_faces_the_front(dataset, which):
-    from opdsynth.relabel import relabel_parts
-    from opdsynth.render_sapien import SapienRenderer
+    from opdsynth.assets.relabel import relabel_parts
+    from opdsynth.render.sapien_renderer import SapienRenderer
 
     root = dataset["root"]
     model = REAL_ID if which == "real" else dataset["gen"].model_id
     rec = relabel_parts(root, ids=[model]).objects[0]
     renderer = SapienRenderer(RenderConfig())
     try:
-        from opdsynth.plan import LightSpec
+        from opdsynth.render.plan import LightSpec
 
         renderer.load(root / str(model) / "mobility.urdf", LightSpec(0.5, ((0, 0, -1),), (1.0,)))
         renderer.set_qpos(rec.closed_qpos())
@@ -227,7 +227,7 @@ def test_azimuth_zero_faces_the_front(dataset, which):
 
 
 def test_intrinsics_match_sapien(require_renderer):
-    from opdsynth.render_sapien import SapienRenderer
+    from opdsynth.render.sapien_renderer import SapienRenderer
 
     r = SapienRenderer(RenderConfig())
     try:

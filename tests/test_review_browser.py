@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from opdsynth.assets.relabel import relabel_parts
 from opdsynth.inspect.review import OVERRIDES_NAME, make_review_server, write_review_page
-from opdsynth.relabel import relabel_parts
 
 pytestmark = [pytest.mark.browser, pytest.mark.render]
 CHROMIUM = Path(os.environ.get("OPDSYNTH_CHROMIUM", "/usr/bin/chromium"))

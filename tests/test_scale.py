@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from fixtures_objects import write_tiny_object
 
-from opdsynth.plan import RenderConfig
-from opdsynth.runner import RunConfig, run_render
-from opdsynth.validate import validate_dataset
+from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.dataset.validate import validate_dataset
+from opdsynth.render.plan import RenderConfig
 
 pytestmark = pytest.mark.render
 SMALL = RenderConfig(views=2, random_states=1, backgrounds_per_image=2)
@@ -74,10 +74,10 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
 
 def test_objects_start_longest_first(samples_root):
     """The executors get the objects with the most renders first, so that workers finish together."""
-    from opdsynth.pipeline import ObjectTask
-    from opdsynth.plan import plan_object, planned_renders
-    from opdsynth.relabel import relabel_parts
-    from opdsynth.runner import longest_first
+    from opdsynth.assets.relabel import relabel_parts
+    from opdsynth.batch.runner import longest_first
+    from opdsynth.render.pipeline import ObjectTask
+    from opdsynth.render.plan import plan_object, planned_renders
 
     records = relabel_parts(samples_root).objects
     tasks = [ObjectTask(r, "", SMALL, 0, "", None, "") for r in records]
@@ -137,8 +137,8 @@ def test_rerun_skips_complete_and_rerenders_other_config(reference, small_root, 
 
 
 def test_rerun_rerenders_an_object_whose_manifest_record_changed(reference, small_root, tmp_path):
-    from opdsynth.manifest import load_manifest
-    from opdsynth.relabel import relabel_parts
+    from opdsynth.assets.manifest import load_manifest
+    from opdsynth.assets.relabel import relabel_parts
 
     manifest_path = tmp_path / "m.json"
     relabel_parts(small_root).save(manifest_path)
@@ -164,7 +164,7 @@ def test_shards_then_merge_equal_one_run(reference, small_root, tmp_path):
                 out=out, render=SMALL, data_root=small_root, objects="all", workers=0, shard=(i, 2), merge=False
             )
         )
-    from opdsynth.writer import merge_shards
+    from opdsynth.dataset.writer import merge_shards
 
     merge_shards(out)
     ref = {k: v for k, v in tree_digest(reference).items()}
@@ -226,7 +226,7 @@ def test_crashed_and_hung_workers(require_renderer, small_root, tmp_path, monkey
 
 
 def test_ray_missing_is_a_clear_error(monkeypatch):
-    from opdsynth.executors import run_ray
+    from opdsynth.batch.executors import run_ray
 
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(RuntimeError, match=r'pip install "opdsynth\[ray\]"'):
@@ -264,7 +264,7 @@ def test_supersampled_render_and_h5_export(require_renderer, small_root, tmp_pat
     import h5py
     import numpy as np
 
-    from opdsynth.h5export import export_h5
+    from opdsynth.dataset.h5export import export_h5
 
     cfg = RenderConfig(views=2, random_states=0, backgrounds_per_image=1, supersample=2)
     out = tmp_path / "ss"
@@ -286,9 +286,9 @@ def test_supersampled_render_and_h5_export(require_renderer, small_root, tmp_pat
 
 
 def test_prestarted_workers_warm_up_before_their_first_task(require_renderer, small_root, tmp_path):
-    from opdsynth.executors import WorkerPool, run_pool
-    from opdsynth.pipeline import ObjectTask
-    from opdsynth.relabel import relabel_parts
+    from opdsynth.assets.relabel import relabel_parts
+    from opdsynth.batch.executors import WorkerPool, run_pool
+    from opdsynth.render.pipeline import ObjectTask
 
     pool = WorkerPool(1, warm=(SMALL, None))
     try:

@@ -12,7 +12,7 @@ from fixtures_dataset import write_fixture_dataset
 from PIL import Image
 from typer.testing import CliRunner
 
-from opdsynth.train import (
+from opdsynth.learn.train import (
     DETECTION_LOSSES,
     NonFiniteLossError,
     TrainConfig,
@@ -152,8 +152,8 @@ def test_anchor_sizes_option(data_dir, tmp_path):
 
 
 def test_optimizer_choice(data_dir, tmp_path):
-    from opdsynth.model.opdrcnn import OpdRcnn, OpdRcnnConfig
-    from opdsynth.train import _optimizer
+    from opdsynth.learn.model.opdrcnn import OpdRcnn, OpdRcnnConfig
+    from opdsynth.learn.train import _optimizer
 
     model = OpdRcnn(OpdRcnnConfig(backbone="resnet18"))
     for name, cls in (("sgd", torch.optim.SGD), ("adamw", torch.optim.AdamW)):
@@ -166,7 +166,7 @@ def test_optimizer_choice(data_dir, tmp_path):
 
 
 def test_non_finite_loss_stops_the_run(data_dir, tmp_path, monkeypatch):
-    from opdsynth.model.opdrcnn import OpdRcnn
+    from opdsynth.learn.model.opdrcnn import OpdRcnn
 
     monkeypatch.setattr(
         OpdRcnn,
@@ -276,7 +276,7 @@ def test_validation_evaluates_the_seeded_subset_at_most_select_max_times(tmp_pat
     best_rows = [int(r["step"]) for r in rows if r["best"] == "1"]
     assert best_rows[-1] == result.stage1_best["step"]
     # the same seed picks the same subset; it is a proper subset of the 6 valid images
-    from opdsynth.train import _Validator
+    from opdsynth.learn.train import _Validator
 
     a, b = _Validator(config, torch.device("cpu")), _Validator(config, torch.device("cpu"))
     assert a.indices == b.indices and len(a.indices) == 4 and len(a.dataset) == 6

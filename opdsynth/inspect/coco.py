@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from ..manifest import PART_LABELS, SPLITS
+from opdsynth.assets.manifest import PART_LABELS, SPLITS
 
 CATEGORY_LABELS = {1: "drawer", 2: "door", 3: "lid"}
 MOTION_TYPES = ("translation", "rotation")

@@ -17,7 +17,16 @@ import cv2
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from .coco import CATEGORY_LABELS, LABEL_COLOURS, K_of, SplitData, decode_mask, label_of, load_split, model_id_of
+from opdsynth.inspect.coco import (
+    CATEGORY_LABELS,
+    LABEL_COLOURS,
+    K_of,
+    SplitData,
+    decode_mask,
+    label_of,
+    load_split,
+    model_id_of,
+)
 
 GT_AXIS_COLOUR = (255, 220, 0)
 AXIS_OK_COLOUR, AXIS_NEAR_COLOUR, AXIS_BAD_COLOUR = (0, 200, 0), (255, 140, 0), (230, 20, 20)

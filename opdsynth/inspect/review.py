@@ -4,7 +4,7 @@ For every candidate part of every object (the openable parts and the excluded mo
 strip of frames of the part moving from its closed to its open value, with the part's pixels highlighted.
 `write_review_page` embeds them (base64 JPEG) and the records into one self-contained HTML page; in it the
 reviewer accepts, rejects or relabels parts and corrects closed values, and saves an overrides file that
-`relabel-parts --overrides` reads (format: `opdsynth.relabel.load_overrides`).
+`relabel-parts --overrides` reads (format: `opdsynth.assets.relabel.load_overrides`).
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..manifest import CLOSED_FLAG, Manifest, ObjectRecord
-from ..plan import LightSpec, RenderConfig, look_at_T_world_cam
+from opdsynth.assets.manifest import CLOSED_FLAG, Manifest, ObjectRecord
+from opdsynth.render.plan import LightSpec, RenderConfig, look_at_T_world_cam
 
 TEMPLATE = Path(__file__).with_name("review_template.html")
 PAGE_NAME = "review.html"
@@ -107,7 +107,7 @@ def jpeg_data_uri(rgb: np.ndarray, quality: int) -> str:
 
 def review_candidates(renderer, manifest: Manifest, rec: ObjectRecord, cfg: ReviewConfig) -> list[Candidate]:
     """Render the frames of every candidate of one object with a loaded-on-demand `renderer`."""
-    from ..assets import load_object
+    from opdsynth.assets.partnet import load_object
 
     folder = object_folder(manifest, rec)
     asset = load_object(folder)
@@ -252,7 +252,7 @@ def write_review_page(
     cfg = cfg or ReviewConfig()
     own = renderer is None
     if own:
-        from ..render_sapien import SapienRenderer
+        from opdsynth.render.sapien_renderer import SapienRenderer
 
         renderer = SapienRenderer(RenderConfig(size=cfg.size, fov_deg=cfg.fov_deg))
     objects = []

@@ -17,8 +17,8 @@ from pathlib import Path
 
 from PIL import Image, ImageDraw, ImageFont
 
-from ..manifest import PART_LABELS, SPLITS
-from .coco import LABEL_COLOURS, MOTION_TYPES, label_of, load_split, model_id_of
+from opdsynth.assets.manifest import PART_LABELS, SPLITS
+from opdsynth.inspect.coco import LABEL_COLOURS, MOTION_TYPES, label_of, load_split, model_id_of
 
 COMPOSITION_ORDER = ("door", "drawer", "lid")  # the paper's icon order
 TOP_COMPOSITIONS = 15

@@ -1,0 +1,8 @@
+"""The dataset format in code (docs/dataset_format.md describes exactly this package).
+
+`records.py`: what one annotation holds (PartAnnotation, MotionRecord, in camera, object and ANOCS frames).
+`writer.py`: paths of the layout, per-object shards written atomically, the merge into OPD's COCO files.
+`reader.py`: the split files read back for training and evaluation (torch datasets, intrinsics, extrinsics).
+`validate.py` checks a rendered dataset; `h5export.py` writes OPD's h5 layout. Takes split and label names
+from assets; knows nothing of the renderer or the model.
+"""

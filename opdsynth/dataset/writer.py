@@ -1,0 +1,329 @@
+"""Every on-disk path and every JSON record of a rendered dataset (see docs/dataset_format.md).
+
+Per object a shard (`shards/<model>.json`) holds its images and annotations with local ids; `merge_shards`
+builds the split files from the shards, so a run can be resumed, sharded and merged.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from opdsynth.assets.manifest import SPLITS
+from opdsynth.dataset.records import PartAnnotation
+
+CATEGORIES = [
+    {"id": 1, "name": "drawer", "supercategory": "Container_parts"},
+    {"id": 2, "name": "door", "supercategory": "Container_parts"},
+    {"id": 3, "name": "lid", "supercategory": "Container_parts"},
+]
+SHARD_VERSION = 1
+
+
+@dataclass(frozen=True)
+class DatasetPaths:
+    root: Path
+
+    def annotations(self, split: str) -> Path:
+        return self.root / "annotations" / f"MotionNet_{split}.json"
+
+    def image(self, split: str, stem: str) -> Path:
+        return self.root / split / f"{stem}.png"
+
+    def depth(self, stem: str) -> Path:
+        return self.root / "depth" / f"{stem}_d.png"
+
+    def shard(self, model_id: int) -> Path:
+        return self.root / "shards" / f"{model_id}.json"
+
+    @property
+    def shards_dir(self) -> Path:
+        return self.root / "shards"
+
+    @property
+    def tmp_dir(self) -> Path:
+        return self.root / ".tmp"
+
+    @property
+    def urdf_attr(self) -> Path:
+        return self.root / "urdf-attr.json"
+
+    @property
+    def report(self) -> Path:
+        return self.root / "report.json"
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_json(path: Path, obj) -> None:
+    atomic_write_text(path, json.dumps(obj, separators=(",", ":")) + "\n")
+
+
+def _png_params(compression: int) -> list[int]:
+    # The 'up' row filter instead of libpng's adaptive choice: half the encode time, about the same size.
+    return [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+
+
+def write_rgb_png(path: Path, rgb: np.ndarray, compression: int) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), _png_params(compression)):
+        raise OSError(f"could not write {path}")
+
+
+def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(depth_m * 1000.0), 0, 65535).astype(np.uint16)
+
+
+def write_depth_png(path: Path, depth_m: np.ndarray, compression: int) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), depth_to_mm(depth_m), _png_params(compression)):
+        raise OSError(f"could not write {path}")
+
+
+def _col_major(T: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(T, float).T.reshape(-1)]
+
+
+def image_record(
+    local_id: int,
+    stem: str,
+    size: int,
+    fov_deg: float,
+    K: np.ndarray,
+    T_world_cam: np.ndarray,
+    category: str,
+    diagonal: float,
+    seed: int,
+    view,
+    extra: dict,
+) -> dict:
+    return {
+        "id": local_id,
+        "file_name": f"{stem}.png",
+        "depth_file_name": f"{stem}_d.png",
+        "width": size,
+        "height": size,
+        "label": category,
+        "camera": {
+            "intrinsic": {"fov": float(fov_deg), "aspect": 1.0, "matrix": _col_major(K)},
+            "extrinsic": {"matrix": _col_major(T_world_cam), "position": [float(v) for v in T_world_cam[:3, 3]]},
+            "viewpoint": {
+                "azimuth_deg": view.azimuth_deg,
+                "elevation_deg": view.elevation_deg,
+                "distance_scale": view.distance_scale,
+                "distance_m": view.distance_m,
+                "mode": view.mode,
+            },
+        },
+        "object_pose": _col_major(np.eye(4)),
+        "diagonal": float(diagonal),
+        "seed": int(seed),
+        "opdsynth": extra,
+        "license": 0,
+        "coco_url": "",
+        "flickr_url": "",
+        "date_captured": "",
+    }
+
+
+def annotation_record(local_id: int, image_id: int, ann: PartAnnotation, size: int) -> dict:
+    m = ann.motion
+    return {
+        "id": local_id,
+        "image_id": image_id,
+        "category_id": ann.category_id,
+        "iscrowd": 0,
+        "area": float(ann.area),
+        "bbox": list(ann.bbox),
+        "segmentation": ann.segmentation,
+        "width": size,
+        "height": size,
+        "motion": {
+            "partId": str(m.part_id),
+            "label": m.label,
+            "type": m.type,
+            "current_axis": list(m.axis_cam),
+            "current_origin": list(m.origin_cam),
+            "initial_axis": list(m.initial_axis_cam),
+            "initial_origin": list(m.initial_origin_cam),
+            "axis_obj": list(m.axis_obj),
+            "origin_obj": list(m.origin_obj),
+            "initial_axis_obj": list(m.initial_axis_obj),
+            "initial_origin_obj": list(m.initial_origin_obj),
+            "axis_anocs": list(m.axis_anocs),
+            "origin_anocs": list(m.origin_anocs),
+            "initial_axis_anocs": list(m.initial_axis_anocs),
+            "initial_origin_anocs": list(m.initial_origin_anocs),
+            "rangeMin": m.range_min,
+            "rangeMax": m.range_max,
+            "value": m.value,
+            "closedValue": m.closed_value,
+            "isClosed": bool(abs(m.value - m.closed_value) < 1e-9),
+            "openness": float((m.value - m.closed_value) / (m.open_value - m.closed_value)),
+            "pixel_count": ann.pixel_count,
+        },
+    }
+
+
+def shard_files(paths: DatasetPaths) -> list[Path]:
+    """The shard files in merge order: by model id (names that are not ids first, in directory order)."""
+    if not paths.shards_dir.is_dir():
+        return []
+    return sorted(paths.shards_dir.glob("*.json"), key=lambda p: int(p.stem) if p.stem.isdigit() else -1)
+
+
+def read_shard(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(
+            f"shard {path} is corrupt ({e}); delete it and rerun the render to redo that object"
+        ) from None
+
+
+def read_shards(paths: DatasetPaths) -> list[dict]:
+    return [read_shard(p) for p in shard_files(paths)]
+
+
+@dataclass(frozen=True)
+class MergeCounts:
+    images: dict[str, int]  # per split
+    annotations: dict[str, int]
+
+
+_JSON = json.JSONEncoder(separators=(",", ":"))  # what atomic_write_json writes, record by record
+# Ids are known only once every file name is: records are encoded with these in their place (JSON strings that
+# no rendered record holds), then the ids are put in their place as text.
+_ID, _IMAGE_ID = "\x00opdsynth:id\x00", "\x00opdsynth:image_id\x00"
+_ID_B, _IMAGE_ID_B = _JSON.encode(_ID).encode(), _JSON.encode(_IMAGE_ID).encode()
+
+
+def merge_shards(root: Path, workers: int | None = None) -> MergeCounts:
+    """Build annotations/MotionNet_{split}.json and urdf-attr.json from the shards; returns the counts per split.
+
+    Image ids are 1..N in sorted file-name order per split; annotation ids follow in the same order.
+    Streamed, so that memory does not grow with the dataset: each shard is read once and its records, encoded,
+    go to spill files per split (next to the output, as large as it) while only each image's file name and
+    spill offset stay in memory; each split file is then written in file-name order from the spill. The bytes
+    are those of `atomic_write_json` on the whole COCO dict. Decoding and encoding the records is nearly all the
+    time: `workers` processes (default: the cores this process may use, one per 32 shards at most) share it, each
+    a contiguous slice of the shards.
+    """
+    paths = DatasetPaths(Path(root))
+    files = shard_files(paths)
+    if workers is None:
+        workers = min(len(os.sched_getaffinity(0)), len(files) // 32)  # a process start-up must pay for itself
+    n = max(1, min(workers, len(files)))
+    slices = [files[k * len(files) // n : (k + 1) * len(files) // n] for k in range(n)]
+    spill_dir = paths.root / f".merge.{os.getpid()}"
+    spill_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        if n == 1:
+            spilled = [_spill_shards(files, spill_dir, 0)]
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+                spilled = list(pool.map(_spill_shards, slices, [spill_dir] * n, range(n)))
+        attrs = {}
+        for _, part_attrs in spilled:
+            attrs.update(part_attrs)
+        counts = MergeCounts({}, {})
+        for split in SPLITS:
+            # by file name; ties in shard order (slices are in order), then in the shard's own order
+            keys = sorted((name, part, *rest) for part, (k, _) in enumerate(spilled) for name, *rest in k[split])
+            n_images, n_anns = _write_split(paths.annotations(split), split, keys, spill_dir, n)
+            counts.images[split], counts.annotations[split] = n_images, n_anns
+    finally:
+        shutil.rmtree(spill_dir, ignore_errors=True)
+    atomic_write_json(paths.urdf_attr, dict(sorted(attrs.items(), key=lambda kv: int(kv[0]))))
+    return counts
+
+
+def _encoded(record: dict, path: Path, **markers: str) -> bytes:
+    text = _JSON.encode({**record, **markers}).encode()  # ASCII: the encoder escapes the rest
+    if any(text.count(m) != 1 for m in (_ID_B, _IMAGE_ID_B)[: len(markers)]):
+        raise ValueError(f"shard {path}: a string in it is opdsynth's merge placeholder {_ID!r} or {_IMAGE_ID!r}")
+    return text
+
+
+def _spill_shards(files: list[Path], spill_dir: Path, part: int) -> tuple[dict[str, list[tuple]], dict]:
+    """Encode the records of these shards into `<split>.<part>` spill files. Returns per split (file name, order,
+    offset, length) of each image's chunk (its record, then its annotations' records, one per line), and the
+    urdf attributes of every shard."""
+    keys: dict[str, list[tuple]] = {split: [] for split in SPLITS}
+    offsets = dict.fromkeys(SPLITS, 0)
+    attrs = {}
+    spills = {split: open(spill_dir / f"{split}.{part}", "wb") for split in SPLITS}
+    try:
+        for path in files:
+            shard = read_shard(path)
+            attrs[str(shard["model_id"])] = shard["urdf_attr"]
+            split = shard["split"]
+            if split not in spills:
+                continue
+            anns_by_image: dict[int, list[dict]] = {}
+            for a in shard["annotations"]:
+                anns_by_image.setdefault(a["image_id"], []).append(a)
+            for img in shard["images"]:
+                lines = [_encoded(img, path, id=_ID)]
+                lines += [_encoded(a, path, id=_ID, image_id=_IMAGE_ID) for a in anns_by_image.get(img["id"], [])]
+                chunk = b"\n".join(lines)  # encoded JSON has no raw newline
+                spills[split].write(chunk)
+                keys[split].append((img["file_name"], len(keys[split]), offsets[split], len(chunk)))
+                offsets[split] += len(chunk)
+    finally:
+        for f in spills.values():
+            f.close()
+    return keys, attrs
+
+
+def _write_split(path: Path, split: str, keys: list[tuple], spill_dir: Path, parts: int) -> tuple[int, int]:
+    header = {
+        "info": {"description": "opdsynth", "version": "1", "format": "docs/dataset_format.md"},
+        "licenses": [{"id": 0, "name": "see the asset licenses"}],
+        "categories": CATEGORIES,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    n_anns = 0
+    spills = [open(spill_dir / f"{split}.{part}", "rb") for part in range(parts)]
+    try:
+        with open(tmp, "wb") as f, open(spill_dir / "annotations", "w+b") as anns_f:
+            f.write(_JSON.encode(header)[:-1].encode() + b',"images":[')
+            for image_id, (_, part, _, offset, length) in enumerate(keys, start=1):
+                spills[part].seek(offset)
+                img, *anns = spills[part].read(length).split(b"\n")
+                image_id_b = str(image_id).encode()
+                f.write((b"," if image_id > 1 else b"") + img.replace(_ID_B, image_id_b))
+                for a in anns:
+                    n_anns += 1
+                    a = a.replace(_ID_B, str(n_anns).encode()).replace(_IMAGE_ID_B, image_id_b)
+                    anns_f.write((b"," if n_anns > 1 else b"") + a)
+            f.write(b'],"annotations":[')
+            anns_f.seek(0)
+            shutil.copyfileobj(anns_f, f)
+            f.write(b"]}\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        for spill in spills:
+            spill.close()
+        tmp.unlink(missing_ok=True)
+    return len(keys), n_anns

@@ -1,0 +1,7 @@
+"""Stage 4, learn: a rendered dataset in, a trained OpdRcnn and the paper's metrics out.
+
+`model/`: OpdRcnn-C/-O on torchvision's Mask R-CNN (motion and extrinsic heads, losses, frames).
+`evaluation/`: the paper's metrics (PDet, +M, +MA, +MAO; MDet), ground truth and baselines; needs no model.
+`train.py`, `predict.py`: training runs and inference; `evaluate.py`: score a predictions file, a checkpoint
+or a baseline. Imports dataset only (never the renderer).
+"""

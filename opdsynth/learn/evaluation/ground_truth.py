@@ -1,0 +1,87 @@
+"""The ground truth of one split for the evaluator and the baselines, and the check of prediction records.
+
+Both `evaluator.py` and `baselines.py` read it; neither imports the other's module for it.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pycocotools.coco import COCO
+
+from opdsynth.dataset.reader import (
+    MOTION_TYPES,
+    annotation_path,
+    coco_from_dict,
+    load_coco,
+    load_model_attributes,
+    model_id_of,
+)
+
+
+class GroundTruth:
+    """The GT of one split: a pycocotools COCO plus the per-model diagonals of urdf-attr.json."""
+
+    def __init__(self, coco: COCO, model_attr: dict[str, dict[str, Any]]) -> None:
+        self.coco = coco
+        self.model_attr = model_attr
+        self.image_ids = sorted(coco.imgs)
+
+    @classmethod
+    def from_dir(cls, data_dir: Path, split: str) -> GroundTruth:
+        return cls(load_coco(annotation_path(data_dir, split)), load_model_attributes(data_dir))
+
+    @classmethod
+    def from_dict(cls, dataset: dict[str, Any], model_attr: dict[str, dict[str, Any]]) -> GroundTruth:
+        return cls(coco_from_dict(copy.deepcopy(dataset)), model_attr)
+
+    def subset(self, image_ids: Iterable[int]) -> GroundTruth:
+        """The same GT restricted to some of its images (ids keep their values)."""
+        keep = set(int(i) for i in image_ids)
+        unknown = keep - set(self.image_ids)
+        if unknown:
+            raise ValueError(f"image ids {sorted(unknown)[:5]} are not images of this ground truth")
+        dataset = self.coco.dataset
+        sub = {
+            **{k: v for k, v in dataset.items() if k not in ("images", "annotations")},
+            "images": [i for i in dataset["images"] if i["id"] in keep],
+            "annotations": [a for a in dataset.get("annotations", []) if a["image_id"] in keep],
+        }
+        return GroundTruth(coco_from_dict(copy.deepcopy(sub)), self.model_attr)
+
+    def annotations(self, image_id: int) -> list[dict[str, Any]]:
+        return self.coco.imgToAnns.get(image_id, [])
+
+    def model_attributes(self, image_id: int) -> dict[str, Any]:
+        file_name = self.coco.imgs[image_id]["file_name"]
+        key = str(model_id_of(file_name))
+        if key not in self.model_attr:
+            raise KeyError(f"model {key} of image {file_name!r} is missing from urdf-attr.json")
+        return self.model_attr[key]
+
+    def diagonal(self, image_id: int) -> float:
+        return float(self.model_attributes(image_id)["diameter"])
+
+
+def check_predictions(predictions: Iterable[dict[str, Any]], gt: GroundTruth) -> list[dict[str, Any]]:
+    """Validate prediction records; raises naming the first bad one."""
+    out = list(predictions)
+    known = set(gt.image_ids)
+    for i, p in enumerate(out):
+        missing = [k for k in ("image_id", "category_id", "score", "segmentation", "motion") if k not in p]
+        if missing:
+            raise ValueError(f"prediction {i} lacks {missing}")
+        if p["image_id"] not in known:
+            raise ValueError(f"prediction {i}: image_id {p['image_id']} is not an image of the ground truth")
+        m = p["motion"]
+        if m.get("type") not in MOTION_TYPES:
+            raise ValueError(
+                f"prediction {i}: motion.type must be one of {list(MOTION_TYPES)}, got {m.get('type')!r}"
+            )
+        if np.shape(m.get("axis")) != (3,) or np.shape(m.get("origin")) != (3,):
+            raise ValueError(f"prediction {i}: motion.axis and motion.origin need 3 numbers each")
+    return out

@@ -1,0 +1,243 @@
+"""OpdRcnn heads: a per-part `MotionHead`, an image-level `ExtrinsicHead` (OpdRcnn-O) and a torchvision
+`RoIHeads` subclass that adds the motion branch.
+
+The motion branch reads the 1024-d box-head features: while training those the parent computed for the
+sampled proposals (its positives, as OPD), at inference those of the final detections (pooled again, like
+torchvision's keypoint branch), and runs `MotionHead` on them. Motion type, axis and origin are per box and
+class-agnostic, as in OPD.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchvision.models.detection.roi_heads import RoIHeads
+
+from opdsynth.learn.model.frames import affine_inverse, matrix_from_vector12, transform_motion
+from opdsynth.learn.model.losses import extrinsic_loss, motion_loss, zero_motion_losses
+
+MOTION_FRAMES = ("camera", "world")
+
+
+class MLP(nn.Sequential):
+    """OPD's head shape: in -> 512 -> 128 -> 32 -> out, ReLU between, MSRA (kaiming) init of the hidden layers."""
+
+    def __init__(self, in_features: int, out_features: int, hidden: Sequence[int] = (512, 128, 32)) -> None:
+        layers: list[nn.Module] = []
+        dims = [in_features, *hidden]
+        for a, b in zip(dims[:-1], dims[1:], strict=True):
+            layers += [nn.Linear(a, b), nn.ReLU(inplace=True)]
+        layers.append(nn.Linear(dims[-1], out_features))
+        super().__init__(*layers)
+        for m in self.modules():
+            if isinstance(m, nn.Linear):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                nn.init.zeros_(m.bias)
+        # A small last layer starts the regressions near zero, so the first steps (from scratch, at
+        # the 8x and 15x loss weights) do not blow up.
+        nn.init.normal_(layers[-1].weight, std=0.01)
+
+
+class MotionHead(nn.Module):
+    """Motion type logits (2), axis (3), origin (3) and optionally open/closed state logits (2)."""
+
+    def __init__(self, in_features: int, state: bool = False) -> None:
+        super().__init__()
+        self.type_layer = MLP(in_features, 2)
+        self.axis_layer = MLP(in_features, 3)
+        self.origin_layer = MLP(in_features, 3)
+        self.state_layer = MLP(in_features, 2) if state else None
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        out = {"type_logits": self.type_layer(x), "axis": self.axis_layer(x), "origin": self.origin_layer(x)}
+        if self.state_layer is not None:
+            out["state_logits"] = self.state_layer(x)
+        return out
+
+
+def _conv_bn_relu(in_ch: int, out_ch: int, kernel: int, stride: int) -> list[nn.Module]:
+    return [
+        nn.Conv2d(in_ch, out_ch, kernel, stride, kernel // 2, bias=False),
+        nn.BatchNorm2d(out_ch),
+        nn.ReLU(True),
+    ]
+
+
+class ExtrinsicHead(nn.Module):
+    """OPD's image-level camera-pose head on FPN p2: Conv(256,3,s2)-BN-ReLU-MaxPool-Conv(256,3,s2)-BN-ReLU-
+    MaxPool-Conv(64,1)-BN-ReLU-Flatten(1024) -> MLP -> 12. The adaptive pool to 4x4 is the identity at OPD's
+    256 px input and lets other image sizes (>= 64 px) reach the same 1024 features."""
+
+    def __init__(self, in_channels: int = 256) -> None:
+        super().__init__()
+        self.features = nn.Sequential(
+            *_conv_bn_relu(in_channels, 256, 3, 2),
+            nn.MaxPool2d(2, 2, ceil_mode=True),
+            *_conv_bn_relu(256, 256, 3, 2),
+            nn.MaxPool2d(2, 2, ceil_mode=True),
+            nn.AdaptiveAvgPool2d((4, 4)),
+            *_conv_bn_relu(256, 64, 1, 1),
+            nn.Flatten(),
+        )
+        self.predictor = MLP(64 * 4 * 4, 12)
+
+    def forward(self, p2: torch.Tensor) -> torch.Tensor:
+        return self.predictor(self.features(p2))
+
+
+def motion_inference(
+    outputs: dict[str, torch.Tensor], boxes_per_image: Sequence[int]
+) -> list[dict[str, torch.Tensor]]:
+    """Per-image motion predictions: type = argmax, unit axis, origin (and closed-state probability)."""
+    n = sum(boxes_per_image)
+    type_prob = F.softmax(outputs["type_logits"], dim=-1).reshape(n, 2)
+    fields = {
+        "motion_type": type_prob.argmax(dim=-1),
+        "motion_type_scores": type_prob,
+        "motion_axis": F.normalize(outputs["axis"].reshape(n, 3), dim=-1, eps=1e-12),
+        "motion_origin": outputs["origin"].reshape(n, 3),
+    }
+    if "state_logits" in outputs:
+        fields["motion_closed_score"] = F.softmax(outputs["state_logits"].reshape(n, 2), dim=-1)[:, 1]
+    split = {k: v.split(list(boxes_per_image)) for k, v in fields.items()}
+    return [{k: split[k][i] for k in fields} for i in range(len(boxes_per_image))]
+
+
+class MotionRoIHeads(RoIHeads):
+    """torchvision's RoIHeads plus the motion branch and, for OpdRcnn-O, the extrinsic branch.
+
+    Targets carry `motion_type` (N,), `motion_axis` (N, 3), `motion_origin` (N, 3) in the camera frame,
+    `motion_closed` (N,), `motion_valid` () and `extrinsic` (12,). With `motion_frame="world"` the GT
+    motion is mapped to the world frame by the GT extrinsic for the loss, and predictions are mapped back
+    to the camera frame with the inverse of the predicted extrinsic.
+    """
+
+    def __init__(
+        self,
+        *args,
+        motion_head: MotionHead,
+        extrinsic_head: ExtrinsicHead | None = None,
+        motion_frame: str = "camera",
+        motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0),
+        extrinsic_weight: float = 15.0,
+        state_weight: float = 1.0,
+        **kwargs,
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        if motion_frame not in MOTION_FRAMES:
+            raise ValueError(f"unknown motion_frame {motion_frame!r}; valid: {', '.join(MOTION_FRAMES)}")
+        if motion_frame == "world" and extrinsic_head is None:
+            raise ValueError("motion_frame='world' needs an extrinsic_head to map predictions back to the camera")
+        self.motion_head = motion_head
+        self.extrinsic_head = extrinsic_head
+        self.motion_frame = motion_frame
+        self.motion_weights = tuple(motion_weights)
+        self.extrinsic_weight = extrinsic_weight
+        self.state_weight = state_weight
+        self._samples: tuple | None = None
+        self._box_features_of_samples: torch.Tensor | None = None
+        self.box_head.register_forward_hook(self._keep_box_features)
+
+    def _keep_box_features(self, module, inputs, output) -> None:
+        # While training, the parent's box head runs once on the sampled proposals: keep its output so
+        # the motion branch reads the positives' features instead of pooling them again (as OPD does).
+        if self.training:
+            self._box_features_of_samples = output
+
+    def select_training_samples(self, proposals, targets):
+        # The one hook into the parent's forward: remember the sampled proposals for the motion branch.
+        proposals, matched_idxs, labels, regression_targets = super().select_training_samples(proposals, targets)
+        self._samples = (proposals, matched_idxs, labels)
+        return proposals, matched_idxs, labels, regression_targets
+
+    def forward(self, features, proposals, image_shapes, targets=None):
+        result, losses = super().forward(features, proposals, image_shapes, targets)
+        if self.training:
+            samples, self._samples = self._samples, None
+            box_features, self._box_features_of_samples = self._box_features_of_samples, None
+            losses.update(self._motion_losses(features, image_shapes, targets, box_features, *samples))
+        else:
+            self._add_motion_predictions(features, image_shapes, result)
+        return result, losses
+
+    def _box_features(self, features, boxes, image_shapes) -> torch.Tensor:
+        return self.box_head(self.box_roi_pool(features, boxes, image_shapes))
+
+    def _motion_losses(self, features, image_shapes, targets, box_features, proposals, matched_idxs, labels):
+        losses: dict[str, torch.Tensor] = {}
+        valid = torch.stack([t["motion_valid"].to(torch.bool).reshape(()) for t in targets])
+        if self.motion_frame == "world":  # world-frame targets need the GT extrinsic
+            valid = valid & torch.stack([torch.isfinite(t["extrinsic"]).all() for t in targets])
+        if self.extrinsic_head is not None:
+            pred = self.extrinsic_head(features["0"])
+            gt = torch.stack([t["extrinsic"] for t in targets]).to(pred.dtype)
+            losses.update(extrinsic_loss(pred, gt, valid, self.extrinsic_weight))
+
+        boxes, rows, gt_type, gt_axis, gt_origin, gt_state = [], [], [], [], [], []
+        num_sampled = offset = 0
+        for i, t in enumerate(targets):
+            pos = torch.where(labels[i] > 0)[0] if bool(valid[i]) else labels[i].new_zeros(0)
+            num_sampled += int(labels[i].numel()) if bool(valid[i]) else 0
+            boxes.append(proposals[i][pos])
+            rows.append(pos + offset)
+            offset += int(labels[i].numel())
+            idx = matched_idxs[i][pos]
+            axis, origin = t["motion_axis"], t["motion_origin"]
+            if self.motion_frame == "world" and len(idx) > 0:
+                axis, origin = transform_motion(axis, origin, matrix_from_vector12(t["extrinsic"]))
+            gt_type.append(t["motion_type"][idx])
+            gt_axis.append(axis[idx])
+            gt_origin.append(origin[idx])
+            gt_state.append(t["motion_closed"][idx])
+        with_state = self.motion_head.state_layer is not None
+        if sum(len(b) for b in boxes) == 0:
+            losses.update(
+                zero_motion_losses(torch.cat([p.flatten() for p in self.motion_head.parameters()]), with_state)
+            )
+            return losses
+        if box_features is not None and box_features.shape[0] == offset:
+            box_features = box_features[torch.cat(rows)]
+        else:  # the box head was swapped for one without the hook
+            box_features = self._box_features(features, boxes, image_shapes)
+        out = self.motion_head(box_features)
+        losses.update(
+            motion_loss(
+                out["type_logits"],
+                out["axis"],
+                out["origin"],
+                torch.cat(gt_type),
+                torch.cat(gt_axis),
+                torch.cat(gt_origin),
+                num_sampled,
+                self.motion_weights,
+                out.get("state_logits"),
+                torch.cat(gt_state) if with_state else None,
+                self.state_weight,
+            )
+        )
+        return losses
+
+    def _add_motion_predictions(self, features, image_shapes, result) -> None:
+        boxes = [r["boxes"] for r in result]
+        counts = [len(b) for b in boxes]
+        if sum(counts) > 0:
+            out = self.motion_head(self._box_features(features, boxes, image_shapes))
+        else:
+            ref = features["0"]
+            out = {"type_logits": ref.new_zeros(0, 2), "axis": ref.new_zeros(0, 3), "origin": ref.new_zeros(0, 3)}
+            if self.motion_head.state_layer is not None:
+                out["state_logits"] = ref.new_zeros(0, 2)
+        per_image = motion_inference(out, counts)
+        extrinsics = self.extrinsic_head(features["0"]) if self.extrinsic_head is not None else None
+        for i, (r, m) in enumerate(zip(result, per_image, strict=True)):
+            if extrinsics is not None:
+                r["extrinsic"] = extrinsics[i]
+                if self.motion_frame == "world":
+                    cam_from_world = affine_inverse(matrix_from_vector12(extrinsics[i].float()))
+                    m["motion_axis"], m["motion_origin"] = transform_motion(
+                        m["motion_axis"], m["motion_origin"], cam_from_world, normalise=True
+                    )
+            r.update(m)

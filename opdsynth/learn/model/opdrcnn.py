@@ -1,0 +1,299 @@
+"""OpdRcnn-C and OpdRcnn-O: torchvision Mask R-CNN with OPD's motion heads.
+
+`build_opdrcnn(OpdRcnnConfig(...))` builds the model with no weights loaded; `load_pretrained` loads a state
+dict from a file or the local torchvision cache and never downloads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torchvision.models import resnet
+from torchvision.models.detection import MaskRCNN
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.models.detection.backbone_utils import BackboneWithFPN
+from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+from torchvision.models.detection.transform import GeneralizedRCNNTransform
+from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
+from torchvision.ops.misc import FrozenBatchNorm2d
+
+from opdsynth.dataset.reader import INPUT_CHANNELS, check_input
+from opdsynth.learn.model.heads import ExtrinsicHead, MotionHead, MotionRoIHeads
+
+MODELS = ("opdrcnn-c", "opdrcnn-o")
+BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101")
+# OPDSynth's per-channel statistics in RGBD order (configs/motionnet.yaml); the trainer replaces them with
+# statistics of the training split.
+OPDSYNTH_MEAN = (140.20, 130.66, 121.67, 3082.05)
+OPDSYNTH_STD = (54.84, 57.41, 63.31, 630.38)
+
+
+def _default_stats(values: tuple[float, ...], input: str) -> tuple[float, ...]:
+    return {"rgb": values[:3], "depth": values[3:], "rgbd": values}[input]
+
+
+@dataclass(frozen=True)
+class OpdRcnnConfig:
+    model: str = "opdrcnn-c"
+    input: str = "rgb"
+    backbone: str = "resnet50"
+    channel_mean: tuple[float, ...] | None = None  # None: OPDSynth's values for the input
+    channel_std: tuple[float, ...] | None = None
+    num_classes: int = 3
+    motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0)  # type, axis, origin
+    extrinsic_weight: float = 15.0
+    state_head: bool = False
+    state_weight: float = 1.0
+    frozen_bn: bool = False  # FrozenBatchNorm2d in the backbone (use with pretrained weights)
+    trainable_layers: int = 5
+    representation_size: int = 1024
+    box_batch_size_per_image: int = 256
+    # Mask R-CNN's mask head: 4 convolutions of 256 channels. On the CPU it is most of a step's cost (it runs on
+    # every positive RoI while training and every detection at test time); (128, 128) is about 5x cheaper.
+    mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)
+    # FPN width (torchvision's 256). Its 3x3 convolutions and the RPN's on the stride-4 level cost more than a
+    # ResNet-18 itself at 128 px; 128 halves a CPU step.
+    fpn_channels: int = 256
+    anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 192)  # one per FPN level (OPD's sizes)
+    score_thresh: float = 0.05
+    nms_thresh: float = 0.5
+    # Test-time counts sized for three classes and a few parts per image: torchvision's 1000 proposals
+    # and 100 detections cost most of the CPU time of inference (the mask head runs on every detection).
+    detections_per_img: int = 20
+    rpn_pre_nms_top_n_test: int = 500
+    rpn_post_nms_top_n_test: int = 200
+
+    def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise ValueError(f"unknown model {self.model!r}; valid models: {', '.join(MODELS)}")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"unknown backbone {self.backbone!r}; valid backbones: {', '.join(BACKBONES)}")
+        n = check_input(self.input)
+        for name in ("channel_mean", "channel_std"):
+            value = getattr(self, name)
+            if value is not None and len(value) != n:
+                raise ValueError(f"{name} needs {n} values for input {self.input!r}, got {len(value)}")
+        if not self.mask_head_channels or min(self.mask_head_channels) < 1:
+            raise ValueError(
+                f"mask_head_channels needs at least one positive width, got {self.mask_head_channels}"
+            )
+        if self.fpn_channels < 1:
+            raise ValueError(f"fpn_channels must be >= 1, got {self.fpn_channels}")
+        if len(self.anchor_sizes) != 5:
+            raise ValueError(f"anchor_sizes needs one size per FPN level (5), got {self.anchor_sizes}")
+
+    @property
+    def in_channels(self) -> int:
+        return INPUT_CHANNELS[self.input]
+
+    @property
+    def mean(self) -> tuple[float, ...]:
+        return tuple(self.channel_mean or _default_stats(OPDSYNTH_MEAN, self.input))
+
+    @property
+    def std(self) -> tuple[float, ...]:
+        return tuple(self.channel_std or _default_stats(OPDSYNTH_STD, self.input))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> OpdRcnnConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        clean = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names}
+        return cls(**clean)
+
+
+class NoResizeTransform(GeneralizedRCNNTransform):
+    """Normalise and batch only: OPD trains and predicts at the native image size."""
+
+    def resize(self, image, target=None):
+        return image, target
+
+
+def build_backbone(config: OpdRcnnConfig) -> nn.Module:
+    """ResNet-FPN (torchvision's `resnet_fpn_backbone`, same parameter names, with `fpn_channels`) with its
+    first convolution adapted to the input's channel count."""
+    norm = FrozenBatchNorm2d if config.frozen_bn else nn.BatchNorm2d
+    body = getattr(resnet, config.backbone)(weights=None, norm_layer=norm)
+    if not 0 <= config.trainable_layers <= 5:
+        raise ValueError(f"trainable_layers must be in 0..5, got {config.trainable_layers}")
+    trained = ["layer4", "layer3", "layer2", "layer1", "conv1"][: config.trainable_layers]
+    if config.trainable_layers == 5:
+        trained.append("bn1")
+    for name, parameter in body.named_parameters():
+        if not any(name.startswith(layer) for layer in trained):
+            parameter.requires_grad_(False)
+    stage2 = body.inplanes // 8
+    backbone = BackboneWithFPN(
+        body,
+        {f"layer{k}": str(k - 1) for k in (1, 2, 3, 4)},
+        [stage2 * 2 ** (k - 1) for k in (1, 2, 3, 4)],
+        config.fpn_channels,
+        extra_blocks=LastLevelMaxPool(),
+    )
+    if config.in_channels != 3:
+        conv = nn.Conv2d(config.in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+        nn.init.kaiming_normal_(conv.weight, mode="fan_out", nonlinearity="relu")
+        backbone.body.conv1 = conv
+    return backbone
+
+
+class OpdRcnn(MaskRCNN):
+    """Mask R-CNN whose RoI heads are `MotionRoIHeads`; OpdRcnn-O adds the extrinsic head on p2."""
+
+    def __init__(self, config: OpdRcnnConfig) -> None:
+        backbone = build_backbone(config)
+        rep = config.representation_size
+        sizes = tuple((s,) for s in config.anchor_sizes)
+        super().__init__(
+            backbone,
+            num_classes=None,
+            rpn_anchor_generator=AnchorGenerator(sizes, ((0.5, 1.0, 2.0),) * len(sizes)),
+            box_head=TwoMLPHead(backbone.out_channels * 7 * 7, rep),
+            box_predictor=FastRCNNPredictor(rep, config.num_classes + 1),
+            box_score_thresh=config.score_thresh,
+            box_nms_thresh=config.nms_thresh,
+            box_detections_per_img=config.detections_per_img,
+            box_batch_size_per_image=config.box_batch_size_per_image,
+            rpn_pre_nms_top_n_test=config.rpn_pre_nms_top_n_test,
+            rpn_post_nms_top_n_test=config.rpn_post_nms_top_n_test,
+            mask_head=MaskRCNNHeads(backbone.out_channels, list(config.mask_head_channels), 1),
+            mask_predictor=MaskRCNNPredictor(
+                config.mask_head_channels[-1], config.mask_head_channels[-1], config.num_classes + 1
+            ),
+        )
+        self.config = config
+        self.transform = NoResizeTransform(1, 1, list(config.mean), list(config.std))
+        old = self.roi_heads
+        world = config.model == "opdrcnn-o"
+        self.roi_heads = MotionRoIHeads(
+            old.box_roi_pool,
+            old.box_head,
+            old.box_predictor,
+            0.5,
+            0.5,
+            config.box_batch_size_per_image,
+            0.25,
+            None,
+            config.score_thresh,
+            config.nms_thresh,
+            config.detections_per_img,
+            mask_roi_pool=old.mask_roi_pool,
+            mask_head=old.mask_head,
+            mask_predictor=old.mask_predictor,
+            motion_head=MotionHead(rep, state=config.state_head),
+            extrinsic_head=ExtrinsicHead(backbone.out_channels) if world else None,
+            motion_frame="world" if world else "camera",
+            motion_weights=config.motion_weights,
+            extrinsic_weight=config.extrinsic_weight,
+            state_weight=config.state_weight,
+        )
+
+
+def build_opdrcnn(config: OpdRcnnConfig) -> OpdRcnn:
+    return OpdRcnn(config)
+
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def resolve_device(device: str) -> torch.device:
+    """'auto' is CUDA when available, else the CPU; 'cuda' without CUDA raises with the fix."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not (device == "cpu" or device == "cuda" or device.startswith("cuda:")):
+        raise ValueError(f"unknown device {device!r}; valid devices: {', '.join(DEVICES)} (or cuda:N)")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} asked for but CUDA is not available; use --device cpu or auto")
+    return torch.device(device)
+
+
+# --------------------------------------------------------------------------------------------- weights
+def _cache_file(url: str) -> Path:
+    return Path(torch.hub.get_dir()) / "checkpoints" / os.path.basename(url)
+
+
+def pretrained_path(spec: str, backbone: str) -> Path | None:
+    """Where `--pretrained` points: None for 'none'; 'coco' (Mask R-CNN R50-FPN) and 'imagenet' (the
+    backbone) name files of the local torchvision cache; anything else is a path. Raises if absent."""
+    from torchvision.models import (
+        ResNet18_Weights,
+        ResNet34_Weights,
+        ResNet50_Weights,
+        ResNet101_Weights,
+    )
+    from torchvision.models.detection import MaskRCNN_ResNet50_FPN_Weights
+
+    if spec == "none":
+        return None
+    if spec == "coco":
+        if backbone != "resnet50":
+            raise ValueError(f"--pretrained coco exists for backbone resnet50 only, not {backbone!r}")
+        path = _cache_file(MaskRCNN_ResNet50_FPN_Weights.COCO_V1.url)
+    elif spec == "imagenet":
+        enum = {
+            "resnet18": ResNet18_Weights,
+            "resnet34": ResNet34_Weights,
+            "resnet50": ResNet50_Weights,
+            "resnet101": ResNet101_Weights,
+        }[backbone]
+        path = _cache_file(enum.IMAGENET1K_V1.url)
+    else:
+        path = Path(spec)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"pretrained weights {spec!r} not found at {path}; nothing is downloaded. Put the file there "
+            "or pass --pretrained none"
+        )
+    return path
+
+
+def _adapt_conv1(weight: torch.Tensor, in_channels: int) -> torch.Tensor:
+    """RGB conv1 weights for 1 (their mean) or 4 channels (RGB plus their mean for depth)."""
+    mean = weight.mean(dim=1, keepdim=True)
+    return mean if in_channels == 1 else torch.cat([weight, mean], dim=1)
+
+
+def load_pretrained(model: OpdRcnn, path: Path) -> dict[str, list[str]]:
+    """Load matching tensors of a state dict file: a full detector, a torchvision classification backbone
+    (`conv1.*`, `layer1.*`...) or an opdsynth checkpoint. Tensors of other shapes (class predictors) stay
+    as initialised; conv1 is adapted to 1 or 4 input channels. Returns the loaded and skipped keys."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, dict) and isinstance(state.get("model"), dict):
+        state = state["model"]
+    if not isinstance(state, dict) or not state:
+        raise ValueError(f"{path} holds no state dict")
+    if any(k.startswith("layer1.") for k in state) and not any(k.startswith("backbone.") for k in state):
+        state = {f"backbone.body.{k}": v for k, v in state.items() if not k.startswith("fc.")}
+    own = model.state_dict()
+    conv1 = "backbone.body.conv1.weight"
+    if conv1 in state and state[conv1].shape[1] == 3 and own[conv1].shape[1] != 3:
+        state = dict(state, **{conv1: _adapt_conv1(state[conv1], own[conv1].shape[1])})
+    loadable = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    if not loadable:
+        raise ValueError(f"no tensor of {path} matches the model (keys like {next(iter(state))!r})")
+    model.load_state_dict(loadable, strict=False)
+    return {"loaded": sorted(loadable), "skipped": sorted(set(state) - set(loadable))}
+
+
+def load_checkpoint_model(checkpoint: Path, device: str | torch.device = "cpu") -> tuple[OpdRcnn, dict[str, Any]]:
+    """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode."""
+    path = Path(checkpoint)
+    if path.is_dir():
+        path = path / "checkpoint.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(ckpt, dict) or "model" not in ckpt or "model_config" not in ckpt:
+        raise ValueError(f"{path} is not an opdsynth checkpoint (needs keys 'model' and 'model_config')")
+    model = build_opdrcnn(OpdRcnnConfig.from_dict(ckpt["model_config"]))
+    model.load_state_dict(ckpt["model"])
+    return model.to(device).eval(), ckpt

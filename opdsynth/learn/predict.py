@@ -1,0 +1,207 @@
+"""Inference with a trained OpdRcnn: COCO-results JSON for a split, or a drawn single image.
+
+A prediction record (one detected part):
+  image_id, category_id (1 drawer, 2 door, 3 lid), bbox [x, y, w, h], score,
+  segmentation {size: [h, w], counts: str} (COCO RLE),
+  motion {type: 'rotation'|'translation', axis: [3] (unit), origin: [3] (metres), type_score,
+          [isClosed, closed_score]}  -- camera frame of the image,
+  [extrinsic: 16 numbers, column-major predicted camera-to-world, OpdRcnn-O only].
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+from pycocotools import mask as mask_utils
+
+from opdsynth.dataset.reader import (
+    CATEGORY_NAMES,
+    MOTION_TYPE_NAMES,
+    ImagesOf,
+    OpdDataset,
+    default_num_workers,
+    intrinsic_matrix,
+    project_points_cam,
+    read_channels,
+)
+from opdsynth.learn.model.frames import matrix_from_vector12
+from opdsynth.learn.model.opdrcnn import OpdRcnn, load_checkpoint_model, resolve_device
+
+MASK_THRESHOLD = 0.5
+DRAW_COLOURS = {1: (230, 60, 50), 2: (40, 170, 80), 3: (60, 90, 230)}
+
+
+@dataclass(frozen=True)
+class PredictConfig:
+    data_dir: Path
+    checkpoint: Path
+    split: str = "test"
+    out: Path | None = None  # the JSON list; None: return only
+    device: str = "auto"
+    batch_size: int = 4
+    num_workers: int | None = None  # image reader processes; None: automatic
+
+
+@dataclass(frozen=True)
+class PredictImageConfig:
+    image: Path
+    checkpoint: Path
+    out: Path  # PNG
+    depth: Path | None = None
+    device: str = "auto"
+    fov_deg: float = 50.0  # vertical field of view for K (cx, cy at the image centre)
+    score_threshold: float = 0.5  # parts drawn
+
+
+def detections_to_records(output: dict[str, torch.Tensor], image_id: int) -> list[dict[str, Any]]:
+    """COCO-results records of one image's model output."""
+    output = {k: v.detach().cpu() for k, v in output.items()}
+    boxes = output["boxes"].numpy()
+    masks = (output["masks"][:, 0] > MASK_THRESHOLD).numpy().astype(np.uint8)
+    extrinsic = None
+    if "extrinsic" in output:
+        t = matrix_from_vector12(output["extrinsic"].double())
+        extrinsic = t.T.reshape(16).tolist()
+    records = []
+    for i in range(len(boxes)):
+        rle = mask_utils.encode(np.asfortranarray(masks[i]))
+        x1, y1, x2, y2 = (float(v) for v in boxes[i])
+        mtype = int(output["motion_type"][i])
+        motion = {
+            "type": MOTION_TYPE_NAMES[mtype],
+            "axis": [float(v) for v in output["motion_axis"][i]],
+            "origin": [float(v) for v in output["motion_origin"][i]],
+            "type_score": float(output["motion_type_scores"][i, mtype]),
+        }
+        if "motion_closed_score" in output:
+            closed = float(output["motion_closed_score"][i])
+            motion.update(isClosed=closed >= 0.5, closed_score=closed)
+        record = {
+            "image_id": int(image_id),
+            "category_id": int(output["labels"][i]),
+            "bbox": [x1, y1, x2 - x1, y2 - y1],
+            "score": float(output["scores"][i]),
+            "segmentation": {"size": [int(v) for v in rle["size"]], "counts": rle["counts"].decode("ascii")},
+            "motion": motion,
+        }
+        if extrinsic is not None:
+            record["extrinsic"] = extrinsic
+        records.append(record)
+    return records
+
+
+def _first(batch: list[tuple[int, torch.Tensor]]) -> list[tuple[int, torch.Tensor]]:
+    return batch
+
+
+def predict_dataset(
+    model: OpdRcnn,
+    dataset: OpdDataset,
+    device: str | torch.device = "cpu",
+    batch_size: int = 4,
+    progress: Callable[[int, int], None] | None = None,
+    indices: list[int] | None = None,
+    num_workers: int | None = None,
+) -> list[dict[str, Any]]:
+    """Records of the images of a dataset (all, or `indices`; no augmentation), in image-id order.
+    Images are read by `num_workers` processes (None: automatic) while the model runs on batches;
+    `progress(done, total)` after each batch. The model is left in eval mode."""
+    device = torch.device(device)
+    images = ImagesOf(dataset, sorted(indices) if indices is not None else None)
+    workers = default_num_workers(device) if num_workers is None else num_workers
+    loader = torch.utils.data.DataLoader(
+        images,
+        batch_size=max(1, batch_size),
+        shuffle=False,
+        num_workers=workers if len(images) > batch_size else 0,
+        collate_fn=_first,
+        pin_memory=device.type == "cuda",
+    )
+    model.eval()
+    records: list[dict[str, Any]] = []
+    done = 0
+    with torch.inference_mode():
+        for batch in loader:
+            outputs = model([x.to(device, non_blocking=True) for _, x in batch])
+            for (i, _), output in zip(batch, outputs, strict=True):
+                records += detections_to_records(output, dataset.image_info(i)["id"])
+            done += len(batch)
+            if progress is not None:
+                progress(done, len(images))
+    return records
+
+
+def predict_split(
+    config: PredictConfig, progress: Callable[[int, int], None] | None = None
+) -> list[dict[str, Any]]:
+    device = resolve_device(config.device)
+    model, _ = load_checkpoint_model(config.checkpoint, device)
+    dataset = OpdDataset(config.data_dir, config.split, model.config.input)
+    records = predict_dataset(model, dataset, device, config.batch_size, progress, num_workers=config.num_workers)
+    if config.out is not None:
+        Path(config.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(config.out).write_text(json.dumps(records))
+    return records
+
+
+def _line(draw: ImageDraw.ImageDraw, a: np.ndarray, b: np.ndarray, colour, width: int) -> None:
+    draw.line([tuple(a), tuple(b)], fill=colour, width=width)
+    draw.ellipse([a[0] - width, a[1] - width, a[0] + width, a[1] + width], fill=colour)
+
+
+def draw_predictions(rgb: np.ndarray, records: list[dict[str, Any]], K: np.ndarray) -> Image.Image:
+    """The image with masks, labels and motion axes (projected with K; upscaled to >= 256 px)."""
+    h, w = rgb.shape[:2]
+    scale = max(1, math.ceil(256 / min(h, w)))
+    canvas = rgb.astype(np.float32).copy()
+    for r in records:
+        mask = mask_utils.decode(r["segmentation"]).astype(bool)
+        canvas[mask] = 0.55 * canvas[mask] + 0.45 * np.array(DRAW_COLOURS.get(r["category_id"], (255, 200, 0)))
+    image = Image.fromarray(canvas.clip(0, 255).astype(np.uint8)).resize((w * scale, h * scale), Image.NEAREST)
+    draw = ImageDraw.Draw(image)
+    for r in records:
+        colour = DRAW_COLOURS.get(r["category_id"], (255, 200, 0))
+        x, y, bw, bh = (v * scale for v in r["bbox"])
+        draw.rectangle([x, y, x + bw, y + bh], outline=colour, width=1)
+        m = r["motion"]
+        label = f"{CATEGORY_NAMES.get(r['category_id'], '?')} {r['score']:.2f} {m['type'][:3]}"
+        draw.text((x + 2, y + 1), label, fill=(0, 0, 0))
+        origin, axis = np.asarray(m["origin"]), np.asarray(m["axis"])
+        length = 0.15 * max(abs(origin[2]), 0.1)
+        ends = np.stack([origin - length * axis, origin, origin + length * axis])
+        if np.any(ends[:, 2] >= -1e-6):  # behind the camera
+            continue
+        uv = project_points_cam(ends, K) * scale
+        if m["type"] == "translation":  # the origin is arbitrary: show the direction from the box centre
+            centre = np.array([x + bw / 2, y + bh / 2])
+            _line(draw, centre, centre + (uv[2] - uv[1]), (255, 140, 0), 2)
+        else:
+            _line(draw, uv[1], uv[2], (255, 0, 255), 2)
+            _line(draw, uv[1], uv[0], (255, 0, 255), 2)
+    return image
+
+
+@torch.no_grad()
+def predict_image(config: PredictImageConfig) -> list[dict[str, Any]]:
+    """Predict one image (and its depth) and draw the parts scoring >= score_threshold into `out`."""
+    device = resolve_device(config.device)
+    model, _ = load_checkpoint_model(config.checkpoint, device)
+    image_file = Path(config.image)
+    if not image_file.is_file():
+        raise FileNotFoundError(f"image not found: {image_file}")
+    x = torch.from_numpy(read_channels(image_file, config.depth, model.config.input))
+    output = model([x.to(device)])[0]
+    records = [r for r in detections_to_records(output, 0) if r["score"] >= config.score_threshold]
+    rgb = np.asarray(Image.open(image_file).convert("RGB"))
+    K = intrinsic_matrix(None, rgb.shape[0], rgb.shape[1], config.fov_deg)
+    Path(config.out).parent.mkdir(parents=True, exist_ok=True)
+    draw_predictions(rgb, records, K).save(config.out)
+    return records

@@ -1,0 +1,8 @@
+"""Stage 2, render: one object in, one shard of the dataset out.
+
+`plan.py` draws, purely from seeds, every state and camera of an object (RenderConfig, the paper's Bates
+views); `sapien_renderer.py` loads and articulates it in SAPIEN and renders RGB, depth and part segmentation;
+`annotate.py` turns masks and joint poses into dataset records; `backgrounds.py` composites; `pipeline.py` runs
+one ObjectTask end to end and writes its shard (ObjectResult says how it went); `warmup.py` pays a
+process's start-up ahead of its first object. Imports assets and dataset.
+"""

@@ -1,0 +1,372 @@
+"""The per-object worker: plan, load, articulate, render, annotate, composite, write. One call per step.
+
+`render_object` renders one object into a private temporary folder and moves it into place only when it is
+complete; its shard JSON, written last, marks the object done under a config hash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from opdsynth.assets.coverage import NO_PART, NOT_VISIBLE_ERROR
+from opdsynth.assets.manifest import ObjectRecord
+from opdsynth.assets.partnet import load_object
+from opdsynth.dataset.writer import (
+    SHARD_VERSION,
+    DatasetPaths,
+    annotation_record,
+    atomic_write_json,
+    image_record,
+    write_depth_png,
+    write_rgb_png,
+)
+from opdsynth.render.annotate import annotate_part, build_motion
+from opdsynth.render.backgrounds import Background, composite
+from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object
+
+
+@dataclass(frozen=True)
+class ObjectTask:
+    record: ObjectRecord
+    object_dir: str  # absolute folder of the object
+    config: RenderConfig
+    seed: int
+    out_root: str
+    backgrounds_dir: str | None
+    config_hash: str
+
+
+@dataclass(frozen=True)
+class ObjectResult:
+    model_id: int
+    category: str
+    ok: bool
+    images: int = 0
+    annotations: int = 0
+    renders: int = 0
+    error: str | None = None
+    seconds: float = 0.0
+    render_s: float = 0.0
+    encode_s: float = 0.0
+    skipped: bool = False  # already complete under the same config
+    peak_rss_mb: float = 0.0  # of the process that rendered it
+    pid: int = 0  # the process that rendered it (one per worker)
+    node: str = ""  # the host it ran on; under Ray "host/<Ray node id>"
+    start_unix_s: float = 0.0  # when that process began the object, wall clock
+    end_unix_s: float = 0.0
+    lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)
+    reason: str | None = None  # coverage reason of a failure when known at the source (else from `error`)
+
+
+NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change a written byte
+
+
+def config_hash(config: RenderConfig, seed: int, backgrounds: list[Background], extra: dict | None = None) -> str:
+    h = hashlib.sha256()
+    output_config = {k: v for k, v in asdict(config).items() if k not in NOT_IN_OUTPUT}
+    h.update(json.dumps({"config": output_config, "seed": seed, "extra": extra or {}}, sort_keys=True).encode())
+    for bg in backgrounds:
+        h.update(bg.name.encode())
+        h.update(hashlib.sha256(bg.rgb.tobytes()).digest())
+    return h.hexdigest()[:16]
+
+
+def object_hash(chash: str, record: ObjectRecord) -> str:
+    """The run's config hash and everything the manifest says of one object (parts, closed states, held joints,
+    split, box): relabelling an object differently (an override, a new closed state) makes its shard stale."""
+    h = hashlib.sha256(chash.encode())
+    h.update(json.dumps(asdict(record), sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
+def shard_status(out_root: Path, model_id: int, chash: str) -> str:
+    """'missing', 'complete' (same config) or 'stale' (made under another config)."""
+    path = DatasetPaths(out_root).shard(model_id)
+    if not path.is_file():
+        return "missing"
+    try:
+        shard = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return "missing"
+    return "complete" if shard.get("config_hash") == chash else "stale"
+
+
+def _move_into_place(tmp: Path, root: Path) -> None:
+    for src in sorted(tmp.rglob("*")):
+        if src.is_file():
+            dst = root / src.relative_to(tmp)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dst)
+
+
+def _write_variants(
+    paths: DatasetPaths, split: str, names: list[str], frame, bgs: list[Background], compression: int
+) -> None:
+    """The plain image and its background composites, with their depth maps."""
+    write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
+    write_depth_png(paths.depth(names[0]), frame.depth_m, compression)
+    on_object = frame.link_ids > 0
+    far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
+    for name, bg in zip(names[1:], bgs, strict=True):
+        rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far)
+        write_rgb_png(paths.image(split, name), rgb, compression)
+        write_depth_png(paths.depth(name), depth_m, compression)
+
+
+class MeshTooLarge(ValueError):
+    """An object whose meshes exceed RenderConfig.max_mesh_mb: skipped before SAPIEN loads it."""
+
+
+@dataclass
+class _Rendered:
+    """What the render loop of one object produced."""
+
+    images: list[dict]
+    annotations: list[dict]
+    renders: int = 0
+    render_s: float = 0.0
+    encode_s: float = 0.0
+
+
+def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> ObjectResult:
+    """Plan, check, render every state and view, write into a private folder, move it into place, write the shard."""
+    t_start = time.perf_counter()
+    obj, cfg = task.record, task.config
+    if not obj.parts:
+        return ObjectResult(obj.model_id, obj.category, False, error=NO_PART)
+    plan = plan_object(cfg, task.seed, obj, len(backgrounds))
+    urdf = _checked_urdf(task)
+    tmp = DatasetPaths(Path(task.out_root)).tmp_dir / f"{obj.model_id}.{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    encoder = _Encoder(cfg.encode_threads)
+    renderer.load(urdf, plan.light)
+    try:
+        _check_limits(renderer, obj)
+        out = _render_plan(renderer, task, plan, backgrounds, encoder, DatasetPaths(tmp))
+    finally:
+        renderer.unload()
+        encoder.close()
+    if not out.images:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return ObjectResult(
+            obj.model_id,
+            obj.category,
+            False,
+            renders=out.renders,
+            reason="not visible",
+            error=f"{NOT_VISIBLE_ERROR} in any of its {out.renders} renders (fewer than "
+            f"{max(cfg.min_part_pixels, 1)} pixels, --min-part-pixels)",
+        )
+    _commit(task, out, tmp)
+    return ObjectResult(
+        obj.model_id,
+        obj.category,
+        True,
+        len(out.images),
+        len(out.annotations),
+        out.renders,
+        None,
+        time.perf_counter() - t_start,
+        out.render_s,
+        out.encode_s,
+        peak_rss_mb=peak_rss_mb(),
+    )
+
+
+def _checked_urdf(task: ObjectTask) -> Path:
+    """Re-check the folder (never hand SAPIEN a path that escapes it) and the mesh size limit."""
+    obj, cfg = task.record, task.config
+    asset = load_object(task.object_dir)
+    mesh_mb = sum(p.stat().st_size for p in {v.mesh_path for link in asset.links for v in link.visuals}) / 2**20
+    if mesh_mb > cfg.max_mesh_mb:
+        raise MeshTooLarge(
+            f"object {obj.model_id}: its meshes total {mesh_mb:.2f} MB, over the limit of "
+            f"{cfg.max_mesh_mb:.2f} MB (RenderConfig.max_mesh_mb / --max-mesh-mb)"
+        )
+    return Path(task.object_dir) / "mobility.urdf"
+
+
+def _check_limits(renderer, obj: ObjectRecord) -> None:
+    limits = renderer.qlimits()
+    for p in obj.parts:
+        lo, hi = limits.get(p.joint, (None, None))
+        if lo is None or abs(lo - p.lower) > 1e-4 or abs(hi - p.upper) > 1e-4:
+            raise ValueError(
+                f"object {obj.model_id} {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest "
+                f"says ({p.lower}, {p.upper}): re-run relabel-parts on this data"
+            )
+
+
+class _Encoder:
+    """PNG encoding releases the GIL: overlap it with rendering on a few threads (0 = inline)."""
+
+    def __init__(self, threads: int):
+        self.pool = ThreadPoolExecutor(max_workers=threads) if threads > 0 else None
+        self.pending: list = []
+
+    def submit(self, *job) -> None:
+        if self.pool is None:
+            _write_variants(*job)
+            return
+        self.pending.append(self.pool.submit(_write_variants, *job))
+        if len(self.pending) > 8:  # bounded: frames waiting to be encoded hold memory
+            self.pending.pop(0).result()
+
+    def finish(self) -> None:
+        while self.pending:
+            self.pending.pop(0).result()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True)
+
+
+def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encoder, tmp_paths) -> _Rendered:
+    """Every item of the plan: articulate, render, annotate, queue the images; the held joints never move."""
+    obj, cfg = task.record, task.config
+    held = dict(plan.held_qpos)
+    renderer.set_qpos({**held, **obj.closed_qpos()})
+    initial = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
+    link_index = {name: i + 1 for i, name in enumerate(renderer.link_names)}
+    part_link_ids = {p.part_id: np.array([link_index[n] for n in p.links]) for p in obj.parts}
+    out = _Rendered([], [])
+    current_state, poses = None, {}
+    for item in plan.items:
+        qpos = dict(item.state.qpos)
+        if item.state != current_state:
+            renderer.set_qpos({**held, **qpos})
+            poses = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
+            current_state = item.state
+        T_world_cam = np.array(item.view.T_world_cam)
+        t0 = time.perf_counter()
+        frame = renderer.render(T_world_cam)
+        out.render_s += time.perf_counter() - t0
+        out.renders += 1
+        t0 = time.perf_counter()
+        anns = _annotate_frame(obj, cfg, frame, part_link_ids, poses, initial, qpos, T_world_cam)
+        if anns:  # no openable part visible: the view is dropped
+            names = _image_names(item, obj.model_id)
+            job = (
+                tmp_paths,
+                obj.split,
+                names,
+                frame,
+                [backgrounds[b] for b in item.backgrounds],
+                cfg.png_compression,
+            )
+            encoder.submit(*job)
+            _add_records(out, task, item, names, backgrounds, qpos, held, T_world_cam, anns)
+        out.encode_s += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    encoder.finish()
+    out.encode_s += time.perf_counter() - t0
+    return out
+
+
+def _annotate_frame(obj, cfg, frame, part_link_ids, poses, initial, qpos, T_world_cam) -> list:
+    anns = []
+    for p in obj.parts:
+        mask = np.isin(frame.link_ids, part_link_ids[p.part_id])
+        if int(mask.sum()) < max(cfg.min_part_pixels, 1):
+            continue
+        pose, first = poses[p.part_id], initial[p.part_id]
+        motion = build_motion(
+            p,
+            p.label,
+            pose.axis_obj,
+            pose.origin_obj,
+            first.axis_obj,
+            first.origin_obj,
+            qpos[p.joint],
+            T_world_cam,
+            obj.bbox_min_obj,
+            obj.bbox_max_obj,
+        )
+        ann = annotate_part(mask, motion, cfg.rle, cfg.polygon_tolerance)
+        if ann is not None:
+            anns.append(ann)
+    return anns
+
+
+def _image_names(item, model_id: int) -> list[str]:
+    stem = item.stem(model_id)
+    return [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
+
+
+def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_world_cam, anns) -> None:
+    obj, cfg = task.record, task.config
+    K = intrinsic_K(cfg.size, cfg.fov_deg)
+    for name, b in zip(names, (None, *item.backgrounds), strict=True):
+        image_id = len(out.images) + 1
+        extra = {
+            "model_id": obj.model_id,
+            "part_id": None if item.state.part_id is None else str(item.state.part_id),
+            "state_index": item.state.state_index,
+            "view_index": item.view.index,
+            "background": b,
+            "background_file": None if b is None else backgrounds[b].name,
+            "qpos": qpos,
+            "held_qpos": held,
+        }
+        out.images.append(
+            image_record(
+                image_id,
+                name,
+                cfg.size,
+                cfg.fov_deg,
+                K,
+                T_world_cam,
+                obj.category,
+                obj.diagonal,
+                task.seed,
+                item.view,
+                extra,
+            )
+        )
+        for ann in anns:
+            out.annotations.append(annotation_record(len(out.annotations) + 1, image_id, ann, cfg.size))
+
+
+def _commit(task: ObjectTask, out: _Rendered, tmp: Path) -> None:
+    """Move the finished files into place, then write the shard: its presence marks the object complete."""
+    obj = task.record
+    shard = {
+        "version": SHARD_VERSION,
+        "model_id": obj.model_id,
+        "category": obj.category,
+        "split": obj.split,
+        "config_hash": task.config_hash,
+        "seed": task.seed,
+        "images": out.images,
+        "annotations": out.annotations,
+        "urdf_attr": {
+            "diameter": obj.diagonal,
+            "min_bound": list(obj.bbox_min_obj),
+            "max_bound": list(obj.bbox_max_obj),
+        },
+        "renders": out.renders,
+    }
+    root = Path(task.out_root)
+    _move_into_place(tmp, root)
+    shutil.rmtree(tmp, ignore_errors=True)
+    atomic_write_json(DatasetPaths(root).shard(obj.model_id), shard)
+
+
+def peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def current_rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20

@@ -1,0 +1,229 @@
+"""The SAPIEN 3 backend: one scene and camera per process, reused across objects.
+
+Camera conventions are converted here and nowhere else: the plan speaks OpenGL camera-to-world poses, SAPIEN's
+camera entity wants x forward, y left, z up.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from opdsynth.render.plan import LightSpec, RenderConfig
+
+INSTALL_HINT = (
+    "SAPIEN needs a Vulkan device: on a CPU-only Debian machine run `make system` (Mesa lavapipe >= 24.3), "
+    "then `opdsynth doctor`"
+)
+
+
+PICTURES = ("Color", "Position", "Segmentation")  # what a render reads back
+
+
+class RendererUnavailable(RuntimeError):
+    pass
+
+
+@contextmanager
+def _picture_format(name: str, fmt: str | None, sapien):
+    """Cameras made inside get `fmt` for picture `name`; SAPIEN's float default is put back for those made after
+    (the setting is process-wide and read when a camera is added to a scene)."""
+    if fmt is None:
+        yield
+        return
+    sapien.render.set_picture_format(name, fmt)
+    try:
+        yield
+    finally:
+        sapien.render.set_picture_format(name, SAPIEN_DEFAULT_FORMATS[name])
+
+
+SAPIEN_DEFAULT_FORMATS = {"Color": "r32g32b32a32sfloat"}
+
+
+def use_flat_brdf_lut(scene, camera) -> bool:
+    """Give `camera` a 1 x 1 zero BRDF lookup table instead of the one SAPIEN would compute; True if it did.
+
+    The first time a scene is drawn, SAPIEN's renderer (svulkan2) computes a 512 x 512 split-sum BRDF table
+    with a compute shader on the device: milliseconds on a GPU, seconds of CPU on lavapipe, paid once by
+    every renderer process. The table only scales the specular light sampled from the environment map. With
+    no environment map set, svulkan2 binds a black cubemap, that term is zero whatever finite values the
+    table holds, and the images are bit-identical (tests/test_first_frame.py compares the arrays). A scene
+    with an environment map keeps the computed table.
+    """
+    if scene.render_system.cubemap is not None:
+        return False
+    import sapien
+
+    zero = np.zeros((1, 1, 4), np.float32)
+    camera.set_texture("BRDFLUT", sapien.render.RenderTexture(zero, 2, "R32G32B32A32Sfloat", 1, "nearest", "edge"))
+    return True
+
+
+@dataclass(frozen=True)
+class Frame:
+    rgb: np.ndarray  # H x W x 3 uint8, white where there is no object
+    depth_m: np.ndarray  # H x W float32 planar depth, 0 where there is no object
+    link_ids: np.ndarray  # H x W int32: index into `link_names` + 1; 0 = background
+
+
+@dataclass(frozen=True)
+class JointPose:
+    axis_obj: np.ndarray  # unit
+    origin_obj: np.ndarray
+
+
+def entity_pose_from_T_world_cam(T_world_cam: np.ndarray) -> np.ndarray:
+    """OpenGL camera-to-world (x right, y up, z back) -> SAPIEN camera entity pose (x forward, y left, z up)."""
+    T = np.asarray(T_world_cam, float)
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([-T[:3, 2], -T[:3, 0], T[:3, 1]], axis=1)
+    pose[:3, 3] = T[:3, 3]
+    return pose
+
+
+def _import_sapien():
+    try:
+        import sapien
+    except ImportError as e:
+        raise RendererUnavailable(f"cannot import sapien ({e}); run `make setup`") from None
+    return sapien
+
+
+class SapienRenderer:
+    """Loads objects into a long-lived scene and renders Color, Position and Segmentation."""
+
+    def __init__(self, config: RenderConfig, computed_brdf_lut: bool = False, float_color: bool = False):
+        """`computed_brdf_lut` keeps SAPIEN's own BRDF table (seconds on lavapipe; same images, see
+        `use_flat_brdf_lut`). Without supersampling the camera reads Color back as 8-bit (the device's rounding
+        of the same shaded values: the same bytes as rounding the float picture, tests/test_first_frame.py) unless
+        `float_color`; supersampled renders keep float Color to average it."""
+        sapien = _import_sapien()
+        self.sapien = sapien
+        self.config = config
+        try:
+            self.scene = sapien.Scene()
+        except RuntimeError as e:
+            raise RendererUnavailable(f"{e}. {INSTALL_HINT}") from None
+        self.color_u8 = config.supersample == 1 and not float_color
+        self._computed_brdf_lut = computed_brdf_lut
+        self.flat_brdf_lut = False  # set by add_camera: whether the cameras got the flat table
+        self.camera = self.add_camera("opdsynth")
+        self._lights = []
+        self.articulation = None
+        self.link_names: list[str] = []
+        self._entity_to_link: np.ndarray | None = None
+
+    def add_camera(self, name: str):
+        """A camera of this renderer's kind in its scene: image size, field of view, Color format, BRDF table."""
+        ss = self.config.size * self.config.supersample
+        with _picture_format("Color", "r8g8b8a8unorm" if self.color_u8 else None, self.sapien):
+            camera = self.scene.add_camera(name, ss, ss, math.radians(self.config.fov_deg), 0.01, 100.0)
+        self.flat_brdf_lut = not self._computed_brdf_lut and use_flat_brdf_lut(self.scene, camera)
+        return camera
+
+    def warm_up(self) -> dict[str, float]:
+        """Pay this process's one-off costs now, before any object: import SAPIEN's URDF parser (trimesh, scipy)
+        and draw the empty scene once (pipelines, render targets, Mesa's shader cache). A worker that calls this
+        while its parent is still planning renders its first object sooner; the pictures do not change.
+        Returns the seconds of each step."""
+        t0 = time.perf_counter()
+        self.scene.create_urdf_loader()
+        t1 = time.perf_counter()
+        self.scene.update_render()
+        self.camera.take_picture()
+        for name in PICTURES:
+            self.camera.get_picture(name)
+        return {"import_urdf_loader_s": t1 - t0, "empty_frame_s": time.perf_counter() - t1}
+
+    # ---- objects ------------------------------------------------------------------------------------
+    def load(self, urdf_path: Path, light: LightSpec) -> None:
+        self.unload()
+        loader = self.scene.create_urdf_loader()
+        loader.fix_root_link = True
+        art = loader.load(str(urdf_path))
+        if art is None:
+            raise RuntimeError(f"SAPIEN could not load {urdf_path}")
+        self.articulation = art
+        self.link_names = [link.name for link in art.get_links()]
+        ids = [link.entity.per_scene_id for link in art.get_links()]
+        lut = np.zeros(max(ids) + 1, np.int32)
+        for i, eid in enumerate(ids):
+            lut[eid] = i + 1
+        self._entity_to_link = lut
+        self._joints = {j.name: j for j in art.get_active_joints()}
+        self._set_lights(light)
+
+    def unload(self) -> None:
+        if self.articulation is not None:
+            self.scene.remove_articulation(self.articulation)
+            self.articulation = None
+
+    def _set_lights(self, light: LightSpec) -> None:
+        for lt in self._lights:
+            self.scene.remove_light(lt)
+        a = light.ambient
+        self.scene.set_ambient_light([a, a, a])
+        self._lights = [
+            self.scene.add_directional_light(list(d), [w, w, w])
+            for d, w in zip(light.directions, light.intensities, strict=True)
+        ]
+
+    def qlimits(self) -> dict[str, tuple[float, float]]:
+        lim = self.articulation.get_qlimits()
+        return {
+            j.name: (float(lim[i][0]), float(lim[i][1]))
+            for i, j in enumerate(self.articulation.get_active_joints())
+        }
+
+    def set_qpos(self, qpos: dict[str, float]) -> None:
+        joints = self.articulation.get_active_joints()
+        unknown = set(qpos) - {j.name for j in joints}
+        if unknown:
+            raise KeyError(f"joints {sorted(unknown)} are not active joints of the loaded object")
+        q = np.array([float(qpos.get(j.name, 0.0)) for j in joints], np.float32)
+        self.articulation.set_qpos(q)
+
+    def joint_pose(self, joint_name: str) -> JointPose:
+        """World (= object) axis and a point on it, for the current qpos."""
+        T = self._joints[joint_name].get_global_pose().to_transformation_matrix()
+        axis = T[:3, 0] / np.linalg.norm(T[:3, 0])
+        return JointPose(axis.astype(np.float64), T[:3, 3].astype(np.float64))
+
+    # ---- pictures -----------------------------------------------------------------------------------
+    def render(self, T_world_cam: np.ndarray) -> Frame:
+        self.camera.set_entity_pose(self.sapien.Pose(entity_pose_from_T_world_cam(T_world_cam)))
+        self.scene.update_render()
+        self.camera.take_picture()
+        color, position, seg = (self.camera.get_picture(name) for name in PICTURES)
+        ss = self.config.supersample
+        on = position[..., 3] < 1.0
+        depth = np.where(on, -position[..., 2], np.float32(0.0))
+        eid = seg[..., 1]
+        link_ids = self._entity_to_link[np.where(eid < len(self._entity_to_link), eid, 0)]
+        if self.color_u8:
+            return Frame(np.where(on[..., None], color[..., :3], np.uint8(255)), depth, link_ids)
+        rgb = np.clip(color[..., :3], 0.0, 1.0)
+        alpha = on[..., None].astype(np.float32)
+        rgb = (rgb * alpha + (1.0 - alpha)) * 255.0
+        if ss > 1:
+            import cv2
+
+            n = self.config.size
+            rgb = cv2.resize(rgb, (n, n), interpolation=cv2.INTER_AREA)
+            c = ss // 2
+            depth, link_ids = depth[c::ss, c::ss], link_ids[c::ss, c::ss]
+        return Frame(np.round(rgb).astype(np.uint8), depth, link_ids.astype(np.int32))
+
+    def close(self) -> None:
+        self.unload()
+        for lt in self._lights:
+            self.scene.remove_light(lt)
+        self._lights = []
+        self.scene.remove_camera(self.camera)
+        self.scene = None
