@@ -17,9 +17,10 @@ ALLOWED = {
     "assets": set(),
     "dataset": {"assets"},
     "render": {"assets", "dataset"},
-    "batch": {"assets", "dataset", "render", "doctor"},
+    "scenes": {"assets", "dataset", "render"},
+    "batch": {"assets", "dataset", "render", "scenes", "doctor"},
     "learn": {"dataset"},
-    "inspect": {"assets", "dataset", "render"},
+    "inspect": {"assets", "dataset", "render", "scenes"},
     "doctor": {"render"},
     "__init__": set(),
 }
