@@ -14,8 +14,9 @@ Steps, each reused when its output is complete (rerun after a crash, or `--fresh
     linked); `opdsynth.learn.train.train` on each, with a learning curve on its own valid split;
  4. each model on the real test split and the own test split, with MostFreq (statistics of that model's
     training split) and RandMot on the model's own detections;
- 5. `transfer.md` (the table), `results.json`, `learning_curve.png`, and `opdsynth predict` of one real test
-    image with each checkpoint.
+ 5. `transfer.md` (the table), `results.json`, `learning_curve.png` (matplotlib; `--curve-format svg|pdf`,
+    `--curve-only` redraws it from the runs), and `opdsynth predict` of one real test image with each
+    checkpoint.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class Settings:
     own_views: int = 2
     own_random_states: int = 1
     own_backgrounds: int = 1
+    randomize: str = "none"  # opdsynth render --randomize of both sets: none | light | full
     # training
     backbone: str = "resnet18"
     optimizer: str = "adamw"
@@ -139,6 +141,7 @@ def render_set(name: str, root: Path, out: Path, s: Settings, views: int, states
     rc = opdsynth(
         "render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data,
         "--size", s.size, "--views", views, "--random-states", states, "--backgrounds-per-image", bgs,
+        "--randomize", s.randomize,
     )  # fmt: skip
     report = data / "report.json"
     if not report.is_file():
@@ -362,48 +365,10 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _panel(draw, box, series, title: str, ylabel: str) -> None:
-    """A line chart of {name: [(x, y)]} inside box (x0, y0, x1, y1) with axes, ticks and a legend."""
-    x0, y0, x1, y1 = box
-    left, bottom, top, right = x0 + 55, y1 - 40, y0 + 30, x1 - 15
-    points = [p for pts in series.values() for p in pts]
-    draw.text((x0 + 55, y0 + 8), title, fill=(0, 0, 0))
-    draw.rectangle([left, top, right, bottom], outline=(0, 0, 0))
-    if not points:
-        draw.text((left + 10, top + 10), "no data", fill=(0, 0, 0))
-        return
-    xmax = max(p[0] for p in points) or 1
-    ymin = min(0.0, min(p[1] for p in points))
-    ymax = max(p[1] for p in points)
-    ymax = ymax + 0.05 * (ymax - ymin) if ymax > ymin else ymin + 1
-
-    def sx(x: float) -> float:
-        return left + (right - left) * x / xmax
-
-    def sy(y: float) -> float:
-        return bottom - (bottom - top) * (y - ymin) / (ymax - ymin)
-
-    for k in range(6):
-        xv, yv = xmax * k / 5, ymin + (ymax - ymin) * k / 5
-        draw.line([sx(xv), bottom, sx(xv), bottom + 4], fill=(0, 0, 0))
-        draw.text((sx(xv) - 12, bottom + 6), f"{xv:.0f}", fill=(0, 0, 0))
-        draw.line([left - 4, sy(yv), left, sy(yv)], fill=(0, 0, 0))
-        draw.text((x0 + 5, sy(yv) - 6), f"{yv:.2f}" if ymax < 10 else f"{yv:.0f}", fill=(0, 0, 0))
-    draw.text(((left + right) / 2 - 10, bottom + 22), "step", fill=(0, 0, 0))
-    draw.text((left + 5, top + 4), ylabel, fill=(90, 90, 90))
-    for i, (name, pts) in enumerate(series.items()):
-        colour = COLOURS.get(name, (0, 0, 0))
-        xy = [(sx(x), sy(y)) for x, y in pts]
-        if len(xy) > 1:
-            draw.line(xy, fill=colour, width=2)
-        for x, y in xy if len(xy) < 30 else []:
-            draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colour)
-        draw.line([right - 90, top + 12 + 14 * i, right - 70, top + 12 + 14 * i], fill=colour, width=3)
-        draw.text((right - 65, top + 6 + 14 * i), name, fill=(0, 0, 0))
-
-
 def learning_curve(runs: dict[str, Path], out: Path, smooth: int = 25) -> Path:
-    from PIL import Image, ImageDraw
+    """Training loss (a moving mean of `smooth` steps) and valid PDet against step, one line per training set;
+    `out`'s suffix picks PNG (1200 x 440 px), SVG or PDF."""
+    from opdsynth.inspect.charts import figure, line_chart, save_figure
 
     losses, pdet = {}, {}
     for name, run in runs.items():
@@ -415,12 +380,12 @@ def learning_curve(runs: dict[str, Path], out: Path, smooth: int = 25) -> Path:
         ]
         losses[name] = [(int(r["step"]), a) for r, a in zip(rows, avg, strict=True)]
         pdet[name] = [(int(r["step"]), float(r["PDet"] or 0)) for r in _read_csv(run / "valid.csv")]
-    image = Image.new("RGB", (1200, 440), "white")
-    draw = ImageDraw.Draw(image)
-    _panel(draw, (0, 0, 600, 440), losses, f"training loss (all terms, mean of {smooth} steps)", "loss")
-    _panel(draw, (600, 0, 1200, 440), pdet, "valid PDet (its own valid split, seeded subset)", "PDet (%)")
-    image.save(out)
-    return out
+    with figure(1200, 440) as fig:
+        loss_ax, pdet_ax = fig.subplots(1, 2)
+        line_chart(loss_ax, losses, f"training loss (all terms, mean of {smooth} steps)", "step", "loss", COLOURS)
+        line_chart(pdet_ax, pdet, "valid PDet (its own valid split, seeded subset)", "step", "PDet (%)", COLOURS)
+        pdet_ax.set_ylim(bottom=0)
+        return save_figure(fig, out)
 
 
 # ------------------------------------------------------------------------------------------------ main
@@ -451,6 +416,10 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fresh", action="store_true", help="redo every step")
     parser.add_argument("--data-only", action="store_true", help="stop after rendering and composing")
+    parser.add_argument("--curve-format", choices=("png", "svg", "pdf"), default="png", help="learning curve file")
+    parser.add_argument(
+        "--curve-only", action="store_true", help="only redraw the learning curve from the runs under --out"
+    )
     for f in dataclasses.fields(Settings):
         parser.add_argument(
             "--" + f.name.replace("_", "-"), type=float if f.type == "float" else None, default=None
@@ -470,6 +439,12 @@ def main() -> int:
             overrides[f.name] = kind(value)
     s = dataclasses.replace(PRESETS[args.preset], **overrides)
     out = args.out.resolve()
+    curve = out / f"learning_curve.{args.curve_format}"
+    if args.curve_only:
+        if not (out / "runs").is_dir():
+            raise SystemExit(f"--curve-only: no runs under {out / 'runs'}; run the benchmark first")
+        say(f"wrote {learning_curve({n: out / 'runs' / n for n in TRAIN_SETS}, curve)}")
+        return 0
     if args.fresh and out.exists():
         import shutil
 
@@ -542,7 +517,7 @@ def main() -> int:
     text = table(results)
     (out / "results.json").write_text(json.dumps(results, indent=2))
     (out / "transfer.md").write_text(text + "\n")
-    learning_curve(runs, out / "learning_curve.png")
+    learning_curve(runs, curve)
     sample = _test_image(data["real"])
     if sample is not None:
         for name in TRAIN_SETS:
@@ -562,7 +537,7 @@ def main() -> int:
             )
     say(text)
     say(f"timings (s): {json.dumps({k: round(v) for k, v in timings.items()})}")
-    say(f"wrote {out / 'transfer.md'}, {out / 'results.json'}, {out / 'learning_curve.png'}")
+    say(f"wrote {out / 'transfer.md'}, {out / 'results.json'}, {curve}")
     return 0
 
 

@@ -18,6 +18,8 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from .errors import output_file, output_folder
+
 console = Console()
 err_console = Console(stderr=True)
 
@@ -32,9 +34,20 @@ SHOWN_LOSSES = {
 }
 
 
-def _fail(error: Exception) -> typer.Exit:
+def _fail(error: Exception, code: int = 2) -> typer.Exit:
+    """One `error:` line; exit 2 (bad input) unless told otherwise."""
     err_console.print(f"[bold red]error:[/] {escape(str(error))}", soft_wrap=True)
-    return typer.Exit(1)
+    return typer.Exit(code)
+
+
+def _stopped(label: str, error: BaseException, code: int) -> typer.Exit:
+    """One line for a run that stopped early (the library's message names the kept checkpoint) and how
+    to continue it."""
+    text = str(error) if str(error) else "stopped before the first step; no checkpoint was written yet"
+    if (checkpoint := getattr(error, "checkpoint", None)) is not None:
+        text += f"; rerun with --resume {checkpoint} to continue"
+    err_console.print(f"[bold red]{label}:[/] {escape(text)}", soft_wrap=True)
+    return typer.Exit(code)
 
 
 def _clock(seconds: float | None) -> str:
@@ -170,10 +183,18 @@ def train(
     seed: int = typer.Option(0),
 ) -> None:
     """Train OpdRcnn-C or OpdRcnn-O."""
-    from opdsynth.learn.train import NonFiniteLossError, TrainConfig, TrainProgress, TrainStatus, ValidationDone
+    from opdsynth.learn.train import (
+        LoaderWorkerDied,
+        NonFiniteLossError,
+        TrainConfig,
+        TrainProgress,
+        TrainStatus,
+        ValidationDone,
+    )
     from opdsynth.learn.train import train as run_train
 
     try:
+        output_folder("--out", out)
         mask_widths = _int_list("--mask-head-channels", mask_head_channels)
         anchors = None if anchor_sizes is None else _int_list("--anchor-sizes", anchor_sizes)
         config = TrainConfig(
@@ -233,7 +254,11 @@ def train(
 
             result = run_train(config, progress=report)
     except (ValueError, FileNotFoundError, NonFiniteLossError) as error:
-        raise _fail(error) from error
+        raise _fail(error, 1 if isinstance(error, NonFiniteLossError) else 2) from error
+    except LoaderWorkerDied as error:
+        raise _stopped("error", error, 1) from None
+    except KeyboardInterrupt as error:  # Ctrl-C: set-up (no checkpoint yet) or TrainInterrupted
+        raise _stopped("interrupted", error, 130) from None
     console.print(f"checkpoint: {result.checkpoint} ({result.steps} steps)", markup=False, highlight=False)
     if result.stage1_best:
         b = result.stage1_best
@@ -291,6 +316,8 @@ def evaluate(
     """Part- and motion-averaged mAP (OPD's PDet, +M, +MA, +MAO, MDet, +MA, +MAO) and COCO AP."""
     from opdsynth.learn.evaluate import EvaluateConfig, run_evaluation
 
+    if out is not None:
+        output_file("--out", out)
     config = EvaluateConfig(
         data_dir=data,
         split=split,
@@ -333,6 +360,7 @@ def predict(
     from opdsynth.learn.predict import PredictConfig, PredictImageConfig, predict_image, predict_split
 
     try:
+        output_file("--out", out)
         if image is not None:
             records = predict_image(
                 PredictImageConfig(

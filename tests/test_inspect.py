@@ -13,6 +13,7 @@ from collections import Counter, defaultdict
 import cv2
 import numpy as np
 import pytest
+from PIL import Image
 from pycocotools import mask as mask_utils
 
 from opdsynth.batch.runner import RunConfig, run_render
@@ -312,6 +313,7 @@ def test_stats_match_the_annotation_files(dataset, tmp_path):
     assert "| 1 door + 1 drawer | 1 |" in md and "motion images translation" in md
     chart = cv2.imread(str(paths["chart"]))
     assert chart is not None and chart.shape[0] > 100 and chart.shape[1] > 400
+    assert Image.open(paths["chart"]).info["Software"].startswith("Matplotlib")  # a chart: matplotlib's
     assert dataset_stats(dataset["out"]).split_totals == stats.split_totals
 
 

@@ -48,9 +48,9 @@ def _invoke(args: list[str]):
 
 
 def _refused(data_dir, out, *options) -> str:
-    """`opdsynth train --data data_dir --out out OPTIONS`, which must exit 1; its output."""
+    """`opdsynth train --data data_dir --out out OPTIONS`, which must exit 2 (bad input); its output."""
     result = CliRunner().invoke(app, ["train", "--data", str(data_dir), "--out", str(out), *map(str, options)])
-    assert result.exit_code == 1, result.output + repr(result.exception)
+    assert result.exit_code == 2, result.output + repr(result.exception)
     return result.output
 
 
@@ -276,9 +276,9 @@ def test_validation_evaluates_the_seeded_subset_at_most_select_max_times(tmp_pat
     best_rows = [int(r["step"]) for r in rows if r["best"] == "1"]
     assert best_rows[-1] == result.stage1_best["step"]
     # the same seed picks the same subset; it is a proper subset of the 6 valid images
-    from opdsynth.learn.train import _Validator
+    from opdsynth.learn.run_io import ValidSubset
 
-    a, b = _Validator(config, torch.device("cpu")), _Validator(config, torch.device("cpu"))
+    a, b = (ValidSubset(data, "rgb", config.seed, 4, torch.device("cpu")) for _ in range(2))
     assert a.indices == b.indices and len(a.indices) == 4 and len(a.dataset) == 6
     assert sorted(a.gt.image_ids) == sorted(a.dataset.image_ids[i] for i in a.indices)
 
@@ -361,3 +361,69 @@ def test_time_limit_stops_with_a_checkpoint_and_a_last_validation(data_dir, tmp_
     assert ckpt["step"] == 1 and ckpt["stage"] == 1
     assert [(e.step, e.purpose) for e in events if isinstance(e, ValidationDone)] == [(1, "curve")]
     assert any("time limit" in e.message for e in events if isinstance(e, TrainStatus))
+
+
+# The log of a tiny deterministic run (CPU, seed 0): step, stage and the loss terms. Regenerate only for a
+# deliberate change of the model, the data order or the schedule, and say so in the commit.
+PINNED_LOSSES = {
+    1: {"loss": 7.495175, "loss_mask": 4.577208, "loss_classifier": 1.246411, "loss_motion_axis": 1.724111},
+    2: {"loss": 10.222882, "loss_mask": 7.446063, "loss_classifier": 1.239843, "loss_motion_axis": 2.221723},
+    3: {"loss": 9.345423, "loss_mask": 6.505070, "loss_classifier": 1.260685, "loss_motion_axis": 2.551682},
+    4: {"loss": 13.362423, "loss_mask": 6.657479, "loss_classifier": 1.238091, "loss_motion_axis": 1.659412},
+    5: {"loss": 13.926755, "loss_mask": 7.254089, "loss_classifier": 1.260127, "loss_motion_axis": 1.867752},
+    6: {"loss": 11.963029, "loss_mask": 6.066568, "loss_classifier": 1.213429, "loss_motion_axis": 0.900722},
+}
+
+
+def test_a_tiny_run_is_deterministic_and_pinned(tmp_path):
+    """What train() does, step by step: the stage plan, the schedule, detection-only stage 1, validation
+    points and the best, checkpoints; the same config twice gives bit-identical weights and log."""
+    data = write_fixture_dataset(
+        tmp_path / "data", size=64, views=2, models={"train": (101,), "valid": (201,), "test": (301,)}
+    )
+
+    def run(name: str):
+        config = TrainConfig(
+            data_dir=data, out_dir=tmp_path / name, backbone="resnet18", steps=6, stages=2, select_every=1,
+            select_max=3, select_images=2, valid_curve=True, checkpoint_every=2, num_workers=0,
+            representation_size=128, box_batch_size_per_image=32, fpn_channels=64, mask_head_channels=(64, 64),
+            warmup_steps=2,
+        )  # fmt: skip
+        result = train(config)
+        with (tmp_path / name / "log.csv").open() as f:
+            log = [{k: v for k, v in r.items() if "seconds" not in k} for r in csv.DictReader(f)]
+        with (tmp_path / name / "valid.csv").open() as f:
+            valid = [(int(r["step"]), r["stage"], r["purpose"], r["best"]) for r in csv.DictReader(f)]
+        ckpt = torch.load(tmp_path / name / "checkpoint.pt", map_location="cpu", weights_only=True)
+        return config, result, log, valid, ckpt
+
+    config, result, log, valid, ckpt = run("a")
+    assert [(int(r["step"]), r["stage"]) for r in log] == [
+        (1, "1"),
+        (2, "1"),
+        (3, "1"),
+        (4, "2"),
+        (5, "2"),
+        (6, "2"),
+    ]
+    for r in log:
+        step = int(r["step"])
+        expected_lr = config.lr * lr_factor((step - 1) % 3, 3, config)
+        assert float(r["lr"]) == pytest.approx(expected_lr, rel=1e-12), step
+        terms = {k: float(v) for k, v in r.items() if k.startswith("loss_")}
+        counted = [v for k, v in terms.items() if r["stage"] == "2" or not k.startswith("loss_motion_")]
+        assert float(r["loss"]) == pytest.approx(sum(counted), rel=1e-5), step  # stage 1: detection only
+        for k, v in PINNED_LOSSES[step].items():
+            assert float(r[k]) == pytest.approx(v, rel=1e-3), (step, k)
+    assert valid == [(2, "1", "select", "1"), (3, "1", "select", "0"), (6, "2", "curve", "0")]
+    assert result.steps == 6 and result.stage1_best == {"score": 0.0, "step": 2, "metric": "valid PDet"}
+    assert ckpt["step"] == 6 and ckpt["stage"] == 2 and ckpt["stage1_best"] == result.stage1_best
+    assert set(ckpt) == {
+        "model", "optimizer", "scheduler", "scaler", "step", "stage", "config", "model_config",
+        "channel_mean", "channel_std", "stage1_best", "rng_state",
+    }  # fmt: skip
+    _, _, log_b, valid_b, ckpt_b = run("b")
+    assert log_b == log and valid_b == valid
+    assert ckpt_b["model"].keys() == ckpt["model"].keys()
+    assert all(torch.equal(ckpt_b["model"][k], v) for k, v in ckpt["model"].items())
+    assert torch.equal(ckpt_b["rng_state"], ckpt["rng_state"])

@@ -45,6 +45,7 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
             assert ev["rows"]["MostFreq"]["PDet"] == pytest.approx(ev["rows"]["OpdRcnn-O"]["PDet"])
     table = (out / "transfer.md").read_text()
     assert table.count("| OpdRcnn-O |") >= 3 and "PDet" in table
-    assert Image.open(out / "learning_curve.png").size == (1200, 440)
+    curve = Image.open(out / "learning_curve.png")
+    assert curve.size == (1200, 440) and curve.info["Software"].startswith("Matplotlib")
     assert all(Image.open(out / f"predict_{n}.png").size[0] >= 256 for n in ("real", "own", "both"))
     assert "| real (2) | real" in run.stdout

@@ -11,17 +11,18 @@ Everything is read from the annotation files, so a part that is never visible is
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from PIL import Image, ImageDraw, ImageFont
-
 from opdsynth.assets.manifest import PART_LABELS, SPLITS
+from opdsynth.inspect.charts import FORMATS as CHART_FORMATS
 from opdsynth.inspect.coco import LABEL_COLOURS, MOTION_TYPES, label_of, load_split, model_id_of
 
 COMPOSITION_ORDER = ("door", "drawer", "lid")  # the paper's icon order
 TOP_COMPOSITIONS = 15
+LEGEND_COLUMNS = 4
 CATEGORY_PALETTE = (
     (31, 119, 180),
     (255, 127, 14),
@@ -213,76 +214,104 @@ def stats_markdown(stats: DatasetStats) -> str:
 # Chart
 
 
-def composition_chart(stats: DatasetStats, top: int = TOP_COMPOSITIONS) -> Image.Image:
-    """The supplement's composition figure: one row per composition, an icon of its doors, drawers and lids,
-    and a bar of its objects stacked by category."""
+def composition_chart(stats: DatasetStats, path: Path, top: int = TOP_COMPOSITIONS) -> Path:
+    """The supplement's composition figure, written to `path` (.png, .svg or .pdf): one row per composition,
+    an icon of its doors, drawers and lids, and a bar of its objects stacked by category."""
+    from opdsynth.inspect.charts import figure, save_figure
+
     rows = list(stats.compositions[:top])
     cats = sorted({c for r in rows for c in r["by_category"]})
-    colour = {c: CATEGORY_PALETTE[i % len(CATEGORY_PALETTE)] for i, c in enumerate(cats)}
-    font, small, title_font = (
-        ImageFont.load_default(size=14),
-        ImageFont.load_default(size=12),
-        ImageFont.load_default(size=16),
-    )
-    row_h, cell, top_px, left_w, bar_w = 30, 11, 44, 330, 480
-    legend_h = 24 * (1 + (len(cats) - 1) // 4) + 30 if cats else 30
-    width, height = left_w + bar_w + 70, top_px + row_h * max(len(rows), 1) + 30 + legend_h
-    image = Image.new("RGB", (width, height), (255, 255, 255))
-    draw = ImageDraw.Draw(image)
     n_objects = sum(r["objects"] for r in stats.compositions)
-    draw.text(
-        (10, 10),
-        f"Part compositions: {n_objects} objects, top {len(rows)} of {len(stats.compositions)}",
-        fill=(0, 0, 0),
-        font=title_font,
-    )
-    most = max((r["objects"] for r in rows), default=1)
+    legend_rows = math.ceil((len(cats) + len(COMPOSITION_ORDER)) / LEGEND_COLUMNS)
+    with figure(900, 90 + 28 * max(len(rows), 1) + 22 * legend_rows) as fig:
+        icon_ax, bar_ax = fig.subplots(1, 2, sharey=True, width_ratios=(1, 3))
+        fig.suptitle(
+            f"Part compositions: {n_objects} objects, top {len(rows)} of {len(stats.compositions)}",
+            x=0.01,
+            ha="left",
+        )
+        _composition_icons(icon_ax, rows)
+        handles = _composition_bars(bar_ax, rows, cats)
+        if handles:
+            fig.legend(handles=handles, loc="outside lower center", ncols=LEGEND_COLUMNS)
+        return save_figure(fig, path)
+
+
+def _composition_icons(ax, rows: list[dict]) -> None:
+    """Per row one square per part (up to 8 of a type, then '+n'), the composition's name as the tick."""
+    from matplotlib.patches import Rectangle
+
+    from opdsynth.inspect.charts import rgb
+
+    widest = 1.0
     for i, r in enumerate(rows):
-        y = top_px + i * row_h
-        x = 10
-        for k in COMPOSITION_ORDER:  # the icon: one square per part, up to 8, then "+n"
+        x = 0.0
+        for k in COMPOSITION_ORDER:
             for _ in range(min(r[k], 8)):
-                draw.rectangle([x, y + 8, x + cell, y + 8 + cell], fill=LABEL_COLOURS[k], outline=(60, 60, 60))
-                x += cell + 2
+                ax.add_patch(Rectangle((x, i - 0.3), 0.8, 0.6, facecolor=rgb(LABEL_COLOURS[k]), edgecolor="0.25"))
+                x += 1.0
             if r[k] > 8:
-                draw.text((x, y + 6), f"+{r[k] - 8}", fill=(0, 0, 0), font=small)
-                x += 22
+                ax.text(x, i, f"+{r[k] - 8}", va="center", fontsize=8)
+                x += 1.5
             if r[k]:
-                x += 6
-        draw.text((max(x + 6, 150), y + 7), r["composition"], fill=(0, 0, 0), font=font)
-        x0 = left_w
+                x += 0.5
+        widest = max(widest, x)
+    ax.set_xlim(-0.2, widest + 0.2)
+    ax.set_ylim(max(len(rows), 1) - 0.5, -0.5)  # the most common composition on top
+    ax.set_yticks(range(len(rows)), [r["composition"] for r in rows])
+    ax.set_xticks([])
+    ax.grid(False)
+    for side in ("top", "right", "bottom", "left"):
+        ax.spines[side].set_visible(False)
+    ax.tick_params(axis="y", length=0)
+
+
+def _composition_bars(ax, rows: list[dict], cats: list[str]) -> list:
+    """Stacked horizontal bars of objects by category with the row's total at the end; the legend handles
+    (categories, then the icon's part types)."""
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import MaxNLocator
+
+    from opdsynth.inspect.charts import rgb
+
+    colour = {c: rgb(CATEGORY_PALETTE[i % len(CATEGORY_PALETTE)]) for i, c in enumerate(cats)}
+    if not rows:
+        ax.text(0.5, 0.5, "no parts", transform=ax.transAxes, ha="center", va="center", color="0.4")
+        return []
+    for i, r in enumerate(rows):
+        left = 0
         for c, n in r["by_category"].items():
-            w = bar_w * n / most
-            draw.rectangle([x0, y + 5, x0 + max(w, 1) - 1, y + row_h - 5], fill=colour[c])
-            x0 += w
-        draw.text((x0 + 6, y + 7), str(r["objects"]), fill=(0, 0, 0), font=font)
-    y = top_px + row_h * max(len(rows), 1) + 16
-    x = 10
-    for k in COMPOSITION_ORDER:
-        draw.rectangle([x, y + 2, x + cell, y + 2 + cell], fill=LABEL_COLOURS[k], outline=(60, 60, 60))
-        draw.text((x + cell + 5, y), k, fill=(0, 0, 0), font=small)
-        x += cell + 15 + int(draw.textlength(k, font=small))
-    draw.text(
-        (x + 10, y), "(icon: one square per part)   bars: objects by category", fill=(90, 90, 90), font=small
-    )
-    for i, c in enumerate(cats):
-        cx, cy = 10 + (i % 4) * 200, y + 26 + (i // 4) * 24
-        draw.rectangle([cx, cy + 2, cx + 14, cy + 14], fill=colour[c])
-        draw.text((cx + 20, cy), c, fill=(0, 0, 0), font=small)
-    return image
+            ax.barh(i, n, left=left, height=0.6, color=colour[c])
+            left += n
+        ax.text(left, i, f" {r['objects']}", va="center")
+    ax.set_xlabel("objects")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.grid(axis="y", visible=False)
+    ax.tick_params(axis="y", length=0)
+    parts = [
+        Patch(facecolor=rgb(LABEL_COLOURS[k]), edgecolor="0.25", label=f"{k} (icon)") for k in COMPOSITION_ORDER
+    ]
+    return [Patch(color=colour[c], label=c) for c in cats] + parts
 
 
-def write_stats(root: Path, out_dir: Path | None = None) -> tuple[DatasetStats, dict[str, Path]]:
-    """stats.md, stats.json and compositions.png into out_dir (default: the dataset folder)."""
+def write_stats(
+    root: Path, out_dir: Path | None = None, chart_format: str = "png"
+) -> tuple[DatasetStats, dict[str, Path]]:
+    """stats.md, stats.json and compositions.<chart_format> (png | svg | pdf) into out_dir (default: the
+    dataset folder)."""
+    if f".{chart_format}" not in CHART_FORMATS:
+        raise ValueError(
+            f"unknown chart format {chart_format!r}; valid: {', '.join(f[1:] for f in CHART_FORMATS)}"
+        )
     stats = dataset_stats(root)
     out_dir = Path(out_dir or root)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {
         "markdown": out_dir / "stats.md",
         "json": out_dir / "stats.json",
-        "chart": out_dir / "compositions.png",
+        "chart": out_dir / f"compositions.{chart_format}",
     }
     paths["markdown"].write_text(stats_markdown(stats))
     paths["json"].write_text(json.dumps(stats.to_json(), indent=1) + "\n")
-    composition_chart(stats).save(paths["chart"])
+    composition_chart(stats, paths["chart"])
     return stats, paths

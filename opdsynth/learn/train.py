@@ -12,35 +12,33 @@
 Validation is bounded: a fixed, seeded subset of the valid split (`select_images`), at most
 `select_max` evaluations per run, never closer than `select_every` steps (see `validation_steps`).
 The library never prints; progress goes to the callback as `TrainProgress`, `ValidationDone` and
-`TrainStatus` events.
+`TrainStatus` events. A loader worker that dies raises `LoaderWorkerDied` and Ctrl-C `TrainInterrupted`;
+both name the last checkpoint, which is kept (files are written whole or not at all).
+
+`train` reads as its steps: `_set_up`, then `_train_stage` per stage, which runs `_step` (`_losses`, the
+optimizer step), `_validate` (`_score`) and `_save_checkpoint` when due.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from opdsynth.dataset.reader import (
     Augmentation,
     OpdDataset,
-    annotation_path,
     collate,
     compute_channel_stats,
     default_num_workers,
-    load_coco,
 )
-from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
-from opdsynth.learn.evaluation.ground_truth import GroundTruth
 from opdsynth.learn.model.opdrcnn import (
     MODELS,
     OpdRcnn,
@@ -50,7 +48,7 @@ from opdsynth.learn.model.opdrcnn import (
     pretrained_path,
     resolve_device,
 )
-from opdsynth.learn.predict import predict_dataset
+from opdsynth.learn.run_io import VALID_METRICS, CsvLog, ValidSubset, save_atomic
 
 DETECTION_LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 
@@ -134,7 +132,6 @@ _OPTIMIZERS = {
     "adamw": lambda params, c: torch.optim.AdamW(params, lr=c.lr, weight_decay=c.weight_decay),
 }
 OPTIMIZERS = tuple(_OPTIMIZERS)
-VALID_METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO")
 
 
 @dataclass(frozen=True)
@@ -147,6 +144,30 @@ class TrainResult:
 
 class NonFiniteLossError(RuntimeError):
     pass
+
+
+_WORKER_DIED = "DataLoader worker (pid"  # how torch's RuntimeError names a loader process that died
+
+
+class _StoppedRun:
+    """A run that stopped before its end; `checkpoint` (None: none written yet) holds step `checkpoint_step`."""
+
+    def __init__(self, cause: str, done: int, checkpoint: Path | None, checkpoint_step: int) -> None:
+        kept = (
+            f"the last checkpoint (step {checkpoint_step}) is kept: {checkpoint}"
+            if checkpoint is not None
+            else "no checkpoint was written yet"
+        )
+        super().__init__(f"stopped after step {done} ({cause.strip().rstrip('.')}); {kept}")
+        self.cause, self.done, self.checkpoint, self.checkpoint_step = cause, done, checkpoint, checkpoint_step
+
+
+class LoaderWorkerDied(_StoppedRun, RuntimeError):
+    """A data loader worker process died (killed by a signal, out of memory, ...)."""
+
+
+class TrainInterrupted(_StoppedRun, KeyboardInterrupt):
+    """Ctrl-C (SIGINT) during the steps."""
 
 
 def _check(config: TrainConfig) -> None:
@@ -274,74 +295,8 @@ def _optimizer(model: OpdRcnn, config: TrainConfig, stage_steps: int):
     return optimizer, scheduler
 
 
-def _save(path: Path, payload: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
-
-
 def _config_dict(config: TrainConfig) -> dict[str, Any]:
     return {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(config).items()}
-
-
-class _CsvLog:
-    """log.csv; on resume it keeps the rows up to the checkpoint's step (later ones are redone)."""
-
-    def __init__(self, path: Path, keep_until: int | None) -> None:
-        self.path = path
-        self.fields: list[str] | None = None
-        if keep_until is not None and path.is_file():
-            with path.open() as f:
-                reader = csv.DictReader(f)
-                self.fields = list(reader.fieldnames or []) or None
-                rows = [r for r in reader if int(r["step"]) <= keep_until]
-            path.unlink()
-            if self.fields is not None:
-                with path.open("w", newline="") as f:
-                    writer = csv.DictWriter(f, self.fields)
-                    writer.writeheader()
-                    writer.writerows(rows)
-        elif path.exists():
-            path.unlink()
-
-    def write(self, row: dict[str, Any]) -> None:
-        if self.fields is None:
-            self.fields = list(row)
-            with self.path.open("w", newline="") as f:
-                csv.writer(f).writerow(self.fields)
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self.fields, extrasaction="ignore").writerow(row)
-
-
-class _Validator:
-    """The fixed, seeded subset of the valid split and its GT, built once per run."""
-
-    def __init__(self, config: TrainConfig, device: torch.device) -> None:
-        self.config = config
-        self.device = device
-        valid_file = annotation_path(config.data_dir, "valid")
-        self.available = valid_file.is_file() and bool(load_coco(valid_file).anns)
-        self.indices: list[int] = []
-        if not self.available:
-            return
-        self.dataset = OpdDataset(config.data_dir, "valid", config.input)
-        n = len(self.dataset)
-        rng = np.random.default_rng(config.seed)
-        self.indices = sorted(int(i) for i in rng.choice(n, size=min(config.select_images, n), replace=False))
-        full = GroundTruth.from_dir(config.data_dir, "valid")
-        self.gt = full.subset(self.dataset.image_ids[i] for i in self.indices)
-
-    def __call__(self, model: OpdRcnn) -> dict[str, float | None]:
-        predictions = predict_dataset(
-            model,
-            self.dataset,
-            self.device,
-            batch_size=max(2, self.config.batch_size),
-            indices=self.indices,
-            num_workers=self.config.num_workers,
-        )
-        result = evaluate_predictions(self.gt, predictions, EvalConfig(coco_metrics=False))
-        return {k: result[k] for k in VALID_METRICS}
 
 
 def _describe(config: TrainConfig, device: torch.device, amp: bool, n_train: int, validator, points) -> str:
@@ -359,171 +314,273 @@ def _describe(config: TrainConfig, device: torch.device, amp: bool, n_train: int
     return text + f"; validation on {len(validator.indices)} valid images after steps {steps}"
 
 
+@dataclass
+class _Run:
+    """What one training run carries from step to step."""
+
+    config: TrainConfig
+    out: Path
+    emit: Callable[[TrainEvent], None]
+    device: torch.device
+    amp: bool
+    model: OpdRcnn
+    model_config: OpdRcnnConfig
+    scaler: torch.amp.GradScaler
+    resumed: dict[str, Any] | None  # the checkpoint the run continues
+    start: int  # steps done before this run
+    validator: ValidSubset
+    at_step: dict[int, tuple[int, str]]  # global step -> (stage, purpose) of a validation
+    log: CsvLog
+    vlog: CsvLog
+    batches: Iterator[tuple[list, list]]
+    best: dict[str, Any] | None  # score, step and metric of the stage-1 best
+    kept: tuple[Path | None, int]  # the last checkpoint written (or resumed from) and its step
+    best_state: dict[str, torch.Tensor] | None = None
+    done: int = 0
+    losses: dict[str, float] = field(default_factory=dict)
+    t_start: float = field(default_factory=time.perf_counter)  # the time limit counts from here
+
+    @property
+    def amp_dtype(self) -> torch.dtype:
+        return torch.float16 if self.device.type == "cuda" else torch.bfloat16
+
+    @property
+    def only_candidate(self) -> bool:
+        """A single stage-1 selection point: taken without evaluating the valid split."""
+        select = sum(purpose == "select" for _, purpose in self.at_step.values())
+        return select == 1 and not self.config.valid_curve
+
+
 def train(config: TrainConfig, progress: Callable[[TrainEvent], None] | None = None) -> TrainResult:
+    """Set up, train each stage of the plan from where the run is, and return where it ended. A loader
+    worker that dies raises `LoaderWorkerDied`, Ctrl-C `TrainInterrupted`; the last checkpoint stays."""
     _check(config)
+    run = _set_up(config, progress or (lambda event: None))
+    try:
+        for stage, first, n in _stage_plan(config):
+            if first + n > run.start and not _train_stage(run, stage, first, n):
+                break  # stopped by the time limit
+    except KeyboardInterrupt:
+        raise TrainInterrupted("Ctrl-C", run.done, *run.kept) from None
+    except RuntimeError as error:
+        if not str(error).startswith(_WORKER_DIED):
+            raise
+        raise LoaderWorkerDied(str(error).strip(), run.done, *run.kept) from None
+    finally:
+        run.batches.close()  # stops the loader's worker processes
+    return TrainResult(run.out / "checkpoint.pt", run.done, run.losses, run.best)
+
+
+def _set_up(config: TrainConfig, emit: Callable[[TrainEvent], None]) -> _Run:
+    """The model (new or resumed), its data, the validation plan and the run's files."""
     device = resolve_device(config.device)
     amp = device.type == "cuda" if config.amp is None else bool(config.amp)
-    amp_dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
-
-    def emit(event: TrainEvent) -> None:
-        if progress is not None:
-            progress(event)
-
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
-    ckpt = None
-    if config.resume is not None:
-        path = Path(config.resume)
-        path = path / "checkpoint.pt" if path.is_dir() else path
-        if not path.is_file():
-            raise FileNotFoundError(f"--resume checkpoint not found: {path}")
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-        model_config = OpdRcnnConfig.from_dict(ckpt["model_config"])
+    resume_file, resumed = _resume(config)
+    model, model_config = _build_model(config, resumed, emit)
+    model.to(device).train()
+    scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
+    if resumed is not None and resumed.get("scaler"):
+        scaler.load_state_dict(resumed["scaler"])
+    dataset = _train_dataset(config)
+    start = int(resumed["step"]) if resumed else 0
+    if start >= config.steps:
+        raise ValueError(f"the checkpoint has already done {start} of {config.steps} steps; raise --steps")
+    validator = ValidSubset(
+        config.data_dir, config.input, config.seed, config.select_images, device, max(2, config.batch_size),
+        config.num_workers,
+    )  # fmt: skip
+    points = validation_steps(config)
+    emit(TrainStatus(_describe(config, device, amp, len(dataset), validator, points)))
+    keep_until = start if resumed is not None else None
+    return _Run(
+        config=config,
+        out=out,
+        emit=emit,
+        device=device,
+        amp=amp,
+        model=model,
+        model_config=model_config,
+        scaler=scaler,
+        resumed=resumed,
+        start=start,
+        validator=validator,
+        at_step={step: (stage, purpose) for step, stage, purpose in points},
+        log=CsvLog(out / "log.csv", keep_until),
+        vlog=CsvLog(out / "valid.csv", keep_until),
+        batches=_batches(dataset, config, config.seed + start, device),
+        best=resumed.get("stage1_best") if resumed else None,
+        kept=(resume_file, start),
+        done=start,
+    )
+
+
+def _resume(config: TrainConfig) -> tuple[Path | None, dict[str, Any] | None]:
+    """The checkpoint file `resume` names (a file or a run directory) and its contents; (None, None) without."""
+    if config.resume is None:
+        return None, None
+    path = Path(config.resume)
+    path = path / "checkpoint.pt" if path.is_dir() else path
+    if not path.is_file():
+        raise FileNotFoundError(f"--resume checkpoint not found: {path}")
+    return path, torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _build_model(
+    config: TrainConfig, resumed: dict[str, Any] | None, emit: Callable[[TrainEvent], None]
+) -> tuple[OpdRcnn, OpdRcnnConfig]:
+    """The resumed model (and its RNG state), or a new one on the training split's channel statistics."""
+    if resumed is not None:
+        model_config = OpdRcnnConfig.from_dict(resumed["model_config"])
     else:
         emit(TrainStatus(f"channel statistics of up to {config.stats_max_images} training images"))
         mean, std = compute_channel_stats(config.data_dir, "train", config.input, config.stats_max_images)
         model_config = _model_config(config, mean, std)
     model = build_opdrcnn(model_config)
-    if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        torch.set_rng_state(ckpt["rng_state"])
+    if resumed is not None:
+        model.load_state_dict(resumed["model"])
+        torch.set_rng_state(resumed["rng_state"])
     elif (path := pretrained_path(config.pretrained, config.backbone)) is not None:
         load_pretrained(model, path)
-    model.to(device).train()
-    scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
-    if ckpt is not None and ckpt.get("scaler"):
-        scaler.load_state_dict(ckpt["scaler"])
+    return model, model_config
 
+
+def _train_dataset(config: TrainConfig) -> OpdDataset:
     aug = Augmentation(mirror_motion=config.model == "opdrcnn-c") if config.augment else None
     dataset = OpdDataset(config.data_dir, "train", config.input, aug)
     if len(dataset) == 0:
         raise ValueError(f"the train split of {config.data_dir} has no images")
-    start = int(ckpt["step"]) if ckpt else 0
-    if start >= config.steps:
-        raise ValueError(f"the checkpoint has already done {start} of {config.steps} steps; raise --steps")
-    validator = _Validator(config, device)
-    points = validation_steps(config)
-    at_step = {step: (stage, purpose) for step, stage, purpose in points}
-    only_candidate = sum(p == "select" for _, _, p in points) == 1 and not config.valid_curve
-    emit(TrainStatus(_describe(config, device, amp, len(dataset), validator, points)))
-    log = _CsvLog(out / "log.csv", keep_until=start if ckpt is not None else None)
-    vlog = _CsvLog(out / "valid.csv", keep_until=start if ckpt is not None else None)
-    best: dict[str, Any] | None = ckpt.get("stage1_best") if ckpt else None
-    best_state = None
-    losses_f: dict[str, float] = {}
-    batches = _batches(dataset, config, config.seed + start, device)
+    return dataset
 
-    def validate(done: int, stage: int, purpose: str, window: deque[float]) -> None:
-        nonlocal best, best_state
-        metrics: dict[str, float | None] | None = None
-        seconds = 0.0
-        if purpose == "select" and only_candidate:
-            score, metric = None, "the only candidate: stage 1 is shorter than two selection intervals"
-        elif validator.available:
-            tic = time.perf_counter()
-            metrics = validator(model)
-            model.train()
-            seconds = time.perf_counter() - tic
-            score, metric = metrics["PDet"] or 0.0, "valid PDet"
-        else:
-            score, metric = -sum(window) / max(len(window), 1), "-train det loss"
-        is_best = False
-        if purpose == "select" and (best is None or best["score"] is None or score > best["score"]):
-            is_best = True
-            best = {"score": score, "step": done, "metric": metric}
-            best_state = {k: v.detach().to("cpu", copy=True) for k, v in model.state_dict().items()}
-            _save(out / "stage1_best.pt", best_state)
-        if metrics is not None:
-            images = len(validator.indices)
-            vlog.write(
-                {"step": done, "stage": stage, "purpose": purpose, "images": images, "seconds": round(seconds, 3)}
-                | {k: metrics[k] for k in VALID_METRICS}
-                | {"best": int(is_best)}
-            )
-            emit(ValidationDone(done, stage, purpose, images, seconds, metrics, is_best))
 
-    t_start = time.perf_counter()
-    done = start
-    try:
-        for stage, first, n in _stage_plan(config):
-            if first + n <= start:
-                continue
-            optimizer, scheduler = _optimizer(model, config, n)
-            if ckpt is not None and ckpt["stage"] == stage:
-                optimizer.load_state_dict(ckpt["optimizer"])
-                scheduler.load_state_dict(ckpt["scheduler"])
-            elif stage == 2:
-                state = best_state or torch.load(out / "stage1_best.pt", map_location="cpu", weights_only=True)
-                model.load_state_dict(state)
-            window: deque[float] = deque(maxlen=config.select_window)
-            detection_only = config.stages == 2 and stage == 1
-            for step in range(max(start, first), first + n):
-                tic = time.perf_counter()
-                images, targets = _to_device(*next(batches), device)
-                data_seconds = time.perf_counter() - tic
-                with torch.autocast(device.type, dtype=amp_dtype, enabled=amp):
-                    loss_dict = model(images, targets)
-                loss_dict = {k: v.float() for k, v in loss_dict.items()}
-                for name, value in loss_dict.items():
-                    if not torch.isfinite(value):
-                        raise NonFiniteLossError(f"non-finite loss at step {step + 1}: {name} = {value.item()}")
-                total = sum(
-                    v for k, v in loss_dict.items() if not (detection_only and k.startswith("loss_motion_"))
-                )
-                lr = optimizer.param_groups[0]["lr"]
-                optimizer.zero_grad(set_to_none=True)
-                scaler.scale(total).backward()
-                if config.grad_clip is not None:
-                    scaler.unscale_(optimizer)
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-                scaler.step(optimizer)
-                scaler.update()
-                scheduler.step()
-                losses_f = {"loss": total.item(), **{k: v.item() for k, v in sorted(loss_dict.items())}}
-                seconds = time.perf_counter() - tic
-                log.write(
-                    {
-                        "step": step + 1,
-                        "stage": stage,
-                        "lr": lr,
-                        "seconds": round(seconds, 4),
-                        "data_seconds": round(data_seconds, 4),
-                        **losses_f,
-                    }
-                )
-                window.append(sum(losses_f.get(k, 0.0) for k in DETECTION_LOSSES))
-                done = step + 1
-                stop = config.max_seconds is not None and time.perf_counter() - t_start >= config.max_seconds
-                stop = stop and done < config.steps
-                if done in at_step:
-                    validate(done, *at_step[done], window)
-                elif stop and config.valid_curve:
-                    validate(done, stage, "curve", window)
-                if done % config.checkpoint_every == 0 or done == config.steps or stop:
-                    _save(
-                        out / "checkpoint.pt",
-                        {
-                            "model": model.state_dict(),
-                            "optimizer": optimizer.state_dict(),
-                            "scheduler": scheduler.state_dict(),
-                            "scaler": scaler.state_dict(),
-                            "step": done,
-                            "stage": stage,
-                            "config": _config_dict(config),
-                            "model_config": model_config.to_dict(),
-                            "channel_mean": list(model_config.mean),
-                            "channel_std": list(model_config.std),
-                            "stage1_best": best,
-                            "rng_state": torch.get_rng_state(),
-                        },
-                    )
-                emit(TrainProgress(done, config.steps, stage, lr, losses_f, seconds, data_seconds))
-                if stop:
-                    emit(TrainStatus(f"time limit of {config.max_seconds:.0f} s: stopped after step {done}"))
-                    break
-            if done < first + n:  # stopped by the time limit
-                break
-    finally:
-        batches.close()  # stops the loader's worker processes
-    return TrainResult(out / "checkpoint.pt", done, losses_f, best)
+def _train_stage(run: _Run, stage: int, first: int, n: int) -> bool:
+    """The steps of one stage from where the run is, each logged, validated and checkpointed when due.
+    False when the time limit stopped the run inside the stage."""
+    config = run.config
+    optimizer, scheduler = _start_stage(run, stage, n)
+    window: deque[float] = deque(maxlen=config.select_window)  # the training detection loss
+    detection_only = config.stages == 2 and stage == 1
+    for step in range(max(run.start, first), first + n):
+        lr, seconds, data_seconds = _step(run, optimizer, scheduler, step, detection_only)
+        row = {"step": step + 1, "stage": stage, "lr": lr, "seconds": round(seconds, 4)}
+        run.log.write(row | {"data_seconds": round(data_seconds, 4), **run.losses})
+        window.append(sum(run.losses.get(k, 0.0) for k in DETECTION_LOSSES))
+        run.done = step + 1
+        stop = _out_of_time(run)
+        if run.done in run.at_step:
+            _validate(run, *run.at_step[run.done], window)
+        elif stop and config.valid_curve:
+            _validate(run, stage, "curve", window)
+        if run.done % config.checkpoint_every == 0 or run.done == config.steps or stop:
+            _save_checkpoint(run, optimizer, scheduler, stage)
+        run.emit(TrainProgress(run.done, config.steps, stage, lr, run.losses, seconds, data_seconds))
+        if stop:
+            run.emit(TrainStatus(f"time limit of {config.max_seconds:.0f} s: stopped after step {run.done}"))
+            break
+    return run.done >= first + n
+
+
+def _start_stage(run: _Run, stage: int, n: int) -> tuple[torch.optim.Optimizer, Any]:
+    """The stage's optimizer and schedule: the resumed ones in the checkpoint's stage; stage 2 starts
+    from the stage-1 best weights."""
+    optimizer, scheduler = _optimizer(run.model, run.config, n)
+    if run.resumed is not None and run.resumed["stage"] == stage:
+        optimizer.load_state_dict(run.resumed["optimizer"])
+        scheduler.load_state_dict(run.resumed["scheduler"])
+    elif stage == 2:
+        state = run.best_state or torch.load(run.out / "stage1_best.pt", map_location="cpu", weights_only=True)
+        run.model.load_state_dict(state)
+    return optimizer, scheduler
+
+
+def _step(run: _Run, optimizer, scheduler, step: int, detection_only: bool) -> tuple[float, float, float]:
+    """One optimizer step on the next batch; sets `run.losses`. (learning rate, seconds, data seconds)"""
+    tic = time.perf_counter()
+    images, targets = _to_device(*next(run.batches), run.device)
+    data_seconds = time.perf_counter() - tic
+    loss_dict = _losses(run, images, targets, step)
+    total = sum(v for k, v in loss_dict.items() if not (detection_only and k.startswith("loss_motion_")))
+    lr = optimizer.param_groups[0]["lr"]
+    optimizer.zero_grad(set_to_none=True)
+    run.scaler.scale(total).backward()
+    if run.config.grad_clip is not None:
+        run.scaler.unscale_(optimizer)
+        torch.nn.utils.clip_grad_norm_(run.model.parameters(), run.config.grad_clip)
+    run.scaler.step(optimizer)
+    run.scaler.update()
+    scheduler.step()
+    run.losses = {"loss": total.item(), **{k: v.item() for k, v in sorted(loss_dict.items())}}
+    return lr, time.perf_counter() - tic, data_seconds
+
+
+def _losses(run: _Run, images: list, targets: list, step: int) -> dict[str, torch.Tensor]:
+    """The model's float32 loss terms; a non-finite one stops the run."""
+    with torch.autocast(run.device.type, dtype=run.amp_dtype, enabled=run.amp):
+        loss_dict = run.model(images, targets)
+    loss_dict = {k: v.float() for k, v in loss_dict.items()}
+    for name, value in loss_dict.items():
+        if not torch.isfinite(value):
+            raise NonFiniteLossError(f"non-finite loss at step {step + 1}: {name} = {value.item()}")
+    return loss_dict
+
+
+def _out_of_time(run: _Run) -> bool:
+    limit = run.config.max_seconds
+    return limit is not None and time.perf_counter() - run.t_start >= limit and run.done < run.config.steps
+
+
+def _validate(run: _Run, stage: int, purpose: str, window: deque[float]) -> None:
+    """Score the model after `run.done` steps; a 'select' point may make it the stage-1 best."""
+    metrics, seconds, score, metric = _score(run, purpose, window)
+    best = run.best
+    is_best = purpose == "select" and (best is None or best["score"] is None or score > best["score"])
+    if is_best:
+        run.best = {"score": score, "step": run.done, "metric": metric}
+        run.best_state = {k: v.detach().to("cpu", copy=True) for k, v in run.model.state_dict().items()}
+        save_atomic(run.out / "stage1_best.pt", run.best_state)
+    if metrics is not None:
+        images = len(run.validator.indices)
+        run.vlog.write(
+            {"step": run.done, "stage": stage, "purpose": purpose, "images": images, "seconds": round(seconds, 3)}
+            | {k: metrics[k] for k in VALID_METRICS}
+            | {"best": int(is_best)}
+        )
+        run.emit(ValidationDone(run.done, stage, purpose, images, seconds, metrics, is_best))
+
+
+def _score(
+    run: _Run, purpose: str, window: deque[float]
+) -> tuple[dict[str, float | None] | None, float, float | None, str]:
+    """(metrics on the valid subset or None, their seconds, the selection score, what the score is)"""
+    if purpose == "select" and run.only_candidate:
+        return None, 0.0, None, "the only candidate: stage 1 is shorter than two selection intervals"
+    if not run.validator.available:
+        return None, 0.0, -sum(window) / max(len(window), 1), "-train det loss"
+    tic = time.perf_counter()
+    metrics = run.validator(run.model)
+    run.model.train()
+    return metrics, time.perf_counter() - tic, metrics["PDet"] or 0.0, "valid PDet"
+
+
+def _save_checkpoint(run: _Run, optimizer, scheduler, stage: int) -> None:
+    path = run.out / "checkpoint.pt"
+    save_atomic(
+        path,
+        {
+            "model": run.model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "scaler": run.scaler.state_dict(),
+            "step": run.done,
+            "stage": stage,
+            "config": _config_dict(run.config),
+            "model_config": run.model_config.to_dict(),
+            "channel_mean": list(run.model_config.mean),
+            "channel_std": list(run.model_config.std),
+            "stage1_best": run.best,
+            "rng_state": torch.get_rng_state(),
+        },
+    )
+    run.kept = (path, run.done)
