@@ -12,7 +12,7 @@ from pathlib import Path
 import opdsynth
 
 ROOT = Path(opdsynth.__file__).parent
-# What each part of the package may import, besides itself. Lower stages first.
+# What each part of the package may import, besides itself and BASE. Lower stages first.
 ALLOWED = {
     "assets": set(),
     "dataset": {"assets"},
@@ -22,8 +22,12 @@ ALLOWED = {
     "learn": {"dataset"},
     "inspect": {"assets", "dataset", "render", "scenes"},
     "doctor": {"render"},
+    "children": set(),  # child-process helpers, below every stage
     "__init__": set(),
 }
+
+
+BASE = {"__init__", "children"}  # importable by every stage: the version, child-process helpers
 
 
 def _module_name(path: Path) -> str:
@@ -71,7 +75,7 @@ def _upward(graph: dict[str, set[str]]) -> list[str]:
         f"{mod} imports {dep}"
         for mod, deps in sorted(graph.items())
         for dep in sorted(deps)
-        if _stage(dep) != _stage(mod) and _stage(dep) != "__init__" and _stage(dep) not in ALLOWED[_stage(mod)]
+        if _stage(dep) != _stage(mod) and _stage(dep) not in BASE and _stage(dep) not in ALLOWED[_stage(mod)]
     ]
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from opdsynth import writer
 from opdsynth.assets.manifest import SPLITS
+from opdsynth.dataset import writer
 from opdsynth.dataset.writer import CATEGORIES, DatasetPaths, atomic_write_json, merge_shards, read_shards
 
 

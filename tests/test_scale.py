@@ -292,8 +292,8 @@ def test_prestarted_workers_warm_up_before_their_first_task(require_renderer, sm
 
     pool = WorkerPool(1, warm=(SMALL, None))
     try:
-        kind, pid, seconds = pool.result_q.get(timeout=120)  # before any task was sent
-        assert kind == "ready" and pid == pool.workers[0].proc.pid and isinstance(seconds, float), seconds
+        ((pid, seconds),) = pool.wait_ready(timeout=120)  # before any task was sent
+        assert pid == pool.workers[0].proc.pid and isinstance(seconds, float), seconds
         rec = relabel_parts(small_root, ids=[7236]).object(7236)
         task = ObjectTask(rec, str((small_root / "7236").resolve()), SMALL, 0, str(tmp_path), None, "h")
         (result,) = run_pool([task], 1, pool=pool)

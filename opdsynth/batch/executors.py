@@ -1,24 +1,35 @@
 """Run object tasks in this process, in a pool of renderer processes, or on a Ray cluster.
 
 Every executor yields one ObjectResult per task, in completion order; output files do not depend on that order.
-Pool workers keep one renderer across objects. A task that runs past its timeout gets its worker killed and is
-reported; a worker that dies (the renderer can crash natively) is replaced and its task retried once.
+Pool workers keep one renderer across objects, each behind a pipe of its own (a worker that dies breaks its own
+channel, never another's). A task that runs past its timeout gets its worker killed and is reported; a worker
+that dies (the renderer can crash natively) is replaced and its task retried (once by default). Workers ignore
+Ctrl-C (the parent stops them) and die with the parent, however it ends.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import queue
+import pickle
+import shutil
 import socket
 import sys
+import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
+from multiprocessing.connection import wait
+from pathlib import Path
 
+from opdsynth.children import live_as_child, start_child, watch_parent
+from opdsynth.dataset.writer import DatasetPaths
 from opdsynth.render.pipeline import ObjectResult, ObjectTask, render_object
 
+STARTUP_S = 300.0  # a renderer process not started (SAPIEN, Vulkan, a first frame) in this long is stuck
+_FAILED_STARTS = 10  # this many deaths in a row before any "ready" (at least two a worker): stop replacing
 _WORKER_STATE: dict = {}
 
 
@@ -81,6 +92,8 @@ def _run_task(task: ObjectTask) -> ObjectResult:
     t0 = time.perf_counter()
     _inject_fault(task.record.model_id)
     try:
+        if hasattr(task, "render"):  # a task that renders itself in this process (scenes.pipeline.SceneTask)
+            return task.render()
         renderer, backgrounds = _renderer_for(task)
         return render_object(renderer, task, backgrounds)
     except Exception as e:  # noqa: BLE001 - one broken object must not stop the batch; the reason is reported
@@ -97,48 +110,100 @@ def run_inprocess(tasks: Sequence[ObjectTask]) -> Iterator[ObjectResult]:
         yield run_task(task)
 
 
-def _worker_main(task_q, result_q, lp_threads: int, warm: tuple | None = None) -> None:
+def _worker_main(conn, parent_pid: int, lp_threads: int, warm: tuple | None, die_with_parent: bool) -> None:
+    live_as_child(parent_pid, die_with_parent)
     # Before the renderer starts: lavapipe spawns one raster thread per core in every process; N workers
     # on N cores each get their share instead of oversubscribing the machine.
     os.environ.setdefault("LP_NUM_THREADS", str(lp_threads))
     from opdsynth.render.warmup import reuse_freed_memory
 
     reuse_freed_memory()  # later objects' mesh buffers reuse the first one's pages; pictures cannot change
+    watch_parent(parent_pid)  # a thread: started after reuse_freed_memory, which wants to be first
+    warmed: float | str | None = None
     if warm is not None:  # started ahead of its tasks: pay the start-up while the parent relabels and plans
         t0 = time.perf_counter()
         try:
             _renderer_of(*warm)[0].warm_up()
-            result_q.put(("ready", os.getpid(), time.perf_counter() - t0))
+            warmed = time.perf_counter() - t0
         except Exception as e:  # noqa: BLE001 - the first task makes the renderer again and reports the error
             _WORKER_STATE.clear()
-            result_q.put(("ready", os.getpid(), f"{type(e).__name__}: {e}"))
-    while True:
-        item = task_q.get()
-        if item is None:
-            return
-        index, task = item
-        result_q.put(("start", index))
-        result_q.put(("done", index, run_task(task)))
+            warmed = f"{type(e).__name__}: {e}"
+    try:
+        conn.send(("ready", os.getpid(), warmed))
+        while (item := conn.recv()) is not None:
+            index, task = item
+            conn.send(("start", index))  # from here a death costs this task an attempt
+            conn.send(("done", index, run_task(task)))
+    except (EOFError, OSError):
+        pass  # the parent is gone or has closed this channel: nothing is left to do
 
 
 class _Worker:
-    def __init__(self, ctx, result_q, lp_threads: int, warm: tuple | None = None):
-        self.task_q = ctx.Queue()
-        args = (self.task_q, result_q, lp_threads, warm)
+    """One renderer process and its own duplex pipe. No lock is shared with any other worker, so a process
+    that dies at any moment breaks this channel and nothing else (EOF or an error on receive: its death)."""
+
+    def __init__(self, ctx, lp_threads: int, warm: tuple | None):
+        self.conn, child_end = ctx.Pipe(duplex=True)
+        main = threading.current_thread() is threading.main_thread()
+        args = (child_end, os.getpid(), lp_threads, warm, main)
         self.proc = ctx.Process(target=_worker_main, args=args, daemon=True)
-        self.proc.start()
-        self.index: int | None = None
-        self.started: float | None = None
+        try:
+            start_child(self.proc)
+        except BaseException:  # a signal held back while it started: this worker is not in any pool yet
+            if self.proc.pid is not None:
+                self.proc.kill()
+                self.proc.join()
+            raise
+        child_end.close()  # the child's copy is then the only one: its death is EOF here
+        self.born = time.monotonic()
+        self.ready = False  # it said "ready": started (and warmed up, if asked), waiting for a task
+        self.ready_at = 0.0  # monotonic time of that
+        self.warm_up: float | str | None = None  # seconds its warm-up took, or the error
+        self.index: int | None = None  # the task it holds
+        self.task: ObjectTask | None = None
+        self.handed = 0.0  # monotonic time the task was handed over: its timeout counts from here (or "ready")
+        self.started = False  # it said it began the task: from then on a death costs the task an attempt
+        self.dead = False
+
+    def hand(self, index: int, task: ObjectTask) -> None:
+        self.index, self.task, self.handed, self.started = index, task, time.monotonic(), False
+        try:
+            self.conn.send((index, task))
+        except OSError:
+            pass  # it has just died: its sentinel says so at the next wait, and the task goes back
+
+    def free(self) -> None:
+        self.index, self.task, self.started = None, None, False
 
     def stop(self, kill: bool = False) -> None:
+        """Kill it, or ask it to exit (it is idle); wait for it and remove what a killed task left."""
+        if self.dead:
+            return
+        if not kill:
+            try:
+                self.conn.send(None)
+            except OSError:
+                kill = True
         if kill:
             self.proc.kill()
-        else:
-            self.task_q.put(None)
         self.proc.join(timeout=30)
-        if self.proc.is_alive():
+        if self.proc.is_alive():  # asked to exit and did not, or stuck in the kernel: never wait for good
             self.proc.kill()
-            self.proc.join()
+            self.proc.join(timeout=30)
+        self.conn.close()
+        self.dead = True
+        if self.task is not None:
+            _remove_leftovers(self.task, self.proc.pid)
+
+
+def _remove_leftovers(task: ObjectTask, pid: int) -> None:
+    """What a process stopped mid-object leaves: its private folder (render_object's) and the temporary of
+    the shard's atomic write (atomic_write_text's name). Files already moved into place are rewritten with the
+    same bytes by the next attempt; the shard, the object's completion mark, is never half written."""
+    paths = DatasetPaths(Path(task.out_root))
+    shutil.rmtree(paths.tmp_dir / f"{task.record.model_id}.{pid}", ignore_errors=True)
+    shard = paths.shard(task.record.model_id)
+    shard.with_name(f".{shard.name}.{pid}.tmp").unlink(missing_ok=True)
 
 
 class WorkerPool:
@@ -147,27 +212,70 @@ class WorkerPool:
 
     def __init__(self, workers: int, warm: tuple | None = None):
         self.ctx = mp.get_context("spawn")  # a fresh interpreter: no Vulkan state inherited through fork
-        self.result_q = self.ctx.Queue()
         self.lp_threads = max(1, len(os.sched_getaffinity(0)) // max(1, workers))  # the cores we may use
         self.warm = warm
-        self.workers = [self._new() for _ in range(max(1, workers))]
+        self.workers: list[_Worker] = []
+        try:
+            for _ in range(max(1, workers)):
+                self.workers.append(self._new())
+        except BaseException:  # Ctrl-C while starting them: none is left behind
+            self.close()
+            raise
 
     def _new(self) -> _Worker:
-        return _Worker(self.ctx, self.result_q, self.lp_threads, self.warm)
+        return _Worker(self.ctx, self.lp_threads, self.warm)
 
-    def replace(self, i: int) -> None:
-        self.workers[i].stop(kill=True)
-        self.workers[i] = self._new()
+    def refill(self, wanted: int) -> None:
+        """Replace dead workers, as many as `wanted` tasks need beyond the live workers that hold none."""
+        wanted -= sum(not w.dead and w.index is None for w in self.workers)
+        for i, w in enumerate(self.workers):
+            if wanted > 0 and w.dead:
+                self.workers[i] = self._new()
+                wanted -= 1
+
+    def events(self, timeout: float) -> list[tuple[_Worker, tuple]]:
+        """Wait up to `timeout` s for any worker; its messages ("ready", pid, warm-up), ("start", index),
+        ("done", index, result), and ("died", exit code) once when its process ended or its channel broke."""
+        live = [w for w in self.workers if not w.dead]
+        ready = set(wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout))
+        out = []
+        for w in live:
+            if w.conn not in ready and w.proc.sentinel not in ready:
+                continue
+            broken = False
+            try:
+                while w.conn.poll():  # a dead process's last messages are still in the pipe: read them first
+                    msg = w.conn.recv()
+                    if msg[0] == "ready":
+                        w.ready, w.ready_at, w.warm_up = True, time.monotonic(), msg[2]
+                    out.append((w, msg))
+            except (EOFError, OSError, pickle.UnpicklingError):
+                broken = True  # EOF, or a message cut short by its death
+            if broken or w.proc.sentinel in ready:
+                w.stop(kill=True)  # and removes what its task left; the caller still reads w.task
+                out.append((w, ("died", w.proc.exitcode)))
+        return out
+
+    def wait_ready(self, timeout: float) -> list[tuple[int, float | str | None]]:
+        """Before any task: wait until every live worker has started; (pid, warm-up seconds or error) of each."""
+        deadline = time.monotonic() + timeout
+        while any(not (w.ready or w.dead) for w in self.workers) and time.monotonic() < deadline:
+            self.events(min(1.0, max(0.0, deadline - time.monotonic())))
+        return [(w.proc.pid, w.warm_up) for w in self.workers if w.ready]
 
     def release(self) -> None:
         """Tell idle workers to exit without waiting for them (the parent merges meanwhile); `close` joins."""
         for w in self.workers:
-            if w.index is None and w.proc.is_alive():
-                w.task_q.put(None)
+            if not w.dead and w.ready and w.index is None:
+                try:
+                    w.conn.send(None)
+                except OSError:
+                    pass
 
     def close(self) -> None:
+        """Stop every worker: an idle one exits, one that holds a task or is still starting is killed."""
         for w in self.workers:
-            w.stop(kill=w.index is not None)
+            w.stop(kill=not w.ready or w.index is not None)
 
 
 def run_pool(
@@ -177,69 +285,85 @@ def run_pool(
     retries: int = 1,
     pool: WorkerPool | None = None,
 ) -> Iterator[ObjectResult]:
-    """Tasks over `pool` (closed by its owner), or over a pool of min(workers, tasks) made and closed here."""
+    """Tasks over `pool` (closed by its owner), or over a pool of min(workers, tasks) made and closed here.
+
+    A task's timeout counts from its hand-over to the worker, or from the worker's "ready" if it was still
+    starting (that start-up has its own bound, STARTUP_S). A worker that dies costs an attempt of the task it
+    had begun: the task is tried `retries` more times, then reported. A death before a worker begins a task
+    (starting, warming up, idle, or with the task not yet read) costs no task anything.
+    """
     own = pool is None
     if own:
         pool = WorkerPool(max(1, min(workers, len(tasks))))
-    result_q = pool.result_q
-    pending = list(range(len(tasks)))
+    pending = deque(range(len(tasks)))
     attempts = [0] * len(tasks)
-    done = 0
+    left = len(tasks)
+    failed_starts = 0  # deaths before "ready" with none ready between: a renderer that cannot start at all
+
+    def lost(w: _Worker, exit_code: int | None) -> ObjectResult | None:
+        """After the death of `w`: its task back in line, or reported once it has used its attempts."""
+        nonlocal failed_starts, left
+        failed_starts += not w.ready
+        index, task, started = w.index, w.task, w.started
+        w.free()
+        if index is None:
+            return None
+        if not started or attempts[index] <= retries:
+            pending.appendleft(index)
+            return None
+        left -= 1
+        return _failed(
+            task, f"the worker process died (exit code {exit_code}) {attempts[index]} times on this object"
+        )
+
     try:
-        while done < len(tasks):
+        while left:
+            if failed_starts < max(_FAILED_STARTS, 2 * len(pool.workers)):
+                pool.refill(len(pending))
+            elif pending and all(w.dead for w in pool.workers):
+                why = f"the renderer processes died {failed_starts} times in a row before they were ready"
+                while pending:
+                    left -= 1
+                    yield _failed(tasks[pending.popleft()], f"{why}; `opdsynth doctor` checks the renderer")
+                continue
             for w in pool.workers:
-                if w.index is None and pending:
-                    w.index = pending.pop(0)
-                    w.started = None
+                if pending and not w.dead and w.index is None:  # one each, ready or still starting
+                    i = pending.popleft()
+                    w.hand(i, tasks[i])
+            for w, msg in pool.events(0.5):
+                if msg[0] == "ready":
+                    failed_starts = 0
+                elif msg[0] == "start" and msg[1] == w.index:
+                    w.started = True
                     attempts[w.index] += 1
-                    w.task_q.put((w.index, tasks[w.index]))
-            try:
-                msg = result_q.get(timeout=0.5)
-            except queue.Empty:
-                msg = None
-            if msg is not None and msg[0] == "start":
-                for w in pool.workers:
-                    if w.index == msg[1]:
-                        w.started = time.monotonic()
-            elif msg is not None and msg[0] == "done":
-                for w in pool.workers:
-                    if w.index == msg[1]:
-                        w.index, w.started = None, None
-                done += 1
-                yield msg[2]
-            for i, w in enumerate(pool.workers):
-                if w.index is None:
+                elif msg[0] == "done" and msg[1] == w.index:
+                    w.free()
+                    left -= 1
+                    yield msg[2]
+                elif msg[0] == "died" and (result := lost(w, msg[1])) is not None:
+                    yield result
+            now = time.monotonic()
+            for w in pool.workers:
+                if w.dead:
                     continue
-                task = tasks[w.index]
-                timed_out = (
-                    timeout_s is not None and w.started is not None and time.monotonic() - w.started > timeout_s
-                )
-                died = not w.proc.is_alive()
-                if not (timed_out or died):
-                    continue
-                pool.replace(i)
-                if timed_out:
-                    done += 1
-                    yield ObjectResult(
-                        task.record.model_id,
-                        task.record.category,
-                        False,
-                        error=f"timed out after {timeout_s:.0f} s; the worker was stopped",
-                    )
-                elif attempts[w.index] <= retries:
-                    pending.insert(0, w.index)
-                else:
-                    done += 1
-                    yield ObjectResult(
-                        task.record.model_id,
-                        task.record.category,
-                        False,
-                        error=f"the worker process died (exit code {w.proc.exitcode}) "
-                        f"{attempts[w.index]} times on this object",
-                    )
+                if w.ready and w.index is not None and timeout_s is not None:
+                    if now - max(w.handed, w.ready_at) > timeout_s:
+                        task = w.task
+                        w.stop(kill=True)
+                        w.free()
+                        left -= 1
+                        yield _failed(task, f"timed out after {timeout_s:.0f} s; the worker was stopped")
+                elif not w.ready and now - w.born > STARTUP_S:
+                    w.stop(kill=True)
+                    if (result := lost(w, w.proc.exitcode)) is not None:
+                        yield result
     finally:
         if own:
             pool.close()
+
+
+def _failed(task: ObjectTask, error: str) -> ObjectResult:
+    return ObjectResult(task.record.model_id, task.record.category, False, error=error)
 
 
 def run_ray(tasks: Sequence[ObjectTask], address: str | None, workers: int) -> Iterator[ObjectResult]:

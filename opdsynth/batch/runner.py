@@ -6,9 +6,11 @@ import json
 import os
 import platform
 import shutil
+import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -46,12 +48,15 @@ class RunConfig:
     backgrounds: Path | None = None
     force: bool = False
     timeout_s: float | None = 900.0
+    retries: int = 1  # more attempts of an object whose renderer process died (local workers)
     demo_count: int = DEMO_COUNT
     merge: bool = True
 
     def __post_init__(self) -> None:
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor {self.executor!r}; valid: {EXECUTORS}")
+        if self.retries < 0:
+            raise ValueError(f"retries {self.retries}: need 0 or more")
         if self.shard is not None and not 0 <= self.shard[0] < self.shard[1]:
             raise ValueError(f"shard {self.shard[0]}/{self.shard[1]}: need 0 <= I < N")
         if self.objects == "demo" and (self.data_root or self.manifest):
@@ -157,6 +162,30 @@ def longest_first(tasks: list[ObjectTask]) -> list[ObjectTask]:
     return sorted(tasks, key=lambda t: (-planned_renders(t.record, t.config), t.record.model_id))
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread by `sigterm_raises`: like KeyboardInterrupt it is no Exception, and it
+    unwinds through the same cleanup (the renderer processes are stopped, nothing is merged)."""
+
+
+@contextmanager
+def sigterm_raises() -> Iterator[None]:
+    """While inside, SIGTERM raises Terminated instead of ending the process where it stands (which would leave
+    its renderer processes behind). Does nothing outside the main thread, where no handler can be set."""
+
+    def raise_terminated(signum, frame):
+        raise Terminated(signum)
+
+    try:
+        old = signal.signal(signal.SIGTERM, raise_terminated)
+    except ValueError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def _expected_objects(cfg: RunConfig) -> int:
     """A cheap upper bound of the objects a run renders, known before relabelling (0: unknown)."""
     if cfg.objects == "demo":
@@ -244,7 +273,7 @@ def run_render(
         if cfg.executor == "ray":
             stream = run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
         elif cfg.workers >= 1:
-            stream = run_pool(tasks, cfg.workers, cfg.timeout_s, pool=pool)
+            stream = run_pool(tasks, cfg.workers, cfg.timeout_s, cfg.retries, pool=pool)
         else:
             stream = run_inprocess(tasks)
         for result in stream:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ import cv2
 import numpy as np
 
 from opdsynth.assets.manifest import SPLITS
+from opdsynth.children import live_as_child, start_child, watch_parent
 from opdsynth.dataset.records import PartAnnotation
 
 CATEGORIES = [
@@ -39,6 +41,10 @@ class DatasetPaths:
     def depth(self, stem: str) -> Path:
         return self.root / "depth" / f"{stem}_d.png"
 
+    def depth_exact(self, stem: str) -> Path:
+        """The exact depth of an image whose depth/ file has sensor noise (--randomize full)."""
+        return self.root / "depth_exact" / f"{stem}_d.png"
+
     def shard(self, model_id: int) -> Path:
         return self.root / "shards" / f"{model_id}.json"
 
@@ -59,29 +65,54 @@ class DatasetPaths:
         return self.root / "report.json"
 
 
+def write_error(path: Path, e: OSError) -> OSError:
+    """`e` as 'could not write PATH: <the OS's reason>' (No space left on device, Permission denied, ...), errno
+    kept: a write's OSError names neither the file nor, from cv2, the reason."""
+    reason = e.strerror or (os.strerror(e.errno) if e.errno else str(e))
+    return OSError(e.errno, f"could not write {path}: {reason}")
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise write_error(path, e) from None
 
 
 def atomic_write_json(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, separators=(",", ":")) + "\n")
 
 
-def _png_params(compression: int) -> list[int]:
+def _png_params(compression: int, row_filter: int = cv2.IMWRITE_PNG_FILTER_UP) -> list[int]:
     # The 'up' row filter instead of libpng's adaptive choice: half the encode time, about the same size.
-    return [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+    return [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, row_filter]
+
+
+def _write_png(
+    path: Path, image: np.ndarray, compression: int, row_filter: int = cv2.IMWRITE_PNG_FILTER_UP
+) -> None:
+    # Encoded in memory and written by Python, not cv2.imwrite: its bare False hides why (a full disk...).
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, png = cv2.imencode(".png", image, _png_params(compression, row_filter))
+    if not ok:
+        raise ValueError(f"could not encode {path} as PNG: {image.dtype} image of shape {image.shape}")
+    try:
+        with open(path, "wb") as f:
+            f.write(png.data)
+    except OSError as e:
+        path.unlink(missing_ok=True)  # no truncated PNG left behind
+        raise write_error(path, e) from None
 
 
 def write_rgb_png(path: Path, rgb: np.ndarray, compression: int) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), _png_params(compression)):
-        raise OSError(f"could not write {path}")
+    _write_png(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), compression)
 
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -89,9 +120,13 @@ def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
 
 
 def write_depth_png(path: Path, depth_m: np.ndarray, compression: int) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), depth_to_mm(depth_m), _png_params(compression)):
-        raise OSError(f"could not write {path}")
+    _write_png(path, depth_to_mm(depth_m), compression)
+
+
+def write_sensor_depth_png(path: Path, depth_m: np.ndarray, compression: int) -> None:
+    """Depth with sensor noise: no row filter, since its values repeat along a row (steps of a quantised
+    disparity) and differences of them do not: a fifth faster and smaller than 'up' (render/depth_noise.py)."""
+    _write_png(path, depth_to_mm(depth_m), compression, cv2.IMWRITE_PNG_FILTER_NONE)
 
 
 def _col_major(T: np.ndarray) -> list[float]:
@@ -232,14 +267,7 @@ def merge_shards(root: Path, workers: int | None = None) -> MergeCounts:
     spill_dir = paths.root / f".merge.{os.getpid()}"
     spill_dir.mkdir(parents=True, exist_ok=True)
     try:
-        if n == 1:
-            spilled = [_spill_shards(files, spill_dir, 0)]
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
-
-            with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
-                spilled = list(pool.map(_spill_shards, slices, [spill_dir] * n, range(n)))
+        spilled = [_spill_shards(files, spill_dir, 0)] if n == 1 else _spill_in_processes(slices, spill_dir)
         attrs = {}
         for _, part_attrs in spilled:
             attrs.update(part_attrs)
@@ -291,6 +319,65 @@ def _spill_shards(files: list[Path], spill_dir: Path, part: int) -> tuple[dict[s
         for f in spills.values():
             f.close()
     return keys, attrs
+
+
+def _spill_in_processes(slices: list[list[Path]], spill_dir: Path) -> list[tuple]:
+    """`_spill_shards` of each slice in a process of its own, each answering on a pipe of its own: a process that
+    dies (killed, out of memory) ends the merge with an error that says so, never a wait. The split files are
+    written only after every spill, each by atomic rename, so they are then left as they were."""
+    import multiprocessing as mp
+    import threading
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    main = threading.current_thread() is threading.main_thread()
+    procs, conns = [], []
+    try:
+        for part, files in enumerate(slices):
+            receive_end, send_end = ctx.Pipe(duplex=False)
+            args = (send_end, files, spill_dir, part, os.getpid(), main)
+            procs.append(ctx.Process(target=_spill_worker, args=args, daemon=True))
+            conns.append(receive_end)
+            start_child(procs[-1])
+            send_end.close()  # the child's copy is then the only one: its death is EOF here
+        spilled: list = [None] * len(slices)
+        waiting = {conn: part for part, conn in enumerate(conns)}
+        while waiting:
+            for conn in wait(list(waiting)):
+                part = waiting.pop(conn)
+                try:
+                    status, value = conn.recv()
+                except (EOFError, OSError):
+                    procs[part].join()
+                    first, last = slices[part][0].name, slices[part][-1].name
+                    raise RuntimeError(
+                        f"a merge process died (exit code {procs[part].exitcode}) on shards {first} to {last}; "
+                        f"the split files are as they were: run `opdsynth merge {spill_dir.parent}` again"
+                    ) from None
+                if status == "error":
+                    raise value
+                spilled[part] = value
+        return spilled
+    finally:
+        for proc in procs:
+            if proc.pid is not None:  # started
+                proc.kill()
+                proc.join()
+        for conn in conns:
+            conn.close()
+
+
+def _spill_worker(conn, files: list[Path], spill_dir: Path, part: int, parent_pid: int, main: bool) -> None:
+    live_as_child(parent_pid, die_with_parent=main)
+    watch_parent(parent_pid)
+    try:
+        answer = ("ok", _spill_shards(files, spill_dir, part))
+    except Exception as e:  # noqa: BLE001 - raised again in the parent, which reports it
+        answer = ("error", e)
+    try:
+        conn.send(answer)
+    except (TypeError, AttributeError, pickle.PicklingError):  # an exception that does not pickle
+        conn.send(("error", RuntimeError(f"{type(answer[1]).__name__}: {answer[1]}")))
 
 
 def _write_split(path: Path, split: str, keys: list[tuple], spill_dir: Path, parts: int) -> tuple[int, int]:
