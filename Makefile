@@ -4,6 +4,13 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.opdsynth-installed
 DEMO_OUT ?= out/demo
+# Extra arguments for a tiny run (tests/test_smoke_targets.py runs every target the README names that way):
+# DEMO_ARGS to `opdsynth render` of demo; BENCH_*_ARGS to the benchmark scripts (the last of a repeated flag wins).
+DEMO_ARGS ?=
+BENCH_RENDER_ARGS ?=
+BENCH_TRAIN_ARGS ?=
+BENCH_MERGE_ARGS ?=
+BENCH_TRAIN_STEPS_ARGS ?=
 
 .PHONY: setup system demo test test-fast lint format bench overfit clean
 
@@ -21,7 +28,7 @@ $(STAMP): requirements.lock pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(BIN)/opdsynth render --objects demo --out $(DEMO_OUT)
+	$(BIN)/opdsynth render --objects demo --out $(DEMO_OUT) $(DEMO_ARGS)
 
 test: setup
 	$(BIN)/python -m pytest -q -ra
@@ -38,18 +45,23 @@ format: setup
 	$(BIN)/ruff check --fix opdsynth cli tests benchmarks scripts
 
 bench: setup
-	$(BIN)/python benchmarks/bench_render.py
-	$(BIN)/python benchmarks/bench_train.py
-	$(BIN)/python benchmarks/bench_merge.py
+	$(BIN)/python benchmarks/bench_render.py $(BENCH_RENDER_ARGS)
+	$(BIN)/python benchmarks/bench_train.py $(BENCH_TRAIN_ARGS)
+	$(BIN)/python benchmarks/bench_merge.py $(BENCH_MERGE_ARGS)
 
 # Overfit check of the trainer on a tiny rendered set (slow: about 7 minutes on 2 CPU cores).
+# A smoke run (tests/test_smoke_targets.py): make overfit OVERFIT_OUT=/tmp/o OVERFIT_STEPS=2 OVERFIT_TARGET=0
+OVERFIT_OUT    ?= out/overfit
+OVERFIT_STEPS  ?= 600
+OVERFIT_TARGET ?= 80
 overfit: setup
-	rm -rf out/overfit && mkdir -p out/overfit/objects
-	ln -sfn $(abspath ../shared/partnet_mobility_samples/20279) out/overfit/objects/20279
-	ln -sfn $(abspath ../shared/partnet_mobility_samples/7236) out/overfit/objects/7236
-	$(BIN)/opdsynth render --data-root out/overfit/objects --objects all --out out/overfit/data --size 128 \
+	rm -rf $(OVERFIT_OUT) && mkdir -p $(OVERFIT_OUT)/objects
+	ln -sfn $(abspath ../shared/partnet_mobility_samples/20279) $(OVERFIT_OUT)/objects/20279
+	ln -sfn $(abspath ../shared/partnet_mobility_samples/7236) $(OVERFIT_OUT)/objects/7236
+	$(BIN)/opdsynth render --data-root $(OVERFIT_OUT)/objects --objects all --out $(OVERFIT_OUT)/data --size 128 \
 		--views 2 --random-states 1 --backgrounds-per-image 1 --workers 0
-	$(BIN)/python benchmarks/overfit.py out/overfit/data --steps 600 --model opdrcnn-c --input rgb
+	$(BIN)/python benchmarks/overfit.py $(OVERFIT_OUT)/data --steps $(OVERFIT_STEPS) --target $(OVERFIT_TARGET) \
+		--model opdrcnn-c --input rgb
 
 clean:
 	rm -rf out build *.egg-info
@@ -58,8 +70,8 @@ clean:
 # piped to a file: wall time (target <= 3 minutes on 2 CPU cores) and the progress lines it printed.
 .PHONY: bench-train-steps bench-transfer
 bench-train-steps: setup
-	test -f $(DEMO_OUT)/report.json || $(BIN)/opdsynth render --objects demo --out $(DEMO_OUT)
-	$(BIN)/python benchmarks/bench_train.py --demo $(DEMO_OUT) --demo-steps 20
+	test -f $(DEMO_OUT)/report.json || $(BIN)/opdsynth render --objects demo --out $(DEMO_OUT) $(DEMO_ARGS)
+	$(BIN)/python benchmarks/bench_train.py --demo $(DEMO_OUT) --demo-steps 20 $(BENCH_TRAIN_STEPS_ARGS)
 
 # Transfer: OpdRcnn-O RGBD trained on the 30 real objects of ../shared, on opdsynth's own objects and on both,
 # evaluated on the real objects' test split (slow: about an hour on 2 CPU cores; results in out/transfer/).

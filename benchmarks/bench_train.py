@@ -69,14 +69,24 @@ def synthetic_batch(batch: int, size: int, channels: int, generator: torch.Gener
     return images, targets
 
 
-def step_seconds(model, images, targets, optimizer, device: str) -> float:
+def step_seconds(model, images, targets, optimizer, device: str, scaler=None) -> float:
+    """One training step; with a GradScaler, under autocast as `opdsynth train --amp` runs it (float16 on CUDA,
+    bfloat16 on the CPU)."""
     if device.startswith("cuda"):
         torch.cuda.synchronize()
     tic = time.perf_counter()
-    losses = model(images, targets)
+    kind = "cuda" if device.startswith("cuda") else "cpu"
+    amp_dtype = torch.float16 if kind == "cuda" else torch.bfloat16
+    with torch.autocast(kind, dtype=amp_dtype, enabled=scaler is not None):
+        losses = model(images, targets)
     optimizer.zero_grad(set_to_none=True)
-    sum(losses.values()).backward()
-    optimizer.step()
+    if scaler is None:
+        sum(losses.values()).backward()
+        optimizer.step()
+    else:
+        scaler.scale(sum(losses.values())).backward()
+        scaler.step(optimizer)
+        scaler.update()
     if device.startswith("cuda"):
         torch.cuda.synchronize()
     return time.perf_counter() - tic
@@ -99,10 +109,9 @@ def predict_images_per_second(model, size: int, batch: int, channels: int, devic
     return repeats * batch / (time.perf_counter() - tic)
 
 
-def demo_steps(data: Path, steps: int, limit_s: float) -> int:
-    """`opdsynth train --data DATA --steps N --out ...` with default options, its output going to a file (no
+def demo_steps(data: Path, steps: int, limit_s: float, out: Path) -> int:
+    """`opdsynth train --data DATA --steps N --out OUT` with default options, its output going to a file (no
     terminal): the wall time and the progress lines it printed."""
-    out = Path("out") / "bench_train_steps"
     log = out.with_suffix(".log")
     log.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "opdsynth_cli.main", "train", "--data", str(data), "--steps", str(steps)]
@@ -124,6 +133,7 @@ def main() -> None:
     parser.add_argument("--demo", type=Path, default=None, help="time `opdsynth train --steps` on this dataset")
     parser.add_argument("--demo-steps", type=int, default=20)
     parser.add_argument("--demo-limit-s", type=float, default=180.0)
+    parser.add_argument("--demo-out", type=Path, default=Path("out") / "bench_train_steps", help="run directory")
     parser.add_argument("--predict-repeats", type=int, default=5)
     parser.add_argument("--backbone", default="resnet50")
     parser.add_argument("--size", type=int, default=256)
@@ -131,9 +141,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10, help="timed steps per model")
     parser.add_argument("--warmup", type=int, default=2, help="untimed steps per model")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--amp", action="store_true", help="mixed precision, as `opdsynth train --amp`")
     args = parser.parse_args()
     if args.demo is not None:
-        sys.exit(demo_steps(args.demo, args.demo_steps, args.demo_limit_s))
+        sys.exit(demo_steps(args.demo, args.demo_steps, args.demo_limit_s, args.demo_out))
 
     torch.manual_seed(0)
     config = OpdRcnnConfig(model="opdrcnn-o", input="rgbd", backbone=args.backbone)
@@ -143,6 +154,9 @@ def main() -> None:
     batches = [synthetic_batch(args.batch_size, args.size, 4, generator) for _ in range(4)]
     optimizers = {k: torch.optim.SGD(m.parameters(), lr=1e-4, momentum=0.9) for k, m in models.items()}
     times: dict[str, list[float]] = {k: [] for k in models}
+    scalers = {
+        k: torch.amp.GradScaler(enabled=args.device.startswith("cuda")) if args.amp else None for k in models
+    }
     for m in models.values():
         m.to(args.device).train()
     for i in range(args.warmup + args.steps):
@@ -150,14 +164,14 @@ def main() -> None:
             imgs, tgts = batches[i % len(batches)]
             imgs = [x[: channels[k]].to(args.device) for x in imgs]
             tgts = [{n: v.to(args.device) for n, v in t.items()} for t in tgts]
-            s = step_seconds(m, imgs, tgts, optimizers[k], args.device)
+            s = step_seconds(m, imgs, tgts, optimizers[k], args.device, scalers[k])
             if i >= args.warmup:
                 times[k].append(s)
     base = statistics.median(times["maskrcnn-rgb"])
     ours = statistics.median(times["opdrcnn-o-rgbd"])
     print(
         f"device {args.device}, backbone {args.backbone}, {args.size}px, batch {args.batch_size}, "
-        f"{args.steps} steps (median)"
+        f"{args.steps} steps (median), mixed precision {'on' if args.amp else 'off'}"
     )
     print(f"  plain Mask R-CNN (RGB): {base:.4f} s/step")
     print(f"  OpdRcnn-O (RGBD):       {ours:.4f} s/step")

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from opdsynth.learn.evaluate import EvaluateConfig, run_evaluation
-from opdsynth.learn.train import TrainConfig, train
+from opdsynth.learn.train import TrainConfig, TrainProgress, TrainStatus, train
 
 METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO")
 
@@ -48,10 +48,13 @@ def main() -> int:
     out = args.out or args.data / "overfit_run"
     tic = time.perf_counter()
 
-    def report(p) -> None:
-        if p.step % 25 == 0 or p.step == p.total_steps:
+    def report(event) -> None:
+        # the trainer reports TrainStatus and ValidationDone events too, not only steps
+        if isinstance(event, TrainStatus):
+            print(event.message, flush=True)
+        elif isinstance(event, TrainProgress) and (event.step % 25 == 0 or event.step == event.total_steps):
             print(
-                f"step {p.step}/{p.total_steps} lr {p.lr:.2e} loss {p.losses['loss']:.3f} "
+                f"step {event.step}/{event.total_steps} lr {event.lr:.2e} loss {event.losses['loss']:.3f} "
                 f"({time.perf_counter() - tic:.0f} s)",
                 flush=True,
             )
@@ -84,11 +87,9 @@ def main() -> int:
         )
     )
     print("  ".join(f"{k} {metrics[k]:.1f}" for k in METRICS if metrics[k] is not None))
-    print(
-        f"{time.perf_counter() - tic:.0f} s in all; PDet {'>=' if metrics['PDet'] >= args.target else '<'} "
-        f"{args.target}"
-    )
-    return 0 if metrics["PDet"] >= args.target else 1
+    pdet = metrics["PDet"] or 0.0  # None: no ground truth to score against
+    print(f"{time.perf_counter() - tic:.0f} s in all; PDet {'>=' if pdet >= args.target else '<'} {args.target}")
+    return 0 if pdet >= args.target else 1
 
 
 if __name__ == "__main__":

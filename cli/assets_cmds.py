@@ -7,7 +7,8 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from .output import error, plain_table, say
+from .errors import output_file, output_folder
+from .output import plain_table, say
 
 console = Console(stderr=True)
 
@@ -32,10 +33,7 @@ def make_objects_cmd(
     from opdsynth.assets.procedural import make_objects
 
     cats = [c.strip() for c in categories.split(",")] if categories else None
-    try:
-        objs = make_objects(count, seed, out, cats)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from None
+    objs = make_objects(count, seed, output_folder("--out", out), cats)
     rows = [
         (o.model_id, o.category, ", ".join(f"{p.link_name}:{p.label}" for p in o.parts), len(o.distractor_links))
         for o in objs
@@ -60,11 +58,10 @@ def relabel_parts_cmd(
         if problem:
             say(console, (f"skipped {name}", "red"), ": ", problem)
 
-    try:
-        manifest = relabel_parts(data_root, parse_ids(objects), overrides, label_table, seed, on_object=report)
-    except ValueError as e:
-        error(console, e)
-        raise typer.Exit(2) from None
+    output_file("--out", out)
+    if review is not None:
+        output_folder("--review", review)
+    manifest = relabel_parts(data_root, parse_ids(objects), overrides, label_table, seed, on_object=report)
     written = manifest.save(out)
     typer.echo(manifest.table_markdown())
     for o in manifest.objects:

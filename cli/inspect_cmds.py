@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from .errors import output_file, output_folder
 from .output import error, say
 
 console = Console(stderr=True)
@@ -25,15 +26,25 @@ def preview_cmd(
     seed: int = typer.Option(0, "--seed", help="Which images (same seed, same sheet)."),
     min_score: float = typer.Option(0.5, "--min-score", help="Predictions below this score are not drawn."),
     tile: int = typer.Option(256, "--tile", help="Tile size in pixels."),
+    compare: list[Path] = typer.Option(
+        None,
+        "--compare",
+        help="Datasets of the same images (e.g. --randomize full): colour and depth side by side.",
+    ),
 ) -> None:
     """Draw images of a split with their part masks, labels and motion axes into one PNG."""
-    from opdsynth.inspect.preview import PreviewConfig, write_preview
+    from opdsynth.inspect.preview import CompareConfig, PreviewConfig, write_compare, write_preview
 
-    try:
-        result = write_preview(PreviewConfig(root, out, split, n, seed, predictions, min_score, tile))
-    except ValueError as e:
-        error(console, e)
-        raise typer.Exit(2) from None
+    if compare:
+        result = write_compare(CompareConfig((root, *compare), output_file("--out", out), split, n, seed, tile))
+        say(
+            console,
+            f"wrote {result.path}: {result.rows} x {result.cols} tiles, {result.width} x {result.height} px",
+        )
+        return
+    result = write_preview(
+        PreviewConfig(root, output_file("--out", out), split, n, seed, predictions, min_score, tile)
+    )
     say(console, f"wrote {result.path}: {result.rows} x {result.cols} cells, {result.width} x {result.height} px")
 
 
@@ -46,11 +57,7 @@ def stats_cmd(
     """OPD's dataset tables (objects, parts, images; part and motion types) and a part-composition chart."""
     from opdsynth.inspect.stats import stats_markdown, write_stats
 
-    try:
-        stats, paths = write_stats(root, out_dir)
-    except ValueError as e:
-        error(console, e)
-        raise typer.Exit(2) from None
+    stats, paths = write_stats(root, out_dir if out_dir is None else output_folder("--out-dir", out_dir))
     typer.echo(stats_markdown(stats))
     say(console, "wrote " + ", ".join(str(p) for p in paths.values()))
 

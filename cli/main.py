@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from . import assets_cmds, inspect_cmds, render_cmds, train_cmds
+from .errors import handle_all
 
 app = typer.Typer(
     name="opdsynth",
@@ -15,6 +16,7 @@ app = typer.Typer(
 
 for module in (assets_cmds, render_cmds, train_cmds, inspect_cmds):
     module.register(app)
+handle_all(app)  # bad input: one `error:` line and exit 2 in every command
 
 
 def main() -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -175,70 +176,185 @@ class Manifest:
         return "\n".join(lines) + "\n"
 
 
+class ManifestError(ValueError):
+    """A manifest that cannot be used: the message names the file, the object, the field and the bad value."""
+
+
+JOINT_TYPES = ("revolute", "prismatic")
+HELD_TYPES = ("continuous", "revolute", "prismatic")
+_MISSING = object()
+
+
+@dataclass(frozen=True)
+class _Fields:
+    """One JSON object of a manifest file and where it sits in it ('object 7179, part 2'), read field by field:
+    a missing or mistyped field raises a ManifestError that names the file, the place, the field and the value."""
+
+    path: Path
+    where: str
+    data: dict
+
+    def error(self, key: str, problem: str) -> ManifestError:
+        at = f", {self.where}" if self.where else ""
+        return ManifestError(f"manifest {self.path}{at}: field {key!r} {problem}")
+
+    def raw(self, key: str, default=_MISSING):
+        if key in self.data:
+            return self.data[key]
+        if default is _MISSING:
+            raise self.error(key, "is missing")
+        return default
+
+    def integer(self, key: str, default=_MISSING) -> int:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(key, f"must be an integer, got {_shown(v)}")
+        return v
+
+    def number(self, key: str) -> float:
+        v = self.raw(key)
+        if not _is_number(v):
+            raise self.error(key, f"must be a number, got {_shown(v)}")
+        return float(v)
+
+    def text(self, key: str, choices: tuple[str, ...] | None = None, default=_MISSING) -> str:
+        v = self.raw(key, default)
+        if not isinstance(v, str):
+            raise self.error(key, f"must be a string, got {_shown(v)}")
+        if choices is not None and v not in choices:
+            raise self.error(key, f"is {v!r}; valid: {', '.join(choices)}")
+        return v
+
+    def optional_str(self, key: str) -> str | None:
+        return None if self.raw(key, None) is None else self.text(key)
+
+    def floats(self, key: str, n: int) -> tuple[float, ...]:
+        v = self.raw(key)
+        if not isinstance(v, list) or len(v) != n or not all(_is_number(x) for x in v):
+            raise self.error(key, f"must be a list of {n} numbers, got {_shown(v)}")
+        return tuple(float(x) for x in v)
+
+    def strs(self, key: str, default=_MISSING) -> tuple[str, ...]:
+        v = self.raw(key, default)
+        if not isinstance(v, (list, tuple)) or not all(isinstance(x, str) for x in v):
+            raise self.error(key, f"must be a list of strings, got {_shown(v)}")
+        return tuple(v)
+
+    def records(self, key: str, name: str, default=_MISSING) -> list[_Fields]:
+        """The list of JSON objects under `key`, each placed as '<where>, <name> #i'."""
+        v = self.raw(key, default)
+        if not isinstance(v, list):
+            raise self.error(key, f"must be a list, got {_shown(v)}")
+        prefix = f"{self.where}, " if self.where else ""
+        out = []
+        for i, item in enumerate(v):
+            if not isinstance(item, dict):
+                raise self.error(key, f"item {i} must be a JSON object, got {_shown(item)}")
+            out.append(_Fields(self.path, f"{prefix}{name} #{i}", item))
+        return out
+
+    def at(self, where: str) -> _Fields:
+        return _Fields(self.path, where, self.data)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _shown(v) -> str:
+    text = json.dumps(v) if not isinstance(v, tuple) else repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def load_manifest(path: Path) -> Manifest:
+    """Read a manifest written by `Manifest.save`; every field is checked (ManifestError, a ValueError)."""
     path = Path(path)
     try:
         d = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"manifest {path}: cannot read: {e}") from None
+        raise ManifestError(f"manifest {path}: cannot read: {e}") from None
+    if not isinstance(d, dict):
+        raise ManifestError(f"manifest {path}: expected a JSON object, got {_shown(d)}")
     if d.get("version") != MANIFEST_VERSION:
-        raise ValueError(
+        raise ManifestError(
             f"manifest {path}: version {d.get('version')!r}, expected {MANIFEST_VERSION}: "
             "re-run `opdsynth relabel-parts` on its data root"
         )
-    objects = []
-    for o in d["objects"]:
-        parts = tuple(_part_from(p) for p in o["parts"])
-        excluded = tuple(
-            ExcludedLink(e["link"], e["joint"], tuple(e["raw_labels"]), e["reason"]) for e in o["excluded"]
-        )
-        objects.append(
-            ObjectRecord(
-                int(o["model_id"]),
-                o["category"],
-                o["split"],
-                o["path"],
-                parts,
-                excluded,
-                tuple(o["flags"]),
-                tuple(o["bbox_min_obj"]),
-                tuple(o["bbox_max_obj"]),
-                float(o["diagonal"]),
-                tuple(HeldJoint(h["joint"], h["link"], h["type"], float(h["value"])) for h in o["held"]),
-            )
-        )
+    top = _Fields(path, "", d)
     return Manifest(
-        d["data_root"],
-        tuple(objects),
-        tuple(Failure(**f) for f in d.get("failures", [])),
-        int(d.get("seed", 0)),
-        d.get("overrides_file"),
-        tuple(d.get("notes", ())),
+        top.text("data_root"),
+        tuple(_object_from(o) for o in top.records("objects", "object")),
+        tuple(_failure_from(f) for f in top.records("failures", "failure", default=[])),
+        top.integer("seed", default=0),
+        top.optional_str("overrides_file"),
+        top.strs("notes", default=()),
     )
 
 
-def _part_from(p: dict) -> PartRecord:
+def _object_from(o: _Fields) -> ObjectRecord:
+    model_id = o.integer("model_id")
+    o = o.at(f"object {model_id}")
+    return ObjectRecord(
+        model_id,
+        o.text("category"),
+        o.text("split", (*SPLITS, "none")),  # none: no openable part
+        o.text("path"),
+        tuple(_part_from(p) for p in o.records("parts", "part")),
+        tuple(
+            ExcludedLink(e.text("link"), e.text("joint"), e.strs("raw_labels"), e.text("reason"))
+            for e in o.records("excluded", "excluded link")
+        ),
+        o.strs("flags"),
+        o.floats("bbox_min_obj", 3),
+        o.floats("bbox_max_obj", 3),
+        o.number("diagonal"),
+        tuple(
+            HeldJoint(h.text("joint"), h.text("link"), h.text("type", HELD_TYPES), h.number("value"))
+            for h in o.records("held", "held joint")
+        ),
+    )
+
+
+def _part_from(p: _Fields) -> PartRecord:
+    part_id = p.integer("part_id")
+    p = p.at(p.where.rsplit(", ", 1)[0] + f", part {part_id}")
+    outside = None if p.raw("outside_at_limits_m") is None else p.floats("outside_at_limits_m", 2)
     return PartRecord(
-        int(p["part_id"]),
-        p["link"],
-        p["joint"],
-        tuple(p["raw_labels"]),
-        p["label"],
-        p["joint_type"],
-        tuple(p["axis_obj"]),
-        tuple(p["origin_obj"]),
-        float(p["lower"]),
-        float(p["upper"]),
-        float(p["closed_value"]),
-        float(p["open_value"]),
-        tuple(p["links"]),
-        tuple(p.get("decisions", ())),
-        p["closed_by"],
-        None if p["outside_at_limits_m"] is None else tuple(p["outside_at_limits_m"]),
+        part_id,
+        p.text("link"),
+        p.text("joint"),
+        p.strs("raw_labels"),
+        p.text("label", PART_LABELS),
+        p.text("joint_type", JOINT_TYPES),
+        p.floats("axis_obj", 3),
+        p.floats("origin_obj", 3),
+        p.number("lower"),
+        p.number("upper"),
+        p.number("closed_value"),
+        p.number("open_value"),
+        p.strs("links"),
+        p.strs("decisions", default=()),
+        p.text("closed_by", CLOSED_BY),
+        outside,
+    )
+
+
+def _failure_from(f: _Fields) -> Failure:
+    return Failure(
+        f.text("object"),
+        f.text("error"),
+        f.text("category", default="?"),
+        f.text("reason", default="broken file"),
     )
 
 
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+        tmp.replace(path)
+    except OSError as e:  # a write's OSError names neither the file nor, often, the reason
+        tmp.unlink(missing_ok=True)
+        reason = e.strerror or (os.strerror(e.errno) if e.errno else str(e))
+        raise OSError(e.errno, f"could not write {path}: {reason}") from None

@@ -29,7 +29,7 @@ from opdsynth.assets.manifest import (
 )
 from opdsynth.assets.partnet import AssetError, ObjectAsset, load_object
 
-DEFAULT_LABEL_TABLE = Path(__file__).resolve().parent.parent / "assets_manifest" / "label_table.json"
+DEFAULT_LABEL_TABLE = Path(__file__).resolve().parents[2] / "assets_manifest" / "label_table.json"
 SPLIT_RATIOS = (0.70, 0.15, 0.15)
 OVERRIDE_ACTIONS = ("accept", "reject", "relabel", "set_closed")
 
@@ -452,7 +452,10 @@ def find_object_dirs(data_root: Path, ids: Sequence[int] | None = None) -> list[
         raise ValueError(f"data root {data_root} is not a directory")
     if ids is not None:
         return [data_root / str(i) for i in ids]
-    return sorted((p for p in data_root.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    found = sorted((p for p in data_root.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    if not found:
+        raise ValueError(f"data root {data_root} has no object folders (named by PartNet-Mobility model id)")
+    return found
 
 
 def relabel_parts(

@@ -57,7 +57,10 @@ def run_evaluation(config: EvaluateConfig, progress: Callable[[int, int], None] 
         path = Path(config.predictions)
         if not path.is_file():
             raise FileNotFoundError(f"prediction file not found: {path}")
-        preds = json.loads(path.read_text())
+        try:
+            preds = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"prediction file {path}: not valid JSON ({e})") from None
         if not isinstance(preds, list):
             raise ValueError(f"{path} must hold a JSON list of prediction records")
         source = f"predictions {path}"
