@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-BUNDLED_DIR = Path(__file__).resolve().parent.parent / "backgrounds"
+BUNDLED_DIR = Path(__file__).resolve().parents[2] / "backgrounds"
 
 
 @dataclass(frozen=True)
