@@ -24,7 +24,7 @@ from .output import error
 console = Console(stderr=True)
 DEBUG_ENV = "OPDSYNTH_DEBUG"
 USER_ERRORS = (ValueError, OSError)  # what the library raises for bad input and unusable paths
-BAD_INPUT, INTERNAL_ERROR = 2, 3
+BAD_INPUT, INTERNAL_ERROR, INTERRUPTED = 2, 3, 130
 
 
 def describe(e: BaseException) -> str:
@@ -56,6 +56,11 @@ def handle_errors(command: Callable) -> Callable:
             return command(*args, **kwargs)
         except (typer.Exit, typer.Abort, TyperException):
             raise  # typer.Exit and usage errors: already said
+        except KeyboardInterrupt:
+            if os.environ.get(DEBUG_ENV):
+                raise
+            error(console, "interrupted (Ctrl-C)")  # render and train say first what was kept and how to go on
+            raise typer.Exit(INTERRUPTED) from None
         except USER_ERRORS as e:
             if os.environ.get(DEBUG_ENV):
                 raise
