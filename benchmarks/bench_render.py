@@ -397,6 +397,107 @@ def ratio(a: dict, b: dict) -> float:
     return a["images_per_s"] / b["images_per_s"]
 
 
+def randomize_cost(samples: Path, out: Path, trials: int, views: int, random_states: int, size: int) -> dict:
+    """Images/s and CPU per image of `--randomize full` against `none` over the seven samples, in this process
+    (workers 0) after one untimed run that pays its start-up, the two alternating and each order equally often.
+    On a shared, loaded machine single runs swing by 2x, so three summaries of `trials` pairs: the median of the
+    ratios within each pair (the two runs of a pair are adjacent and see about the same load), the ratio of the
+    medians, and the ratio of the best runs (the least disturbed: most images/s, least CPU per image). Target:
+    full >= 0.9 x none in images/s."""
+    from opdsynth.render.randomize import preset
+
+    runs: dict[str, list[dict]] = {"none": [], "full": []}
+    warm = RenderConfig(
+        views=1, random_states=0, size=size
+    )  # this process's first scene and mesh reads: not timed
+    run_render(RunConfig(out=out, render=warm, data_root=samples, objects="all", workers=0, seed=0))
+    for k in range(trials):
+        for name in ("none", "full") if k % 2 == 0 else ("full", "none"):
+            shutil.rmtree(out, ignore_errors=True)
+            cfg = RenderConfig(views=views, random_states=random_states, size=size, randomize=preset(name))
+            cpu0, t0 = _cpu_s(), time.perf_counter()
+            rep = run_render(RunConfig(out=out, render=cfg, data_root=samples, objects="all", workers=0, seed=0))
+            wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+            images = json.loads(rep.report_path.read_text())["images"]
+            runs[name].append(
+                {
+                    "images": images,
+                    "seconds": wall,
+                    "images_per_s": images / wall,
+                    "cpu_s": cpu,
+                    "cpu_ms_per_image": 1000 * cpu / images,
+                }
+            )
+    shutil.rmtree(out, ignore_errors=True)
+    full, none = runs["full"], runs["none"]
+
+    def summaries(key: str, best) -> dict:
+        return {
+            "median_of_pair_ratios": float(np.median([f[key] / n[key] for f, n in zip(full, none, strict=True)])),
+            "ratio_of_medians": float(np.median([f[key] for f in full]) / np.median([n[key] for n in none])),
+            "ratio_of_best": best(f[key] for f in full) / best(n[key] for n in none),
+        }
+
+    return {
+        "views": views,
+        "random_states": random_states,
+        "size": size,
+        "runs": runs,
+        "full_vs_none_images_per_s": summaries("images_per_s", max),
+        "full_vs_none_cpu_per_image": summaries("cpu_ms_per_image", min),
+    }
+
+
+def randomize_interleaved(
+    samples: Path, out: Path, trials: int, views: int, random_states: int, size: int
+) -> dict:
+    """`--randomize full` against `none`, object by object in one renderer: each object rendered with one, then
+    the other (the order alternating per object and per trial), so that the load of a shared machine, which
+    swings runs of whole datasets by 2x, hits both alike within seconds. CPU seconds of this process (its
+    encoder threads included) and wall seconds, summed per mode over `trials` passes of the seven samples."""
+    from opdsynth.render.backgrounds import load_backgrounds
+    from opdsynth.render.pipeline import ObjectTask, render_object
+    from opdsynth.render.randomize import preset
+
+    manifest = relabel_parts(samples)
+    cfgs = {
+        n: RenderConfig(views=views, random_states=random_states, size=size, randomize=preset(n))
+        for n in ("none", "full")
+    }
+    backgrounds = load_backgrounds(None, size)
+    renderer = SapienRenderer(cfgs["none"])
+    sums = {n: {"cpu_s": 0.0, "seconds": 0.0, "images": 0} for n in cfgs}
+    for rec in manifest.objects:  # untimed: this process's first scene and mesh reads
+        task = ObjectTask(rec, str(samples / rec.path), cfgs["none"], 0, str(out / "warm"), None, "warm")
+        render_object(renderer, task, backgrounds)
+    k = 0
+    for _ in range(trials):
+        for rec in manifest.objects:
+            k += 1
+            for name in ("none", "full") if k % 2 else ("full", "none"):
+                shutil.rmtree(out / name, ignore_errors=True)
+                task = ObjectTask(rec, str(samples / rec.path), cfgs[name], 0, str(out / name), None, name)
+                c0, t0 = time.process_time(), time.perf_counter()
+                res = render_object(renderer, task, backgrounds)
+                sums[name]["cpu_s"] += time.process_time() - c0
+                sums[name]["seconds"] += time.perf_counter() - t0
+                sums[name]["images"] += res.images
+    renderer.close()
+    shutil.rmtree(out, ignore_errors=True)
+    for v in sums.values():
+        v["images_per_s"] = v["images"] / v["seconds"]
+        v["cpu_ms_per_image"] = 1000 * v["cpu_s"] / v["images"]
+    return {
+        "trials": trials,
+        "views": views,
+        "random_states": random_states,
+        "size": size,
+        "sums": sums,
+        "full_vs_none_images_per_s": sums["full"]["images_per_s"] / sums["none"]["images_per_s"],
+        "full_vs_none_cpu_per_image": sums["full"]["cpu_ms_per_image"] / sums["none"]["cpu_ms_per_image"],
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--samples", type=Path, default=DEFAULT_SAMPLES)
@@ -410,9 +511,54 @@ def main() -> int:
         action="store_true",
         help="only the seven samples end to end against 0.5 x 5 x raw renders/s (--trials runs); print them",
     )
+    ap.add_argument(
+        "--randomize-only",
+        action="store_true",
+        help="only --randomize full against none over the seven samples (--trials runs each, --views, "
+        "--random-states, --size); print them",
+    )
+    ap.add_argument("--views", type=int, default=5, help="with --randomize-only")
+    ap.add_argument("--random-states", type=int, default=3, help="with --randomize-only")
+    ap.add_argument("--size", type=int, default=256, help="with --randomize-only")
     args = ap.parse_args()
-    manifest = relabel_parts(args.samples)
     tmp = Path(tempfile.mkdtemp(prefix="opdsynth-bench-"))
+    if args.randomize_only:
+        rz = randomize_cost(args.samples, tmp / "rz", args.trials, args.views, args.random_states, args.size)
+        for name in ("none", "full"):
+            for t in rz["runs"][name]:
+                print(
+                    f"{name}: {t['images']} images in {t['seconds']:.2f} s = {t['images_per_s']:.1f} images/s, "
+                    f"{t['cpu_s']:.1f} CPU s = {t['cpu_ms_per_image']:.1f} CPU ms/image"
+                )
+        for what, key in (
+            ("images/s", "full_vs_none_images_per_s"),
+            ("CPU per image", "full_vs_none_cpu_per_image"),
+        ):
+            r = rz[key]
+            print(
+                f"full / none, {what}: {r['median_of_pair_ratios']:.2f} (median of pair ratios), "
+                f"{r['ratio_of_medians']:.2f} (ratio of medians), {r['ratio_of_best']:.2f} (ratio of best runs)"
+            )
+        il = randomize_interleaved(
+            args.samples, tmp / "il", args.trials, args.views, args.random_states, args.size
+        )
+        for name, v in il["sums"].items():
+            print(
+                f"interleaved, {name}: {v['images']} images in {v['seconds']:.2f} s = {v['images_per_s']:.1f} "
+                f"images/s, {v['cpu_s']:.1f} CPU s = {v['cpu_ms_per_image']:.1f} CPU ms/image"
+            )
+        print(
+            f"interleaved object by object, full / none: {il['full_vs_none_images_per_s']:.2f} of the images/s, "
+            f"{il['full_vs_none_cpu_per_image']:.2f} x the CPU per image"
+        )
+        print("target: images/s >= 0.9 x none")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.with_name("bench_randomize.json").write_text(
+            json.dumps({"runs": rz, "interleaved": il}, indent=1)
+        )
+        shutil.rmtree(tmp, ignore_errors=True)
+        return 0
+    manifest = relabel_parts(args.samples)
     if args.seven_samples_only:
         seven = seven_samples(args.samples, manifest, tmp / "seven", args.trials)
         for t in seven["trials"]:

@@ -17,6 +17,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from .errors import dataset_folder, output_folder
 from .output import error, plain_table, say
 
 console = Console(stderr=True)
@@ -66,10 +67,26 @@ def render_cmd(
         "--randomize-fixed-links",
         help="Turn knobs, dials and wheels (continuous joints) to a seeded angle per object instead of 0.",
     ),
+    randomize: str = typer.Option(
+        "none", "--randomize", help="none | light | full (light, materials, sensor depth); labels never change."
+    ),
+    randomize_file: Path = typer.Option(None, "--randomize-file", help="JSON ranges over the --randomize preset."),
+    keep_exact_depth: bool = typer.Option(
+        False, "--keep-exact-depth", help="With depth noise, also write the exact depth to depth_exact/."
+    ),
+    shader: str = typer.Option("default", "--shader", help="default (raster) | rt (ray tracing: a GPU feature)."),
+    spp: int = typer.Option(2, "--spp", help="Ray-tracing samples per pixel (--shader rt)."),
+    scenes: int = typer.Option(0, "--scenes", help="Render N rooms of 2-5 of the objects instead."),
+    flavour: str = typer.Option("opd", "--flavour", help="Scenes: opd (OPD's loader) | opdmulti (OPDMulti's)."),
+    camera: str = typer.Option(None, "--camera", help="Scenes: default (--size square) | opdmulti (256 x 192)."),
+    min_part_frac: float = typer.Option(
+        None, "--min-part-frac", help="Scenes: share of the image a part needs (default 0.005; opdmulti 0.05)."
+    ),
 ) -> None:
     """Render articulated objects to an OPD-compatible COCO dataset."""
-    from opdsynth.batch.runner import RunConfig, run_render
+    from opdsynth.batch.runner import RunConfig, Terminated, run_render, sigterm_raises
     from opdsynth.render.plan import RenderConfig
+    from opdsynth.render.randomize import randomize_config
 
     try:
         rcfg = RenderConfig(
@@ -84,6 +101,9 @@ def render_cmd(
             max_mesh_mb=max_mesh_mb,
             encode_threads=encode_threads,
             randomize_fixed_links=randomize_fixed_links,
+            randomize=randomize_config(randomize, randomize_file, keep_exact_depth),
+            shader=shader,
+            spp=spp,
         )
         cfg = RunConfig(
             out=out,
@@ -103,7 +123,15 @@ def render_cmd(
             merge=_parse_shard(shard) is None,
         )
     except ValueError as e:
-        raise typer.BadParameter(str(e)) from None
+        error(console, e)
+        raise typer.Exit(2) from None
+    output_folder("--out", out)
+    if scenes:
+        _render_scenes(cfg, scenes, flavour, camera, min_part_frac, h5)
+        return
+    if (flavour, camera, min_part_frac) != ("opd", None, None):
+        error(console, "--flavour, --camera and --min-part-frac are options of --scenes N")
+        raise typer.Exit(2)
     progress = Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -132,11 +160,13 @@ def render_cmd(
             say(progress.console, (f"failed {r.model_id}", "red"), f" ({r.category}): {r.error}")
 
     try:
-        with progress:
+        with sigterm_raises(), progress:
             report = run_render(cfg, on_plan, on_result)
     except (ValueError, RuntimeError) as e:
         error(console, e)
         raise typer.Exit(2) from None
+    except (KeyboardInterrupt, Terminated) as e:
+        raise typer.Exit(_stopped(out, e)) from None
     _summary(report)
     if h5 and cfg.merge:
         from opdsynth.dataset.h5export import export_h5
@@ -144,6 +174,91 @@ def render_cmd(
         say(console, f"h5: {', '.join(str(p) for p in export_h5(out))}")
     if report.failed:
         raise typer.Exit(1)
+
+
+def _render_scenes(
+    cfg, count: int, flavour: str, camera: str | None, min_part_frac: float | None, h5: bool
+) -> None:
+    """--scenes N: rooms of several of the resolved objects (opdsynth/scenes/), one task per scene through the
+    same executors as objects (--workers, --executor, --shard, --force, --timeout); complete scenes are skipped."""
+    from opdsynth.batch.executors import run_pool, run_ray
+    from opdsynth.batch.runner import Terminated, resolve_objects, sigterm_raises
+    from opdsynth.scenes.pipeline import render_scenes
+    from opdsynth.scenes.plan import SceneConfig
+
+    def on_scene(r) -> None:
+        if r.skipped:
+            return
+        if not r.ok:
+            say(console, (f"failed scene {r.model_id}", "red"), f": {r.error}")
+            return
+        say(console, f"scene {r.model_id}: {r.images} images, {r.annotations} parts, {r.seconds:.1f} s")
+
+    def execute(tasks):
+        if cfg.executor == "ray":
+            return run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
+        return run_pool(tasks, cfg.workers, cfg.timeout_s, cfg.retries)
+
+    try:
+        scene_cfg = SceneConfig(
+            render=cfg.render, views=cfg.render.views, flavour=flavour, camera=camera, min_part_frac=min_part_frac
+        )
+        manifest, root = resolve_objects(cfg)
+        with sigterm_raises():
+            results = render_scenes(
+                scene_cfg,
+                cfg.seed,
+                manifest.objects,
+                root,
+                cfg.out,
+                count,
+                progress=on_scene,
+                execute=execute if cfg.workers >= 1 or cfg.executor == "ray" else None,
+                force=cfg.force,
+                shard=cfg.shard,
+            )
+    except (ValueError, RuntimeError) as e:
+        error(console, e)
+        raise typer.Exit(2) from None
+    except (KeyboardInterrupt, Terminated) as e:
+        raise typer.Exit(_stopped(cfg.out, e)) from None
+    done = [r for r in results if r.ok and not r.skipped]
+    failed = [r for r in results if not r.ok]
+    say(
+        console,
+        f"{len(done)} scenes rendered, {sum(r.skipped for r in results)} already complete, {len(failed)} failed: "
+        f"{sum(r.images for r in done)} images, {sum(r.annotations for r in done)} annotations in {cfg.out}",
+    )
+    if h5 and cfg.merge:
+        from opdsynth.dataset.h5export import export_h5
+
+        say(console, f"h5: {', '.join(str(p) for p in export_h5(cfg.out))}")
+    if failed:
+        raise typer.Exit(1)
+
+
+def _stopped(out: Path, e: BaseException) -> int:
+    """Ctrl-C or SIGTERM (the workers are already stopped): one line saying what is complete and the command
+    that resumes; the exit code of the signal, 130 or 143."""
+    import shlex
+    import signal
+    import sys
+
+    from opdsynth.dataset.writer import DatasetPaths, shard_files
+
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while this prints: no traceback
+    except ValueError:
+        pass
+    complete = len(shard_files(DatasetPaths(out)))  # a shard, written last and atomically, marks one complete
+    args = [a for a in sys.argv[1:] if a != "--force"]  # resuming must not redo the complete objects
+    name = "Ctrl-C" if isinstance(e, KeyboardInterrupt) else "SIGTERM"
+    say(
+        console,
+        ("stopped", "yellow"),
+        f" by {name}: {complete} objects complete in {out}; resume with: opdsynth {shlex.join(args)}",
+    )
+    return 130 if isinstance(e, KeyboardInterrupt) else 143
 
 
 def _summary(report) -> None:
@@ -175,17 +290,33 @@ def _summary(report) -> None:
 
 def merge_cmd(out: Path = typer.Argument(..., help="Dataset folder whose shards/ to merge.")) -> None:
     """Rebuild annotations/MotionNet_*.json and urdf-attr.json from the per-object shards."""
+    from opdsynth.dataset.obj_info import merge_obj_info
     from opdsynth.dataset.writer import merge_shards
 
-    counts = merge_shards(out)
+    counts = merge_shards(dataset_folder(out, need="shards"))
+    merge_obj_info(out)  # scenes: obj_info.json from obj_info/ (nothing for objects)
     say(console, f"merged: images per split {counts.images}, annotations per split {counts.annotations}")
 
 
-def validate_cmd(out: Path = typer.Argument(..., help="Dataset folder to check.")) -> None:
+def validate_cmd(
+    out: Path = typer.Argument(..., help="Dataset folder to check."),
+    data_root: Path = typer.Option(
+        None, "--data-root", help="Scenes: re-render every image from these objects and compare each mask."
+    ),
+) -> None:
     """Check a dataset; exit non-zero with a list of problems."""
     from opdsynth.dataset.validate import validate_dataset
 
+    if not (out / "shards").is_dir():  # a partial dataset gets its list of problems; no dataset, one line
+        dataset_folder(out)
     ok, problems = validate_dataset(out)
+    if data_root is not None:
+        from opdsynth.assets.relabel import relabel_parts
+        from opdsynth.scenes.check import check_scene_renders
+
+        records = {r.model_id: r for r in relabel_parts(data_root).objects}
+        problems += check_scene_renders(out, records, data_root)
+        ok = not problems
     for p in problems:
         say(console, ("problem", "red"), ": ", p)
     say(console, "dataset is valid" if ok else f"{len(problems)} problem(s)")
@@ -202,7 +333,7 @@ def make_backgrounds_cmd(
     """Regenerate the bundled RGB-D room backgrounds with SAPIEN."""
     from opdsynth.render.backgrounds import make_room_backgrounds
 
-    paths = make_room_backgrounds(out, count, seed, size)
+    paths = make_room_backgrounds(output_folder("--out", out), count, seed, size)
     say(console, f"wrote {len(paths)} backgrounds to {out}")
 
 

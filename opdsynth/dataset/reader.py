@@ -92,9 +92,16 @@ def extrinsic_vector12(matrix16: list[float]) -> np.ndarray:
     return np.concatenate([m[0:3], m[4:7], m[8:11], m[12:15]])
 
 
+def extrinsic16(camera: dict[str, Any]) -> list[float] | None:
+    """The column-major camera-to-world 16 of an image's camera: OPD's `extrinsic.matrix`, or OPDMulti's flat
+    `extrinsic` (scenes of that flavour)."""
+    ext = camera.get("extrinsic")
+    return ext.get("matrix") if isinstance(ext, dict) else ext
+
+
 def extrinsic_matrix(image_info: dict[str, Any]) -> np.ndarray:
     """T_world_cam (4x4) of a COCO image entry."""
-    return np.reshape(np.asarray(image_info["camera"]["extrinsic"]["matrix"], dtype=np.float64), (4, 4)).T
+    return np.reshape(np.asarray(extrinsic16(image_info["camera"]), dtype=np.float64), (4, 4)).T
 
 
 def intrinsic_matrix(
@@ -102,6 +109,8 @@ def intrinsic_matrix(
 ) -> np.ndarray:
     """K (3x3, OpenCV pixel convention) of an image: the stored matrix, else from the vertical fov."""
     camera = (image_info or {}).get("camera", {})
+    if isinstance(camera.get("intrinsic"), list):  # OPDMulti's flat K
+        camera = {"intrinsic": {"matrix": camera["intrinsic"]}}
     stored = camera.get("intrinsic", {}).get("matrix")
     if stored is not None:
         return np.reshape(np.asarray(stored, dtype=np.float64), (3, 3)).T
@@ -239,10 +248,10 @@ def build_target(coco: COCO, info: dict[str, Any], anns: list[dict[str, Any]]) -
                 f"{list(MOTION_TYPES)}, got {None if motion is None else motion.get('type')!r}"
             )
         types.append(MOTION_TYPES[motion["type"]])
-        axes.append(motion["current_axis"])
-        origins.append(motion["current_origin"])
+        axes.append(motion["current_axis"] if "current_axis" in motion else motion["axis"])  # OPD's or OPDMulti's
+        origins.append(motion["current_origin"] if "current_origin" in motion else motion["origin"])
         closed.append(int(bool(motion["isClosed"])) if "isClosed" in motion else -1)
-    extrinsic = info.get("camera", {}).get("extrinsic", {}).get("matrix")
+    extrinsic = extrinsic16(info.get("camera", {}))
     vec12 = extrinsic_vector12(extrinsic) if extrinsic is not None else np.full(12, np.nan)
     return {
         "boxes": torch.from_numpy(boxes),

@@ -1,4 +1,10 @@
-"""`opdsynth validate DIR`: check a rendered dataset; returns (ok, problems) for the whole dataset."""
+"""`opdsynth validate DIR`: check a rendered dataset; returns (ok, problems) for the whole dataset.
+
+Scene data (images with `opdsynth.scene`, either flavour) gets more checks: masks pairwise disjoint, area = mask
+pixels = `pixel_count`, the camera-frame motion equal to the object-frame motion mapped by the image's camera and
+the object's pose, each `object_key` in obj_info.json with an `object_pose` that maps the camera-frame motion back
+onto the object frame and the object's diagonal, and no PartNet-Mobility model in two splits.
+"""
 
 from __future__ import annotations
 
@@ -10,10 +16,28 @@ import numpy as np
 from PIL import Image
 
 from opdsynth.assets.manifest import SPLITS
+from opdsynth.dataset.obj_info import load_obj_info
 from opdsynth.dataset.writer import DatasetPaths
 
 MOTION_TYPES = ("rotation", "translation")
 CATEGORY_IDS = (1, 2, 3)
+MOTION_TOL = 1e-5  # metres / unit-vector components: camera-frame motion against the object frame's, mapped
+# the camera-frame motion keys of each flavour (opd: OpenGL camera, OPD's names; opdmulti: OpenCV, OPDMulti's)
+CAMERA_MOTION_KEYS = {
+    "opd": ("current_axis", "current_origin", "initial_axis", "initial_origin"),
+    "opdmulti": ("axis", "origin"),
+}
+
+
+def extrinsic16(camera: dict):
+    """OPD's `extrinsic.matrix` or OPDMulti's flat `extrinsic` (reader.extrinsic16, without reader's torch)."""
+    ext = camera.get("extrinsic")
+    return ext.get("matrix") if isinstance(ext, dict) else ext
+
+
+def flavour_of(image: dict) -> str:
+    """opdmulti for images written for OPDMulti's loader (a flat camera extrinsic), else opd."""
+    return "opdmulti" if isinstance(image.get("camera", {}).get("extrinsic"), list) else "opd"
 
 
 def _finite3(v) -> bool:
@@ -44,6 +68,7 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
     problems: list[str] = []
     models_by_split: dict[str, set[int]] = {}
     total_images = total_anns = 0
+    obj_info: dict | None = None  # read at the first split with scene images
     attrs = {}
     if paths.urdf_attr.is_file():
         attrs = json.loads(paths.urdf_attr.read_text())
@@ -77,12 +102,14 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             models.add(model)
             if str(model) not in attrs:
                 problems.append(f"{ann_path}: model {model} has no entry in urdf-attr.json")
-            for key in ("depth_file_name", "width", "height", "label", "camera"):
+            flavour = flavour_of(img)
+            for key in ("depth_file_name", "width", "height", "camera") + (("label",) if flavour == "opd" else ()):
                 if key not in img:
                     problems.append(f"{ann_path}: image {img['id']}: no {key!r}")
-            ext = img.get("camera", {}).get("extrinsic", {}).get("matrix")
+            ext = extrinsic16(img.get("camera", {}))
             if not (isinstance(ext, list) and len(ext) == 16 and all(math.isfinite(x) for x in ext)):
-                problems.append(f"{ann_path}: image {img['id']}: camera.extrinsic.matrix is not 16 finite numbers")
+                where = "camera.extrinsic.matrix" if flavour == "opd" else "camera.extrinsic"
+                problems.append(f"{ann_path}: image {img['id']}: {where} is not 16 finite numbers")
             if check_files:
                 _check_image_file(paths.image(split, name[:-4]), img["width"], img["height"], "rgb", problems)
                 _check_image_file(
@@ -119,18 +146,19 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             m = a.get("motion", {})
             if m.get("type") not in MOTION_TYPES:
                 problems.append(f"{where}: motion.type {m.get('type')!r} not in {MOTION_TYPES}")
-            for key in (
-                "current_axis",
-                "current_origin",
-                "axis_obj",
-                "origin_obj",
-                "initial_axis",
-                "initial_origin",
-            ):
+            for key in (*CAMERA_MOTION_KEYS[flavour_of(img)], "axis_obj", "origin_obj"):
                 if not _finite3(m.get(key)):
                     problems.append(f"{where}: motion.{key} is not 3 finite numbers")
                 elif "axis" in key and abs(float(np.linalg.norm(m[key])) - 1.0) > 1e-4:
                     problems.append(f"{where}: motion.{key} is not a unit vector")
+        scene_images = [img for img in images if "scene" in (img.get("opdsynth") or {})]
+        if scene_images:
+            if obj_info is None:
+                obj_info = load_obj_info(paths.root) or {}
+                if not obj_info:
+                    problems.append(f"{paths.root / 'obj_info.json'}: missing (scene data)")
+            models = {o["model_id"] for img in scene_images for o in img["opdsynth"]["scene"]["objects"]}
+            check_scenes(ann_path, scene_images, coco.get("annotations", []), obj_info, problems)
         models_by_split[split] = models
         total_images += len(images)
         total_anns += len(coco.get("annotations", []))
@@ -148,3 +176,75 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
         if report.get("annotations") not in (None, total_anns):
             problems.append(f"report.json counts {report.get('annotations')} annotations, the files {total_anns}")
     return not problems, problems
+
+
+# ---- scenes ------------------------------------------------------------------------------------------------------
+
+
+def _decode(a: dict):
+    from pycocotools import mask as mask_utils
+
+    seg = a["segmentation"]
+    if isinstance(seg, list):
+        rle = mask_utils.merge(mask_utils.frPyObjects(seg, a["height"], a["width"]))
+    else:
+        rle = seg if isinstance(seg.get("counts"), str) else mask_utils.frPyObjects(seg, a["height"], a["width"])
+    return mask_utils.decode(rle).astype(bool)
+
+
+def _close(a, b) -> bool:
+    return bool(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))) <= MOTION_TOL)
+
+
+def check_scenes(
+    ann_path: Path, images: list[dict], annotations: list[dict], obj_info: dict, problems: list
+) -> None:
+    """The checks of scene images (see the module's docstring); appends to `problems`."""
+    by_image: dict[int, list[dict]] = {}
+    for a in annotations:
+        by_image.setdefault(a.get("image_id"), []).append(a)
+    for img in images:
+        scene = img["opdsynth"]["scene"]
+        objects = {o["instance"]: o for o in scene["objects"]}
+        flavour = flavour_of(img)
+        T_room_cam = np.reshape(np.asarray(extrinsic16(img["camera"]), float), (4, 4)).T  # its motion's camera
+        union = None
+        for a in by_image.get(img["id"], []):
+            where = f"{ann_path}: annotation {a.get('id')} ({img.get('file_name')})"
+            try:
+                mask = _decode(a)
+            except (ValueError, TypeError, KeyError):
+                continue  # reported by the format checks
+            union = mask.astype(np.int32) if union is None else union + mask
+            m = a.get("motion", {})
+            n = int(mask.sum())
+            if not (a.get("area") == n == m.get("pixel_count")):
+                problems.append(f"{where}: area {a.get('area')}, pixel_count {m.get('pixel_count')}, mask {n} px")
+            obj = objects.get(a.get("instance_id"))
+            if obj is None or obj["model_id"] != a.get("model_id"):
+                problems.append(
+                    f"{where}: instance {a.get('instance_id')} / model {a.get('model_id')} not in the scene"
+                )
+                continue
+            axis_key, origin_key = CAMERA_MOTION_KEYS[flavour][:2]
+            if not (_finite3(m.get(axis_key)) and _finite3(m.get(origin_key))):
+                continue  # reported by the format checks
+            T_cam_obj = np.linalg.inv(T_room_cam) @ np.reshape(obj["pose_room"], (4, 4)).T
+            R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
+            if not (_close(R @ m["axis_obj"], m[axis_key]) and _close(R @ m["origin_obj"] + t, m[origin_key])):
+                problems.append(
+                    f"{where}: motion.{axis_key}/{origin_key} is not the object-frame motion in the camera"
+                )
+            info = obj_info.get(a.get("object_key"))
+            if info is None:
+                problems.append(f"{where}: object_key {a.get('object_key')!r} not in obj_info.json")
+                continue
+            T = np.reshape(np.asarray(info["object_pose"], float), (4, 4)).T  # as OPDMulti's mapper applies it
+            if not (_close(T[:3, :3] @ m[axis_key], m["axis_obj"]) and _close(T[:3, :3] @ m[origin_key] + T[:3, 3], m["origin_obj"])):  # fmt: skip
+                problems.append(f"{where}: obj_info object_pose does not map the motion onto the object frame")
+            if abs(float(info["diagonal"]) - float(obj["diagonal"])) > 1e-9:
+                problems.append(f"{where}: obj_info diagonal {info['diagonal']}, the scene says {obj['diagonal']}")
+        if union is not None and union.max() > 1:
+            problems.append(
+                f"{ann_path}: image {img.get('file_name')}: masks overlap ({int((union > 1).sum())} px)"
+            )

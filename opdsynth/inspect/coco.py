@@ -55,8 +55,16 @@ def load_split(root: Path, split: str) -> SplitData:
 
 
 def K_of(image: dict) -> np.ndarray:
-    """The 3x3 intrinsic matrix (stored column-major)."""
-    return np.asarray(image["camera"]["intrinsic"]["matrix"], float).reshape(3, 3).T
+    """The 3x3 intrinsic matrix (stored column-major; OPDMulti-flavoured scenes store it flat)."""
+    intrinsic = image["camera"]["intrinsic"]
+    return np.asarray(intrinsic if isinstance(intrinsic, list) else intrinsic["matrix"], float).reshape(3, 3).T
+
+
+def R_gl_cam(image: dict) -> np.ndarray:
+    """Camera-frame vectors of this image's motion (and predictions) to the OpenGL camera the drawing projects
+    with: diag(1, -1, -1) for OPDMulti-flavoured scenes (OpenCV camera, a flat extrinsic), else the identity."""
+    flat = isinstance(image.get("camera", {}).get("extrinsic"), list)
+    return np.diag([1.0, -1.0, -1.0]) if flat else np.eye(3)
 
 
 def model_id_of(image: dict) -> int:

@@ -17,10 +17,12 @@ import cv2
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from opdsynth.dataset.writer import DatasetPaths
 from opdsynth.inspect.coco import (
     CATEGORY_LABELS,
     LABEL_COLOURS,
     K_of,
+    R_gl_cam,
     SplitData,
     decode_mask,
     label_of,
@@ -192,8 +194,8 @@ def gt_parts(data: SplitData, image: dict) -> list[DrawnPart]:
                 decode_mask(a["segmentation"], image["height"], image["width"]),
                 label,
                 m["type"],
-                np.asarray(m["current_axis"], float),
-                np.asarray(m["current_origin"], float),
+                R_gl_cam(image) @ np.asarray(m["current_axis"] if "current_axis" in m else m["axis"], float),
+                R_gl_cam(image) @ np.asarray(m["current_origin"] if "current_origin" in m else m["origin"], float),
                 GT_AXIS_COLOUR,
                 f"{label} · {m['type']}",
             )
@@ -217,6 +219,16 @@ def load_predictions(path: Path) -> dict[int, list[dict]]:
             raise ValueError(f"predictions {path}: record {i} lacks {missing}")
         out[int(r["image_id"])].append(r)
     return dict(out)
+
+
+def _in_gl(image: dict, records: list[dict]) -> list[dict]:
+    """Prediction records with their motion in the OpenGL camera frame the drawing uses (see R_gl_cam)."""
+    R = R_gl_cam(image)
+    return [
+        {**r, "motion": {**r["motion"], "axis": R @ np.asarray(r["motion"]["axis"], float),
+                         "origin": R @ np.asarray(r["motion"]["origin"], float)}}
+        for r in records
+    ]  # fmt: skip
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -412,7 +424,11 @@ def make_preview(cfg: PreviewConfig) -> tuple[Image.Image, PreviewResult]:
                 (
                     "pred",
                     predicted_parts(
-                        gt, preds.get(image["id"], []), image["height"], image["width"], cfg.min_score
+                        gt,
+                        _in_gl(image, preds.get(image["id"], [])),
+                        image["height"],
+                        image["width"],
+                        cfg.min_score,
                     ),
                 )
             )
@@ -441,6 +457,116 @@ def _fit(draw: ImageDraw.ImageDraw, text: str, font, width: int) -> str:
 
 def write_preview(cfg: PreviewConfig) -> PreviewResult:
     sheet, result = make_preview(cfg)
+    out = Path(cfg.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(out)
+    return result
+
+
+# ------------------------------------------------------------------------------------------------------
+# Datasets side by side: the same images rendered under other settings (e.g. --randomize none and full)
+
+
+@dataclass(frozen=True)
+class CompareConfig:
+    roots: tuple[Path, ...]  # the first chooses the images; the others must hold the same file names
+    out: Path
+    split: str = "valid"
+    n: int = 4
+    seed: int = 0
+    tile: int = 192
+    depth: bool = True  # a depth tile beside each colour tile
+
+
+def depth_tile(depth_mm: np.ndarray, tile: int, near_m: float, far_m: float) -> Image.Image:
+    """Depth in a fixed colour scale from near (yellow) to far (blue); unknown pixels and holes black."""
+    d = depth_mm.astype(np.float32) / 1000.0
+    t = np.clip((d - near_m) / max(far_m - near_m, 1e-6), 0.0, 1.0)
+    rgb = cv2.cvtColor(
+        cv2.applyColorMap((255 * (1 - t)).astype(np.uint8), cv2.COLORMAP_VIRIDIS), cv2.COLOR_BGR2RGB
+    )
+    rgb[d <= 0] = 0
+    return Image.fromarray(cv2.resize(rgb, (tile, tile), interpolation=cv2.INTER_NEAREST))
+
+
+def make_compare(cfg: CompareConfig) -> tuple[Image.Image, PreviewResult]:
+    """Rows: images chosen from the first dataset; columns: each dataset's colour as written (no masks: this
+    sheet is for looks) and, with `depth`, its depth in one colour scale per row, holes black."""
+    if len(cfg.roots) < 2:
+        raise ValueError("--compare: give at least one dataset to compare with")
+    data = [load_split(r, cfg.split) for r in cfg.roots]
+    chosen = select_images(data[0], cfg.n, cfg.seed)
+    if not chosen:
+        raise ValueError(f"{cfg.roots[0]}: split {cfg.split!r} has no image with an annotation")
+    by_name = [{im["file_name"]: im for im in d.images} for d in data]
+    for root, names in zip(cfg.roots[1:], by_name[1:], strict=True):
+        missing = [im["file_name"] for im in chosen if im["file_name"] not in names]
+        if missing:
+            raise ValueError(f"{root}: split {cfg.split!r} lacks {missing[:3]} (render it with the same seed)")
+    per_root = 2 if cfg.depth else 1
+    cols = len(cfg.roots) * per_root
+    cell_h = cfg.tile + CAPTION_PX
+    width = PAD_PX + cols * (cfg.tile + PAIR_GAP_PX)
+    height = HEADER_PX + len(chosen) * (cell_h + PAD_PX)
+    sheet = Image.new("RGB", (width, height), (235, 235, 235))
+    draw, font = ImageDraw.Draw(sheet), _font(11)
+    draw.text((PAD_PX, 4), f"{cfg.split}: {len(chosen)} images side by side (seed {cfg.seed})", fill=(0, 0, 0))
+    for k, root in enumerate(cfg.roots):
+        x = PAD_PX + k * per_root * (cfg.tile + PAIR_GAP_PX)
+        draw.text((x, 22), _fit(draw, Path(root).name, font, per_root * cfg.tile), fill=(0, 0, 0), font=font)
+    boxes = []
+    for i, first in enumerate(chosen):
+        y0 = HEADER_PX + i * (cell_h + PAD_PX)
+        images = [names[first["file_name"]] for names in by_name]
+        depths = [_read_depth(d.root, im) for d, im in zip(data, images, strict=True)] if cfg.depth else []
+        known = np.concatenate([z[z > 0] for z in depths]) / 1000.0 if depths else np.zeros(0)
+        near, far = (float(known.min()), float(known.max())) if known.size else (0.0, 1.0)
+        for k, (d, image) in enumerate(zip(data, images, strict=True)):
+            x = PAD_PX + k * per_root * (cfg.tile + PAIR_GAP_PX)
+            rgb = cv2.cvtColor(cv2.imread(str(d.image_path(image)), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            tile = draw_tile(rgb, [], K_of(image), 1.0, cfg.tile)  # the looks: the labels are the same
+            sheet.paste(tile, (x, y0))
+            boxes.append(TileBox(int(image["id"]), f"rgb:{k}", x, y0, cfg.tile))
+            caption = image["file_name"] if k == 0 else _looks_caption(image)
+            draw.text(
+                (x + 2, y0 + cfg.tile + 3), _fit(draw, caption, font, cfg.tile - 4), fill=(0, 0, 0), font=font
+            )
+            if cfg.depth:
+                xd = x + cfg.tile + PAIR_GAP_PX
+                sheet.paste(depth_tile(depths[k], cfg.tile, near, far), (xd, y0))
+                boxes.append(TileBox(int(image["id"]), f"depth:{k}", xd, y0, cfg.tile))
+                holes = int(((depths[k] == 0) & (depths[0] > 0)).sum())
+                text = f"depth {near:.2f}-{far:.2f} m" + (f", {holes} new holes" if k else "")
+                draw.text(
+                    (xd + 2, y0 + cfg.tile + 3), _fit(draw, text, font, cfg.tile - 4), fill=(0, 0, 0), font=font
+                )
+    return sheet, PreviewResult(Path(cfg.out), sheet.width, sheet.height, len(chosen), cols, tuple(boxes))
+
+
+def _read_depth(root: Path, image: dict) -> np.ndarray:
+    path = DatasetPaths(Path(root)).depth(image["file_name"].rsplit(".", 1)[0])
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if depth is None:
+        raise ValueError(f"{path}: missing or not an image")
+    return depth
+
+
+def _looks_caption(image: dict) -> str:
+    rz = (image.get("opdsynth") or {}).get("randomization")
+    if not rz:
+        return "not randomised"
+    light = rz.get("light")
+    recolored = sum(m["base_color"] is not None for m in rz.get("materials", []))
+    text = rz["preset"]
+    if light:
+        text += f" · {light['kelvin'][1]:.0f} K"
+    if "materials" in rz:
+        text += f" · {recolored} recoloured"
+    return text
+
+
+def write_compare(cfg: CompareConfig) -> PreviewResult:
+    sheet, result = make_compare(cfg)
     out = Path(cfg.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     sheet.save(out)

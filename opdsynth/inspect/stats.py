@@ -80,7 +80,8 @@ def dataset_stats(root: Path) -> DatasetStats:
         part_images, motion_images, annotations = Counter(), Counter(), Counter()
         objects = set()
         for image in data.images:
-            model, category = model_id_of(image), image.get("label", "?")
+            scene = "scene" in (image.get("opdsynth") or {})  # OPDMulti-flavoured scenes have no label
+            model, category = model_id_of(image), image.get("label", "Scene" if scene else "?")
             objects.add(model)
             object_category[model] = category
             cat_objects[category][split].add(model)

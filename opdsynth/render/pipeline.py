@@ -28,10 +28,19 @@ from opdsynth.dataset.writer import (
     image_record,
     write_depth_png,
     write_rgb_png,
+    write_sensor_depth_png,
 )
 from opdsynth.render.annotate import annotate_part, build_motion
 from opdsynth.render.backgrounds import Background, composite
+from opdsynth.render.depth_noise import DepthNoise, RenderSensorDepth, background_sensor_depth
 from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object
+from opdsynth.render.randomize import (
+    depth_rng,
+    draw_environment,
+    draw_light,
+    draw_materials,
+    randomization_record,
+)
 
 
 @dataclass(frozen=True)
@@ -73,6 +82,11 @@ NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change
 def config_hash(config: RenderConfig, seed: int, backgrounds: list[Background], extra: dict | None = None) -> str:
     h = hashlib.sha256()
     output_config = {k: v for k, v in asdict(config).items() if k not in NOT_IN_OUTPUT}
+    # settings added after datasets were made, left out at their defaults so that those datasets stay complete
+    if not config.randomize.enabled:
+        del output_config["randomize"]
+    if config.shader == "default":
+        del output_config["shader"], output_config["spp"]
     h.update(json.dumps({"config": output_config, "seed": seed, "extra": extra or {}}, sort_keys=True).encode())
     for bg in backgrounds:
         h.update(bg.name.encode())
@@ -108,18 +122,57 @@ def _move_into_place(tmp: Path, root: Path) -> None:
             os.replace(src, dst)
 
 
+@dataclass(frozen=True)
+class _SensorDepth:
+    """Depth noise for the written depth of one object's images: one seeded draw per render."""
+
+    noise: DepthNoise
+    K: np.ndarray
+    seed: int
+    model_id: int
+
+
 def _write_variants(
-    paths: DatasetPaths, split: str, names: list[str], frame, bgs: list[Background], compression: int
+    paths: DatasetPaths,
+    split: str,
+    names: list[str],
+    frame,
+    bgs: list[Background],
+    compression: int,
+    sensor: _SensorDepth | None = None,
 ) -> None:
-    """The plain image and its background composites, with their depth maps."""
-    write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
-    write_depth_png(paths.depth(names[0]), frame.depth_m, compression)
+    """The plain image and its background composites, with their depth maps. Compositing reads the exact depth;
+    sensor noise, if any, is computed once for the render's object and once per background (render/depth_noise.py)
+    and put together for each variant."""
     on_object = frame.link_ids > 0
+    noise = None
+    if sensor is not None:
+        rng = depth_rng(sensor.seed, sensor.model_id, names[0])
+        noise = RenderSensorDepth(frame.depth_m, on_object, sensor.K, sensor.noise, rng)
+    write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
+    _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain)
     far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
     for name, bg in zip(names[1:], bgs, strict=True):
         rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far)
         write_rgb_png(paths.image(split, name), rgb, compression)
+        noisy = None
+        if noise is not None:
+            own = (
+                None
+                if bg.depth_m is None
+                else background_sensor_depth(bg.depth_m, sensor.K, sensor.noise, sensor.seed, bg.name)
+            )
+            noisy = noise.composite(depth_m, own)
+        _write_depth(paths, name, depth_m, compression, sensor, noisy)
+
+
+def _write_depth(paths: DatasetPaths, name: str, depth_m, compression: int, sensor, noisy_m) -> None:
+    if sensor is None:
         write_depth_png(paths.depth(name), depth_m, compression)
+        return
+    if sensor.noise.keep_exact:
+        write_depth_png(paths.depth_exact(name), depth_m, compression)
+    write_sensor_depth_png(paths.depth(name), noisy_m, compression)
 
 
 class MeshTooLarge(ValueError):
@@ -238,6 +291,12 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
     initial = {p.part_id: renderer.joint_pose(p.joint) for p in obj.parts}
     link_index = {name: i + 1 for i, name in enumerate(renderer.link_names)}
     part_link_ids = {p.part_id: np.array([link_index[n] for n in p.links]) for p in obj.parts}
+    rz = cfg.randomize
+    sensor = (
+        None
+        if rz.depth is None
+        else _SensorDepth(rz.depth, intrinsic_K(cfg.size, cfg.fov_deg), task.seed, obj.model_id)
+    )
     out = _Rendered([], [])
     current_state, poses = None, {}
     for item in plan.items:
@@ -248,6 +307,7 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
             current_state = item.state
         T_world_cam = np.array(item.view.T_world_cam)
         t0 = time.perf_counter()
+        looks = _randomize_looks(renderer, task, plan, item)
         frame = renderer.render(T_world_cam)
         out.render_s += time.perf_counter() - t0
         out.renders += 1
@@ -262,14 +322,37 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
                 frame,
                 [backgrounds[b] for b in item.backgrounds],
                 cfg.png_compression,
+                sensor,
             )
             encoder.submit(*job)
-            _add_records(out, task, item, names, backgrounds, qpos, held, T_world_cam, anns)
+            _add_records(out, task, item, names, backgrounds, qpos, held, T_world_cam, anns, looks)
         out.encode_s += time.perf_counter() - t0
     t0 = time.perf_counter()
     encoder.finish()
     out.encode_s += time.perf_counter() - t0
     return out
+
+
+def _randomize_looks(renderer, task: ObjectTask, plan, item) -> tuple:
+    """Draw this render's light, materials and environment map (render/randomize.py) and set them; (light,
+    materials, map name) drawn, None for what is not randomised. Nothing is set without randomisation: today's
+    pictures, byte for byte."""
+    rz, model_id = task.config.randomize, task.record.model_id
+    stem = item.stem(model_id)
+    light = materials = env = None
+    if rz.environment is not None:
+        maps = renderer.environment_maps(rz.environment.folder)
+        env = draw_environment(rz.environment, task.seed, model_id, stem, sorted(maps))
+        renderer.set_environment_map(None if env is None else maps[env])
+    else:
+        renderer.set_environment_map(None)  # free when none is set
+    if rz.light is not None:
+        light = draw_light(rz.light, task.seed, model_id, stem, len(plan.light.directions))
+        renderer.set_light_draw(light)
+    if rz.materials is not None:
+        materials = draw_materials(rz.materials, task.seed, model_id, stem, renderer.link_names)
+        renderer.set_material_draws(materials)
+    return light, materials, env
 
 
 def _annotate_frame(obj, cfg, frame, part_link_ids, poses, initial, qpos, T_world_cam) -> list:
@@ -302,8 +385,9 @@ def _image_names(item, model_id: int) -> list[str]:
     return [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
 
 
-def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_world_cam, anns) -> None:
+def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_world_cam, anns, looks) -> None:
     obj, cfg = task.record, task.config
+    rz = cfg.randomize
     K = intrinsic_K(cfg.size, cfg.fov_deg)
     for name, b in zip(names, (None, *item.backgrounds), strict=True):
         image_id = len(out.images) + 1
@@ -317,6 +401,10 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
             "qpos": qpos,
             "held_qpos": held,
         }
+        if rz.enabled:
+            exact = f"{name}_d.png" if rz.depth is not None and rz.depth.keep_exact else None
+            light, materials, env = looks
+            extra["randomization"] = randomization_record(rz, light, materials, exact, names[0], env)
         out.images.append(
             image_record(
                 image_id,

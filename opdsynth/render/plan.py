@@ -7,12 +7,15 @@ Camera math is here too: poses are camera-to-world (= object frame) in the OpenG
 from __future__ import annotations
 
 import math
-import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from opdsynth.assets.manifest import ObjectRecord
+from opdsynth.render.randomize import RandomizeConfig
+from opdsynth.render.seeds import object_rng
+
+SHADERS = ("default", "rt")  # SAPIEN's rasteriser; its path tracer (a GPU feature: seconds a frame on lavapipe)
 
 # The view distribution of the OPD supplement, as STK's getRandomViewpoint implements it.
 # (probability, azimuth (scale, offset, bates n), elevation (scale, offset, n), distance (scale, offset, n))
@@ -41,8 +44,15 @@ class RenderConfig:
     randomize_fixed_links: bool = False  # a seeded angle per object for links on continuous joints (knobs, wheels)
     ambient_range: tuple[float, float] = (0.35, 0.6)
     light_range: tuple[float, float] = (0.6, 1.1)
+    randomize: RandomizeConfig = field(default_factory=RandomizeConfig)  # looks only (render/randomize.py)
+    shader: str = "default"  # one of SHADERS
+    spp: int = 2  # ray-tracing samples per pixel (shader "rt")
 
     def __post_init__(self) -> None:
+        if self.shader not in SHADERS:
+            raise ValueError(f"RenderConfig.shader = {self.shader!r}: expected one of {', '.join(SHADERS)}")
+        if self.spp < 1:
+            raise ValueError(f"RenderConfig.spp = {self.spp}: must be >= 1")
         for name in ("size", "views", "supersample"):
             if getattr(self, name) < 1:
                 raise ValueError(f"RenderConfig.{name} = {getattr(self, name)}: must be >= 1")
@@ -142,11 +152,6 @@ def sample_view(rng: np.random.Generator, index: int, center_obj, max_side_m: fl
     eye = np.asarray(center_obj) + distance * direction
     T = look_at_T_world_cam(eye, center_obj)
     return ViewSpec(index, mode, azimuth, elevation, scale, distance, tuple(tuple(map(float, r)) for r in T))
-
-
-def object_rng(seed: int, model_id: int, stream: str) -> np.random.Generator:
-    """Independent, order-free random streams per (seed, object, purpose)."""
-    return np.random.default_rng([seed, model_id, zlib.crc32(stream.encode())])
 
 
 def planned_renders(obj: ObjectRecord, config: RenderConfig) -> int:

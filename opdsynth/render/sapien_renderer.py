@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from opdsynth.render.envmaps import EnvironmentMap
 from opdsynth.render.plan import LightSpec, RenderConfig
+from opdsynth.render.randomize import LightDraw, LinkMaterialDraw
 
 INSTALL_HINT = (
     "SAPIEN needs a Vulkan device: on a CPU-only Debian machine run `make system` (Mesa lavapipe >= 24.3), "
@@ -46,6 +48,23 @@ def _picture_format(name: str, fmt: str | None, sapien):
 SAPIEN_DEFAULT_FORMATS = {"Color": "r32g32b32a32sfloat"}
 
 
+@contextmanager
+def _shader(config: RenderConfig, sapien):
+    """Cameras made inside use `config.shader`; with "rt", SAPIEN's path tracer at `config.spp` samples per pixel
+    and no denoiser (OIDN and OptiX need CUDA). Process-wide settings, read when a camera is added: the
+    rasteriser is put back for cameras made after."""
+    if config.shader == "default":
+        yield
+        return
+    sapien.render.set_camera_shader_dir(config.shader)
+    sapien.render.set_ray_tracing_samples_per_pixel(config.spp)
+    sapien.render.set_ray_tracing_denoiser("none")
+    try:
+        yield
+    finally:
+        sapien.render.set_camera_shader_dir("default")
+
+
 def use_flat_brdf_lut(scene, camera) -> bool:
     """Give `camera` a 1 x 1 zero BRDF lookup table instead of the one SAPIEN would compute; True if it did.
 
@@ -63,6 +82,19 @@ def use_flat_brdf_lut(scene, camera) -> bool:
     zero = np.zeros((1, 1, 4), np.float32)
     camera.set_texture("BRDFLUT", sapien.render.RenderTexture(zero, 2, "R32G32B32A32Sfloat", 1, "nearest", "edge"))
     return True
+
+
+def install_brdf_lut(camera) -> None:
+    """Give `camera` opdsynth's split-sum BRDF table (render/envmaps.py: numpy, 64 x 64, ~0.1 s once per
+    process) instead of SAPIEN's computed one (seconds on lavapipe) or the flat zero one, which would silently
+    drop the environment map's reflections: SAPIEN only looks for a map when a camera is made
+    (docs/realism.md)."""
+    import sapien
+
+    from opdsynth.render.envmaps import brdf_lut
+
+    table = sapien.render.RenderTexture(brdf_lut(), 2, "R32G32B32A32Sfloat", 1, "linear", "edge")
+    camera.set_texture("BRDFLUT", table)
 
 
 @dataclass(frozen=True)
@@ -110,12 +142,18 @@ class SapienRenderer:
             self.scene = sapien.Scene()
         except RuntimeError as e:
             raise RendererUnavailable(f"{e}. {INSTALL_HINT}") from None
-        self.color_u8 = config.supersample == 1 and not float_color
-        self._computed_brdf_lut = computed_brdf_lut
+        self.ray_traced = config.shader == "rt"
+        # the path tracer hands Color back as float whatever the picture format asks
+        self.color_u8 = config.supersample == 1 and not float_color and not self.ray_traced
+        self._computed_brdf_lut = computed_brdf_lut or self.ray_traced
         self.flat_brdf_lut = False  # set by add_camera: whether the cameras got the flat table
         self.camera = self.add_camera("opdsynth")
         self._lights = []
         self.articulation = None
+        self._materials: list | None = None  # (link name, RenderMaterial, original values) once asked for
+        self._environment: str | None = None  # the KTX file of the environment map set, if any
+        self._cubemaps: dict[str, object] = {}  # loaded RenderCubemaps by file
+        self._environment_sets: dict[str | None, dict[str, EnvironmentMap]] = {}
         self.link_names: list[str] = []
         self._entity_to_link: np.ndarray | None = None
 
@@ -123,8 +161,11 @@ class SapienRenderer:
         """A camera of this renderer's kind in its scene: image size, field of view, Color format, BRDF table."""
         ss = self.config.size * self.config.supersample
         with _picture_format("Color", "r8g8b8a8unorm" if self.color_u8 else None, self.sapien):
-            camera = self.scene.add_camera(name, ss, ss, math.radians(self.config.fov_deg), 0.01, 100.0)
+            with _shader(self.config, self.sapien):
+                camera = self.scene.add_camera(name, ss, ss, math.radians(self.config.fov_deg), 0.01, 100.0)
         self.flat_brdf_lut = not self._computed_brdf_lut and use_flat_brdf_lut(self.scene, camera)
+        if not self._computed_brdf_lut and not self.flat_brdf_lut:  # a map is set: opdsynth's table
+            install_brdf_lut(camera)
         return camera
 
     def warm_up(self) -> dict[str, float]:
@@ -160,9 +201,82 @@ class SapienRenderer:
         self._set_lights(light)
 
     def unload(self) -> None:
+        self._materials = None
         if self.articulation is not None:
             self.scene.remove_articulation(self.articulation)
             self.articulation = None
+
+    # ---- randomised looks (render/randomize.py) -----------------------------------------------------------
+    def set_light_draw(self, light: LightDraw) -> None:
+        """Colours, intensities and directions of the loaded lights, changed in place: the count stays (a new
+        count rebuilds SAPIEN's pipeline)."""
+        if len(light.directions) != len(self._lights):
+            raise ValueError(f"a light draw of {len(light.directions)} lights for a scene of {len(self._lights)}")
+        self.scene.set_ambient_light(list(light.ambient_rgb))
+        for lt, d, c in zip(self._lights, light.directions, light.colors_rgb, strict=True):
+            lt.color = list(c)
+            lt.pose = self.sapien.Pose([0, 0, 0], self.sapien.math.shortest_rotation([1, 0, 0], list(d)))
+
+    def _material_parts(self) -> list:
+        """Every mesh part's material of the loaded object, with its values as loaded (each load copies them)."""
+        if self._materials is None:
+            sapien, self._materials = self.sapien, []
+            for link in self.articulation.get_links():
+                body = link.entity.find_component_by_type(sapien.render.RenderBodyComponent)
+                for shape in body.render_shapes if body else []:
+                    for part in shape.get_parts():
+                        m = part.material
+                        loaded = (list(m.base_color), m.base_color_texture, m.roughness, m.metallic, m.specular)
+                        self._materials.append((link.name, m, loaded))
+        return self._materials
+
+    def set_material_draws(self, draws: tuple[LinkMaterialDraw, ...]) -> None:
+        """Shift roughness, metallic and specular of each link's parts from their loaded values; a link with a
+        new colour loses its texture and keeps its alpha. Segmentation is untouched."""
+        by_link = {d.link: d for d in draws}
+        for link, m, (color, texture, rough, metal, spec) in self._material_parts():
+            d = by_link[link]
+            m.roughness = min(max(rough + d.roughness_shift, 0.0), 1.0)  # not np.clip: 5 us a scalar
+            m.metallic = min(max(metal + d.metallic_shift, 0.0), 1.0)
+            m.specular = min(max(spec + d.specular_shift, 0.0), 1.0)
+            if d.base_color is None:
+                m.base_color, m.base_color_texture = color, texture
+            else:
+                m.base_color, m.base_color_texture = [*d.base_color, color[3]], None
+
+    def environment_maps(self, folder: str | None) -> dict[str, EnvironmentMap]:
+        """The maps of `folder` (None: opdsynth's own) by name, made into KTX files the first time ever and
+        found in the cache after (render/envmaps.py); once per process."""
+        if folder not in self._environment_sets:
+            from opdsynth.render.envmaps import environment_maps
+
+            found = environment_maps(None if folder is None else Path(folder))
+            self._environment_sets[folder] = {m.name: m for m in found}
+        return self._environment_sets[folder]
+
+    def set_environment_map(self, env: EnvironmentMap | None) -> None:
+        """Light the scene with `env` (None: no map, the ambient light alone). The same map again costs
+        nothing; another rebuilds SAPIEN's pipeline (tens of ms). With a map the camera gets opdsynth's BRDF
+        table, whatever it was made with."""
+        key = None if env is None else str(env.ktx)
+        if key == self._environment:
+            return
+        if env is None:
+            self.scene.render_system.cubemap = None
+        else:
+            if key not in self._cubemaps:
+                self._cubemaps[key] = self.sapien.render.RenderCubemap(key)
+            self.scene.render_system.cubemap = self._cubemaps[key]
+            if self.flat_brdf_lut:
+                install_brdf_lut(self.camera)
+                self.flat_brdf_lut = False
+        self._environment = key
+
+    def restore_materials(self) -> None:
+        """The loaded object's materials as loaded."""
+        for _, m, (color, texture, rough, metal, spec) in self._materials or []:
+            m.base_color, m.base_color_texture = color, texture
+            m.roughness, m.metallic, m.specular = rough, metal, spec
 
     def _set_lights(self, light: LightSpec) -> None:
         for lt in self._lights:
@@ -202,7 +316,8 @@ class SapienRenderer:
         self.camera.take_picture()
         color, position, seg = (self.camera.get_picture(name) for name in PICTURES)
         ss = self.config.supersample
-        on = position[..., 3] < 1.0
+        # the path tracer's Position is not marked on empty pixels; its segmentation is
+        on = seg[..., 1] > 0 if self.ray_traced else position[..., 3] < 1.0
         depth = np.where(on, -position[..., 2], np.float32(0.0))
         eid = seg[..., 1]
         link_ids = self._entity_to_link[np.where(eid < len(self._entity_to_link), eid, 0)]

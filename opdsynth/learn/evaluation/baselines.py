@@ -3,7 +3,8 @@
 Both choose an axis among the three object-frame axes and an origin among the 27 corners, edge centres,
 face centres and centre of the object's ANOCS box (scaled by the GT object box of urdf-attr.json, as in
 the paper), then map them to the camera frame with the extrinsic of the detection (`extrinsic`, 16
-column-major numbers, when the prediction file has it, as OpdRcnn-O writes) or else the GT camera.
+column-major numbers, when the prediction file has it, as OpdRcnn-O writes) or else the GT camera; in scene
+data (obj_info.json) a detection that carries its GT `object_key` uses that object's box and `object_pose`.
 RandMot also draws the part category and the motion type at random; MostFreq takes, per predicted part
 category, the most frequent type, axis and origin of the training split.
 """
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPES, extrinsic_matrix
-from opdsynth.learn.evaluation.ground_truth import GroundTruth
+from opdsynth.learn.evaluation.ground_truth import GroundTruth, motion_cam
 
 BASELINES = ("randmot", "mostfreq")
 ANOCS_CANDIDATES = np.array(list(itertools.product((-0.5, 0.0, 0.5), repeat=3)), dtype=np.float64)  # (27, 3)
@@ -32,20 +33,18 @@ def gt_detections(gt: GroundTruth) -> list[dict[str, Any]]:
         rle = gt.coco.annToRLE(ann)
         counts = rle["counts"].decode("ascii") if isinstance(rle["counts"], bytes) else rle["counts"]
         m = ann["motion"]
-        out.append(
-            {
-                "image_id": ann["image_id"],
-                "category_id": ann["category_id"],
-                "bbox": [float(v) for v in ann["bbox"]],
-                "score": 1.0,
-                "segmentation": {"size": [int(v) for v in rle["size"]], "counts": counts},
-                "motion": {
-                    "type": m["type"],
-                    "axis": list(m["current_axis"]),
-                    "origin": list(m["current_origin"]),
-                },
-            }
-        )
+        axis, origin = motion_cam(m)
+        det = {
+            "image_id": ann["image_id"],
+            "category_id": ann["category_id"],
+            "bbox": [float(v) for v in ann["bbox"]],
+            "score": 1.0,
+            "segmentation": {"size": [int(v) for v in rle["size"]], "counts": counts},
+            "motion": {"type": m["type"], "axis": list(axis), "origin": list(origin)},
+        }
+        if "object_key" in ann:  # scenes: the baselines place motion in this part's object (obj_info.json)
+            det["object_key"] = ann["object_key"]
+        out.append(det)
     return out
 
 
@@ -83,7 +82,7 @@ def motion_statistics(train_gt: GroundTruth) -> MotionStatistics:
         types[c][m["type"]] += 1
         axes[c][int(np.argmax(np.abs(axis_obj)))] += 1
         if m["type"] == "rotation":
-            centre, extent = _object_box(train_gt.model_attributes(ann["image_id"]))
+            centre, extent = _box_of(train_gt, ann)
             origin_anocs = (np.asarray(m["origin_obj"], dtype=np.float64) - centre) / extent
             origins[c][_nearest_candidate(origin_anocs, axis_obj / extent)] += 1
     total_types = sum(types.values(), Counter())
@@ -103,13 +102,23 @@ def motion_statistics(train_gt: GroundTruth) -> MotionStatistics:
 
 
 def _world_from_camera(gt: GroundTruth, detection: dict[str, Any]) -> np.ndarray:
+    """Camera-to-object of a detection: its own `extrinsic`, its GT object's `object_pose` (scenes), or the
+    image's extrinsic (single objects: the world is the object frame)."""
     if detection.get("extrinsic") is not None:
         return np.reshape(np.asarray(detection["extrinsic"], dtype=np.float64), (4, 4)).T
+    info = gt.object_info(detection)
+    if info is not None:
+        return np.reshape(np.asarray(info["object_pose"], dtype=np.float64), (4, 4)).T
     return extrinsic_matrix(gt.coco.imgs[detection["image_id"]])
 
 
+def _box_of(gt: GroundTruth, record: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """The all-closed box of a record's object: obj_info.json's (scenes) or urdf-attr.json's."""
+    return _object_box(gt.object_info(record) or gt.model_attributes(record["image_id"]))
+
+
 def _with_motion(gt: GroundTruth, det: dict[str, Any], category: int, mtype: str, axis_i: int, origin_i: int):
-    centre, extent = _object_box(gt.model_attributes(det["image_id"]))
+    centre, extent = _box_of(gt, det)
     axis_obj = OBJECT_AXES[axis_i]
     origin_obj = centre + extent * ANOCS_CANDIDATES[origin_i]
     t_world_cam = _world_from_camera(gt, det)

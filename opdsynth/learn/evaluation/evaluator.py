@@ -6,7 +6,9 @@ score within (image, category) as pycocotools does; a matched detection that fai
 a false positive for that criterion and still consumes its GT (OPD's `MotionCocoEval`).
 
 Part-averaged (categories drawer/door/lid): PDet (matched), +M (motion type), +MA (+ axis within 10°),
-+MAO (+ origin within 0.25 diagonal for rotations). Motion-averaged (`_mt`: the GT category is the GT
++MAO (+ origin within 0.25 diagonal for rotations). The diagonal is the matched GT part's object's: from
+obj_info.json by the annotation's `object_key` in scene data (as OPDMulti's evaluator), else the image's model's
+(urdf-attr.json, as OPD's). GT motion is OPD's `current_*` or, in OPDMulti-flavoured data, `axis`/`origin`. Motion-averaged (`_mt`: the GT category is the GT
 motion type, the detection category its predicted type): MDet, +MA, +MAO.
 """
 
@@ -25,7 +27,7 @@ from pycocotools import mask as mask_utils
 from pycocotools.cocoeval import COCOeval
 
 from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPE_NAMES, MOTION_TYPES
-from opdsynth.learn.evaluation.ground_truth import GroundTruth, check_predictions
+from opdsynth.learn.evaluation.ground_truth import GroundTruth, check_predictions, motion_cam
 from opdsynth.learn.evaluation.metrics import (
     average_precision,
     axis_error_deg,
@@ -114,10 +116,11 @@ def match_predictions(
                 rows["pred_axis"].append(d["motion"]["axis"])
                 rows["pred_origin"].append(d["motion"]["origin"])
                 a = g_anns[m]["motion"] if m >= 0 else None
+                axis, origin = motion_cam(a) if a else ([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
                 rows["gt_type"].append(MOTION_TYPES[a["type"]] if a else -1)
-                rows["gt_axis"].append(a["current_axis"] if a else [0.0, 0.0, 1.0])
-                rows["gt_origin"].append(a["current_origin"] if a else [0.0, 0.0, 0.0])
-                rows["diag"].append(gt.diagonal(image_id) if a else 1.0)
+                rows["gt_axis"].append(axis)
+                rows["gt_origin"].append(origin)
+                rows["diag"].append(gt.part_diagonal(g_anns[m]) if a else 1.0)
     n = len(rows["score"])
     matched = np.array(rows["matched"], dtype=bool).reshape(n)
     axis_err = np.full(n, np.nan)

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from pycocotools.coco import COCO
 
+from opdsynth.dataset.obj_info import load_obj_info
 from opdsynth.dataset.reader import (
     MOTION_TYPES,
     annotation_path,
@@ -23,21 +24,42 @@ from opdsynth.dataset.reader import (
 )
 
 
-class GroundTruth:
-    """The GT of one split: a pycocotools COCO plus the per-model diagonals of urdf-attr.json."""
+def motion_cam(motion: dict[str, Any]) -> tuple[list[float], list[float]]:
+    """(axis, origin) of a GT motion in its image's camera frame: OPD's `current_*` (OpenGL camera), or OPDMulti's
+    `axis`/`origin` (OpenCV camera) in data of that flavour."""
+    if "current_axis" in motion:
+        return motion["current_axis"], motion["current_origin"]
+    return motion["axis"], motion["origin"]
 
-    def __init__(self, coco: COCO, model_attr: dict[str, dict[str, Any]]) -> None:
+
+class GroundTruth:
+    """The GT of one split: a pycocotools COCO plus the per-model diagonals of urdf-attr.json and, for scenes, the
+    per-object records of obj_info.json (OPDMulti's): a part's diagonal is then its own object's."""
+
+    def __init__(
+        self,
+        coco: COCO,
+        model_attr: dict[str, dict[str, Any]],
+        obj_info: dict[str, dict[str, Any]] | None = None,
+    ) -> None:
         self.coco = coco
         self.model_attr = model_attr
+        self.obj_info = obj_info
         self.image_ids = sorted(coco.imgs)
 
     @classmethod
     def from_dir(cls, data_dir: Path, split: str) -> GroundTruth:
-        return cls(load_coco(annotation_path(data_dir, split)), load_model_attributes(data_dir))
+        coco = load_coco(annotation_path(data_dir, split))
+        return cls(coco, load_model_attributes(data_dir), load_obj_info(data_dir))
 
     @classmethod
-    def from_dict(cls, dataset: dict[str, Any], model_attr: dict[str, dict[str, Any]]) -> GroundTruth:
-        return cls(coco_from_dict(copy.deepcopy(dataset)), model_attr)
+    def from_dict(
+        cls,
+        dataset: dict[str, Any],
+        model_attr: dict[str, dict[str, Any]],
+        obj_info: dict[str, dict[str, Any]] | None = None,
+    ) -> GroundTruth:
+        return cls(coco_from_dict(copy.deepcopy(dataset)), model_attr, obj_info)
 
     def subset(self, image_ids: Iterable[int]) -> GroundTruth:
         """The same GT restricted to some of its images (ids keep their values)."""
@@ -51,7 +73,7 @@ class GroundTruth:
             "images": [i for i in dataset["images"] if i["id"] in keep],
             "annotations": [a for a in dataset.get("annotations", []) if a["image_id"] in keep],
         }
-        return GroundTruth(coco_from_dict(copy.deepcopy(sub)), self.model_attr)
+        return GroundTruth(coco_from_dict(copy.deepcopy(sub)), self.model_attr, self.obj_info)
 
     def annotations(self, image_id: int) -> list[dict[str, Any]]:
         return self.coco.imgToAnns.get(image_id, [])
@@ -65,6 +87,24 @@ class GroundTruth:
 
     def diagonal(self, image_id: int) -> float:
         return float(self.model_attributes(image_id)["diameter"])
+
+    def object_info(self, record: dict[str, Any]) -> dict[str, Any] | None:
+        """The obj_info.json entry of a GT annotation (or a detection that carries its `object_key`); None for
+        data without obj_info.json. A key missing from a dataset that has the file raises."""
+        key = record.get("object_key")
+        if self.obj_info is None or key is None:
+            return None
+        if key not in self.obj_info:
+            raise KeyError(f"object_key {key!r} of image {record.get('image_id')} is missing from obj_info.json")
+        return self.obj_info[key]
+
+    def part_diagonal(self, annotation: dict[str, Any]) -> float:
+        """The origin normaliser of one GT part: its object's diagonal (obj_info.json, as OPDMulti's evaluator
+        looks it up by `object_key`), else the image's model diagonal (urdf-attr.json, as OPD's)."""
+        info = self.object_info(annotation)
+        if info is not None:
+            return float(info["diagonal"])
+        return self.diagonal(annotation["image_id"])
 
 
 def check_predictions(predictions: Iterable[dict[str, Any]], gt: GroundTruth) -> list[dict[str, Any]]:

@@ -1,0 +1,11 @@
+"""Stage 2b, scenes: a room of several articulated objects in, one shard of the dataset out.
+
+`geometry.py` measures each object once from its meshes (all-closed box, each part's box along its opening) and
+holds the per-category size priors; `plan.py` draws, purely from seeds, a room (floor and 2-3 walls), the
+objects' scales, poses and joint states (openings clamped so that they clear walls and neighbours) and the
+cameras; `sapien_scene.py` builds that room in SAPIEN and renders it; `pipeline.py` renders one scene end to end
+(visible-only masks, motion in the camera frame with the room as the world) and writes its images, obj_info
+entries and shard, and runs many scenes as tasks (SceneTask, which batch's executors run through their hook) with
+resume by config hash; `flavours.py` writes the records for OPD's loader or OPDMulti's; `check.py` re-renders a
+written dataset and compares its masks. Imports assets, dataset and render.
+"""

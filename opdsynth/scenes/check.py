@@ -1,0 +1,137 @@
+"""Re-render a written scene dataset and compare: each mask must be exactly its part's visible pixels in the
+segmentation render of the same scene, state and camera (`opdsynth validate DIR --data-root ROOT`).
+
+The scene is rebuilt from what its images record (`opdsynth.scene`: walls, supports, each object's model, scale,
+pose and joint values) and the objects' manifest records (their parts' links), not re-planned, so it checks the
+files against the renderer whatever produced them.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from opdsynth.assets.manifest import SPLITS, ObjectRecord
+from opdsynth.dataset.validate import extrinsic16
+from opdsynth.dataset.writer import DatasetPaths
+from opdsynth.render.plan import LightSpec
+from opdsynth.scenes.camera import CameraSpec
+from opdsynth.scenes.plan import (
+    ObjectState,
+    PlacedObject,
+    RoomSpec,
+    ScenePlan,
+    SceneState,
+    SupportBox,
+    Wall,
+    floor_box,
+)
+
+T_GL_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+GREY = (0.7, 0.7, 0.7)
+
+
+def _box(b) -> tuple:
+    return (tuple(float(v) for v in b[0]), tuple(float(v) for v in b[1]))
+
+
+def plan_of_record(scene: dict, records: Mapping[int, ObjectRecord]) -> ScenePlan:
+    """A ScenePlan that builds the scene an image's `opdsynth.scene` describes (state 0 = its joint values)."""
+    room = scene["room"]
+    walls = tuple(Wall(w["name"], tuple(w["normal"]), _box(w["box"]), GREY) for w in room["walls"])
+    size = tuple(room["size_m"])
+    height = max(w.box_room[1][2] for w in walls)
+    spec = RoomSpec(room["layout"], size, height, walls, floor_box(room["layout"], size), GREY)
+    supports = tuple(SupportBox(s["name"], _box(s["box"]), GREY) for s in scene["supports"])
+    objects, states = [], []
+    for o in scene["objects"]:
+        if o["model_id"] not in records:
+            raise KeyError(f"scene {scene['scene_id']}: object {o['model_id']} is not in the manifest")
+        T = np.reshape(o["pose_room"], (4, 4)).T
+        objects.append(
+            PlacedObject(
+                o["instance"], records[o["model_id"]], o["scale"], 0.0, tuple(map(tuple, T)), o["wall"],
+                o["support"], _box(o["box_room"]), 0.0, o["diagonal"],
+            )
+        )  # fmt: skip
+        states.append(ObjectState(o["instance"], o["state_kind"], (), tuple(o["qpos"].items())))
+    light = LightSpec(0.5, ((0.0, 0.0, -1.0),), (1.0,))
+    state = SceneState(0, tuple(states))
+    return ScenePlan(scene["scene_id"], 0, scene["split"], spec, supports, tuple(objects), (state,), (), light)
+
+
+def _placed(o: dict) -> list:
+    return [o["instance"], o["model_id"], o["scale"], o["pose_room"]]
+
+
+def _camera_of(img: dict) -> CameraSpec:
+    meta = img["opdsynth"]
+    fov = meta["fov_deg"] if "fov_deg" in meta else img["camera"]["intrinsic"]["fov"]
+    return CameraSpec(int(img["width"]), int(img["height"]), float(fov))
+
+
+def check_scene_renders(
+    root: Path | str, records: Mapping[int, ObjectRecord], data_root: Path | str, limit: int | None = None
+) -> list[str]:
+    """Problems (empty: every mask equals its part's pixels in the re-render) over the scene images of a dataset,
+    at most `limit` images. Needs SAPIEN."""
+    from pycocotools import mask as mask_utils
+
+    from opdsynth.render.plan import RenderConfig
+    from opdsynth.scenes.sapien_scene import SceneRenderer
+
+    paths = DatasetPaths(Path(root))
+    problems: list[str] = []
+    renderers: dict[CameraSpec, SceneRenderer] = {}
+    checked = 0
+    try:
+        for split in SPLITS:
+            path = paths.annotations(split)
+            if not path.is_file():
+                continue
+            coco = json.loads(path.read_text())
+            anns: dict[int, list] = {}
+            for a in coco["annotations"]:
+                anns.setdefault(a["image_id"], []).append(a)
+            built = None
+            for img in coco["images"]:
+                scene = (img.get("opdsynth") or {}).get("scene")
+                if scene is None or (limit is not None and checked >= limit):
+                    continue
+                cam = _camera_of(img)
+                if cam not in renderers:
+                    renderers[cam] = SceneRenderer(RenderConfig(size=cam.height, fov_deg=cam.fov_deg), cam)
+                renderer = renderers[cam]
+                plan = plan_of_record(scene, records)
+                layout = (id(renderer), json.dumps([scene["room"], scene["supports"], [_placed(o) for o in scene["objects"]]]))  # fmt: skip
+                if built != layout:  # the same scene in another state or view is not built again
+                    renderer.build(plan, data_root)
+                    built = layout
+                renderer.set_state(plan.states[0])
+                T = np.reshape(extrinsic16(img["camera"]), (4, 4)).T
+                if isinstance(img["camera"]["extrinsic"], list):  # opdmulti: camera(OpenCV)-to-room
+                    T = T @ T_GL_CV
+                frame = renderer.render(T)
+                index = {key: i + 1 for i, key in enumerate(renderer.links)}
+                objects = {o.instance: o for o in plan.objects}
+                for a in anns.get(img["id"], []):
+                    obj = objects[a["instance_id"]]
+                    part_id = int(a["motion"]["partId"])
+                    part = next(p for p in obj.record.parts if p.part_id == part_id)
+                    want = np.isin(frame.link_ids, [index[(obj.instance, n)] for n in part.links])
+                    seg = a["segmentation"]
+                    rle = mask_utils.merge(mask_utils.frPyObjects(seg, a["height"], a["width"])) if isinstance(seg, list) else seg  # fmt: skip
+                    got = mask_utils.decode(rle).astype(bool)
+                    if not np.array_equal(got, want):
+                        problems.append(
+                            f"{img['file_name']}: {a['object_key']} part {part_id}: the mask differs from the part's "
+                            f"pixels in the re-render in {int((got != want).sum())} px"
+                        )
+                checked += 1
+    finally:
+        for r in renderers.values():
+            r.close()
+    return problems
