@@ -1,9 +1,10 @@
-# opdsynth: `make demo` renders the embedded demo, `make test` runs the tests. Both set up first.
+# opdsynth: `make demo` renders the embedded demo and 3 scenes of it, `make test` runs the tests. Both set up first.
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.opdsynth-installed
 DEMO_OUT ?= out/demo
+DEMO_SCENES_OUT ?= $(DEMO_OUT)_scenes
 # Extra arguments for a tiny run (tests/test_smoke_targets.py runs every target the README names that way):
 # DEMO_ARGS to `opdsynth render` of demo; BENCH_*_ARGS to the benchmark scripts (the last of a repeated flag wins).
 DEMO_ARGS ?=
@@ -29,6 +30,8 @@ $(STAMP): requirements.lock pyproject.toml
 
 demo: setup
 	$(BIN)/opdsynth render --objects demo --out $(DEMO_OUT) $(DEMO_ARGS)
+	$(BIN)/opdsynth render --manifest $(DEMO_OUT)/assets/manifest.json --objects all --scenes 3 --views 2 \
+		--out $(DEMO_SCENES_OUT) $(DEMO_ARGS)
 
 test: setup
 	$(BIN)/python -m pytest -q -ra
@@ -77,3 +80,9 @@ bench-train-steps: setup
 # evaluated on the real objects' test split (slow: about an hour on 2 CPU cores; results in out/transfer/).
 bench-transfer: setup
 	$(BIN)/python benchmarks/transfer.py --out out/transfer
+
+# The GPU check (scripts/gpu_check.sh): on a GPU machine without a package registry, one command of at most 10
+# minutes that writes out/gpu_check.json; no `setup` (it installs from the wheels of scripts/gpu_wheels.sh).
+.PHONY: gpu-check
+gpu-check:
+	bash scripts/gpu_check.sh $(GPU_CHECK_ARGS)

@@ -74,6 +74,9 @@ def render_cmd(
     keep_exact_depth: bool = typer.Option(
         False, "--keep-exact-depth", help="With depth noise, also write the exact depth to depth_exact/."
     ),
+    envmaps: Path = typer.Option(
+        None, "--envmaps", help="Folder of environment maps (.ktx, lat-long images) for --randomize full."
+    ),
     shader: str = typer.Option("default", "--shader", help="default (raster) | rt (ray tracing: a GPU feature)."),
     spp: int = typer.Option(2, "--spp", help="Ray-tracing samples per pixel (--shader rt)."),
     scenes: int = typer.Option(0, "--scenes", help="Render N rooms of 2-5 of the objects instead."),
@@ -101,7 +104,7 @@ def render_cmd(
             max_mesh_mb=max_mesh_mb,
             encode_threads=encode_threads,
             randomize_fixed_links=randomize_fixed_links,
-            randomize=randomize_config(randomize, randomize_file, keep_exact_depth),
+            randomize=randomize_config(randomize, randomize_file, keep_exact_depth, envmaps),
             shader=shader,
             spp=spp,
         )
@@ -181,9 +184,12 @@ def _render_scenes(
 ) -> None:
     """--scenes N: rooms of several of the resolved objects (opdsynth/scenes/), one task per scene through the
     same executors as objects (--workers, --executor, --shard, --force, --timeout); complete scenes are skipped."""
-    from opdsynth.batch.executors import run_pool, run_ray
+    import json
+
+    from opdsynth.assets.coverage import CoverageRow, coverage_table
+    from opdsynth.batch.executors import WorkerPool, run_pool, run_ray
     from opdsynth.batch.runner import Terminated, resolve_objects, sigterm_raises
-    from opdsynth.scenes.pipeline import render_scenes
+    from opdsynth.scenes.pipeline import SceneWarmUp, render_scenes, scene_report_path
     from opdsynth.scenes.plan import SceneConfig
 
     def on_scene(r) -> None:
@@ -197,12 +203,15 @@ def _render_scenes(
     def execute(tasks):
         if cfg.executor == "ray":
             return run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
-        return run_pool(tasks, cfg.workers, cfg.timeout_s, cfg.retries)
+        return run_pool(tasks, cfg.workers, cfg.timeout_s, cfg.retries, pool=pool)
 
+    pool = None
     try:
         scene_cfg = SceneConfig(
             render=cfg.render, views=cfg.render.views, flavour=flavour, camera=camera, min_part_frac=min_part_frac
         )
+        if cfg.executor == "local" and cfg.workers >= 1:  # started now: their warm-up overlaps the planning
+            pool = WorkerPool(min(cfg.workers, count), warm=SceneWarmUp(scene_cfg))
         manifest, root = resolve_objects(cfg)
         with sigterm_raises():
             results = render_scenes(
@@ -216,12 +225,22 @@ def _render_scenes(
                 execute=execute if cfg.workers >= 1 or cfg.executor == "ray" else None,
                 force=cfg.force,
                 shard=cfg.shard,
+                failures=manifest.failures,
             )
     except (ValueError, RuntimeError) as e:
         error(console, e)
         raise typer.Exit(2) from None
     except (KeyboardInterrupt, Terminated) as e:
         raise typer.Exit(_stopped(cfg.out, e)) from None
+    finally:
+        if pool is not None:
+            pool.close()
+    report = json.loads(scene_report_path(cfg.out, cfg.shard).read_text())
+    for f in (f for f in report["failures"] if "model_id" in f):
+        say(console, (f"left out object {f['model_id']}", "yellow"), f" ({f['category']}): {f['error']}")
+    rows = [CoverageRow(c, v["found"], v["kept"], v["dropped"]) for c, v in report["coverage"]["per_category"].items()]  # fmt: skip
+    cov = coverage_table(rows)
+    console.print(plain_table(cov[0], cov[1:], title="coverage: objects found, kept, dropped by reason"))
     done = [r for r in results if r.ok and not r.skipped]
     failed = [r for r in results if not r.ok]
     say(

@@ -380,3 +380,37 @@ def test_cli_scene_options_are_checked(tmp_path):
     out = refused("--out", tmp_path / "y", "--scenes", "1", "--flavour", "opdmultii")
     assert "opdmultii" in out and "opd, opdmulti" in out
     assert "default, opdmulti" in refused("--out", tmp_path / "z", "--scenes", "1", "--camera", "wide")
+
+
+def test_stats_count_the_objects_in_each_scene_image(sets, tmp_path):
+    """`opdsynth stats` on scenes: objects per image, the share with two or more objects with parts, the
+    visible_fraction histogram, and each object under its own category (no "Scene" object)."""
+    from opdsynth.inspect.stats import stats_markdown, write_stats
+
+    for flavour, root in sets.items():
+        stats, paths = write_stats(root, tmp_path / flavour)
+        images, anns, per_image = [], [], {}
+        for path in sorted((root / "annotations").glob("MotionNet_*.json")):
+            data = json.loads(path.read_text())
+            images += data["images"]
+            anns += data["annotations"]
+            per_image.update({(path.name, img["id"]): set() for img in data["images"]})  # ids restart per split
+            for a in data["annotations"]:
+                per_image[(path.name, a["image_id"])].add(a["instance_id"])
+        with_parts = [len(v) for v in per_image.values()]
+        expected = sum(n >= 2 for n in with_parts) / len(with_parts)
+        assert stats.scenes["share_two_or_more_with_parts"] == pytest.approx(expected), flavour
+        assert stats.scenes["objects_with_parts_per_image"] == {
+            str(k): with_parts.count(k) for k in sorted(set(with_parts))
+        }
+        in_scene = [len(img["opdsynth"]["scene"]["objects"]) for img in images]
+        assert stats.scenes["images"] == len(images)
+        assert sum(stats.scenes["objects_per_image"].values()) == len(images)
+        assert stats.scenes["objects_per_image"] == {str(k): in_scene.count(k) for k in sorted(set(in_scene))}
+        counts, _ = np.histogram([a["visible_fraction"] for a in anns], bins=10, range=(0.0, 1.0))
+        assert stats.scenes["visible_fraction_counts"] == counts.tolist() and sum(counts) == len(anns)
+        assert "Scene" not in stats.categories
+        models = {a["model_id"] for a in anns}
+        assert stats.split_totals["total"]["objects"] == len(models) and len(models) >= 2, flavour
+        assert paths["scenes_chart"].stat().st_size > 0 and "## Scenes" in stats_markdown(stats)
+        assert json.loads(paths["json"].read_text())["scenes"] == stats.scenes

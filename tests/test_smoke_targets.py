@@ -40,6 +40,10 @@ SMOKED = {
     "benchmarks/bench_scenes.py": "tiny run",
     "scripts/setup_system.sh": "syntax check (installs system packages)",
     "scripts/check_motion_proofs.py": "run on the tiny demo",
+    "make gpu-check": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
+    "scripts/gpu_check.sh": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
+    "scripts/gpu_check.py": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
+    "scripts/gpu_wheels.sh": "run with a fake pip (tests/test_gpu_check.py)",
 }
 
 
@@ -111,6 +115,7 @@ def demo(tmp_path_factory, require_renderer) -> Path:
     p = make("demo", f"DEMO_OUT={out}", f"DEMO_ARGS={TINY_DEMO}", timeout=300)
     assert p.returncode == 0, p.output
     assert "2 rendered, 0 already complete, 0 failed" in p.output, p.output
+    assert "3 scenes rendered, 0 already complete, 0 failed" in p.output, p.output
     return out
 
 
@@ -120,6 +125,8 @@ def test_make_demo(demo):
     report = json.loads((demo / "report.json").read_text())
     assert report["objects"]["rendered"] == 2 and report["images"] > 0
     assert len(list((demo / "train").glob("*.png"))) == report["images_per_split"]["train"]
+    scenes = json.loads((demo.with_name("demo_scenes") / "report.json").read_text())  # DEMO_SCENES_OUT
+    assert scenes["mode"] == "scenes" and scenes["scenes"]["rendered"] == 3 and scenes["images"] > 0
 
 
 @pytest.mark.render

@@ -123,7 +123,7 @@ def _worker_main(conn, parent_pid: int, lp_threads: int, warm: tuple | None, die
     if warm is not None:  # started ahead of its tasks: pay the start-up while the parent relabels and plans
         t0 = time.perf_counter()
         try:
-            _renderer_of(*warm)[0].warm_up()
+            warm.warm_up() if hasattr(warm, "warm_up") else _renderer_of(*warm)[0].warm_up()  # scenes: SceneWarmUp
             warmed = time.perf_counter() - t0
         except Exception as e:  # noqa: BLE001 - the first task makes the renderer again and reports the error
             _WORKER_STATE.clear()
@@ -207,8 +207,9 @@ def _remove_leftovers(task: ObjectTask, pid: int) -> None:
 
 
 class WorkerPool:
-    """Renderer processes; started ahead of their tasks with `warm` = (RenderConfig, backgrounds dir), each makes
-    its renderer and draws one empty frame while the parent is still relabelling and planning."""
+    """Renderer processes; started ahead of their tasks with `warm` = (RenderConfig, backgrounds dir), or an object
+    with a `warm_up()` method (scenes.pipeline.SceneWarmUp), each makes its renderer and draws one empty frame
+    while the parent is still relabelling and planning."""
 
     def __init__(self, workers: int, warm: tuple | None = None):
         self.ctx = mp.get_context("spawn")  # a fresh interpreter: no Vulkan state inherited through fork

@@ -19,6 +19,7 @@ from pathlib import Path
 from opdsynth.assets.manifest import PART_LABELS, SPLITS
 from opdsynth.inspect.charts import FORMATS as CHART_FORMATS
 from opdsynth.inspect.coco import LABEL_COLOURS, MOTION_TYPES, label_of, load_split, model_id_of
+from opdsynth.inspect.scene_stats import SceneCounter, scene_objects, scenes_chart, scenes_markdown
 
 COMPOSITION_ORDER = ("door", "drawer", "lid")  # the paper's icon order
 TOP_COMPOSITIONS = 15
@@ -46,15 +47,17 @@ class DatasetStats:
     part_types: dict[str, dict[str, dict[str, int]]]  # split|total -> parts|part_images|motion_images|annotations
     split_totals: dict[str, dict[str, int]]  # split -> objects|parts|images|annotations
     compositions: tuple[dict, ...]  # {composition, door, drawer, lid, objects, by_category}, most objects first
+    scenes: dict | None = None  # scene images only (scene_stats.SceneCounter.result); None without any
 
     def to_json(self) -> dict:
-        return {
+        out = {
             "splits": list(self.splits),
             "categories": self.categories,
             "part_types": self.part_types,
             "split_totals": self.split_totals,
             "compositions": list(self.compositions),
         }
+        return out if self.scenes is None else {**out, "scenes": self.scenes}
 
 
 def composition_name(counts: dict[str, int]) -> str:
@@ -74,20 +77,31 @@ def dataset_stats(root: Path) -> DatasetStats:
     split_totals: dict[str, dict[str, int]] = {}
     object_parts: dict[int, dict[str, str]] = defaultdict(dict)  # model -> part id -> label
     object_category: dict[int, str] = {}
+    scenes = SceneCounter()
     for split in present:
         data = load_split(root, split)
         parts: dict[str, set] = defaultdict(set)
         part_images, motion_images, annotations = Counter(), Counter(), Counter()
         objects = set()
         for image in data.images:
-            scene = "scene" in (image.get("opdsynth") or {})  # OPDMulti-flavoured scenes have no label
-            model, category = model_id_of(image), image.get("label", "Scene" if scene else "?")
-            objects.add(model)
-            object_category[model] = category
-            cat_objects[category][split].add(model)
-            cat_images[category][split] += 1
+            # a scene image counts each object with an annotated part under its own category, once per image
+            instances = scene_objects(image)
+            anns = data.annotations(image["id"])
+            if instances is not None:
+                scenes.add(image, anns)
+                shown = {instances[int(a["instance_id"])] for a in anns}
+            else:
+                shown = {(model_id_of(image), image.get("label", "?"))}
+            for model, category in shown:
+                objects.add(model)
+                object_category[model] = category
+                cat_objects[category][split].add(model)
+            for category in {c for _, c in shown}:
+                cat_images[category][split] += 1
             labels, motions = set(), set()
-            for a in data.annotations(image["id"]):
+            for a in anns:
+                model = instances[int(a["instance_id"])][0] if instances is not None else model_id_of(image)
+                category = object_category[model]
                 label, motion = label_of(a), a["motion"]["type"]
                 key = (model, str(a["motion"]["partId"]))
                 parts[label].add(key)
@@ -129,7 +143,12 @@ def dataset_stats(root: Path) -> DatasetStats:
         row["total"] = {k: sum(row[s][k] for s in present) for k in ("objects", "parts", "images")}
         categories[c] = row
     return DatasetStats(
-        tuple(present), categories, part_types, split_totals, _compositions(object_parts, object_category)
+        tuple(present),
+        categories,
+        part_types,
+        split_totals,
+        _compositions(object_parts, object_category),
+        scenes.result(),
     )
 
 
@@ -208,6 +227,8 @@ def stats_markdown(stats: DatasetStats) -> str:
         for r in stats.compositions[:TOP_COMPOSITIONS]
     ]
     lines += _table(["composition", "objects", "by category"], rows)
+    if stats.scenes is not None:
+        lines += scenes_markdown(stats.scenes)
     return "\n".join(lines) + "\n"
 
 
@@ -315,4 +336,6 @@ def write_stats(
     paths["markdown"].write_text(stats_markdown(stats))
     paths["json"].write_text(json.dumps(stats.to_json(), indent=1) + "\n")
     composition_chart(stats, paths["chart"])
+    if stats.scenes is not None:
+        paths["scenes_chart"] = scenes_chart(stats.scenes, out_dir / f"scenes.{chart_format}")
     return stats, paths

@@ -112,6 +112,20 @@ def object_geometry(record: ObjectRecord, data_root: Path | str, samples: int = 
     return geo
 
 
+def measure_objects(
+    records, data_root: Path | str, samples: int = OPENING_SAMPLES
+) -> tuple[dict[int, ObjectGeometry], dict[int, str]]:
+    """(geometry, errors) by model id: every record measured (object_geometry), or the reason it cannot be (a
+    missing mesh, a malformed URDF: `AssetError: <object>/<file>: <problem>`), so that scenes are drawn without it."""
+    geometry, errors = {}, {}
+    for r in records:
+        try:
+            geometry[r.model_id] = object_geometry(r, data_root, samples)
+        except (ValueError, KeyError, OSError) as e:  # AssetError is a ValueError
+            errors[r.model_id] = f"{type(e).__name__}: {e}"
+    return geometry, errors
+
+
 # ---- boxes in the room ------------------------------------------------------------------------------------
 
 

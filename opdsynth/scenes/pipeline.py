@@ -7,7 +7,8 @@ part's pixels in a render of its object alone from the same camera. Motion is in
 as the world, and in the object frame of the scaled object; the flavour (flavours.py) writes it for its loader.
 
 `render_scenes` runs scenes as tasks (SceneTask) through an executor it is given (batch.executors' pool or Ray,
-through their task hook) or in this process; a scene whose shard has its config hash is skipped.
+through their task hook; a pool started ahead warms up with SceneWarmUp) or in this process; a scene whose shard
+has its config hash is skipped.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from opdsynth.assets.manifest import ObjectRecord
+from opdsynth.assets.coverage import NO_PART, coverage_json, coverage_rows, drop_reason
+from opdsynth.assets.manifest import Failure, ObjectRecord
 from opdsynth.dataset.obj_info import merge_obj_info, scene_obj_info_path, write_scene_obj_info
 from opdsynth.dataset.writer import (
     SHARD_VERSION,
@@ -39,7 +41,7 @@ from opdsynth.render.annotate import annotate_part, build_motion
 from opdsynth.render.pipeline import NOT_IN_OUTPUT, ObjectResult, current_rss_mb, peak_rss_mb, shard_status
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, frame_name, object_key
-from opdsynth.scenes.geometry import ObjectGeometry, object_geometry
+from opdsynth.scenes.geometry import ObjectGeometry, measure_objects
 from opdsynth.scenes.plan import FIRST_SCENE_ID, PlacedObject, SceneConfig, ScenePlan, plan_scene
 from opdsynth.scenes.sapien_scene import SceneFrame, SceneRenderer
 
@@ -349,6 +351,17 @@ class SceneTask:
         return run_scene_task(self, _process_renderer(self.config))
 
 
+@dataclass(frozen=True)
+class SceneWarmUp:
+    """The `warm` of a batch.executors.WorkerPool started ahead of scene tasks: each worker makes the scene
+    renderer that SceneTask.render will reuse and draws an empty frame from each of its cameras."""
+
+    config: SceneConfig
+
+    def warm_up(self) -> dict[str, float]:
+        return _process_renderer(self.config).warm_up()
+
+
 _PROCESS: dict = {}
 
 
@@ -425,16 +438,22 @@ def render_scenes(
     execute: Executor | None = None,
     force: bool = False,
     shard: tuple[int, int] | None = None,
+    failures: Sequence[Failure] = (),
 ) -> list[ObjectResult]:
     """`count` scenes (ids first_id, first_id + 1, ...) of objects drawn from `records`: planned here, rendered by
     `execute` (tasks in, results out in any order: batch.executors.run_pool / run_ray; default this process). A
     scene whose shard has its config hash is skipped (unless `force`), one under another hash re-rendered. Then
     the split files and obj_info.json are merged and report.json is written. `shard` (i, n) renders the scene
-    ids i, i + n, ... of them only, merges nothing and writes report.shard<i>of<n>.json."""
+    ids i, i + n, ... of them only, merges nothing and writes report.shard<i>of<n>.json.
+
+    An object that cannot be measured (a missing mesh, a malformed URDF) is left out of the pool: the scenes are
+    drawn without it, and it is reported in report.json's `failures` and `coverage`, as are `failures` (the
+    manifest's). A scene that fails to render is reported with its reason; the others go on."""
     t0 = time.perf_counter()
     out = Path(out_root).resolve()
-    usable = sorted((r for r in records if r.parts), key=lambda r: r.model_id)
-    geometry = {r.model_id: object_geometry(r, data_root) for r in usable}
+    with_parts = sorted((r for r in records if r.parts), key=lambda r: r.model_id)
+    geometry, broken = measure_objects(with_parts, data_root)
+    usable = [r for r in with_parts if r.model_id not in broken]
     pool = pool_hash(usable, geometry)
     tasks, results = [], []
     scene_ids = range(first_id, first_id + count)
@@ -457,6 +476,10 @@ def render_scenes(
             progress(result)
     results.sort(key=lambda r: r.model_id)
     counts = merge_shards(out) if shard is None else MergeCounts({}, {})
+    left_out = [(_model_id(f.object), f.category, f.error, f.reason) for f in failures]
+    left_out += [(r.model_id, r.category, NO_PART, NO_PART) for r in records if not r.parts]
+    left_out += [(r.model_id, r.category, broken[r.model_id], drop_reason(broken[r.model_id])) for r in with_parts if r.model_id in broken]  # fmt: skip
+    kept = [(r.category, None) for r in usable]
     if shard is None:
         merge_obj_info(out)
     report = {
@@ -474,10 +497,21 @@ def render_scenes(
         "annotations_per_split": counts.annotations,
         "images": sum(counts.images.values()),
         "annotations": sum(counts.annotations.values()),
-        "failures": [{"scene_id": r.model_id, "error": r.error} for r in results if not r.ok],
+        "failures": [{"scene_id": r.model_id, "error": r.error} for r in results if not r.ok]
+        + [{"model_id": i, "category": c, "error": e, "reason": why} for i, c, e, why in left_out],
+        "coverage": coverage_json(coverage_rows([(c, why) for _, c, _, why in left_out] + kept)),
         "timings": {"seconds": time.perf_counter() - t0, "rss_mb": current_rss_mb()},
         "per_scene": [asdict(r) for r in results],
     }
-    path = DatasetPaths(out).report if shard is None else out / f"report.shard{shard[0]}of{shard[1]}.json"
-    atomic_write_json(path, json.loads(json.dumps(report, default=str)))
+    atomic_write_json(scene_report_path(out, shard), json.loads(json.dumps(report, default=str)))
     return results
+
+
+def scene_report_path(out_root: Path | str, shard: tuple[int, int] | None = None) -> Path:
+    """report.json, or report.shard<i>of<n>.json of a `shard` (i, n) run."""
+    out = Path(out_root)
+    return DatasetPaths(out).report if shard is None else out / f"report.shard{shard[0]}of{shard[1]}.json"
+
+
+def _model_id(name: str) -> int:
+    return int(name) if name.isdigit() else -1

@@ -8,6 +8,7 @@ scene this class fills; conventions are converted there (`entity_pose_from_T_wor
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,6 +62,19 @@ class SceneRenderer:
         self._lights: list = []
         self._entity_to_link = np.zeros(1, np.int32)
         self._joints: dict[tuple[int, str], object] = {}
+
+    def warm_up(self) -> dict[str, float]:
+        """This process's one-off costs before any scene (SapienRenderer.warm_up, then an empty frame from the
+        scene camera and the segmentation camera, each compiling its pipelines); the pictures do not change."""
+        times = self.base.warm_up()
+        t0 = time.perf_counter()
+        if self.camera is not self.base.camera:
+            self.camera.take_picture()
+            for name in PICTURES:
+                self.camera.get_picture(name)
+        self.link_ids(np.eye(4))
+        times["scene_cameras_s"] = time.perf_counter() - t0
+        return times
 
     # ---- building ---------------------------------------------------------------------------------------------
     def build(self, plan: ScenePlan, data_root: Path | str) -> None:

@@ -1,0 +1,94 @@
+"""`opdsynth stats` on scene images (opdsynth/scenes/): who is in each image instead of one "object" per scene.
+
+Per image: the objects of its scene, and those with at least one annotated part (an object none of whose parts is
+visible enough to annotate does not count); the share of images with two or more objects that have parts; and a
+histogram of the annotated parts' `visible_fraction` (visible pixels / the part's pixels with its object alone).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+VISIBLE_BINS = 10  # visible_fraction histogram over [0, 1]
+
+
+def scene_objects(image: dict) -> dict[int, tuple[int, str]] | None:
+    """instance -> (model id, category) of a scene image; None for a single-object image."""
+    scene = (image.get("opdsynth") or {}).get("scene")
+    if scene is None:
+        return None
+    return {int(o["instance"]): (int(o["model_id"]), o["category"]) for o in scene["objects"]}
+
+
+class SceneCounter:
+    """Fed every scene image with its annotations (`add`), gives the scene block of stats.json (`result`)."""
+
+    def __init__(self) -> None:
+        self.in_scene, self.with_parts, self.visible = Counter(), Counter(), []
+
+    def add(self, image: dict, annotations: list[dict]) -> None:
+        objects = scene_objects(image)
+        assert objects is not None, image["id"]
+        self.in_scene[len(objects)] += 1
+        self.with_parts[len({int(a["instance_id"]) for a in annotations})] += 1
+        self.visible += [float(a["visible_fraction"]) for a in annotations if "visible_fraction" in a]
+
+    def result(self) -> dict | None:
+        images = sum(self.in_scene.values())
+        if not images:
+            return None
+        counts, _ = np.histogram(self.visible, bins=VISIBLE_BINS, range=(0.0, 1.0))
+        several = sum(n for k, n in self.with_parts.items() if k >= 2)
+        return {
+            "images": images,
+            "objects_per_image": {str(k): self.in_scene[k] for k in sorted(self.in_scene)},
+            "objects_with_parts_per_image": {str(k): self.with_parts[k] for k in sorted(self.with_parts)},
+            "mean_objects_with_parts": sum(k * n for k, n in self.with_parts.items()) / images,
+            "share_two_or_more_with_parts": several / images,
+            "visible_fraction_bins": [i / VISIBLE_BINS for i in range(VISIBLE_BINS + 1)],
+            "visible_fraction_counts": [int(c) for c in counts],
+        }
+
+
+def scenes_markdown(scenes: dict) -> list[str]:
+    lines = ["", "## Scenes", ""]
+    lines += [
+        f"{scenes['images']} scene images; objects with an annotated part per image: "
+        f"{scenes['mean_objects_with_parts']:.2f} on average, {100 * scenes['share_two_or_more_with_parts']:.1f}% "
+        "of the images have two or more.",
+        "",
+        "| objects | images (in the scene) | images (with an annotated part) |",
+        "|---|---|---|",
+    ]
+    keys = sorted({*scenes["objects_per_image"], *scenes["objects_with_parts_per_image"]}, key=int)
+    for k in keys:
+        lines.append(
+            f"| {k} | {scenes['objects_per_image'].get(k, 0)} | {scenes['objects_with_parts_per_image'].get(k, 0)} |"
+        )
+    edges, counts = scenes["visible_fraction_bins"], scenes["visible_fraction_counts"]
+    lines += ["", "| visible fraction | parts |", "|---|---|"]
+    lines += [f"| {edges[i]:.1f}-{edges[i + 1]:.1f} | {c} |" for i, c in enumerate(counts)]
+    return lines
+
+
+def scenes_chart(scenes: dict, path: Path) -> Path:
+    """Two panels: images by objects with an annotated part, and the parts' visible_fraction histogram."""
+    from opdsynth.inspect.charts import figure, save_figure
+
+    with figure(900, 320) as fig:
+        left, right = fig.subplots(1, 2)
+        per = scenes["objects_with_parts_per_image"]
+        left.bar([int(k) for k in per], list(per.values()), color="#1f77b4")
+        left.set_title(f"Objects with an annotated part ({scenes['images']} images)", loc="left")
+        left.set_xlabel("objects in the image")
+        left.set_ylabel("images")
+        edges, counts = scenes["visible_fraction_bins"], scenes["visible_fraction_counts"]
+        right.bar(edges[:-1], counts, width=np.diff(edges), align="edge", color="#ff7f0e", edgecolor="white")
+        right.set_title("Visible fraction of the annotated parts", loc="left")
+        right.set_xlabel("visible / unoccluded pixels")
+        right.set_ylabel("parts")
+        right.set_xlim(0.0, 1.0)
+        return save_figure(fig, path)
