@@ -467,9 +467,10 @@ def randomize_interleaved(
     backgrounds = load_backgrounds(None, size)
     renderer = SapienRenderer(cfgs["none"])
     sums = {n: {"cpu_s": 0.0, "seconds": 0.0, "images": 0} for n in cfgs}
-    for rec in manifest.objects:  # untimed: this process's first scene and mesh reads
-        task = ObjectTask(rec, str(samples / rec.path), cfgs["none"], 0, str(out / "warm"), None, "warm")
-        render_object(renderer, task, backgrounds)
+    for rec in manifest.objects:  # untimed: this process's first scene, mesh reads and environment maps
+        for cfg in cfgs.values():
+            task = ObjectTask(rec, str(samples / rec.path), cfg, 0, str(out / "warm"), None, "warm")
+            render_object(renderer, task, backgrounds)
     k = 0
     for _ in range(trials):
         for rec in manifest.objects:
@@ -496,6 +497,55 @@ def randomize_interleaved(
         "full_vs_none_images_per_s": sums["full"]["images_per_s"] / sums["none"]["images_per_s"],
         "full_vs_none_cpu_per_image": sums["full"]["cpu_ms_per_image"] / sums["none"]["cpu_ms_per_image"],
     }
+
+
+_ENV_FIRST_FRAME = """
+import json, sys, time
+t0, c0 = time.perf_counter(), time.process_time()
+from pathlib import Path
+from opdsynth.render.envmaps import environment_maps
+from opdsynth.render.plan import RenderConfig, LightSpec, look_at_T_world_cam
+from opdsynth.render.sapien_renderer import SapienRenderer
+r = SapienRenderer(RenderConfig())
+r.load(Path(sys.argv[1]), LightSpec(0.5, ((0.3, 0.2, -0.93), (-0.5, 0.4, -0.77)), (0.9, 0.45)))
+t1, c1 = time.perf_counter(), time.process_time()
+if sys.argv[2] == "map":
+    r.set_environment_map(environment_maps()[0])
+r.render(look_at_T_world_cam([-2.5, -0.8, 1.0], [0.0, 0.0, 0.0]))
+t2, c2 = time.perf_counter(), time.process_time()
+print(json.dumps({"first_frame_s": t2 - t1, "first_frame_cpu_s": c2 - c1, "process_to_frame_s": t2 - t0}))
+"""
+
+
+def environment_first_frame(samples: Path, trials: int) -> dict:
+    """A fresh renderer process's first frame on sample 7179 without and with one of opdsynth's environment maps
+    (its KTX already cached: the conversion, once per machine, is timed apart in a fresh cache), medians."""
+    from opdsynth.render.envmaps import KINDS, latlong
+
+    urdf = samples / str(FIRST_FRAME_SAMPLE) / "mobility.urdf"
+    code = "import sapien, sys; sapien.Scene(); from opdsynth.render.envmaps import *; ktx_for(latlong(sys.argv[1]), 'x', Path(sys.argv[2]))"
+    with tempfile.TemporaryDirectory() as fresh:
+        c0, t0 = _cpu_s(), time.perf_counter()
+        subprocess.run([sys.executable, "-c", "from pathlib import Path; " + code, KINDS[0], fresh], check=True)
+        convert = {
+            "seconds": time.perf_counter() - t0,
+            "cpu_s": _cpu_s() - c0,
+            "width": latlong(KINDS[0]).shape[1],
+        }
+    subprocess.run([sys.executable, "-c", _ENV_FIRST_FRAME, str(urdf), "map"], check=True, capture_output=True)
+    out: dict = {"model_id": FIRST_FRAME_SAMPLE, "trials": trials, "ktx_conversion_once": convert}
+    for mode in ("none", "map"):
+        runs = []
+        for _ in range(trials):
+            p = subprocess.run(
+                [sys.executable, "-c", _ENV_FIRST_FRAME, str(urdf), mode],
+                check=True,
+                capture_output=True,
+                text=True,
+            )
+            runs.append(json.loads(p.stdout.strip().splitlines()[-1]))
+        out[mode] = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    return out
 
 
 def main() -> int:
@@ -552,10 +602,18 @@ def main() -> int:
             f"{il['full_vs_none_cpu_per_image']:.2f} x the CPU per image"
         )
         print("target: images/s >= 0.9 x none")
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.with_name("bench_randomize.json").write_text(
-            json.dumps({"runs": rz, "interleaved": il}, indent=1)
+        ff = environment_first_frame(args.samples, max(args.first_frame_trials, 1))
+        cv = ff["ktx_conversion_once"]
+        print(
+            f"first frame of sample {ff['model_id']} in a fresh process: {ff['none']['first_frame_s']:.2f} s "
+            f"({ff['none']['first_frame_cpu_s']:.2f} CPU s) without an environment map, "
+            f"{ff['map']['first_frame_s']:.2f} s ({ff['map']['first_frame_cpu_s']:.2f} CPU s) with one (KTX cached); "
+            f"the KTX conversion, once per machine and map: {cv['seconds']:.1f} s ({cv['cpu_s']:.1f} CPU s, "
+            f"{cv['width']} px wide lat-long); medians of {ff['trials']}"
         )
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        record = {"runs": rz, "interleaved": il, "environment_first_frame": ff}
+        args.out.with_name("bench_randomize.json").write_text(json.dumps(record, indent=1))
         shutil.rmtree(tmp, ignore_errors=True)
         return 0
     manifest = relabel_parts(args.samples)

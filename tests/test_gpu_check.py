@@ -44,7 +44,8 @@ def test_gpu_check_dry_run_on_the_cpu(require_renderer, samples_root, tmp_path):
     assert summary["render_images_per_s_none"] > 0 and summary["render_images_per_s_full"] > 0
     assert summary["train_s_per_step_fp32"] > 0 and summary["train_s_per_step_amp"] > 0
     assert steps["train_amp"]["output"].count("mixed precision on") == 1
-    assert set(summary["transfer_pdet"]) == {"real", "own", "both"}
+    pdet = summary["transfer_pdet"]  # trained on each set, evaluated on each test split
+    assert set(pdet) == {"real", "own", "both"} and all(v is not None for d in pdet.values() for v in d.values())
     assert steps["render_rt"]["renders"] >= 1
 
 

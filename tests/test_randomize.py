@@ -21,6 +21,7 @@ from opdsynth.render.depth_noise import (
     object_box,
     sensor_depth,
 )
+from opdsynth.render.envmaps import KINDS
 from opdsynth.render.pipeline import config_hash
 from opdsynth.render.plan import RenderConfig, intrinsic_K
 from opdsynth.render.randomize import (
@@ -196,6 +197,7 @@ def test_labels_never_move_under_full_randomisation(require_renderer, samples_ro
     _render(tmp_path / "none", root, "none")
     _render(tmp_path / "full", root, "full", keep_exact_depth=True)
     none, full = tmp_path / "none", tmp_path / "full"
+    maps = set()
     for split_file in sorted((none / "annotations").glob("*.json")):
         a, b = json.loads(split_file.read_text()), json.loads((full / "annotations" / split_file.name).read_text())
         assert a["annotations"] == b["annotations"]  # masks, boxes, areas, motion: every field
@@ -205,6 +207,8 @@ def test_labels_never_move_under_full_randomisation(require_renderer, samples_ro
             assert x == y
             assert rz["preset"] == "full" and len(rz["light"]["directions_obj"]) == 2
             assert {m["link"] for m in rz["materials"]} and rz["depth_noise"]["exact_file_name"]
+            maps.add(rz["environment_map"])
+    assert len(maps - {None}) >= 2 and all(m is None or m.split("-")[0] in KINDS for m in maps)
     images = sorted(p.relative_to(none) for p in none.glob("[tv]*/*.png"))
     assert images
     changed_rgb = changed_depth = 0
@@ -217,6 +221,18 @@ def test_labels_never_move_under_full_randomisation(require_renderer, samples_ro
             full / "depth" / f"{stem}_d.png"
         ).read_bytes()
     assert changed_rgb == len(images) and changed_depth == len(images)
+
+
+@pytest.mark.render
+def test_exact_depth_only_on_request(require_renderer, samples_root, tmp_path):
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "40147").symlink_to(samples_root / "40147", target_is_directory=True)
+    _render(tmp_path / "full", root, "full")
+    assert not (tmp_path / "full" / "depth_exact").exists() and any((tmp_path / "full" / "depth").iterdir())
+    files = (tmp_path / "full" / "annotations").glob("*.json")
+    images = [i for f in files for i in json.loads(f.read_text())["images"]]
+    assert images and all(i["opdsynth"]["randomization"]["depth_noise"]["exact_file_name"] is None for i in images)
 
 
 @pytest.mark.render
@@ -241,6 +257,10 @@ def test_material_and_light_edits_restore(require_renderer, samples_root):
     assert (recoloured.rgb != first.rgb).any()
     np.testing.assert_array_equal(recoloured.link_ids, first.link_ids)
     np.testing.assert_array_equal(recoloured.depth_m, first.depth_m)
+    plain = MaterialRandomization(roughness_jitter=0, metallic_jitter=0, specular_jitter=0, recolor_fraction=0)
+    r.set_material_draws(draw_materials(plain, 0, 40147, "y", r.link_names))  # a draw that recolours nothing
+    np.testing.assert_array_equal(r.render(T).rgb, first.rgb)
+    r.set_material_draws(draws)
     r.restore_materials()
     np.testing.assert_array_equal(r.render(T).rgb, first.rgb)
     r.close()
@@ -275,3 +295,110 @@ def test_ray_traced_tiny_render(require_renderer, samples_root):
     assert float(np.median(np.abs(rt.depth_m[both] - raster.depth_m[both]))) < 0.02  # jittered within the pixel
     assert (rt.rgb[~(rt.link_ids > 0)] == 255).all() and rt.rgb[rt.link_ids > 0].std() > 1.0
     assert math.isfinite(float(rt.depth_m.sum()))
+
+
+# ---- environment maps --------------------------------------------------------------------------------------
+
+
+def test_brdf_table_and_own_maps(tmp_path):
+    """The split-sum table's limits: a mirror seen head-on reflects everything (A + B = 1); at grazing view
+    Fresnel moves the weight to B. The own maps are deterministic (their cache names never change)."""
+    from opdsynth.render.envmaps import KINDS, brdf_lut, latlong
+
+    t = brdf_lut()
+    assert t.shape == (64, 64, 4) and t.dtype == np.float32
+    assert t[-1, 0, :2].sum() == pytest.approx(1.0, abs=0.01)  # N.V ~ 1, roughness ~ 0
+    assert t[0, 0, 1] > t[0, 0, 0]  # grazing
+    assert (t[..., :2] >= 0).all() and (t[..., :2].sum(-1) <= 1.001).all()
+    for kind in KINDS:
+        a = latlong(kind, 64)
+        assert a.shape == (32, 64, 3) and a.dtype == np.uint8 and np.array_equal(a, latlong(kind, 64))
+    with pytest.raises(ValueError, match="overcast, sunset, studio, window_room"):
+        latlong("beach")
+    assert randomize_config("full").environment.none_probability == 0.2
+    assert randomize_config("full", envmaps=tmp_path).environment.folder == str(tmp_path.resolve())
+    with pytest.raises(ValueError, match="--envmaps needs environment maps"):
+        randomize_config("light", envmaps=tmp_path)
+    with pytest.raises(ValueError, match="not a folder"):
+        randomize_config("full", envmaps=tmp_path / "missing")
+
+
+def _metallic_renderer(samples_root, size=64):
+    from opdsynth.render.plan import LightSpec
+    from opdsynth.render.sapien_renderer import SapienRenderer
+
+    r = SapienRenderer(RenderConfig(size=size))
+    r.load(samples_root / "40147" / "mobility.urdf", LightSpec(0.3, ((0.3, 0.2, -0.93),), (0.6,)))
+    for _, m, _ in r._material_parts():
+        m.metallic, m.roughness = 1.0, 0.25
+    return r
+
+
+@pytest.mark.render
+def test_a_map_set_after_the_camera_gets_the_brdf_table(require_renderer, samples_root, tmp_path, monkeypatch):
+    """SAPIEN picks a camera's BRDF table when the camera is made; opdsynth's cameras are made without a map
+    (and so with the flat zero table). A map set later must bring the real table: the picture is the same as
+    with a camera made after the map, and not the dark one that the zero table gives a metallic object."""
+    import cv2
+    import sapien
+
+    from opdsynth.render.envmaps import environment_maps, latlong
+    from opdsynth.render.plan import look_at_T_world_cam
+
+    monkeypatch.setenv("OPDSYNTH_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "maps"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "studio.png"), cv2.cvtColor(latlong("studio", 128), cv2.COLOR_RGB2BGR))
+    (env,) = environment_maps(folder)
+    assert (
+        env.ktx.is_file() and env.ktx.parent == tmp_path / "cache" / "envmaps" and env.name.startswith("studio-")
+    )
+    assert environment_maps(folder) == (env,)  # converted once
+    T = look_at_T_world_cam([-2.5, -0.8, 1.0], [0.0, 0.0, 0.0])
+    pictures = {}
+    for case in ("set_after", "made_after", "zero_table", "none"):
+        r = _metallic_renderer(samples_root)
+        if case == "set_after":
+            r.render(T)
+            r.set_environment_map(env)
+        elif case == "made_after":
+            r.scene.render_system.cubemap = sapien.render.RenderCubemap(str(env.ktx))
+            r.camera = r.add_camera("made_after_the_map")
+        elif case == "zero_table":  # the pitfall: the map, but the table of a camera made before it
+            r.scene.render_system.cubemap = sapien.render.RenderCubemap(str(env.ktx))
+        else:  # a map, then none again: as if none had been set
+            r.set_environment_map(env)
+            r.set_environment_map(None)
+        f = r.render(T)
+        pictures[case] = f.rgb[f.link_ids > 0].astype(float)
+        r.close()
+    np.testing.assert_array_equal(pictures["set_after"], pictures["made_after"])
+    assert pictures["set_after"].mean() > pictures["zero_table"].mean() + 5  # reflections are back
+    r = _metallic_renderer(samples_root)
+    plain = r.render(T)
+    r.close()
+    np.testing.assert_array_equal(pictures["none"], plain.rgb[plain.link_ids > 0])
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_the_numpy_brdf_table_matches_sapiens(require_renderer, samples_root, tmp_path, monkeypatch):
+    """Against SAPIEN's own 512 x 512 table (seconds of CPU on lavapipe): within a level on average."""
+    import sapien
+
+    from opdsynth.render.envmaps import ktx_for, latlong
+    from opdsynth.render.plan import look_at_T_world_cam
+
+    monkeypatch.setenv("OPDSYNTH_CACHE", str(tmp_path))
+    env = ktx_for(latlong("window_room", 128), "window_room")
+    T = look_at_T_world_cam([-2.5, -0.8, 1.0], [0.0, 0.0, 0.0])
+    pictures = []
+    for computed in (False, True):
+        r = _metallic_renderer(samples_root, 96)
+        r._computed_brdf_lut = computed
+        r.scene.render_system.cubemap = sapien.render.RenderCubemap(str(env.ktx))
+        r.camera = r.add_camera("c")
+        pictures.append(r.render(T).rgb.astype(float))
+        r.close()
+    diff = np.abs(pictures[0] - pictures[1])
+    assert diff.mean() < 1.0 and diff.max() < 16

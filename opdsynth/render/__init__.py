@@ -4,5 +4,7 @@
 views); `sapien_renderer.py` loads and articulates it in SAPIEN and renders RGB, depth and part segmentation;
 `annotate.py` turns masks and joint poses into dataset records; `backgrounds.py` composites; `pipeline.py` runs
 one ObjectTask end to end and writes its shard (ObjectResult says how it went); `warmup.py` pays a
-process's start-up ahead of its first object. Imports assets and dataset.
+process's start-up ahead of its first object. Randomised looks: `randomize.py` (seeded draws of light,
+materials, environment maps), `depth_noise.py` (sensor depth), `envmaps.py` (maps and the BRDF table).
+Imports assets and dataset.
 """

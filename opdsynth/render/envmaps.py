@@ -138,6 +138,12 @@ def _convert(image: Path | np.ndarray, suffix: str, ktx: Path) -> None:
             src.unlink(missing_ok=True)
 
 
+def black_map() -> EnvironmentMap:
+    """A black cubemap: what "no map" is once a map was set (SAPIEN cannot unset one; with none, it binds a
+    black cubemap itself, so the light is the same)."""
+    return ktx_for(np.zeros((64, 128, 3), np.uint8), "black")  # smaller crashes SAPIEN (mips of 4 x 4 faces)
+
+
 def environment_maps(folder: Path | None = None) -> tuple[EnvironmentMap, ...]:
     """opdsynth's own maps (folder None) or those of a user folder, sorted by name, as cached KTX files."""
     if folder is None:

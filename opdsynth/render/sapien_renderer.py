@@ -151,6 +151,7 @@ class SapienRenderer:
         self._lights = []
         self.articulation = None
         self._materials: list | None = None  # (link name, RenderMaterial, original values) once asked for
+        self._recolored: set[int] = set()  # parts whose colour a draw replaced
         self._environment: str | None = None  # the KTX file of the environment map set, if any
         self._cubemaps: dict[str, object] = {}  # loaded RenderCubemaps by file
         self._environment_sets: dict[str | None, dict[str, EnvironmentMap]] = {}
@@ -202,6 +203,7 @@ class SapienRenderer:
 
     def unload(self) -> None:
         self._materials = None
+        self._recolored = set()
         if self.articulation is not None:
             self.scene.remove_articulation(self.articulation)
             self.articulation = None
@@ -234,15 +236,18 @@ class SapienRenderer:
         """Shift roughness, metallic and specular of each link's parts from their loaded values; a link with a
         new colour loses its texture and keeps its alpha. Segmentation is untouched."""
         by_link = {d.link: d for d in draws}
-        for link, m, (color, texture, rough, metal, spec) in self._material_parts():
+        for i, (link, m, (color, texture, rough, metal, spec)) in enumerate(self._material_parts()):
             d = by_link[link]
+            # colour and texture first: SAPIEN uploads a texture change with the next scalar set
+            if d.base_color is not None:
+                m.base_color, m.base_color_texture = [*d.base_color, color[3]], None
+                self._recolored.add(i)
+            elif i in self._recolored:  # each set costs a buffer update: only what changes
+                m.base_color, m.base_color_texture = color, texture
+                self._recolored.discard(i)
             m.roughness = min(max(rough + d.roughness_shift, 0.0), 1.0)  # not np.clip: 5 us a scalar
             m.metallic = min(max(metal + d.metallic_shift, 0.0), 1.0)
             m.specular = min(max(spec + d.specular_shift, 0.0), 1.0)
-            if d.base_color is None:
-                m.base_color, m.base_color_texture = color, texture
-            else:
-                m.base_color, m.base_color_texture = [*d.base_color, color[3]], None
 
     def environment_maps(self, folder: str | None) -> dict[str, EnvironmentMap]:
         """The maps of `folder` (None: opdsynth's own) by name, made into KTX files the first time ever and
@@ -261,15 +266,17 @@ class SapienRenderer:
         key = None if env is None else str(env.ktx)
         if key == self._environment:
             return
-        if env is None:
-            self.scene.render_system.cubemap = None
-        else:
-            if key not in self._cubemaps:
-                self._cubemaps[key] = self.sapien.render.RenderCubemap(key)
-            self.scene.render_system.cubemap = self._cubemaps[key]
-            if self.flat_brdf_lut:
-                install_brdf_lut(self.camera)
-                self.flat_brdf_lut = False
+        if env is None:  # SAPIEN cannot unset a map (None crashes it): a black one lights as none does
+            from opdsynth.render.envmaps import black_map
+
+            env = black_map()
+        path = str(env.ktx)
+        if path not in self._cubemaps:
+            self._cubemaps[path] = self.sapien.render.RenderCubemap(path)
+        self.scene.render_system.cubemap = self._cubemaps[path]
+        if self.flat_brdf_lut:
+            install_brdf_lut(self.camera)
+            self.flat_brdf_lut = False
         self._environment = key
 
     def restore_materials(self) -> None:
@@ -277,6 +284,7 @@ class SapienRenderer:
         for _, m, (color, texture, rough, metal, spec) in self._materials or []:
             m.base_color, m.base_color_texture = color, texture
             m.roughness, m.metallic, m.specular = rough, metal, spec
+        self._recolored = set()
 
     def _set_lights(self, light: LightSpec) -> None:
         for lt in self._lights:
