@@ -50,7 +50,9 @@ class Settings:
     own_views: int = 2
     own_random_states: int = 1
     own_backgrounds: int = 1
-    randomize: str = "none"  # opdsynth render --randomize of both sets: none | light | full
+    randomize: str = (
+        "none"  # opdsynth render --randomize of the own set (the real set stays plain): none|light|full
+    )
     # training
     backbone: str = "resnet18"
     optimizer: str = "adamw"
@@ -141,7 +143,7 @@ def render_set(name: str, root: Path, out: Path, s: Settings, views: int, states
     rc = opdsynth(
         "render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data,
         "--size", s.size, "--views", views, "--random-states", states, "--backgrounds-per-image", bgs,
-        "--randomize", s.randomize,
+        "--randomize", s.randomize if name == "own" else "none",
     )  # fmt: skip
     report = data / "report.json"
     if not report.is_file():
@@ -341,7 +343,7 @@ def table(results: dict[str, Any]) -> str:
         + " | axis err (deg) |",
         "|---|---|---|" + "---:|" * (len(HEADERS) + 1),
     ]
-    for name in TRAIN_SETS:
+    for name in results.get("train_sets", TRAIN_SETS):
         for eval_name, ev in results["evaluations"].get(name, {}).items():
             for method, row in ev.get("rows", {}).items():
                 err = row["errors"]["axis_deg_mean"]
@@ -416,6 +418,11 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fresh", action="store_true", help="redo every step")
     parser.add_argument("--data-only", action="store_true", help="stop after rendering and composing")
+    parser.add_argument(
+        "--train-sets",
+        default=",".join(TRAIN_SETS),
+        help="which of real,own,both to train and evaluate (default: all)",
+    )
     parser.add_argument("--curve-format", choices=("png", "svg", "pdf"), default="png", help="learning curve file")
     parser.add_argument(
         "--curve-only", action="store_true", help="only redraw the learning curve from the runs under --out"
@@ -425,6 +432,10 @@ def main() -> int:
             "--" + f.name.replace("_", "-"), type=float if f.type == "float" else None, default=None
         )
     args = parser.parse_args()
+    train_sets = tuple(n for n in TRAIN_SETS if n in args.train_sets.split(","))
+    unknown = set(args.train_sets.split(",")) - set(TRAIN_SETS)
+    if unknown or not train_sets:
+        parser.error(f"--train-sets {args.train_sets!r}: choose from {', '.join(TRAIN_SETS)}")
     overrides = {}
     for f in dataclasses.fields(Settings):
         value = getattr(args, f.name)
@@ -484,15 +495,15 @@ def main() -> int:
 
     if args.data_only:
         return 0
-    runs = {name: out / "runs" / name for name in TRAIN_SETS}
-    for name in TRAIN_SETS:
+    runs = {name: out / "runs" / name for name in train_sets}
+    for name in train_sets:
         timings[f"train_{name}_s"] = train_one(
             name, train_config(data[name], runs[name], s, args.device, args.seed)
         )
 
     evaluations: dict[str, dict[str, Any]] = {}
     tic = time.perf_counter()
-    for name in TRAIN_SETS:
+    for name in train_sets:
         evaluations[name] = {}
         for eval_name in ("real", "own"):
             say(f"[{name}] evaluating on the {eval_name} test split")
@@ -510,6 +521,7 @@ def main() -> int:
         "preset": args.preset,
         "settings": dataclasses.asdict(s),
         "device": args.device,
+        "train_sets": list(train_sets),
         "counts": counts,
         "evaluations": evaluations,
         "timings": timings,
@@ -520,7 +532,7 @@ def main() -> int:
     learning_curve(runs, curve)
     sample = _test_image(data["real"])
     if sample is not None:
-        for name in TRAIN_SETS:
+        for name in train_sets:
             opdsynth(
                 "predict",
                 sample[0],
