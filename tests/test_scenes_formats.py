@@ -344,6 +344,20 @@ def test_scenes_through_the_batch_worker_pool_write_the_same_bytes(sets, samples
             assert (tmp_path / part / f"{scene_id}.json").read_bytes() == (sets["opd"] / part / f"{scene_id}.json").read_bytes()  # fmt: skip
 
 
+def test_scenes_on_ray_write_the_same_bytes(sets, samples_root, records, tmp_path):
+    """`--executor ray` for scenes: each scene a Ray task, the shards and obj_info those of the in-process run."""
+    from opdsynth.batch.executors import run_ray
+    from opdsynth.scenes.pipeline import render_scenes
+
+    results = render_scenes(
+        CONFIGS["opd"], SEED, records, samples_root, tmp_path, 2, execute=lambda tasks: run_ray(tasks, None, 2)
+    )
+    assert all(r.ok and not r.skipped for r in results), results
+    for scene_id in (1_000_000, 1_000_001):
+        for part in ("shards", "obj_info"):
+            assert (tmp_path / part / f"{scene_id}.json").read_bytes() == (sets["opd"] / part / f"{scene_id}.json").read_bytes()  # fmt: skip
+
+
 def test_a_stale_scene_is_rendered_again_to_the_same_bytes(sets, samples_root, records, tmp_path):
     import shutil
 
