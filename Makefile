@@ -49,6 +49,8 @@ format: setup
 
 bench: setup
 	$(BIN)/python benchmarks/bench_render.py $(BENCH_RENDER_ARGS)
+	$(BIN)/python benchmarks/bench_render.py --randomize-only $(BENCH_RANDOMIZE_ARGS)
+	$(BIN)/python benchmarks/bench_scenes.py $(BENCH_SCENES_ARGS)
 	$(BIN)/python benchmarks/bench_train.py $(BENCH_TRAIN_ARGS)
 	$(BIN)/python benchmarks/bench_merge.py $(BENCH_MERGE_ARGS)
 

@@ -166,12 +166,16 @@ def test_make_overfit(require_renderer, samples_root, tmp_path):
 @pytest.mark.render
 @pytest.mark.timeout(900)
 def test_make_bench(require_renderer, samples_root, tmp_path):
-    """The three benchmarks of `make bench`, each with its smallest settings: the render benchmark's headline
-    (the seven samples end to end, one trial), one training step of each model at 64 px, 0.3% of the merge."""
+    """The benchmarks of `make bench`, each with its smallest settings: the render benchmark's headline (the seven
+    samples end to end, one trial), randomised looks against none (64 px, one view), one tiny scene and 3 for
+    the memory run, one training step of each model at 64 px, 0.3% of the merge."""
     merge_json = tmp_path / "bench_merge.json"
     p = make(
         "bench",
         "BENCH_RENDER_ARGS=--seven-samples-only --trials 1",
+        f"BENCH_RANDOMIZE_ARGS=--trials 1 --views 1 --random-states 1 --size 64 --first-frame-trials 1"
+        f" --out {tmp_path / 'bench_render.json'}",
+        "BENCH_SCENES_ARGS=--scenes 1 --size 64 --views 1 --rss-scenes 3 --rss-size 32",
         "BENCH_TRAIN_ARGS=--backbone resnet18 --size 64 --batch-size 1 --steps 1 --warmup 0 --predict-repeats 1"
         " --device cpu",
         f"BENCH_MERGE_ARGS=--scale 0.003 --repeat 1 --out {merge_json}",
@@ -180,6 +184,11 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
     assert p.returncode == 0, p.output
     assert re.search(r"^median \d+\.\d\dx of the target$", p.stdout, re.M), p.output
     assert re.search(r"^  overhead: [+-]\d+\.\d% \(target <= \+20%\)$", p.stdout, re.M), p.output
+    assert re.search(r"^interleaved object by object, full / none: \d+\.\d\d of the images/s", p.stdout, re.M)
+    assert (
+        json.loads((tmp_path / "bench_randomize.json").read_text())["interleaved"]["full_vs_none_images_per_s"] > 0
+    )
+    assert '"rate"' in p.stdout and '"memory"' in p.stdout, p.output
     assert "predict:" in p.stdout and "images/s" in p.stdout
     merged = json.loads(merge_json.read_text())
     assert merged["ok"] is True, merged
