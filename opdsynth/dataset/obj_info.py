@@ -8,11 +8,10 @@ order, without holding them all. Datasets of single objects have no `obj_info/` 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
-from opdsynth.dataset.writer import DatasetPaths, atomic_write_json, shard_files, write_error
+from opdsynth.dataset.writer import DatasetPaths, atomic_open, atomic_write_json, shard_files
 
 OBJ_INFO_NAME = "obj_info.json"
 
@@ -36,28 +35,17 @@ def merge_obj_info(root: Path | str) -> int | None:
     if not (root / "obj_info").is_dir():
         return None
     path = obj_info_path(root)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     count = 0
-    try:
-        with open(tmp, "w") as f:
-            f.write("{")
-            for shard in shard_files(DatasetPaths(root)):
-                part = scene_obj_info_path(root, int(shard.stem)) if shard.stem.isdigit() else None
-                if part is None or not part.is_file():
-                    continue
-                entries = json.loads(part.read_text())
-                for key, value in entries.items():
-                    f.write(
-                        ("," if count else "") + json.dumps(key) + ":" + json.dumps(value, separators=(",", ":"))
-                    )
-                    count += 1
-            f.write("}\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise write_error(path, e) from None
+    with atomic_open(path) as f:
+        f.write("{")
+        for shard in shard_files(DatasetPaths(root)):
+            part = scene_obj_info_path(root, int(shard.stem)) if shard.stem.isdigit() else None
+            if part is None or not part.is_file():
+                continue
+            for key, value in json.loads(part.read_text()).items():
+                f.write(("," if count else "") + json.dumps(key) + ":" + json.dumps(value, separators=(",", ":")))
+                count += 1
+        f.write("}\n")
     return count
 
 
