@@ -239,6 +239,9 @@ def test_bench_scenes_tiny_run(require_renderer, tmp_path):
     out = tmp_path / "bench_scenes.json"
     args = ["--scenes", "1", "--size", "64", "--views", "1", "--rss-scenes", "3", "--rss-size", "32", "--out", out]
     p = run([sys.executable, "benchmarks/bench_scenes.py", *args], 280)
-    assert p.returncode in (0, 1), p.output  # 1: a target missed, which a run this tiny does not measure
+    assert p.returncode == 0, (
+        p.output
+    )  # targets are reported, never an exit status (a run this tiny cannot meet them)
+    assert re.search(r"^rate: target (met|NOT met)$", p.stdout, re.M), p.output
     result = json.loads(out.read_text())
     assert result["rate"]["images"] == 2 and result["memory"]["scenes"] == 3, result
