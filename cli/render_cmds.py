@@ -187,9 +187,8 @@ def _render_scenes(
     import json
 
     from opdsynth.assets.coverage import CoverageRow, coverage_table
-    from opdsynth.batch.executors import WorkerPool, run_pool, run_ray
-    from opdsynth.batch.runner import Terminated, resolve_objects, sigterm_raises
-    from opdsynth.scenes.pipeline import SceneWarmUp, render_scenes, scene_report_path
+    from opdsynth.batch.runner import Terminated, run_scenes, sigterm_raises
+    from opdsynth.scenes.pipeline import scene_report_path
     from opdsynth.scenes.plan import SceneConfig
 
     def on_scene(r) -> None:
@@ -200,41 +199,17 @@ def _render_scenes(
             return
         say(console, f"scene {r.model_id}: {r.images} images, {r.annotations} parts, {r.seconds:.1f} s")
 
-    def execute(tasks):
-        if cfg.executor == "ray":
-            return run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
-        return run_pool(tasks, cfg.workers, cfg.timeout_s, cfg.retries, pool=pool)
-
-    pool = None
     try:
         scene_cfg = SceneConfig(
             render=cfg.render, views=cfg.render.views, flavour=flavour, camera=camera, min_part_frac=min_part_frac
         )
-        if cfg.executor == "local" and cfg.workers >= 1:  # started now: their warm-up overlaps the planning
-            pool = WorkerPool(min(cfg.workers, count), warm=SceneWarmUp(scene_cfg))
-        manifest, root = resolve_objects(cfg)
         with sigterm_raises():
-            results = render_scenes(
-                scene_cfg,
-                cfg.seed,
-                manifest.objects,
-                root,
-                cfg.out,
-                count,
-                progress=on_scene,
-                execute=execute if cfg.workers >= 1 or cfg.executor == "ray" else None,
-                force=cfg.force,
-                shard=cfg.shard,
-                failures=manifest.failures,
-            )
+            results = run_scenes(cfg, scene_cfg, count, progress=on_scene)
     except (ValueError, RuntimeError) as e:
         error(console, e)
         raise typer.Exit(2) from None
     except (KeyboardInterrupt, Terminated) as e:
         raise typer.Exit(_stopped(cfg.out, e)) from None
-    finally:
-        if pool is not None:
-            pool.close()
     report = json.loads(scene_report_path(cfg.out, cfg.shard).read_text())
     for f in (f for f in report["failures"] if "model_id" in f):
         say(console, (f"left out object {f['model_id']}", "yellow"), f" ({f['category']}): {f['error']}")
@@ -268,7 +243,7 @@ def _stopped(out: Path, e: BaseException) -> int:
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while this prints: no traceback
     except ValueError:
-        pass
+        pass  # not the main thread (an embedding caller): signals are not ours to change there
     complete = len(shard_files(DatasetPaths(out)))  # a shard, written last and atomically, marks one complete
     args = [a for a in sys.argv[1:] if a != "--force"]  # resuming must not redo the complete objects
     name = "Ctrl-C" if isinstance(e, KeyboardInterrupt) else "SIGTERM"

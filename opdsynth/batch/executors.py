@@ -271,7 +271,7 @@ class WorkerPool:
                 try:
                     w.conn.send(None)
                 except OSError:
-                    pass
+                    pass  # it has just died: close() joins it all the same, and it held no task
 
     def close(self) -> None:
         """Stop every worker: an idle one exits, one that holds a task or is still starting is killed."""

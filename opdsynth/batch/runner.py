@@ -8,7 +8,7 @@ import platform
 import shutil
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
@@ -245,13 +245,54 @@ def _tasks_and_known_results(cfg, manifest, root, out, chash, selected, bg_dir):
     return longest_first(tasks), results
 
 
+def executor_of(cfg: RunConfig, pool=None) -> Callable[[Sequence], Iterator] | None:
+    """The executor `cfg` names (tasks in, results out in completion order): Ray, the local renderer processes
+    (`pool` if started ahead), or None for this process."""
+    from opdsynth.batch.executors import run_pool, run_ray
+
+    if cfg.executor == "ray":
+        return lambda tasks: run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
+    if cfg.workers >= 1:
+        return lambda tasks: run_pool(tasks, cfg.workers, cfg.timeout_s, cfg.retries, pool=pool)
+    return None
+
+
+def run_scenes(cfg: RunConfig, scene_cfg, count: int, progress: Callable | None = None) -> list:
+    """`render --scenes N`: rooms of several of the resolved objects (opdsynth/scenes/), one task per scene
+    through the executor `cfg` names, complete scenes skipped; the scenes' results (report.json beside them)."""
+    from opdsynth.batch.executors import WorkerPool
+    from opdsynth.scenes.pipeline import SceneWarmUp, render_scenes
+
+    pool = None
+    if cfg.executor == "local" and cfg.workers >= 1:  # started now: their warm-up overlaps the planning
+        pool = WorkerPool(min(cfg.workers, count), warm=SceneWarmUp(scene_cfg))
+    try:
+        manifest, root = resolve_objects(cfg)
+        return render_scenes(
+            scene_cfg,
+            cfg.seed,
+            manifest.objects,
+            root,
+            cfg.out,
+            count,
+            progress=progress,
+            execute=executor_of(cfg, pool),
+            force=cfg.force,
+            shard=cfg.shard,
+            failures=manifest.failures,
+        )
+    finally:
+        if pool is not None:
+            pool.close()
+
+
 def run_render(
     cfg: RunConfig,
     on_plan: Callable[[int, int], None] | None = None,
     on_result: Callable[[ObjectResult], None] | None = None,
 ) -> RunReport:
     """Render every selected object, then merge the shards into the split files and write report.json."""
-    from opdsynth.batch.executors import run_inprocess, run_pool, run_ray
+    from opdsynth.batch.executors import run_inprocess
 
     t0 = time.perf_counter()
     out = Path(cfg.out).resolve()
@@ -270,13 +311,7 @@ def run_render(
         planned = sum(planned_renders(t.record, cfg.render) * per_render for t in tasks)
         if on_plan:
             on_plan(len(tasks), planned)
-        if cfg.executor == "ray":
-            stream = run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
-        elif cfg.workers >= 1:
-            stream = run_pool(tasks, cfg.workers, cfg.timeout_s, cfg.retries, pool=pool)
-        else:
-            stream = run_inprocess(tasks)
-        for result in stream:
+        for result in (executor_of(cfg, pool) or run_inprocess)(tasks):
             results.append(result)
             if on_result:
                 on_result(result)
