@@ -103,3 +103,18 @@ def age_s(pid: int) -> float | None:
         return None
     start_ticks = int(text[text.rindex(")") + 2 :].split()[19])  # field 22, starttime
     return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+
+
+def linked_objects(samples_root: Path, model_ids, root: Path) -> Path:
+    """A data root of symlinks to some of the samples (the tests' object folders stay read-only)."""
+    for m in model_ids:
+        (root / str(m)).symlink_to(samples_root / str(m), target_is_directory=True)
+    return root
+
+
+def clean_render(root: Path, out: Path, render) -> Path:
+    """A render in this process, nothing killed: what the tests compare their interrupted runs with."""
+    from opdsynth.batch.runner import RunConfig, run_render
+
+    assert not run_render(RunConfig(out=out, render=render, data_root=root, objects="all", workers=0)).failed
+    return out

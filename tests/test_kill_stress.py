@@ -24,7 +24,7 @@ import uuid
 from pathlib import Path
 
 import pytest
-from fixtures_procs import MARK, age_s, kill_child, marked, pool_children, wait_gone
+from fixtures_procs import MARK, age_s, clean_render, kill_child, linked_objects, marked, pool_children, wait_gone
 from test_scale import tree_digest
 
 from opdsynth.batch.runner import RunConfig, run_render
@@ -43,17 +43,12 @@ YOUNG_S = 1.0
 
 @pytest.fixture(scope="module")
 def root(samples_root, tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("kill_root")
-    for m in OBJECTS:
-        (root / str(m)).symlink_to(samples_root / str(m), target_is_directory=True)
-    return root
+    return linked_objects(samples_root, OBJECTS, tmp_path_factory.mktemp("kill_root"))
 
 
 @pytest.fixture(scope="module")
 def reference(require_renderer, root, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("kill_ref")
-    assert not run_render(RunConfig(out=out, render=TINY, data_root=root, objects="all", workers=0)).failed
-    return out
+    return clean_render(root, tmp_path_factory.mktemp("kill_ref"), TINY)
 
 
 class Killer(threading.Thread):

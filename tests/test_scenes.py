@@ -61,28 +61,35 @@ def _by_image(out):
     return by
 
 
-def test_masks_are_disjoint_and_equal_the_visible_part_pixels(scenes):
-    renderer, by = scenes["renderer"], _by_image(scenes["out"])
-    assert len(by) == 2 * 2 * 2 and sum(len(a) for _, a in by.values()) > 0
+def _each_image(scenes, by):
+    """Every rendered image with the renderer built and posed as it was: (plan, state, view, link index, image
+    record, its annotations)."""
+    renderer = scenes["renderer"]
     for plan in scenes["plans"]:
         renderer.build(plan, scenes["root"])
         index = {key: i + 1 for i, key in enumerate(renderer.links)}
         for state in plan.states:
             renderer.set_state(state)
             for view in plan.views:
-                img, anns = by[f"{plan.scene_id}-{state.index}-{view.index}.png"]
-                frame = renderer.render(T_world_cam_of(img))
-                union = np.zeros(frame.link_ids.shape, int)
-                for a in anns:
-                    obj = plan.objects[a["instance_id"] - 1]
-                    part = next(p for p in obj.record.parts if str(p.part_id) == a["motion"]["partId"])
-                    visible = np.isin(frame.link_ids, [index[(obj.instance, n)] for n in part.links])
-                    np.testing.assert_array_equal(decode(a), visible)
-                    assert a["area"] == visible.sum() >= CONFIG.min_part_pixels
-                    assert 0 < a["visible_fraction"] <= 1 and a["model_id"] == obj.model_id
-                    assert a["object_key"] == f"{plan.scene_id}_{state.index}-{view.index}_{obj.instance}"
-                    union += visible
-                assert union.max(initial=0) <= 1  # pairwise disjoint
+                yield (plan, state, view, index, *by[f"{plan.scene_id}-{state.index}-{view.index}.png"])
+
+
+def test_masks_are_disjoint_and_equal_the_visible_part_pixels(scenes):
+    renderer, by = scenes["renderer"], _by_image(scenes["out"])
+    assert len(by) == 2 * 2 * 2 and sum(len(a) for _, a in by.values()) > 0
+    for plan, state, view, index, img, anns in _each_image(scenes, by):
+        frame = renderer.render(T_world_cam_of(img))
+        union = np.zeros(frame.link_ids.shape, int)
+        for a in anns:
+            obj = plan.objects[a["instance_id"] - 1]
+            part = next(p for p in obj.record.parts if str(p.part_id) == a["motion"]["partId"])
+            visible = np.isin(frame.link_ids, [index[(obj.instance, n)] for n in part.links])
+            np.testing.assert_array_equal(decode(a), visible)
+            assert a["area"] == visible.sum() >= CONFIG.min_part_pixels
+            assert 0 < a["visible_fraction"] <= 1 and a["model_id"] == obj.model_id
+            assert a["object_key"] == f"{plan.scene_id}_{state.index}-{view.index}_{obj.instance}"
+            union += visible
+        assert union.max(initial=0) <= 1  # pairwise disjoint
 
 
 def _posed_vertices(renderer, plan, root):
@@ -170,28 +177,22 @@ def test_visible_fraction_divides_by_the_parts_pixels_with_its_object_alone(scen
     camera, the one the masks come from."""
     renderer, by = scenes["renderer"], _by_image(scenes["out"])
     checked = 0
-    for plan in scenes["plans"]:
-        renderer.build(plan, scenes["root"])
-        index = {key: i + 1 for i, key in enumerate(renderer.links)}
-        for state in plan.states:
-            renderer.set_state(state)
-            for view in plan.views:
-                img, anns = by[f"{plan.scene_id}-{state.index}-{view.index}.png"]
-                T = T_world_cam_of(img)
-                np.testing.assert_array_equal(renderer.link_ids(T), renderer.render(T).link_ids)
-                for a in anns:
-                    obj = plan.objects[a["instance_id"] - 1]
-                    part = next(p for p in obj.record.parts if str(p.part_id) == a["motion"]["partId"])
-                    others = [o.instance for o in plan.objects if o.instance != obj.instance]
-                    hidden = [link.entity for i in others for link in renderer.articulations[i].get_links()]
-                    hidden = [renderer._render_body(e) for e in hidden + [e for _, e in renderer._statics]]
-                    for b in filter(None, hidden):
-                        b.visibility = 0.0
-                    alone = renderer.render(T).link_ids
-                    for b in filter(None, hidden):
-                        b.visibility = 1.0
-                    amodal = int(np.isin(alone, [index[(obj.instance, n)] for n in part.links]).sum())
-                    assert a["amodal_pixel_count"] == amodal, (a["object_key"], part.part_id)
-                    assert a["visible_fraction"] == pytest.approx(a["area"] / amodal)
-                    checked += 1
+    for plan, _, _, index, img, anns in _each_image(scenes, by):
+        T = T_world_cam_of(img)
+        np.testing.assert_array_equal(renderer.link_ids(T), renderer.render(T).link_ids)
+        for a in anns:
+            obj = plan.objects[a["instance_id"] - 1]
+            part = next(p for p in obj.record.parts if str(p.part_id) == a["motion"]["partId"])
+            others = [o.instance for o in plan.objects if o.instance != obj.instance]
+            hidden = [link.entity for i in others for link in renderer.articulations[i].get_links()]
+            hidden = [renderer._render_body(e) for e in hidden + [e for _, e in renderer._statics]]
+            for b in filter(None, hidden):
+                b.visibility = 0.0
+            alone = renderer.render(T).link_ids
+            for b in filter(None, hidden):
+                b.visibility = 1.0
+            amodal = int(np.isin(alone, [index[(obj.instance, n)] for n in part.links]).sum())
+            assert a["amodal_pixel_count"] == amodal, (a["object_key"], part.part_id)
+            assert a["visible_fraction"] == pytest.approx(a["area"] / amodal)
+            checked += 1
     assert checked > 0

@@ -20,10 +20,9 @@ import uuid
 from pathlib import Path
 
 import pytest
-from fixtures_procs import MARK, TINY_ARGS, marked, wait_gone
+from fixtures_procs import MARK, TINY_ARGS, clean_render, linked_objects, marked, wait_gone
 from test_scale import tree_digest
 
-from opdsynth.batch.runner import RunConfig, run_render
 from opdsynth.render.plan import RenderConfig
 
 pytestmark = pytest.mark.render
@@ -34,17 +33,12 @@ HUNG = 40147  # hangs in the signalled runs: the others complete, and the render
 
 @pytest.fixture(scope="module")
 def root(samples_root, tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("signal_root")
-    for m in OBJECTS:
-        (root / str(m)).symlink_to(samples_root / str(m), target_is_directory=True)
-    return root
+    return linked_objects(samples_root, OBJECTS, tmp_path_factory.mktemp("signal_root"))
 
 
 @pytest.fixture(scope="module")
 def reference(require_renderer, root, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("signal_ref")
-    assert not run_render(RunConfig(out=out, render=TINY, data_root=root, objects="all", workers=0)).failed
-    return out
+    return clean_render(root, tmp_path_factory.mktemp("signal_ref"), TINY)
 
 
 def _command(root: Path, out: Path) -> list[str]:
