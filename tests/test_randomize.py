@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from opdsynth.dataset.writer import depth_to_mm
 from opdsynth.render.depth_noise import (
     DepthNoise,
     RenderSensorDepth,
@@ -146,8 +147,8 @@ def test_depth_noise_holes_at_grazing_angles_and_edges():
 def test_one_draw_per_render_matches_the_reference_and_is_shared_by_the_variants():
     """RenderSensorDepth computes the object's noise on its padded bounding box: the same as the whole-image
     reference with the same draws there. Every composite carries those object pixels; its background pixels are
-    the background's own sensor depth (drawn once), moved back with the composite, with holes in the
-    projector's shadow next to the object."""
+    the background's own sensor depth (drawn once), moved back with the composite (within 1 mm: the shift is
+    added in whole millimetres), with holes in the projector's shadow next to the object."""
     K, cfg = intrinsic_K(96, 50.0), DepthNoise()
     z = np.zeros((96, 96), np.float32)
     z[30:70, 20:60] = np.linspace(1.2, 1.6, 40, dtype=np.float32)[None, :]  # a slanted board
@@ -159,6 +160,7 @@ def test_one_draw_per_render_matches_the_reference_and_is_shared_by_the_variants
     normal[box], uniform[box] = noise_fields(z[box].shape, np.random.default_rng(5), correlation_px(K, cfg))
     np.testing.assert_array_equal(fast.plain, sensor_depth(z, depth_geometry(z, K, cfg), cfg, normal, uniform))
     assert (fast.plain[~on] == 0).all() and (fast.plain[on] > 0).mean() > 0.7
+    np.testing.assert_array_equal(fast.plain_mm, depth_to_mm(fast.plain))
     wall = np.full(z.shape, 3.0, np.float32)
     own = background_sensor_depth(wall, K, cfg, 0, "wall")
     assert background_sensor_depth(wall, K, cfg, 0, "wall") is own  # once per background
@@ -166,15 +168,41 @@ def test_one_draw_per_render_matches_the_reference_and_is_shared_by_the_variants
     assert 0.9 < (bg_own > 0).mean() < 1.0 and abs(float(bg_own[bg_own > 0].mean()) - 3.0) < 0.01
     for shift in (0.0, 0.5):
         composited = np.where(on, z, wall + shift)
-        noisy = fast.composite(composited, own)
-        np.testing.assert_array_equal(noisy[on], fast.plain[on])
+        noisy = fast.composite_mm(composited, shift, own)
+        assert noisy.dtype == np.uint16
+        np.testing.assert_array_equal(noisy[on], fast.plain_mm[on])
         far = ~on & (own.noisy_m > 0)
         ring = np.zeros_like(on)  # around the board: a 1.2-1.6 m -> 3 m disparity drop of 7-10 px
         ring[29:71, 19:61] = True
         ring[30:70, 20:60] = False
-        np.testing.assert_allclose(noisy[far & ~ring], own.noisy_m[far & ~ring] + shift, atol=1e-5)
+        expected_mm = (own.noisy_m[far & ~ring] + shift) * 1000.0
+        assert np.abs(noisy[far & ~ring].astype(np.float64) - expected_mm).max() <= 1.0 + 1e-3
+        assert (noisy[~on & ~far] == 0).all()  # the background's own holes stay holes
         assert (noisy[ring] == 0).mean() > 0.4
-    assert fast.composite(composited, None) is fast.plain  # a background without depth: only the object is known
+    assert fast.composite_mm(composited, 0.5, None) is fast.plain_mm  # a background without depth: the object
+
+
+def test_no_depth_beyond_the_sensors_range():
+    """Measured depth beyond max_range_m (5 m by default, the Kinect's and the iPad LiDAR's) is a hole, in the
+    object's own image and where a composite moves the background back past it; 0 switches the limit off."""
+    K = intrinsic_K(64, 50.0)
+    near_far = np.full((64, 64), 6.0, np.float32)
+    near_far[:, :32] = 2.0
+    for cfg, far_known in ((DepthNoise(dropout=0.0), False), (DepthNoise(dropout=0.0, max_range_m=0.0), True)):
+        noisy = noisy_depth(near_far, K, cfg, np.random.default_rng(3))
+        assert (noisy[4:-4, 4:28] > 0).all()  # within range: known
+        assert (noisy[4:-4, 36:-4] > 0).all() == far_known
+        wall = np.full((64, 64), 4.5, np.float32)
+        own = background_sensor_depth(wall, K, cfg, 0, f"wall-{cfg.max_range_m}")
+        assert (own.noisy_mm[8:-8, 8:-8] > 0).mean() > 0.95  # 4.5 m: in range
+        on = np.zeros((64, 64), bool)
+        on[20:40, 20:40] = True
+        obj = np.where(on, np.float32(3.0), np.float32(0.0))
+        fast = RenderSensorDepth(obj, on, K, cfg, np.random.default_rng(4))
+        moved = fast.composite_mm(np.where(on, obj, wall + 1.0), 1.0, own)  # the wall at 5.5 m
+        assert (moved[on] == fast.plain_mm[on]).all() and (fast.plain_mm[24:36, 24:36] > 0).all()
+        assert ((moved[~on] > 0).mean() > 0.9) == far_known
+        assert far_known or (moved[~on] == 0).all()
 
 
 # ---- renders -------------------------------------------------------------------------------------------------
@@ -221,6 +249,29 @@ def test_labels_never_move_under_full_randomisation(require_renderer, samples_ro
             full / "depth" / f"{stem}_d.png"
         ).read_bytes()
     assert changed_rgb == len(images) and changed_depth == len(images)
+
+
+@pytest.mark.render
+def test_render_order_changes_no_byte(require_renderer, samples_root, tmp_path, monkeypatch):
+    """Renders run grouped by environment map (pipeline.render_order); every look is set in full before each
+    render, so any order gives the same files, byte for byte, and the records stay in plan order."""
+    import opdsynth.render.pipeline as pipeline
+
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "7179").symlink_to(samples_root / "7179", target_is_directory=True)  # textured, many parts
+    looks = [pipeline._Looks(environment=e) for e in ("b", None, "a", "b", None)]
+    assert pipeline.render_order(looks) == [1, 4, 2, 0, 3]  # no map first, then by name, plan order within
+    assert pipeline.render_order(looks, first="b") == [0, 3, 1, 4, 2]  # the map set now first
+    _render(tmp_path / "grouped", root, "full")
+    monkeypatch.setattr(pipeline, "render_order", lambda looks, first=None: list(range(len(looks)))[::-1])
+    _render(tmp_path / "reversed", root, "full")
+    a, b = tmp_path / "grouped", tmp_path / "reversed"
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.suffix in (".png", ".json"))
+    files = [f for f in files if f.name != "report.json"]  # timings
+    assert len([f for f in files if f.suffix == ".png"]) > 10
+    for rel in files:
+        assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
 
 
 @pytest.mark.render

@@ -135,10 +135,13 @@ def write_depth_png(path: Path, depth_m: np.ndarray, compression: int) -> None:
     _write_png(path, depth_to_mm(depth_m), compression)
 
 
-def write_sensor_depth_png(path: Path, depth_m: np.ndarray, compression: int) -> None:
-    """Depth with sensor noise: no row filter, since its values repeat along a row (steps of a quantised
-    disparity) and differences of them do not: a fifth faster and smaller than 'up' (render/depth_noise.py)."""
-    _write_png(path, depth_to_mm(depth_m), compression, cv2.IMWRITE_PNG_FILTER_NONE)
+def write_sensor_depth_png(path: Path, depth_mm: np.ndarray, compression: int) -> None:
+    """Depth with sensor noise, uint16 millimetres: no row filter, since its values repeat along a row (steps of
+    a quantised disparity) and differences of them do not: a fifth faster and smaller than 'up'
+    (render/depth_noise.py)."""
+    if depth_mm.dtype != np.uint16:
+        raise ValueError(f"sensor depth for {path}: expected uint16 millimetres, got {depth_mm.dtype}")
+    _write_png(path, depth_mm, compression, cv2.IMWRITE_PNG_FILTER_NONE)
 
 
 def _col_major(T: np.ndarray) -> list[float]:

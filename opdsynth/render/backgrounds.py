@@ -84,12 +84,25 @@ def composite(
     if bg.depth_m is None:
         return out_rgb, depth_m
     bg_depth = bg.depth_m
-    if bg.nearest_known_m is not None and on_object.any():
-        far = float(depth_m[on_object].max()) if object_far_m is None else object_far_m
-        shift = max(0.0, far + margin_m - bg.nearest_known_m)
-        if shift > 0.0:  # unknown pixels are 0 already and stay 0
-            bg_depth = np.where(bg.known, bg_depth + shift, 0.0)
+    shift = depth_shift_m(depth_m, on_object, bg, margin_m, object_far_m)
+    if shift > 0.0:  # unknown pixels are 0 already and stay 0
+        bg_depth = np.where(bg.known, bg_depth + shift, 0.0)
     return out_rgb, np.where(on_object, depth_m, bg_depth).astype(np.float32)
+
+
+def depth_shift_m(
+    depth_m: np.ndarray,
+    on_object: np.ndarray,
+    bg: Background,
+    margin_m: float = 0.1,
+    object_far_m: float | None = None,
+) -> float:
+    """How far `composite` moves the background's depth back: so that its nearest known pixel is `margin_m`
+    behind the object's farthest (0 when it is already, or nothing is known)."""
+    if bg.depth_m is None or bg.nearest_known_m is None or not on_object.any():
+        return 0.0
+    far = float(depth_m[on_object].max()) if object_far_m is None else object_far_m
+    return max(0.0, far + margin_m - bg.nearest_known_m)
 
 
 def make_room_backgrounds(out_dir: Path, count: int = 12, seed: int = 0, size: int = 512) -> list[Path]:

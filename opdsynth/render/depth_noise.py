@@ -5,7 +5,8 @@ Two ways to the same model. `noisy_depth` is the plain one: one image, its geome
 composites: the object's geometry (edges, incidence angles) and random fields are computed once per render on
 the object's bounding box, so the object's pixels carry the same sensor depth in the plain image and in each
 `+bg` image. A background's own sensor depth is drawn once per process and background (from the run seed and
-its name) and moved back with the composite's shift: a few array operations per variant.
+its name), kept in millimetres, and moved back with the composite's shift: a few passes over 16-bit data per
+variant.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from opdsynth.dataset.writer import depth_to_mm
+
 
 @dataclass(frozen=True)
 class DepthNoise:
@@ -31,6 +34,9 @@ class DepthNoise:
     1/8 pixel steps, so the depth step grows with z^2 (about 7 cm at 5 m). Holes: at depth edges, where the
     projector's pattern is shadowed (a jump in disparity, so a far surface needs a larger jump in metres), at
     grazing angles (normals from the exact depth, averaged over 5 x 5 pixels within a surface), and a few isolated pixels.
+    Range: no depth beyond `max_range_m` (5 m: the farthest Khoshelham & Elberink 2012 measured the Kinect at, and
+    the range Apple gives for the LiDAR of the iPad Pro 2021 that captured OPDReal); a far background reads as
+    unknown, as on those sensors.
     """
 
     sigma_scale: float = 1.0  # multiplies Nguyen's sigma_z
@@ -46,6 +52,7 @@ class DepthNoise:
     # of view; pixels = this / (fov / height)), rescaled to unit variance: the Kinect matches 9 x 9 windows of
     # its 0.09-degree IR pixels, so neighbours within about 0.8 degrees share their error; a Gaussian of 0.3 x
     # that width has the same half-correlation distance (0: independent pixels)
+    max_range_m: float = 5.0  # measured depth beyond this is a hole (0: no limit)
     keep_exact: bool = False  # also write the exact depth to depth_exact/ (--keep-exact-depth)
 
 
@@ -85,16 +92,22 @@ def incidence_cos(depth_m: np.ndarray, K: np.ndarray, edges: np.ndarray, smooth_
 
 def depth_edges(depth_m: np.ndarray, jump_px: float, fb_px_m: float) -> np.ndarray:
     """Known pixels with a 4-neighbour that is unknown or whose disparity fb / z differs by more than
-    `jump_px`."""
+    `jump_px`. Each pair of neighbours is compared once and marks both (the unknown one is dropped at the end)."""
     known = depth_m > 0
     disparity = np.where(known, fb_px_m / np.maximum(depth_m, 1e-3), 0.0)
-    pad, pad_known = np.pad(disparity, 1, mode="edge"), np.pad(known, 1, mode="edge")
+    unknown = ~known
     edge = np.zeros(depth_m.shape, bool)
-    h, w = depth_m.shape
-    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
-        nb, nb_known = pad[dy : dy + h, dx : dx + w], pad_known[dy : dy + h, dx : dx + w]
-        edge |= ~nb_known | (np.abs(nb - disparity) > jump_px)
-    return edge & known
+    for a, b in (
+        ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+        ((slice(1, None),), (slice(None, -1),)),
+    ):
+        pair = np.abs(disparity[a] - disparity[b]) > jump_px
+        pair |= unknown[a]
+        pair |= unknown[b]
+        edge[a] |= pair
+        edge[b] |= pair
+    edge &= known
+    return edge
 
 
 def angle_term(theta_rad: np.ndarray) -> np.ndarray:
@@ -168,6 +181,8 @@ def sensor_depth(
         fb_steps = np.float32(cfg.focal_px * cfg.baseline_m / cfg.disparity_step_px)  # f b in disparity steps
         steps = np.maximum(np.round(fb_steps / np.maximum(noisy, np.float32(1e-3))), np.float32(1.0))
         noisy = fb_steps / steps
+    if cfg.max_range_m > 0:
+        holes |= noisy > np.float32(cfg.max_range_m)
     return np.where((z > 0) & ~holes, noisy, np.float32(0.0)).astype(np.float32, copy=False)
 
 
@@ -184,6 +199,8 @@ class BackgroundSensorDepth:
 
     depth_m: np.ndarray  # the background's exact depth, as loaded
     noisy_m: np.ndarray
+    noisy_mm: np.ndarray  # uint16: noisy_m in millimetres, what a composite starts from
+    room_mm: np.ndarray  # int32: how far each pixel may move back and stay in range (-1: unknown or a hole)
 
 
 # Each background's sensor depth, once per process: keyed by the identity of its depth array (which the entry
@@ -205,7 +222,11 @@ def background_sensor_depth(
             _BG_CACHE.move_to_end(key)
             return hit
     rng = np.random.default_rng([seed, zlib.crc32(f"randomize.depth.background:{name}".encode())])
-    made = BackgroundSensorDepth(depth_m, noisy_depth(depth_m, K, cfg, rng))
+    noisy = noisy_depth(depth_m, K, cfg, rng)
+    noisy_mm = depth_to_mm(noisy)
+    far_mm = round(cfg.max_range_m * 1000.0) if cfg.max_range_m > 0 else 65535  # and the PNG's own range
+    room_mm = np.where(noisy_mm > 0, far_mm - noisy_mm.astype(np.int32), -1).astype(np.int32)
+    made = BackgroundSensorDepth(depth_m, noisy, noisy_mm, room_mm)
     with _BG_LOCK:
         _BG_CACHE[key] = made
         while len(_BG_CACHE) > _BG_CACHE_SIZE:
@@ -228,13 +249,15 @@ def object_box(known: np.ndarray) -> tuple[slice, slice] | None:
 
 
 class RenderSensorDepth:
-    """The sensor depth of one render (`plain`) and of its background composites (`composite`).
+    """The sensor depth of one render (`plain`, and `plain_mm` as written) and of its background composites
+    (`composite_mm`, in millimetres as written).
 
     Object pixels: computed once, on the object's padded bounding box (`object_box`; the random fields are
     drawn for that box only), and shared by every variant; the silhouette counts as a depth edge in all of them.
     Background pixels of a composite: that background's own sensor depth (`background_sensor_depth`, drawn once
-    per background), moved back with the composite's shift (so, where shifted, off the disparity grid by the
-    shift), plus the projector's shadow next to the object: a background pixel that 4-touches the object with a
+    per background), moved back by the composite's shift in whole millimetres (so, where shifted, off the
+    disparity grid by the shift; within 1 mm of shifting the metres before rounding), beyond `max_range_m` a
+    hole, plus the projector's shadow next to the object: a background pixel that 4-touches the object with a
     disparity drop above `edge_disparity_px` is a hole with probability `edge_dropout`."""
 
     def __init__(
@@ -245,11 +268,10 @@ class RenderSensorDepth:
         cfg: DepthNoise,
         rng: np.random.Generator,
     ):
-        import cv2
-
         self.cfg, self.K, self.on_object = cfg, K, on_object
         z = depth_m.astype(np.float32, copy=False)
         self.plain = np.zeros(z.shape, np.float32)
+        self.plain_mm = np.zeros(z.shape, np.uint16)
         box = object_box(z > 0)
         if box is not None:
             K_box = np.array(K, np.float64)
@@ -258,24 +280,45 @@ class RenderSensorDepth:
             zb = z[box]
             fields = noise_fields(zb.shape, rng, correlation_px(K, cfg))
             self.plain[box] = sensor_depth(zb, depth_geometry(zb, K_box, cfg), cfg, *fields)
+            self.plain_mm[box] = depth_to_mm(self.plain[box])
         self.fb = float(K[0, 0]) * cfg.baseline_m
-        cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
-        ring = (cv2.dilate(on_object.astype(np.uint8), cross) > 0) & ~on_object
-        self.ring = np.flatnonzero(ring)
-        # the nearest (largest) object disparity among each ring pixel's 4 neighbours
-        disparity = np.where(on_object, self.fb / np.maximum(z, np.float32(1e-3)), np.float32(0.0))
-        self.ring_object_disparity = cv2.dilate(disparity.astype(np.float32), cross).ravel()[self.ring]
+        self.ring, self.ring_object_disparity = _ring(z, on_object, self.fb)
         self.ring_dropout = rng.random(self.ring.size, dtype=np.float32) < np.float32(cfg.edge_dropout)
 
-    def composite(self, depth_m: np.ndarray, background: BackgroundSensorDepth | None) -> np.ndarray:
-        """Sensor depth of a composite whose exact depth is `depth_m`, over `background` (None: a background
-        without depth, so only the object's pixels are known)."""
+    def composite_mm(
+        self, depth_m: np.ndarray, shift_m: float, background: BackgroundSensorDepth | None
+    ) -> np.ndarray:
+        """Sensor depth, in millimetres, of a composite whose exact depth is `depth_m`, over `background` moved
+        back by `shift_m` (render/backgrounds.py, `depth_shift_m`); None: a background without depth, so only
+        the object's pixels are known."""
         if background is None:
-            return self.plain
-        z = depth_m.astype(np.float32, copy=False)
-        bg = background.noisy_m
-        out = np.where(self.on_object, self.plain, np.where(bg > 0, bg + (z - background.depth_m), np.float32(0)))
-        zr = z.ravel()[self.ring]
+            return self.plain_mm
+        shift_mm = int(round(shift_m * 1000.0))
+        if shift_mm > 65535:  # moved beyond what a 16-bit PNG holds: nothing of the background is known
+            out = np.zeros_like(self.plain_mm)
+        else:  # 16-bit throughout; where the sum wraps, room_mm < shift_mm and the pixel is a hole
+            out = background.noisy_mm + np.uint16(shift_mm)
+            np.copyto(out, np.uint16(0), where=background.room_mm < shift_mm)  # unknown, or now out of range
+        np.copyto(out, self.plain_mm, where=self.on_object)  # within range already
+        zr = depth_m.ravel()[self.ring].astype(np.float32, copy=False)
         drop = self.ring_object_disparity - self.fb / np.maximum(zr, np.float32(1e-3))
-        out.ravel()[self.ring[(zr > 0) & (drop > self.cfg.edge_disparity_px) & self.ring_dropout]] = 0.0
-        return out.astype(np.float32, copy=False)
+        out.ravel()[self.ring[(zr > 0) & (drop > self.cfg.edge_disparity_px) & self.ring_dropout]] = 0
+        return out
+
+
+def _ring(z: np.ndarray, on_object: np.ndarray, fb: float) -> tuple[np.ndarray, np.ndarray]:
+    """The flat indices of the pixels that 4-touch the object without being on it, and the nearest (largest)
+    object disparity among each one's 4 neighbours; computed on the object's padded box, which holds them all."""
+    import cv2
+
+    box = object_box(on_object)
+    if box is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.float32)
+    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+    on, zb = on_object[box], z[box]
+    ring = (cv2.dilate(on.astype(np.uint8), cross) > 0) & ~on
+    disparity = np.where(on, np.float32(fb) / np.maximum(zb, np.float32(1e-3)), np.float32(0.0))
+    rows, cols = np.nonzero(ring)
+    nearest = cv2.dilate(disparity.astype(np.float32), cross)[rows, cols]
+    flat = (rows + box[0].start) * z.shape[1] + (cols + box[1].start)
+    return flat.astype(np.intp), nearest

@@ -31,7 +31,7 @@ from opdsynth.dataset.writer import (
     write_sensor_depth_png,
 )
 from opdsynth.render.annotate import annotate_part, build_motion
-from opdsynth.render.backgrounds import Background, composite
+from opdsynth.render.backgrounds import Background, composite, depth_shift_m
 from opdsynth.render.depth_noise import DepthNoise, RenderSensorDepth, background_sensor_depth
 from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object
 from opdsynth.render.randomize import (
@@ -150,29 +150,30 @@ def _write_variants(
         rng = depth_rng(sensor.seed, sensor.model_id, names[0])
         noise = RenderSensorDepth(frame.depth_m, on_object, sensor.K, sensor.noise, rng)
     write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
-    _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain)
+    _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain_mm)
     far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
     for name, bg in zip(names[1:], bgs, strict=True):
         rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far)
         write_rgb_png(paths.image(split, name), rgb, compression)
-        noisy = None
+        noisy_mm = None
         if noise is not None:
             own = (
                 None
                 if bg.depth_m is None
                 else background_sensor_depth(bg.depth_m, sensor.K, sensor.noise, sensor.seed, bg.name)
             )
-            noisy = noise.composite(depth_m, own)
-        _write_depth(paths, name, depth_m, compression, sensor, noisy)
+            shift_m = depth_shift_m(frame.depth_m, on_object, bg, object_far_m=far)
+            noisy_mm = noise.composite_mm(depth_m, shift_m, own)
+        _write_depth(paths, name, depth_m, compression, sensor, noisy_mm)
 
 
-def _write_depth(paths: DatasetPaths, name: str, depth_m, compression: int, sensor, noisy_m) -> None:
+def _write_depth(paths: DatasetPaths, name: str, depth_m, compression: int, sensor, noisy_mm) -> None:
     if sensor is None:
         write_depth_png(paths.depth(name), depth_m, compression)
         return
     if sensor.noise.keep_exact:
         write_depth_png(paths.depth_exact(name), depth_m, compression)
-    write_sensor_depth_png(paths.depth(name), noisy_m, compression)
+    write_sensor_depth_png(paths.depth(name), noisy_mm, compression)
 
 
 class MeshTooLarge(ValueError):
@@ -284,7 +285,9 @@ class _Encoder:
 
 
 def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encoder, tmp_paths) -> _Rendered:
-    """Every item of the plan: articulate, render, annotate, queue the images; the held joints never move."""
+    """Every item of the plan: articulate, render, annotate, queue the images; the held joints never move.
+    Renders run grouped by environment map (`render_order`), records are kept in plan order: the same bytes in
+    any order, since every look is set in full before each render."""
     obj, cfg = task.record, task.config
     held = dict(plan.held_qpos)
     renderer.set_qpos({**held, **obj.closed_qpos()})
@@ -297,9 +300,11 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
         if rz.depth is None
         else _SensorDepth(rz.depth, intrinsic_K(cfg.size, cfg.fov_deg), task.seed, obj.model_id)
     )
-    out = _Rendered([], [])
+    looks = [_draw_looks(renderer, task, plan, item) for item in plan.items]
+    out, kept = _Rendered([], []), [None] * len(plan.items)
     current_state, poses = None, {}
-    for item in plan.items:
+    for i in render_order(looks, _current_environment(renderer, rz)):
+        item = plan.items[i]
         qpos = dict(item.state.qpos)
         if item.state != current_state:
             renderer.set_qpos({**held, **qpos})
@@ -307,7 +312,7 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
             current_state = item.state
         T_world_cam = np.array(item.view.T_world_cam)
         t0 = time.perf_counter()
-        looks = _randomize_looks(renderer, task, plan, item)
+        _set_looks(renderer, rz, looks[i])
         frame = renderer.render(T_world_cam)
         out.render_s += time.perf_counter() - t0
         out.renders += 1
@@ -315,44 +320,73 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
         anns = _annotate_frame(obj, cfg, frame, part_link_ids, poses, initial, qpos, T_world_cam)
         if anns:  # no openable part visible: the view is dropped
             names = _image_names(item, obj.model_id)
-            job = (
-                tmp_paths,
-                obj.split,
-                names,
-                frame,
-                [backgrounds[b] for b in item.backgrounds],
-                cfg.png_compression,
-                sensor,
-            )
-            encoder.submit(*job)
-            _add_records(out, task, item, names, backgrounds, qpos, held, T_world_cam, anns, looks)
+            bgs = [backgrounds[b] for b in item.backgrounds]
+            encoder.submit(tmp_paths, obj.split, names, frame, bgs, cfg.png_compression, sensor)
+            kept[i] = (names, qpos, T_world_cam, anns)
         out.encode_s += time.perf_counter() - t0
+    for item, k, look in zip(plan.items, kept, looks, strict=True):
+        if k is not None:
+            names, qpos, T_world_cam, anns = k
+            _add_records(out, task, item, names, backgrounds, qpos, held, T_world_cam, anns, look)
     t0 = time.perf_counter()
     encoder.finish()
     out.encode_s += time.perf_counter() - t0
     return out
 
 
-def _randomize_looks(renderer, task: ObjectTask, plan, item) -> tuple:
-    """Draw this render's light, materials and environment map (render/randomize.py) and set them; (light,
-    materials, map name) drawn, None for what is not randomised. Nothing is set without randomisation: today's
-    pictures, byte for byte."""
+@dataclass(frozen=True)
+class _Looks:
+    """One render's drawn looks (render/randomize.py); None for what is not randomised."""
+
+    light: object = None
+    materials: tuple | None = None
+    environment: str | None = None  # the map's name; None: no map
+
+
+def render_order(looks: list[_Looks], first: str | None = None) -> list[int]:
+    """The plan's items grouped by environment map, the map `first` (the one set now) first, in plan order
+    within a map (so also by articulation state): on lavapipe a change of map costs about a third of a render
+    (docs/realism.md, Cost), so an object pays at most one per map it draws."""
+    return sorted(range(len(looks)), key=lambda i: (looks[i].environment != first, looks[i].environment or "", i))
+
+
+def _current_environment(renderer, rz) -> str | None:
+    """The name of the environment map the renderer has set now (None: none, or randomisation without maps)."""
+    if rz.environment is None:
+        return None
+    maps = renderer.environment_maps(rz.environment.folder)
+    return next((n for n, m in maps.items() if str(m.ktx) == renderer.environment_ktx), None)
+
+
+def _draw_looks(renderer, task: ObjectTask, plan, item) -> _Looks:
+    """This render's light, materials and environment map, drawn (pure: from the seed, object and stem)."""
     rz, model_id = task.config.randomize, task.record.model_id
+    if not rz.enabled:
+        return _Looks()
     stem = item.stem(model_id)
-    light = materials = env = None
+    env = light = materials = None
     if rz.environment is not None:
         maps = renderer.environment_maps(rz.environment.folder)
         env = draw_environment(rz.environment, task.seed, model_id, stem, sorted(maps))
-        renderer.set_environment_map(None if env is None else maps[env])
-    else:
-        renderer.set_environment_map(None)  # free when none is set
     if rz.light is not None:
         light = draw_light(rz.light, task.seed, model_id, stem, len(plan.light.directions))
-        renderer.set_light_draw(light)
     if rz.materials is not None:
         materials = draw_materials(rz.materials, task.seed, model_id, stem, renderer.link_names)
-        renderer.set_material_draws(materials)
-    return light, materials, env
+    return _Looks(light, materials, env)
+
+
+def _set_looks(renderer, rz, looks: _Looks) -> None:
+    """Set a render's drawn looks in full. Nothing is set without randomisation: today's pictures, byte for
+    byte."""
+    if rz.environment is not None:
+        maps = renderer.environment_maps(rz.environment.folder)
+        renderer.set_environment_map(None if looks.environment is None else maps[looks.environment])
+    else:
+        renderer.set_environment_map(None)  # free when none is set
+    if looks.light is not None:
+        renderer.set_light_draw(looks.light)
+    if looks.materials is not None:
+        renderer.set_material_draws(looks.materials)
 
 
 def _annotate_frame(obj, cfg, frame, part_link_ids, poses, initial, qpos, T_world_cam) -> list:
@@ -403,8 +437,9 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
         }
         if rz.enabled:
             exact = f"{name}_d.png" if rz.depth is not None and rz.depth.keep_exact else None
-            light, materials, env = looks
-            extra["randomization"] = randomization_record(rz, light, materials, exact, names[0], env)
+            extra["randomization"] = randomization_record(
+                rz, looks.light, looks.materials, exact, names[0], looks.environment
+            )
         out.images.append(
             image_record(
                 image_id,

@@ -259,6 +259,11 @@ class SapienRenderer:
             self._environment_sets[folder] = {m.name: m for m in found}
         return self._environment_sets[folder]
 
+    @property
+    def environment_ktx(self) -> str | None:
+        """The KTX file of the environment map set now; None: none (or the black one that stands for none)."""
+        return self._environment
+
     def set_environment_map(self, env: EnvironmentMap | None) -> None:
         """Light the scene with `env` (None: no map, the ambient light alone). The same map again costs
         nothing; another rebuilds SAPIEN's pipeline (tens of ms). With a map the camera gets opdsynth's BRDF
