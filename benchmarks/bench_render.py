@@ -140,11 +140,14 @@ def later_objects(samples: Path, trials: int) -> dict:
     return out
 
 
-def seven_samples_cli(samples: Path, manifest_path: Path, out: Path, workers: int = 2) -> dict:
-    """`opdsynth render --workers N` over the samples in a fresh process: interpreter, imports, pool, merge."""
+def seven_samples_cli(
+    samples: Path, manifest_path: Path, out: Path, workers: int = 2, extra: tuple[str, ...] = ()
+) -> dict:
+    """`opdsynth render --workers N [extra]` over the samples in a fresh process: interpreter, imports, pool,
+    merge."""
     shutil.rmtree(out, ignore_errors=True)
     cmd = [sys.executable, "-m", "opdsynth_cli.main", "render", "--data-root", str(samples), "--manifest"]
-    cmd += [str(manifest_path), "--objects", "all", "--out", str(out), "--workers", str(workers)]
+    cmd += [str(manifest_path), "--objects", "all", "--out", str(out), "--workers", str(workers), *extra]
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -397,38 +400,26 @@ def ratio(a: dict, b: dict) -> float:
     return a["images_per_s"] / b["images_per_s"]
 
 
-def randomize_cost(samples: Path, out: Path, trials: int, views: int, random_states: int, size: int) -> dict:
-    """Images/s and CPU per image of `--randomize full` against `none` over the seven samples, in this process
-    (workers 0) after one untimed run that pays its start-up, the two alternating and each order equally often.
-    On a shared, loaded machine single runs swing by 2x, so three summaries of `trials` pairs: the median of the
-    ratios within each pair (the two runs of a pair are adjacent and see about the same load), the ratio of the
+def randomize_cost(
+    samples: Path, out: Path, trials: int, views: int, random_states: int, size: int, workers: int = 2
+) -> dict:
+    """Images/s and CPU per image of `--randomize full` against `none` over the seven samples as a user runs
+    them: `opdsynth render --workers N` in a fresh process each time (start-up, the workers' first frames and
+    environment maps, the merge: all counted), the two alternating and each order equally often. On a shared,
+    loaded machine single runs swing by 2x, so three summaries of `trials` pairs: the median of the ratios
+    within each pair (the two runs of a pair are adjacent and see about the same load), the ratio of the
     medians, and the ratio of the best runs (the least disturbed: most images/s, least CPU per image). Target:
     full >= 0.9 x none in images/s."""
-    from opdsynth.render.randomize import preset
-
+    manifest_path = out.parent / "randomize_manifest.json"
+    relabel_parts(samples).save(manifest_path)
+    shape = ("--views", str(views), "--random-states", str(random_states), "--size", str(size))
     runs: dict[str, list[dict]] = {"none": [], "full": []}
-    warm = RenderConfig(
-        views=1, random_states=0, size=size
-    )  # this process's first scene and mesh reads: not timed
-    run_render(RunConfig(out=out, render=warm, data_root=samples, objects="all", workers=0, seed=0))
     for k in range(trials):
         for name in ("none", "full") if k % 2 == 0 else ("full", "none"):
-            shutil.rmtree(out, ignore_errors=True)
-            cfg = RenderConfig(views=views, random_states=random_states, size=size, randomize=preset(name))
-            cpu0, t0 = _cpu_s(), time.perf_counter()
-            rep = run_render(RunConfig(out=out, render=cfg, data_root=samples, objects="all", workers=0, seed=0))
-            wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
-            images = json.loads(rep.report_path.read_text())["images"]
+            run = seven_samples_cli(samples, manifest_path, out, workers, (*shape, "--randomize", name))
             runs[name].append(
-                {
-                    "images": images,
-                    "seconds": wall,
-                    "images_per_s": images / wall,
-                    "cpu_s": cpu,
-                    "cpu_ms_per_image": 1000 * cpu / images,
-                }
+                {key: run[key] for key in ("images", "seconds", "images_per_s", "cpu_s", "cpu_ms_per_image")}
             )
-    shutil.rmtree(out, ignore_errors=True)
     full, none = runs["full"], runs["none"]
 
     def summaries(key: str, best) -> dict:
@@ -439,6 +430,8 @@ def randomize_cost(samples: Path, out: Path, trials: int, views: int, random_sta
         }
 
     return {
+        "command": f"opdsynth render --data-root SAMPLES --objects all --workers {workers} {' '.join(shape)} "
+        "--randomize none|full",
         "views": views,
         "random_states": random_states,
         "size": size,
@@ -448,21 +441,37 @@ def randomize_cost(samples: Path, out: Path, trials: int, views: int, random_sta
     }
 
 
+def randomize_variants(which: str) -> dict:
+    """`none` and `full`, or (which="breakdown") also each part of `full` alone: light, materials, environment
+    maps, depth noise."""
+    from dataclasses import replace
+
+    from opdsynth.render.randomize import preset
+
+    full = preset("full")
+    out = {"none": preset("none"), "full": full}
+    if which == "breakdown":
+        off = {"light": None, "materials": None, "environment": None, "depth": None}
+        for part in off:
+            out[part] = replace(full, **{k: v for k, v in off.items() if k != part})
+    return out
+
+
 def randomize_interleaved(
-    samples: Path, out: Path, trials: int, views: int, random_states: int, size: int
+    samples: Path, out: Path, trials: int, views: int, random_states: int, size: int, which: str = "full"
 ) -> dict:
-    """`--randomize full` against `none`, object by object in one renderer: each object rendered with one, then
-    the other (the order alternating per object and per trial), so that the load of a shared machine, which
-    swings runs of whole datasets by 2x, hits both alike within seconds. CPU seconds of this process (its
-    encoder threads included) and wall seconds, summed per mode over `trials` passes of the seven samples."""
+    """`--randomize full` (and with which="breakdown" each of its parts alone) against `none`, object by object
+    in one renderer: each object rendered with each, the order reversed per object and per trial, so that the
+    load of a shared machine, which swings runs of whole datasets by 2x, hits all alike within seconds. CPU
+    seconds of this process (its encoder threads included) and wall seconds, summed per mode over `trials`
+    passes of the seven samples."""
     from opdsynth.render.backgrounds import load_backgrounds
     from opdsynth.render.pipeline import ObjectTask, render_object
-    from opdsynth.render.randomize import preset
 
     manifest = relabel_parts(samples)
     cfgs = {
-        n: RenderConfig(views=views, random_states=random_states, size=size, randomize=preset(n))
-        for n in ("none", "full")
+        n: RenderConfig(views=views, random_states=random_states, size=size, randomize=rz)
+        for n, rz in randomize_variants(which).items()
     }
     backgrounds = load_backgrounds(None, size)
     renderer = SapienRenderer(cfgs["none"])
@@ -475,7 +484,7 @@ def randomize_interleaved(
     for _ in range(trials):
         for rec in manifest.objects:
             k += 1
-            for name in ("none", "full") if k % 2 else ("full", "none"):
+            for name in list(cfgs) if k % 2 else list(cfgs)[::-1]:
                 shutil.rmtree(out / name, ignore_errors=True)
                 task = ObjectTask(rec, str(samples / rec.path), cfgs[name], 0, str(out / name), None, name)
                 c0, t0 = time.process_time(), time.perf_counter()
@@ -488,14 +497,16 @@ def randomize_interleaved(
     for v in sums.values():
         v["images_per_s"] = v["images"] / v["seconds"]
         v["cpu_ms_per_image"] = 1000 * v["cpu_s"] / v["images"]
+        v["vs_none_images_per_s"] = v["images_per_s"] / sums["none"]["images_per_s"]
+        v["vs_none_cpu_per_image"] = v["cpu_ms_per_image"] / sums["none"]["cpu_ms_per_image"]
     return {
         "trials": trials,
         "views": views,
         "random_states": random_states,
         "size": size,
         "sums": sums,
-        "full_vs_none_images_per_s": sums["full"]["images_per_s"] / sums["none"]["images_per_s"],
-        "full_vs_none_cpu_per_image": sums["full"]["cpu_ms_per_image"] / sums["none"]["cpu_ms_per_image"],
+        "full_vs_none_images_per_s": sums["full"]["vs_none_images_per_s"],
+        "full_vs_none_cpu_per_image": sums["full"]["vs_none_cpu_per_image"],
     }
 
 
@@ -515,6 +526,48 @@ r.render(look_at_T_world_cam([-2.5, -0.8, 1.0], [0.0, 0.0, 0.0]))
 t2, c2 = time.perf_counter(), time.process_time()
 print(json.dumps({"first_frame_s": t2 - t1, "first_frame_cpu_s": c2 - c1, "process_to_frame_s": t2 - t0}))
 """
+
+
+def environment_switch(samples: Path, renders: int = 12, rounds: int = 4) -> dict:
+    """What a change of environment map costs lavapipe: sample 7179, `renders` views per block; per block one
+    map (the black one that stands for none, then opdsynth's four, the order reversed each round). The CPU of a
+    block's first render (right after the change) against that of its other renders, and each map's steady
+    CPU per render against the black one's."""
+    from opdsynth.render.envmaps import black_map
+
+    manifest = relabel_parts(samples)
+    rec = next(r for r in manifest.objects if r.model_id == FIRST_FRAME_SAMPLE)
+    cfg = RenderConfig()
+    r = SapienRenderer(cfg)
+    plan = plan_object(cfg, 0, rec, 1)
+    r.load(samples / rec.path / "mobility.urdf", plan.light)
+    Ts = [np.array(it.view.T_world_cam) for it in plan.items[:renders]]
+    maps = {"black": black_map(), **{m.name.split("-")[0]: m for m in r.environment_maps(None).values()}}
+    for m in maps.values():  # first use of each map in this process: not what a change costs
+        r.set_environment_map(m)
+        r.render(Ts[0])
+    first, steady = {n: 0.0 for n in maps}, {n: 0.0 for n in maps}
+    for k in range(rounds):
+        for name in list(maps) if k % 2 else list(maps)[::-1]:
+            c0 = time.process_time()
+            r.set_environment_map(maps[name])
+            r.render(Ts[0])
+            c1 = time.process_time()
+            for T in Ts[1:]:
+                r.render(T)
+            first[name] += c1 - c0
+            steady[name] += time.process_time() - c1
+    r.close()
+    per_steady = {n: steady[n] / (rounds * (len(Ts) - 1)) for n in maps}
+    change = [first[n] / rounds - per_steady[n] for n in maps]
+    return {
+        "model_id": FIRST_FRAME_SAMPLE,
+        "renders_per_block": len(Ts),
+        "rounds": rounds,
+        "change_cpu_ms": 1000 * float(np.median(change)),
+        "steady_cpu_ms_per_render": {n: 1000 * v for n, v in per_steady.items()},
+        "steady_vs_black": {n: v / per_steady["black"] for n, v in per_steady.items()},
+    }
 
 
 def environment_first_frame(samples: Path, trials: int) -> dict:
@@ -570,14 +623,37 @@ def main() -> int:
     ap.add_argument("--views", type=int, default=5, help="with --randomize-only")
     ap.add_argument("--random-states", type=int, default=3, help="with --randomize-only")
     ap.add_argument("--size", type=int, default=256, help="with --randomize-only")
+    ap.add_argument("--workers", type=int, default=2, help="with --randomize-only: of each opdsynth render")
+    ap.add_argument(
+        "--randomize-breakdown",
+        action="store_true",
+        help="only the interleaved runs, with each part of full alone (light, materials, environment, depth)",
+    )
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="opdsynth-bench-"))
+    if args.randomize_breakdown:
+        il = randomize_interleaved(
+            args.samples, tmp / "il", args.trials, args.views, args.random_states, args.size, "breakdown"
+        )
+        for name, v in il["sums"].items():
+            print(
+                f"interleaved, {name}: {v['images']} images, {v['images_per_s']:.1f} images/s "
+                f"({v['vs_none_images_per_s']:.3f} of none), {v['cpu_ms_per_image']:.2f} CPU ms/image "
+                f"({v['vs_none_cpu_per_image']:.3f} x none)"
+            )
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.with_name("bench_randomize_breakdown.json").write_text(json.dumps(il, indent=1))
+        shutil.rmtree(tmp, ignore_errors=True)
+        return 0
     if args.randomize_only:
-        rz = randomize_cost(args.samples, tmp / "rz", args.trials, args.views, args.random_states, args.size)
+        rz = randomize_cost(
+            args.samples, tmp / "rz", args.trials, args.views, args.random_states, args.size, args.workers
+        )
         for name in ("none", "full"):
             for t in rz["runs"][name]:
                 print(
-                    f"{name}: {t['images']} images in {t['seconds']:.2f} s = {t['images_per_s']:.1f} images/s, "
+                    f"opdsynth render --randomize {name} (fresh process, {args.workers} workers): {t['images']} "
+                    f"images in {t['seconds']:.2f} s = {t['images_per_s']:.1f} images/s, "
                     f"{t['cpu_s']:.1f} CPU s = {t['cpu_ms_per_image']:.1f} CPU ms/image"
                 )
         for what, key in (
@@ -601,7 +677,12 @@ def main() -> int:
             f"interleaved object by object, full / none: {il['full_vs_none_images_per_s']:.2f} of the images/s, "
             f"{il['full_vs_none_cpu_per_image']:.2f} x the CPU per image"
         )
-        print("target: images/s >= 0.9 x none")
+        e2e = rz["full_vs_none_images_per_s"]["median_of_pair_ratios"]
+        met = "met" if min(e2e, il["full_vs_none_images_per_s"]) >= 0.9 else "NOT met"
+        print(
+            f"target images/s >= 0.9 x none: {met} ({e2e:.2f} as opdsynth render runs, median of pair ratios; "
+            f"{il['full_vs_none_images_per_s']:.2f} interleaved)"
+        )
         ff = environment_first_frame(args.samples, max(args.first_frame_trials, 1))
         cv = ff["ktx_conversion_once"]
         print(
@@ -611,8 +692,15 @@ def main() -> int:
             f"the KTX conversion, once per machine and map: {cv['seconds']:.1f} s ({cv['cpu_s']:.1f} CPU s, "
             f"{cv['width']} px wide lat-long); medians of {ff['trials']}"
         )
+        sw = environment_switch(args.samples)
+        steady = ", ".join(f"{n} {v:.2f}" for n, v in sw["steady_vs_black"].items() if n != "black")
+        print(
+            f"a change of environment map (sample {sw['model_id']}): {sw['change_cpu_ms']:.1f} CPU ms on the render "
+            f"after it, against {sw['steady_cpu_ms_per_render']['black']:.1f} CPU ms a render with the black map; "
+            f"a fixed map's render against the black one's: {steady}"
+        )
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        record = {"runs": rz, "interleaved": il, "environment_first_frame": ff}
+        record = {"runs": rz, "interleaved": il, "environment_first_frame": ff, "environment_switch": sw}
         args.out.with_name("bench_randomize.json").write_text(json.dumps(record, indent=1))
         shutil.rmtree(tmp, ignore_errors=True)
         return 0

@@ -167,8 +167,7 @@ def test_one_draw_per_render_matches_the_reference_and_is_shared_by_the_variants
     bg_own = own.noisy_m[~on]
     assert 0.9 < (bg_own > 0).mean() < 1.0 and abs(float(bg_own[bg_own > 0].mean()) - 3.0) < 0.01
     for shift in (0.0, 0.5):
-        composited = np.where(on, z, wall + shift)
-        noisy = fast.composite_mm(composited, shift, own)
+        noisy = fast.composite_mm(shift, own)
         assert noisy.dtype == np.uint16
         np.testing.assert_array_equal(noisy[on], fast.plain_mm[on])
         far = ~on & (own.noisy_m > 0)
@@ -179,7 +178,7 @@ def test_one_draw_per_render_matches_the_reference_and_is_shared_by_the_variants
         assert np.abs(noisy[far & ~ring].astype(np.float64) - expected_mm).max() <= 1.0 + 1e-3
         assert (noisy[~on & ~far] == 0).all()  # the background's own holes stay holes
         assert (noisy[ring] == 0).mean() > 0.4
-    assert fast.composite_mm(composited, 0.5, None) is fast.plain_mm  # a background without depth: the object
+    assert fast.composite_mm(0.5, None) is fast.plain_mm  # a background without depth: the object
 
 
 def test_no_depth_beyond_the_sensors_range():
@@ -199,7 +198,7 @@ def test_no_depth_beyond_the_sensors_range():
         on[20:40, 20:40] = True
         obj = np.where(on, np.float32(3.0), np.float32(0.0))
         fast = RenderSensorDepth(obj, on, K, cfg, np.random.default_rng(4))
-        moved = fast.composite_mm(np.where(on, obj, wall + 1.0), 1.0, own)  # the wall at 5.5 m
+        moved = fast.composite_mm(1.0, own)  # the wall at 5.5 m
         assert (moved[on] == fast.plain_mm[on]).all() and (fast.plain_mm[24:36, 24:36] > 0).all()
         assert ((moved[~on] > 0).mean() > 0.9) == far_known
         assert far_known or (moved[~on] == 0).all()

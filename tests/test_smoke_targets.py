@@ -185,6 +185,9 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
     assert re.search(r"^median \d+\.\d\dx of the target$", p.stdout, re.M), p.output
     assert re.search(r"^  overhead: [+-]\d+\.\d% \(target <= \+20%\)$", p.stdout, re.M), p.output
     assert re.search(r"^interleaved object by object, full / none: \d+\.\d\d of the images/s", p.stdout, re.M)
+    assert re.search(r"^opdsynth render --randomize full \(fresh process, 2 workers\): \d+ images", p.stdout, re.M)
+    assert re.search(r"^target images/s >= 0\.9 x none: (met|NOT met) \(\d\.\d\d as opdsynth", p.stdout, re.M)
+    assert re.search(r"^a change of environment map \(sample 7179\): -?\d+\.\d CPU ms", p.stdout, re.M), p.output
     assert (
         json.loads((tmp_path / "bench_randomize.json").read_text())["interleaved"]["full_vs_none_images_per_s"] > 0
     )
@@ -192,6 +195,31 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
     assert "predict:" in p.stdout and "images/s" in p.stdout
     merged = json.loads(merge_json.read_text())
     assert merged["ok"] is True, merged
+
+
+@pytest.mark.render
+def test_bench_render_randomize_breakdown_tiny(require_renderer, samples_root, tmp_path):
+    """`bench_render.py --randomize-breakdown` (docs/realism.md, Cost): each part of full alone against none."""
+    out = tmp_path / "bench_render.json"
+    cmd = [sys.executable, str(REPO / "benchmarks" / "bench_render.py"), "--randomize-breakdown", "--trials", "1"]
+    cmd += [
+        "--views",
+        "1",
+        "--random-states",
+        "0",
+        "--size",
+        "32",
+        "--samples",
+        str(samples_root),
+        "--out",
+        str(out),
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    for name in ("none", "full", "light", "materials", "environment", "depth"):
+        assert re.search(rf"^interleaved, {name}: \d+ images, .* x none\)$", p.stdout, re.M), p.stdout
+    sums = json.loads((tmp_path / "bench_randomize_breakdown.json").read_text())["sums"]
+    assert sums["none"]["vs_none_cpu_per_image"] == 1.0 and all(v["images"] > 0 for v in sums.values())
 
 
 def test_make_bench_transfer_dry_run_and_help():

@@ -74,13 +74,17 @@ def composite(
     bg: Background,
     margin_m: float = 0.1,
     object_far_m: float | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    with_depth: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """The object's pixels over the background; depth: the object's where it is, the background's elsewhere.
 
     The background depth is shifted back as a whole, where needed, so that none of it is in front of the object.
-    `object_far_m`, the object's farthest depth, may be given by a caller compositing one frame many times.
+    `object_far_m`, the object's farthest depth, may be given by a caller compositing one frame many times;
+    `with_depth=False` (a caller that writes sensor depth only) skips the exact depth: (rgb, None).
     """
     out_rgb = np.where(on_object[..., None], rgb, bg.rgb)
+    if not with_depth:
+        return out_rgb, None
     if bg.depth_m is None:
         return out_rgb, depth_m
     bg_depth = bg.depth_m

@@ -34,8 +34,8 @@ class DepthNoise:
     1/8 pixel steps, so the depth step grows with z^2 (about 7 cm at 5 m). Holes: at depth edges, where the
     projector's pattern is shadowed (a jump in disparity, so a far surface needs a larger jump in metres), at
     grazing angles (normals from the exact depth, averaged over 5 x 5 pixels within a surface), and a few isolated pixels.
-    Range: no depth beyond `max_range_m` (5 m: the farthest Khoshelham & Elberink 2012 measured the Kinect at, and
-    the range Apple gives for the LiDAR of the iPad Pro 2021 that captured OPDReal); a far background reads as
+    Range: no depth beyond `max_range_m` (5 m: the Kinect's maximum range in Khoshelham & Elberink 2012, and the
+    range Apple gives for the LiDAR of the iPad Pro 2021 that captured OPDReal); a far background reads as
     unknown, as on those sensors.
     """
 
@@ -80,14 +80,33 @@ def incidence_cos(depth_m: np.ndarray, K: np.ndarray, edges: np.ndarray, smooth_
     fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     u, v, ray_norm = _pixel_grid(*z.shape, fx, fy, cx, cy)
     zv, zu = np.gradient(z)
+    known = z > 0
     if smooth_px > 1:
-        weight = ((z > 0) & ~edges).astype(np.float32)
+        weight = (known & ~edges).astype(np.float32)
         k = (smooth_px, smooth_px)
         norm = np.maximum(cv2.blur(weight, k), np.float32(1e-6))
-        zu, zv = cv2.blur(zu * weight, k) / norm, cv2.blur(zv * weight, k) / norm
-    nz = u * zu + v * zv + z
-    n_norm = np.sqrt((fx * zu) ** 2 + (fy * zv) ** 2 + nz**2)
-    return np.where(z > 0, z / np.maximum(n_norm * ray_norm, np.float32(1e-12)), np.float32(0.0))
+        zu *= weight
+        zv *= weight
+        zu, zv = cv2.blur(zu, k), cv2.blur(zv, k)
+        zu /= norm
+        zv /= norm
+    # in place from here, the same operations in the same order as n = |(fx zu, fy zv, u zu + v zv + z)|
+    nz = u * zu
+    nz += v * zv
+    nz += z
+    n = fx * zu
+    n *= n
+    zv *= np.float32(fy)
+    zv *= zv
+    n += zv
+    nz *= nz
+    n += nz
+    np.sqrt(n, out=n)
+    n *= ray_norm
+    np.maximum(n, np.float32(1e-12), out=n)
+    np.divide(z, n, out=n)
+    np.copyto(n, np.float32(0.0), where=~known)
+    return n
 
 
 def depth_edges(depth_m: np.ndarray, jump_px: float, fb_px_m: float) -> np.ndarray:
@@ -282,15 +301,14 @@ class RenderSensorDepth:
             self.plain[box] = sensor_depth(zb, depth_geometry(zb, K_box, cfg), cfg, *fields)
             self.plain_mm[box] = depth_to_mm(self.plain[box])
         self.fb = float(K[0, 0]) * cfg.baseline_m
-        self.ring, self.ring_object_disparity = _ring(z, on_object, self.fb)
+        self.box = object_box(on_object)  # holds the object's pixels and the ring around them
+        self.ring, self.ring_object_disparity = _ring(z, on_object, self.box, self.fb)
         self.ring_dropout = rng.random(self.ring.size, dtype=np.float32) < np.float32(cfg.edge_dropout)
 
-    def composite_mm(
-        self, depth_m: np.ndarray, shift_m: float, background: BackgroundSensorDepth | None
-    ) -> np.ndarray:
-        """Sensor depth, in millimetres, of a composite whose exact depth is `depth_m`, over `background` moved
-        back by `shift_m` (render/backgrounds.py, `depth_shift_m`); None: a background without depth, so only
-        the object's pixels are known."""
+    def composite_mm(self, shift_m: float, background: BackgroundSensorDepth | None) -> np.ndarray:
+        """Sensor depth, in millimetres, of a composite over `background` moved back by `shift_m`
+        (render/backgrounds.py, `composite` and `depth_shift_m`); None: a background without depth, so only the
+        object's pixels are known."""
         if background is None:
             return self.plain_mm
         shift_mm = int(round(shift_m * 1000.0))
@@ -298,20 +316,25 @@ class RenderSensorDepth:
             out = np.zeros_like(self.plain_mm)
         else:  # 16-bit throughout; where the sum wraps, room_mm < shift_mm and the pixel is a hole
             out = background.noisy_mm + np.uint16(shift_mm)
-            np.copyto(out, np.uint16(0), where=background.room_mm < shift_mm)  # unknown, or now out of range
-        np.copyto(out, self.plain_mm, where=self.on_object)  # within range already
-        zr = depth_m.ravel()[self.ring].astype(np.float32, copy=False)
+            out *= background.room_mm >= shift_mm  # 0 where unknown, or now out of range
+        if self.box is not None:  # the object's own pixels, within range already
+            np.copyto(out[self.box], self.plain_mm[self.box], where=self.on_object[self.box])
+        zr = background.depth_m.ravel()[self.ring]  # the composite's exact depth there, as composite makes it
+        if shift_m > 0.0:
+            zr = np.where(zr > 0, zr + shift_m, 0.0).astype(np.float32)
         drop = self.ring_object_disparity - self.fb / np.maximum(zr, np.float32(1e-3))
         out.ravel()[self.ring[(zr > 0) & (drop > self.cfg.edge_disparity_px) & self.ring_dropout]] = 0
         return out
 
 
-def _ring(z: np.ndarray, on_object: np.ndarray, fb: float) -> tuple[np.ndarray, np.ndarray]:
+def _ring(
+    z: np.ndarray, on_object: np.ndarray, box: tuple[slice, slice] | None, fb: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The flat indices of the pixels that 4-touch the object without being on it, and the nearest (largest)
-    object disparity among each one's 4 neighbours; computed on the object's padded box, which holds them all."""
+    object disparity among each one's 4 neighbours; computed on the object's padded box (object_box of
+    on_object), which holds them all."""
     import cv2
 
-    box = object_box(on_object)
     if box is None:
         return np.zeros(0, np.intp), np.zeros(0, np.float32)
     cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)

@@ -152,8 +152,9 @@ def _write_variants(
     write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
     _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain_mm)
     far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
+    exact = sensor is None or sensor.noise.keep_exact  # else only the sensor depth is written
     for name, bg in zip(names[1:], bgs, strict=True):
-        rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far)
+        rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far, with_depth=exact)
         write_rgb_png(paths.image(split, name), rgb, compression)
         noisy_mm = None
         if noise is not None:
@@ -163,7 +164,7 @@ def _write_variants(
                 else background_sensor_depth(bg.depth_m, sensor.K, sensor.noise, sensor.seed, bg.name)
             )
             shift_m = depth_shift_m(frame.depth_m, on_object, bg, object_far_m=far)
-            noisy_mm = noise.composite_mm(depth_m, shift_m, own)
+            noisy_mm = noise.composite_mm(shift_m, own)
         _write_depth(paths, name, depth_m, compression, sensor, noisy_mm)
 
 
