@@ -4,9 +4,17 @@ but with CI=true a missing renderer fails the run instead (the mission renders i
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
+
+# A suite started in the background of a shell without job control (`cmd &` in a script) inherits SIGINT
+# ignored, and so would every process it starts: Python then installs no Ctrl-C handler, and the tests that
+# stop a render or a training run with SIGINT (test_signals.py, test_train_stop.py) would wait on a process
+# that never hears it. A handler here is reset to the default on exec, so the children hear it again.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_samples"
 if not SAMPLES.is_dir():
