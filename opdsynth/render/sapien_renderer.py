@@ -266,7 +266,8 @@ class SapienRenderer:
 
     def set_environment_map(self, env: EnvironmentMap | None) -> None:
         """Light the scene with `env` (None: no map, the ambient light alone). The same map again costs
-        nothing; another rebuilds SAPIEN's pipeline (tens of ms). With a map the camera gets opdsynth's BRDF
+        nothing; another costs the next render a little more CPU (about 0.5 ms on lavapipe: environment_switch
+        in benchmarks/bench_render.py); loading a cached map, once per process, about 0.1 s. With a map the camera gets opdsynth's BRDF
         table, whatever it was made with."""
         key = None if env is None else str(env.ktx)
         if key == self._environment:
