@@ -77,7 +77,7 @@ def review_serve_cmd(
     except (ValueError, OSError) as e:
         error(console, e)
         raise typer.Exit(2) from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # how the page is stopped (its line says so); every save is already on disk
         pass
 
 

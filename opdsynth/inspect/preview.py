@@ -457,10 +457,14 @@ def _fit(draw: ImageDraw.ImageDraw, text: str, font, width: int) -> str:
 
 def write_preview(cfg: PreviewConfig) -> PreviewResult:
     sheet, result = make_preview(cfg)
-    out = Path(cfg.out)
+    _save_sheet(sheet, cfg.out)
+    return result
+
+
+def _save_sheet(sheet: Image.Image, out: Path) -> None:
+    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     sheet.save(out)
-    return result
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -567,7 +571,5 @@ def _looks_caption(image: dict) -> str:
 
 def write_compare(cfg: CompareConfig) -> PreviewResult:
     sheet, result = make_compare(cfg)
-    out = Path(cfg.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    sheet.save(out)
+    _save_sheet(sheet, cfg.out)
     return result

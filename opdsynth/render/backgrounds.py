@@ -13,6 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from opdsynth.render.depth_noise import moved_back
+
 BUNDLED_DIR = Path(__file__).resolve().parents[2] / "backgrounds"
 
 
@@ -87,10 +89,7 @@ def composite(
         return out_rgb, None
     if bg.depth_m is None:
         return out_rgb, depth_m
-    bg_depth = bg.depth_m
-    shift = depth_shift_m(depth_m, on_object, bg, margin_m, object_far_m)
-    if shift > 0.0:  # unknown pixels are 0 already and stay 0
-        bg_depth = np.where(bg.known, bg_depth + shift, 0.0)
+    bg_depth = moved_back(bg.depth_m, bg.known, depth_shift_m(depth_m, on_object, bg, margin_m, object_far_m))
     return out_rgb, np.where(on_object, depth_m, bg_depth).astype(np.float32)
 
 

@@ -253,6 +253,15 @@ def background_sensor_depth(
     return made
 
 
+def moved_back(depth_m: np.ndarray, known: np.ndarray, shift_m: float) -> np.ndarray:
+    """Exact depth (a background's, or some of its pixels) moved back by `shift_m`, unknown pixels (not `known`)
+    0: how render/backgrounds.py's `composite` moves a background behind the object, and how
+    `RenderSensorDepth.composite_mm` reads that composite's depth at the few pixels it needs."""
+    if shift_m <= 0.0:
+        return depth_m
+    return np.where(known, depth_m + shift_m, 0.0).astype(np.float32, copy=False)
+
+
 def object_box(known: np.ndarray) -> tuple[slice, slice] | None:
     """The bounding box of the known pixels, padded by what the noise model reads around a pixel (the gradient,
     the 5 x 5 normal average, the 4-neighbour edges): the noise inside equals that of the whole image."""
@@ -287,7 +296,7 @@ class RenderSensorDepth:
         cfg: DepthNoise,
         rng: np.random.Generator,
     ):
-        self.cfg, self.K, self.on_object = cfg, K, on_object
+        self.cfg, self.on_object = cfg, on_object
         z = depth_m.astype(np.float32, copy=False)
         self.plain = np.zeros(z.shape, np.float32)
         self.plain_mm = np.zeros(z.shape, np.uint16)
@@ -319,9 +328,8 @@ class RenderSensorDepth:
             out *= background.room_mm >= shift_mm  # 0 where unknown, or now out of range
         if self.box is not None:  # the object's own pixels, within range already
             np.copyto(out[self.box], self.plain_mm[self.box], where=self.on_object[self.box])
-        zr = background.depth_m.ravel()[self.ring]  # the composite's exact depth there, as composite makes it
-        if shift_m > 0.0:
-            zr = np.where(zr > 0, zr + shift_m, 0.0).astype(np.float32)
+        bg_ring = background.depth_m.ravel()[self.ring]
+        zr = moved_back(bg_ring, bg_ring > 0, shift_m)  # the composite's exact depth there
         drop = self.ring_object_disparity - self.fb / np.maximum(zr, np.float32(1e-3))
         out.ravel()[self.ring[(zr > 0) & (drop > self.cfg.edge_disparity_px) & self.ring_dropout]] = 0
         return out
