@@ -10,12 +10,14 @@ import json
 import os
 import pickle
 import shutil
+import struct
+import zlib
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
+from isal import isal_zlib
 
 from opdsynth.assets.manifest import SPLITS
 from opdsynth.children import live_as_child, start_child, watch_parent
@@ -102,29 +104,81 @@ def atomic_write_json(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, separators=(",", ":")) + "\n")
 
 
-def _png_params(compression: int, row_filter: int = cv2.IMWRITE_PNG_FILTER_UP) -> list[int]:
-    # The 'up' row filter instead of libpng's adaptive choice: half the encode time, about the same size.
-    return [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, row_filter]
+PNG_ROW_FILTERS = {"none": 0, "sub": 1, "up": 2}  # PNG filter types, one for every row of an image
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def _write_png(
-    path: Path, image: np.ndarray, compression: int, row_filter: int = cv2.IMWRITE_PNG_FILTER_UP
-) -> None:
-    # Encoded in memory and written by Python, not cv2.imwrite: its bare False hides why (a full disk...).
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def deflate(data: bytes, level: int) -> bytes:
+    """A zlib stream of `data`. Level 0 stores; 1-3 are ISA-L's levels (its 1, the default, compresses these
+    images 5-6x faster than zlib's 1 and a little smaller: docs/scaling.md); 4-9 are zlib's."""
+    if not isinstance(level, int) or not 0 <= level <= 9:
+        raise ValueError(
+            f"PNG compression {level!r}: expected a deflate level 0-9 (0 stores, 1 fastest, 9 smallest)"
+        )
+    if 1 <= level <= 3:
+        return isal_zlib.compress(data, level)
+    return zlib.compress(data, level)
+
+
+def encode_png(image: np.ndarray, compression: int, row_filter: str = "up") -> bytes:
+    """A PNG of a uint8 H x W x 3 (RGB), uint8 H x W or uint16 H x W (grey) image, every row with `row_filter`.
+    Lossless: PIL, cv2 and libpng decode it to `image` exactly (tests/test_png_writer.py)."""
+    if row_filter not in PNG_ROW_FILTERS:
+        raise ValueError(f"PNG row filter {row_filter!r}: expected one of {', '.join(PNG_ROW_FILTERS)}")
+    if image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8:
+        colour_type, bit_depth, bpp = 2, 8, 3
+    elif image.ndim == 2 and image.dtype in (np.uint8, np.uint16):
+        colour_type, bit_depth, bpp = 0, 8 * image.itemsize, image.itemsize
+    else:
+        raise ValueError(
+            f"PNG of a {image.dtype} image of shape {image.shape}: expected uint8 H x W x 3 (RGB), "
+            "uint8 H x W or uint16 H x W"
+        )
+    h, w = image.shape[:2]
+    rows = np.ascontiguousarray(image, dtype=image.dtype.newbyteorder(">")).view(np.uint8).reshape(h, w * bpp)
+    raw = np.empty((h, w * bpp + 1), np.uint8)  # each row: its filter type, then its filtered bytes
+    raw[:, 0] = PNG_ROW_FILTERS[row_filter]
+    if row_filter == "none":
+        raw[:, 1:] = rows
+    elif row_filter == "up":  # byte minus the byte above, modulo 256; the first row has none above
+        raw[0, 1:] = rows[0]
+        np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
+    else:  # sub: byte minus the byte of the pixel to its left
+        raw[:, 1 : 1 + bpp] = rows[:, :bpp]
+        np.subtract(rows[:, bpp:], rows[:, :-bpp], out=raw[:, 1 + bpp :])
+    header = struct.pack(">IIBBBBB", w, h, bit_depth, colour_type, 0, 0, 0)
+    return b"".join(
+        (
+            _PNG_SIGNATURE,
+            _png_chunk(b"IHDR", header),
+            _png_chunk(b"IDAT", deflate(raw.data, compression)),
+            _png_chunk(b"IEND", b""),
+        )
+    )
+
+
+def _write_png(path: Path, image: np.ndarray, compression: int, row_filter: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    ok, png = cv2.imencode(".png", image, _png_params(compression, row_filter))
-    if not ok:
-        raise ValueError(f"could not encode {path} as PNG: {image.dtype} image of shape {image.shape}")
+    try:
+        png = encode_png(image, compression, row_filter)
+    except ValueError as e:
+        raise ValueError(f"could not encode {path} as PNG: {e}") from None
     try:
         with open(path, "wb") as f:
-            f.write(png.data)
+            f.write(png)
     except OSError as e:
         path.unlink(missing_ok=True)  # no truncated PNG left behind
         raise write_error(path, e) from None
 
 
 def write_rgb_png(path: Path, rgb: np.ndarray, compression: int) -> None:
-    _write_png(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), compression)
+    """Colour: no row filter. With ISA-L it is both faster and smaller than 'up' or 'sub' on rendered images
+    (flat backgrounds, composites on photos: docs/scaling.md)."""
+    _write_png(path, rgb, compression, "none")
 
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -132,7 +186,8 @@ def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
 
 
 def write_depth_png(path: Path, depth_m: np.ndarray, compression: int) -> None:
-    _write_png(path, depth_to_mm(depth_m), compression)
+    """Exact depth, uint16 millimetres, 'up' filtered: smooth surfaces make small differences between rows."""
+    _write_png(path, depth_to_mm(depth_m), compression, "up")
 
 
 def write_sensor_depth_png(path: Path, depth_mm: np.ndarray, compression: int) -> None:
@@ -141,7 +196,7 @@ def write_sensor_depth_png(path: Path, depth_mm: np.ndarray, compression: int) -
     (render/depth_noise.py)."""
     if depth_mm.dtype != np.uint16:
         raise ValueError(f"sensor depth for {path}: expected uint16 millimetres, got {depth_mm.dtype}")
-    _write_png(path, depth_mm, compression, cv2.IMWRITE_PNG_FILTER_NONE)
+    _write_png(path, depth_mm, compression, "none")
 
 
 def _col_major(T: np.ndarray) -> list[float]:

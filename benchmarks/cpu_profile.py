@@ -1,0 +1,254 @@
+"""Where a worker's CPU goes, per image: one renderer process, the objects of a manifest rendered in turn.
+
+`profile_worker` renders as a worker of `opdsynth render --workers 2` on 2 cores does (LP_NUM_THREADS=1, the
+default RenderConfig unless told), but with the PNG encoding inline so that each step's CPU seconds are its
+own: the process's CPU time (lavapipe's threads included) is read around each step by wrapping the functions
+that the pipeline calls, and a step inside another is counted once, in the inner one. Nothing that is written
+changes (the wrappers only time). The steps, in the order of a render:
+
+render: the camera posed, the scene updated and the frame converted (SapienRenderer.render less the two below);
+rasterise (take_picture); readback (get_picture of Color, Position, Segmentation); masks and motion
+(_annotate_frame less the polygons); masks to polygons (or RLE); compositing; RGB to BGR; depth to mm; PNG
+encode, colour and depth apart; file writes; image and annotation records; the shard JSON; plan, load and
+unload of an object; the merge of the shards into the split files; "other": the rest of render_object.
+Run alone (`python benchmarks/cpu_profile.py`), it prints the table; bench_render.py --cpu-only runs it in a
+fresh process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_more"
+DEFAULT_MANIFEST = Path(__file__).resolve().parents[1] / "assets_manifest" / "partnet_more.json"
+
+STEPS = (
+    ("render", "render: pose, scene update, frame conversion"),
+    ("rasterise", "render: rasterise (take_picture)"),
+    ("readback", "readback (get_picture x 3)"),
+    ("masks", "masks per part (isin), bbox, motion"),
+    ("polygons", "masks to polygons (or RLE)"),
+    ("composite", "compositing on backgrounds"),
+    ("bgr", "RGB to BGR"),
+    ("depth_mm", "depth to uint16 mm"),
+    ("png_rgb", "PNG encode, colour"),
+    ("png_depth", "PNG encode, depth (16 bit)"),
+    ("file_write", "file writes (PNG bytes to disk)"),
+    ("records", "image and annotation records (dicts)"),
+    ("shard_json", "shard JSON (encode, write, fsync)"),
+    ("object", "per object: plan, URDF check, load, unload"),
+    ("merge", "merge shards into split files"),
+    ("other", "other (loop, variants, moves into place)"),
+)
+
+
+class StepClock:
+    """CPU seconds of this process per step; a step's time excludes that of steps timed inside it."""
+
+    def __init__(self) -> None:
+        self.cpu_s = dict.fromkeys((k for k, _ in STEPS), 0.0)
+        self.calls = dict.fromkeys(self.cpu_s, 0)
+        self._stack: list[list] = []
+
+    @contextmanager
+    def step(self, key: str):
+        frame = [key, time.process_time(), 0.0]  # key, start, time of inner steps
+        self._stack.append(frame)
+        try:
+            yield
+        finally:
+            self._stack.pop()
+            spent = time.process_time() - frame[1]
+            self.cpu_s[key] += spent - frame[2]
+            self.calls[key] += 1
+            if self._stack:
+                self._stack[-1][2] += spent
+
+    def wrap(self, key: str, fn, pick=None):
+        def timed(*args, **kwargs):
+            with self.step(pick(args) if pick else key):
+                return fn(*args, **kwargs)
+
+        return timed
+
+
+class _TimedCamera:
+    """The renderer's camera with take_picture and get_picture timed; everything else passed through."""
+
+    def __init__(self, camera, clock: StepClock):
+        self._camera = camera
+        self.take_picture = clock.wrap("rasterise", camera.take_picture)
+        self.get_picture = clock.wrap("readback", camera.get_picture)
+
+    def __getattr__(self, name):
+        return getattr(self._camera, name)
+
+
+class _TimedCv2:
+    """writer.py's cv2 with imencode (by dtype) and cvtColor timed."""
+
+    def __init__(self, cv2, clock: StepClock):
+        self._cv2 = cv2
+        self.imencode = clock.wrap(
+            "", cv2.imencode, lambda a: "png_depth" if a[1].dtype.itemsize == 2 else "png_rgb"
+        )
+        self.cvtColor = clock.wrap("bgr", cv2.cvtColor)
+
+    def __getattr__(self, name):
+        return getattr(self._cv2, name)
+
+
+@contextmanager
+def _patched(clock: StepClock, renderer):
+    from opdsynth.dataset import writer
+    from opdsynth.render import annotate, pipeline
+
+    patches = [
+        (pipeline, "_annotate_frame", "masks"),
+        (annotate, "mask_to_polygons", "polygons"),
+        (annotate, "mask_to_rle", "polygons"),
+        (pipeline, "composite", "composite"),
+        (writer, "depth_to_mm", "depth_mm"),
+        (writer, "_write_png", "file_write"),
+        (pipeline, "_add_records", "records"),
+        (pipeline, "atomic_write_json", "shard_json"),
+        (pipeline, "plan_object", "object"),
+        (pipeline, "_checked_urdf", "object"),
+        (pipeline, "_write_variants", "other"),
+        (pipeline, "_commit", "other"),
+    ]
+    saved = [(mod, name, getattr(mod, name)) for mod, name, _ in patches]
+    saved.append((writer, "cv2", writer.cv2))
+    for mod, name, key in patches:
+        setattr(mod, name, clock.wrap(key, getattr(mod, name)))
+    writer.cv2 = _TimedCv2(writer.cv2, clock)
+    camera = renderer.camera
+    renderer.camera = _TimedCamera(camera, clock)
+    inst = {name: getattr(renderer, name) for name in ("render", "load", "unload")}
+    renderer.render = clock.wrap("render", inst["render"])
+    renderer.load = clock.wrap("object", inst["load"])
+    renderer.unload = clock.wrap("object", inst["unload"])
+    try:
+        yield
+    finally:
+        for mod, name, fn in saved:
+            setattr(mod, name, fn)
+        renderer.camera = camera
+        for name in inst:
+            delattr(renderer, name)  # back to the class's methods
+
+
+def profile_worker(data_root: Path, manifest_path: Path, out: Path, limit: int | None = None, config=None) -> dict:
+    """Render the manifest's objects (the first `limit`) in this process with every step timed; returns CPU ms
+    per image of each step, the start-up of this process and of its renderer, and the written PNGs' sizes."""
+    cpu_at_entry = _cpu_s(resource.RUSAGE_SELF)  # interpreter and imports (the module's own)
+    from opdsynth.assets.manifest import load_manifest
+    from opdsynth.dataset.writer import merge_shards
+    from opdsynth.render.backgrounds import load_backgrounds
+    from opdsynth.render.pipeline import ObjectTask, config_hash, render_object
+    from opdsynth.render.plan import RenderConfig
+    from opdsynth.render.sapien_renderer import SapienRenderer
+
+    cfg = config or RenderConfig(encode_threads=0)
+    manifest = load_manifest(manifest_path)
+    records = manifest.objects[:limit] if limit else manifest.objects
+    imports_s = _cpu_s(resource.RUSAGE_SELF)
+    backgrounds = load_backgrounds(None, cfg.size)
+    renderer = SapienRenderer(cfg)
+    renderer.warm_up()
+    startup_s = _cpu_s(resource.RUSAGE_SELF)
+    chash = config_hash(cfg, 0, backgrounds)
+    clock = StepClock()
+    shutil.rmtree(out, ignore_errors=True)
+    images = renders = 0
+    c0, t0 = time.process_time(), time.perf_counter()
+    try:
+        with _patched(clock, renderer):
+            for rec in records:
+                task = ObjectTask(rec, str(data_root / rec.path), cfg, 0, str(out), None, chash)
+                res = render_object(renderer, task, backgrounds)
+                images, renders = images + res.images, renders + res.renders
+            with clock.step("merge"):
+                merge_shards(out, workers=1)
+        loop_cpu_s, loop_s = time.process_time() - c0, time.perf_counter() - t0
+        sizes = png_sizes(out)
+    finally:
+        renderer.close()
+        shutil.rmtree(out, ignore_errors=True)
+    clock.cpu_s["other"] += loop_cpu_s - sum(clock.cpu_s.values())  # render_object's own lines
+    return {
+        "objects": len(records),
+        "images": images,
+        "renders": renders,
+        "config": {"size": cfg.size, "views": cfg.views, "png_compression": cfg.png_compression},
+        "lavapipe_threads": os.environ.get("LP_NUM_THREADS", ""),
+        "loop_cpu_s": loop_cpu_s,
+        "loop_s": loop_s,
+        "cpu_ms_per_image": 1000 * loop_cpu_s / images,
+        "steps_cpu_ms_per_image": {k: 1000 * v / images for k, v in clock.cpu_s.items()},
+        "steps_calls": clock.calls,
+        "startup_cpu_s": {
+            "interpreter": cpu_at_entry,
+            "imports_and_manifest": imports_s - cpu_at_entry,
+            "renderer_and_first_frame": startup_s - imports_s,
+        },
+        "png_bytes": sizes,
+    }
+
+
+def png_sizes(root: Path) -> dict:
+    """Bytes of the written PNGs: colour (every split folder) and depth."""
+    colour = [p for p in root.glob("*/*.png") if p.parent.name not in ("depth", "depth_exact")]
+    depth = list((root / "depth").glob("*.png"))
+    return {
+        "colour_files": len(colour),
+        "colour_bytes": sum(p.stat().st_size for p in colour),
+        "depth_files": len(depth),
+        "depth_bytes": sum(p.stat().st_size for p in depth),
+    }
+
+
+def _cpu_s(who) -> float:
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
+def table(p: dict) -> str:
+    rows = ["| step | CPU ms per image | share |", "|---|---:|---:|"]
+    total = p["cpu_ms_per_image"]
+    for key, label in STEPS:
+        v = p["steps_cpu_ms_per_image"][key]
+        rows.append(f"| {label} | {v:.2f} | {100 * v / total:.0f}% |")
+    rows.append(f"| **all (one worker, steady)** | **{total:.2f}** | 100% |")
+    return "\n".join(rows)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data-root", type=Path, default=DEFAULT_DATA)
+    ap.add_argument("--manifest", type=Path, default=DEFAULT_MANIFEST)
+    ap.add_argument("--limit", type=int, default=None, help="only the first N objects of the manifest")
+    ap.add_argument("--json", type=Path, default=None, help="write the result here too")
+    args = ap.parse_args()
+    os.environ.setdefault("LP_NUM_THREADS", "1")  # as a worker of --workers 2 on 2 cores
+    with tempfile.TemporaryDirectory(prefix="opdsynth-cpu-profile-") as tmp:
+        p = profile_worker(args.data_root, args.manifest, Path(tmp) / "out", args.limit)
+    if args.json:
+        args.json.write_text(json.dumps(p, indent=1))
+    print(table(p))
+    print(f"{p['images']} images, {p['renders']} renders, {p['loop_cpu_s']:.1f} CPU s in {p['loop_s']:.1f} s")
+    print(json.dumps({k: p[k] for k in ("startup_cpu_s", "png_bytes")}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
