@@ -9,6 +9,8 @@ DEMO_SCENES_OUT ?= $(DEMO_OUT)_scenes
 # DEMO_ARGS to `opdsynth render` of demo; BENCH_*_ARGS to the benchmark scripts (the last of a repeated flag wins).
 DEMO_ARGS ?=
 BENCH_RENDER_ARGS ?=
+BENCH_RANDOMIZE_ARGS ?=
+BENCH_CPU_ARGS ?=
 BENCH_TRAIN_ARGS ?=
 BENCH_MERGE_ARGS ?=
 BENCH_TRAIN_STEPS_ARGS ?=
@@ -50,6 +52,7 @@ format: setup
 bench: setup
 	$(BIN)/python benchmarks/bench_render.py $(BENCH_RENDER_ARGS)
 	$(BIN)/python benchmarks/bench_render.py --randomize-only $(BENCH_RANDOMIZE_ARGS)
+	$(BIN)/python benchmarks/bench_render.py --cpu-only $(BENCH_CPU_ARGS)
 	$(BIN)/python benchmarks/bench_scenes.py $(BENCH_SCENES_ARGS)
 	$(BIN)/python benchmarks/bench_train.py $(BENCH_TRAIN_ARGS)
 	$(BIN)/python benchmarks/bench_merge.py $(BENCH_MERGE_ARGS)

@@ -22,6 +22,7 @@ import json
 import os
 import resource
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -38,7 +39,7 @@ STEPS = (
     ("masks", "masks per part (isin), bbox, motion"),
     ("polygons", "masks to polygons (or RLE)"),
     ("composite", "compositing on backgrounds"),
-    ("bgr", "RGB to BGR"),
+    ("bgr", "RGB to BGR (cv2.imencode wants BGR)"),
     ("depth_mm", "depth to uint16 mm"),
     ("png_rgb", "PNG encode, colour"),
     ("png_depth", "PNG encode, depth (16 bit)"),
@@ -93,14 +94,18 @@ class _TimedCamera:
         return getattr(self._camera, name)
 
 
+def _png_step(args) -> str:
+    """encode_png(image, ...) or cv2.imencode(".png", image, ...): colour or depth, by the image's dtype."""
+    image = args[0] if hasattr(args[0], "dtype") else args[1]
+    return "png_depth" if image.dtype.itemsize == 2 else "png_rgb"
+
+
 class _TimedCv2:
-    """writer.py's cv2 with imencode (by dtype) and cvtColor timed."""
+    """writer.py's cv2 (before its own PNG writer) with imencode (by dtype) and cvtColor timed."""
 
     def __init__(self, cv2, clock: StepClock):
         self._cv2 = cv2
-        self.imencode = clock.wrap(
-            "", cv2.imencode, lambda a: "png_depth" if a[1].dtype.itemsize == 2 else "png_rgb"
-        )
+        self.imencode = clock.wrap("", cv2.imencode, _png_step)
         self.cvtColor = clock.wrap("bgr", cv2.cvtColor)
 
     def __getattr__(self, name):
@@ -127,10 +132,14 @@ def _patched(clock: StepClock, renderer):
         (pipeline, "_commit", "other"),
     ]
     saved = [(mod, name, getattr(mod, name)) for mod, name, _ in patches]
-    saved.append((writer, "cv2", writer.cv2))
     for mod, name, key in patches:
         setattr(mod, name, clock.wrap(key, getattr(mod, name)))
-    writer.cv2 = _TimedCv2(writer.cv2, clock)
+    if hasattr(writer, "encode_png"):  # opdsynth's own PNG writer
+        saved.append((writer, "encode_png", writer.encode_png))
+        writer.encode_png = clock.wrap("", writer.encode_png, _png_step)
+    else:  # the code before it (cv2.imencode), for a profile of that
+        saved.append((writer, "cv2", writer.cv2))
+        writer.cv2 = _TimedCv2(writer.cv2, clock)
     camera = renderer.camera
     renderer.camera = _TimedCamera(camera, clock)
     inst = {name: getattr(renderer, name) for name in ("render", "load", "unload")}
@@ -205,6 +214,75 @@ def profile_worker(data_root: Path, manifest_path: Path, out: Path, limit: int |
     }
 
 
+PAPER_IMAGES = 151_375  # OPDSynth (the OPD paper): 683 objects
+TARGET_CPU_MS_PER_IMAGE = 8.0  # so that PAPER_IMAGES take at most 10 minutes of this machine's 2 cores
+PAPER_SHAPE = {"size": 256, "views": 5, "random_states": 3}  # RenderConfig's defaults, the paper's settings
+
+
+def cpu_per_image(
+    data_root: Path,
+    manifest_path: Path,
+    out: Path,
+    trials: int,
+    shape: dict,
+    workers: int = 2,
+    objects: int | None = None,
+) -> dict:
+    """CPU ms per image as a user pays it: `opdsynth render --workers N` over the manifest's objects (the first
+    `objects`) in a fresh process, `trials` times (median kept), CPU of the whole process tree; then the profile
+    of one worker (`profile_worker`, in a fresh process of this script) over the same objects."""
+    from render_measures import render_cli
+
+    from opdsynth.assets.manifest import load_manifest
+
+    ids = [r.model_id for r in load_manifest(manifest_path).objects][:objects]
+    flags = (
+        "--size",
+        str(shape["size"]),
+        "--views",
+        str(shape["views"]),
+        "--random-states",
+        str(shape["random_states"]),
+    )
+    runs = [
+        render_cli(data_root, manifest_path, out, workers, flags, ",".join(map(str, ids))) for _ in range(trials)
+    ]
+    median = sorted(runs, key=lambda r: r["cpu_ms_per_image"])[(len(runs) - 1) // 2]
+    profile_json = out.with_name("cpu_profile.json")
+    cmd = [
+        sys.executable,
+        __file__,
+        "--data-root",
+        str(data_root),
+        "--manifest",
+        str(manifest_path),
+        "--json",
+        str(profile_json),
+        "--limit",
+        str(len(ids)),
+        *flags,
+    ]
+    try:
+        subprocess.run(cmd, check=True, capture_output=True, text=True)
+        profile = json.loads(profile_json.read_text())
+    finally:
+        profile_json.unlink(missing_ok=True)
+    cpu_ms = median["cpu_ms_per_image"]
+    paper = shape == PAPER_SHAPE and objects is None
+    return {
+        "objects": len(ids),
+        "shape": shape,
+        "paper_settings": paper,
+        "runs": runs,
+        "median": median,
+        "cpu_ms_per_image": cpu_ms,
+        "target_cpu_ms_per_image": TARGET_CPU_MS_PER_IMAGE,
+        "target_met": cpu_ms <= TARGET_CPU_MS_PER_IMAGE,
+        "paper_images_minutes_on_2_cores": PAPER_IMAGES * cpu_ms / 1000 / 2 / 60,
+        "profile": profile,
+    }
+
+
 def png_sizes(root: Path) -> dict:
     """Bytes of the written PNGs: colour (every split folder) and depth."""
     colour = [p for p in root.glob("*/*.png") if p.parent.name not in ("depth", "depth_exact")]
@@ -238,10 +316,16 @@ def main() -> int:
     ap.add_argument("--manifest", type=Path, default=DEFAULT_MANIFEST)
     ap.add_argument("--limit", type=int, default=None, help="only the first N objects of the manifest")
     ap.add_argument("--json", type=Path, default=None, help="write the result here too")
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--views", type=int, default=5)
+    ap.add_argument("--random-states", type=int, default=3)
     args = ap.parse_args()
     os.environ.setdefault("LP_NUM_THREADS", "1")  # as a worker of --workers 2 on 2 cores
+    from opdsynth.render.plan import RenderConfig
+
+    cfg = RenderConfig(size=args.size, views=args.views, random_states=args.random_states, encode_threads=0)
     with tempfile.TemporaryDirectory(prefix="opdsynth-cpu-profile-") as tmp:
-        p = profile_worker(args.data_root, args.manifest, Path(tmp) / "out", args.limit)
+        p = profile_worker(args.data_root, args.manifest, Path(tmp) / "out", args.limit, cfg)
     if args.json:
         args.json.write_text(json.dumps(p, indent=1))
     print(table(p))

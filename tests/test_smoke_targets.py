@@ -167,14 +167,17 @@ def test_make_overfit(require_renderer, samples_root, tmp_path):
 @pytest.mark.timeout(900)
 def test_make_bench(require_renderer, samples_root, tmp_path):
     """The benchmarks of `make bench`, each with its smallest settings: the render benchmark's headline (the seven
-    samples end to end, one trial), randomised looks against none (64 px, one view), one tiny scene and 3 for
-    the memory run, one training step of each model at 64 px, 0.3% of the merge."""
-    merge_json = tmp_path / "bench_merge.json"
+    samples end to end, one trial), randomised looks against none (64 px, one view), CPU per image (one object
+    of partnet_mobility_more, 64 px, one view), one tiny scene and 3 for the memory run, one training step of
+    each model at 64 px, 0.3% of the merge. bench_render.py's modes are checked on the JSON they write."""
+    merge_json, render_json = tmp_path / "bench_merge.json", tmp_path / "bench_render.json"
+    more = samples_root.parent / "partnet_mobility_more"
+    tiny = "--trials 1 --views 1 --random-states 0 --size 64"
     p = make(
         "bench",
-        "BENCH_RENDER_ARGS=--seven-samples-only --trials 1",
-        f"BENCH_RANDOMIZE_ARGS=--trials 1 --views 1 --random-states 1 --size 64 --first-frame-trials 1"
-        f" --out {tmp_path / 'bench_render.json'}",
+        f"BENCH_RENDER_ARGS=--seven-samples-only --trials 1 --samples {samples_root} --out {render_json}",
+        f"BENCH_RANDOMIZE_ARGS={tiny} --first-frame-trials 1 --samples {samples_root} --out {render_json}",
+        f"BENCH_CPU_ARGS={tiny} --objects 1 --data-root {more} --out {render_json}",
         "BENCH_SCENES_ARGS=--scenes 1 --size 64 --views 1 --rss-scenes 3 --rss-size 32",
         "BENCH_TRAIN_ARGS=--backbone resnet18 --size 64 --batch-size 1 --steps 1 --warmup 0 --predict-repeats 1"
         " --device cpu",
@@ -182,19 +185,51 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
         timeout=880,
     )
     assert p.returncode == 0, p.output
-    assert re.search(r"^median \d+\.\d\dx of the target$", p.stdout, re.M), p.output
-    assert re.search(r"^  overhead: [+-]\d+\.\d% \(target <= \+20%\)$", p.stdout, re.M), p.output
-    assert re.search(r"^interleaved object by object, full / none: \d+\.\d\d of the images/s", p.stdout, re.M)
-    assert re.search(r"^opdsynth render --randomize full \(fresh process, 2 workers\): \d+ images", p.stdout, re.M)
-    assert re.search(r"^target images/s >= 0\.9 x none: (met|NOT met) \(\d\.\d\d as opdsynth", p.stdout, re.M)
-    assert re.search(r"^a change of environment map \(sample 7179\): -?\d+\.\d CPU ms", p.stdout, re.M), p.output
+    seven = json.loads((tmp_path / "bench_seven_samples.json").read_text())
+    assert seven["mode"] == "seven_samples" and len(seven["trials"]) == 1, seven
+    t = seven["median"]
     assert (
-        json.loads((tmp_path / "bench_randomize.json").read_text())["interleaved"]["full_vs_none_images_per_s"] > 0
+        t["images"] > 0
+        and t["cpu_ms_per_image"] > 0
+        and t["vs_target"] == t["images_per_s"] / t["target_images_per_s"]
+    )
+    randomize = json.loads((tmp_path / "bench_randomize.json").read_text())
+    assert randomize["interleaved"]["full_vs_none_images_per_s"] > 0
+    assert [len(randomize["runs"]["runs"][k]) for k in ("none", "full")] == [1, 1]
+    assert randomize["environment_switch"]["model_id"] == 7179
+    cpu = json.loads((tmp_path / "bench_cpu.json").read_text())
+    assert cpu["objects"] == 1 and cpu["paper_settings"] is False and cpu["target_cpu_ms_per_image"] == 8.0
+    run = cpu["median"]
+    assert run["images"] == cpu["profile"]["images"] > 0  # the CLI run and the profiled worker rendered alike
+    assert cpu["cpu_ms_per_image"] == 1000 * run["cpu_s"] / run["images"]
+    steps = cpu["profile"]["steps_cpu_ms_per_image"]
+    assert steps["rasterise"] > 0 and steps["png_rgb"] > 0 and steps["png_depth"] > 0
+    assert (
+        abs(sum(steps.values()) - cpu["profile"]["cpu_ms_per_image"]) < 1e-6 * cpu["profile"]["cpu_ms_per_image"]
+    )
+    assert (
+        cpu["profile"]["png_bytes"]["colour_files"] == cpu["profile"]["png_bytes"]["depth_files"] == run["images"]
     )
     assert '"rate"' in p.stdout and '"memory"' in p.stdout, p.output
     assert "predict:" in p.stdout and "images/s" in p.stdout
     merged = json.loads(merge_json.read_text())
     assert merged["ok"] is True, merged
+
+
+def test_bench_render_refuses_a_flag_its_mode_does_not_read():
+    bench = [sys.executable, "benchmarks/bench_render.py"]
+    for args, words in (
+        (
+            ["--cpu-only", "--samples", "x"],
+            "--samples: not read by the cpu mode (it reads --cpu-only, --data-root,",
+        ),
+        (["--views=2"], "--views: not read by the full mode"),
+        (["--cpu-only", "--randomize-only"], "choose one mode, not randomize and cpu"),
+    ):
+        p = run([*bench, *args], 120)
+        lines = p.stderr.splitlines()
+        assert p.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), p.output
+        assert words in lines[0], p.output
 
 
 @pytest.mark.render
@@ -216,9 +251,8 @@ def test_bench_render_randomize_breakdown_tiny(require_renderer, samples_root, t
     ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
-    for name in ("none", "full", "light", "materials", "environment", "depth"):
-        assert re.search(rf"^interleaved, {name}: \d+ images, .* x none\)$", p.stdout, re.M), p.stdout
     sums = json.loads((tmp_path / "bench_randomize_breakdown.json").read_text())["sums"]
+    assert sorted(sums) == sorted(("none", "full", "light", "materials", "environment", "depth")), sums
     assert sums["none"]["vs_none_cpu_per_image"] == 1.0 and all(v["images"] > 0 for v in sums.values())
 
 
