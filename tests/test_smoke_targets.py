@@ -10,10 +10,12 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import pytest
 from fixtures_dataset import write_fixture_dataset
 
@@ -38,6 +40,9 @@ SMOKED = {
     "benchmarks/transfer.py": "--help and a tiny --data-only run",
     "benchmarks/recipe_trial.py": "tiny run",
     "benchmarks/bench_scenes.py": "tiny run",
+    "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
+    "benchmarks/same_pixels.py": "run on the fixture dataset and a changed copy",
+    "benchmarks/png_encoders.py": "tiny run on the fixture dataset",
     "scripts/setup_system.sh": "syntax check (installs system packages)",
     "scripts/check_motion_proofs.py": "run on the tiny demo",
     "make gpu-check": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
@@ -307,3 +312,40 @@ def test_bench_scenes_tiny_run(require_renderer, tmp_path):
     assert re.search(r"^rate: target (met|NOT met)$", p.stdout, re.M), p.output
     result = json.loads(out.read_text())
     assert result["rate"]["images"] == 2 and result["memory"]["scenes"] == 3, result
+
+
+def test_same_pixels_script(tmp_path):
+    """benchmarks/same_pixels.py (docs/scaling.md): a copy whose PNGs are re-encoded otherwise is the same; one
+    pixel or one annotation byte changed is not (exit 1)."""
+    a = write_fixture_dataset(tmp_path / "a", size=32, views=1, models={"train": (101,), "test": (301,)})
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    png = next((b / "train").glob("*.png"))
+    img = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(png), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])  # other bytes, the same pixels
+    out = tmp_path / "same.json"
+    p = run([sys.executable, "benchmarks/same_pixels.py", a, b, "--json", out], 120)
+    assert p.returncode == 0 and p.stdout.startswith("same pixels and annotations"), p.output
+    res = json.loads(out.read_text())
+    assert res["same"] and res["pngs"] > 0 and res["png_bytes_before"] != res["png_bytes_after"], res
+    img[0, 0] = img[0, 0] ^ 1
+    cv2.imwrite(str(png), img)
+    ann = next((b / "annotations").glob("*.json"))
+    ann.write_text(ann.read_text() + " ")
+    p = run([sys.executable, "benchmarks/same_pixels.py", a, b, "--json", out], 120)
+    res = json.loads(out.read_text())
+    assert p.returncode == 1 and res["pixels_differ"] == [str(png.relative_to(b))], p.output
+    assert res["json_differ"] == [str(ann.relative_to(b))], res
+
+
+def test_png_encoders_script(tmp_path):
+    """benchmarks/png_encoders.py (docs/scaling.md) on the fixture dataset: every importable candidate is timed,
+    opdsynth's writer and OpenCV decode to the same pixels."""
+    data = write_fixture_dataset(tmp_path / "d", size=32, views=1, models={"train": (101,), "test": (301,)})
+    out = tmp_path / "enc.json"
+    p = run([sys.executable, "benchmarks/png_encoders.py", data, "--images", "2", "--json", out], 300)
+    assert p.returncode == 0, p.output
+    rows = json.loads(out.read_text())["rows"]
+    for name in ("opdsynth writer, ISA-L 1, none", "opdsynth writer, ISA-L 1, up", "cv2 level 1, up"):
+        for kind in ("colour", "depth"):
+            assert rows[name][kind]["same_pixels"] and rows[name][kind]["kib"] > 0, (name, kind, rows[name])
