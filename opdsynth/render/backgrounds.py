@@ -84,6 +84,11 @@ def composite(
     `object_far_m`, the object's farthest depth, may be given by a caller compositing one frame many times;
     `with_depth=False` (a caller that writes sensor depth only) skips the exact depth: (rgb, None).
     """
+    if rgb.shape != bg.rgb.shape or rgb.dtype != bg.rgb.dtype:  # cv2.copyTo would zero a mismatched target
+        raise ValueError(
+            f"background {bg.name}: {bg.rgb.dtype} {bg.rgb.shape}, the render is {rgb.dtype} {rgb.shape} "
+            "(load_backgrounds(folder, size) fits them to the render's size)"
+        )
     mask = cv_mask(on_object)
     out_rgb = cv2.copyTo(rgb, mask, bg.rgb.copy())
     if not with_depth:
@@ -91,9 +96,9 @@ def composite(
     if bg.depth_m is None:
         return out_rgb, depth_m
     bg_depth = moved_back(bg.depth_m, bg.known, depth_shift_m(depth_m, on_object, bg, margin_m, object_far_m))
-    if depth_m.dtype != np.float32:
-        return out_rgb, np.where(on_object, depth_m, bg_depth).astype(np.float32)
-    return out_rgb, cv2.copyTo(depth_m, mask, bg_depth.copy() if bg_depth is bg.depth_m else bg_depth)
+    if depth_m.dtype == bg_depth.dtype == np.float32 and depth_m.shape == bg_depth.shape:
+        return out_rgb, cv2.copyTo(depth_m, mask, bg_depth.copy() if bg_depth is bg.depth_m else bg_depth)
+    return out_rgb, np.where(on_object, depth_m, bg_depth).astype(np.float32)
 
 
 def cv_mask(where: np.ndarray) -> np.ndarray:
