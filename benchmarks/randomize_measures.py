@@ -146,7 +146,7 @@ if sys.argv[2] == "map":
     r.set_environment_map(environment_maps()[0])
 r.render(look_at_T_world_cam([-2.5, -0.8, 1.0], [0.0, 0.0, 0.0]))
 t2, c2 = time.perf_counter(), time.process_time()
-print(json.dumps({"first_frame_s": t2 - t1, "first_framecpu_s": c2 - c1, "process_to_frame_s": t2 - t0}))
+print(json.dumps({"first_frame_s": t2 - t1, "first_frame_cpu_s": c2 - c1, "process_to_frame_s": t2 - t0}))
 """
 
 
