@@ -263,7 +263,9 @@ def cpu_per_image(
         *flags,
     ]
     try:
-        subprocess.run(cmd, check=True, capture_output=True, text=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
         profile = json.loads(profile_json.read_text())
     finally:
         profile_json.unlink(missing_ok=True)

@@ -183,7 +183,7 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
         f"BENCH_RENDER_ARGS=--seven-samples-only --trials 1 --samples {samples_root} --out {render_json}",
         f"BENCH_RANDOMIZE_ARGS={tiny} --first-frame-trials 1 --samples {samples_root} --out {render_json}",
         f"BENCH_CPU_ARGS={tiny} --objects 1 --data-root {more} --out {render_json}",
-        "BENCH_SCENES_ARGS=--scenes 1 --size 64 --views 1 --rss-scenes 3 --rss-size 32",
+        f"BENCH_SCENES_ARGS=--scenes 1 --size 64 --views 1 --rss-scenes 3 --rss-size 32 --data-root {samples_root}",
         "BENCH_TRAIN_ARGS=--backbone resnet18 --size 64 --batch-size 1 --steps 1 --warmup 0 --predict-repeats 1"
         " --device cpu",
         f"BENCH_MERGE_ARGS=--scale 0.003 --repeat 1 --out {merge_json}",
