@@ -6,8 +6,10 @@ STAMP   := $(VENV)/.opdsynth-installed
 DEMO_OUT ?= out/demo
 DEMO_SCENES_OUT ?= $(DEMO_OUT)_scenes
 # Extra arguments for a tiny run (tests/test_smoke_targets.py runs every target the README names that way):
-# DEMO_ARGS to `opdsynth render` of demo; BENCH_*_ARGS to the benchmark scripts (the last of a repeated flag wins).
+# DEMO_ARGS to the object render of demo, DEMO_SCENE_ARGS to its scene render (a scene run refuses the object
+# options); BENCH_*_ARGS to the benchmark scripts (the last of a repeated flag wins).
 DEMO_ARGS ?=
+DEMO_SCENE_ARGS ?=
 BENCH_RENDER_ARGS ?=
 BENCH_TRAIN_ARGS ?=
 BENCH_MERGE_ARGS ?=
@@ -31,7 +33,7 @@ $(STAMP): requirements.lock pyproject.toml
 demo: setup
 	$(BIN)/opdsynth render --objects demo --out $(DEMO_OUT) $(DEMO_ARGS)
 	$(BIN)/opdsynth render --manifest $(DEMO_OUT)/assets/manifest.json --objects all --scenes 3 --views 2 \
-		--out $(DEMO_SCENES_OUT) $(DEMO_ARGS)
+		--out $(DEMO_SCENES_OUT) $(DEMO_SCENE_ARGS)
 
 test: setup
 	$(BIN)/python -m pytest -q -ra

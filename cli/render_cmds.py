@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -18,7 +18,9 @@ from rich.progress import (
 )
 
 from .errors import dataset_folder, output_folder
-from .output import error, plain_table, say
+from .options import command_with, unread_flags
+from .output import plain_table, say
+from .render_options import RENDER_OPTIONS
 
 console = Console(stderr=True)
 
@@ -35,200 +37,84 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
     return i, n
 
 
-def render_cmd(
-    out: Path = typer.Option(..., "--out", help="Dataset folder to write."),
-    data_root: Path = typer.Option(None, "--data-root", help="Folder of PartNet-Mobility objects."),
-    manifest: Path = typer.Option(None, "--manifest", help="Manifest from relabel-parts (default: relabel now)."),
-    objects: str = typer.Option("demo", "--objects", help="'demo' (opdsynth's own objects), 'all', or ids."),
-    seed: int = typer.Option(0, "--seed"),
-    workers: int = typer.Option(
-        len(os.sched_getaffinity(0)), "--workers", help="Renderer processes; 0 = this process."
-    ),
-    executor: str = typer.Option("local", "--executor", help="local | ray"),
-    ray_address: str = typer.Option(None, "--ray-address", help="Existing Ray cluster (default: start one)."),
-    shard: str = typer.Option(None, "--shard", help="I/N: render the I-th of N slices of the objects (0-based)."),
-    backgrounds: Path = typer.Option(None, "--backgrounds", help="Colour (+ _d depth) images; default: bundled."),
-    views: int = typer.Option(5, "--views"),
-    random_states: int = typer.Option(3, "--random-states"),
-    backgrounds_per_image: int = typer.Option(4, "--backgrounds-per-image"),
-    size: int = typer.Option(256, "--size"),
-    supersample: int = typer.Option(1, "--supersample", help="Render RGB at N x size and downscale."),
-    resample_views: bool = typer.Option(False, "--resample-views", help="New cameras for every state."),
-    min_part_pixels: int = typer.Option(20, "--min-part-pixels"),
-    rle: bool = typer.Option(False, "--rle", help="RLE masks instead of polygons."),
-    demo_count: int = typer.Option(11, "--demo-count", help="Objects made for --objects demo."),
-    timeout: float = typer.Option(900.0, "--timeout", help="Seconds per object before its worker is stopped."),
-    force: bool = typer.Option(False, "--force", help="Re-render objects that are already complete."),
-    max_mesh_mb: float = typer.Option(1024.0, "--max-mesh-mb", help="Skip objects whose meshes are larger."),
-    encode_threads: int = typer.Option(2, "--encode-threads", help="PNG encoder threads per worker; 0 = inline."),
-    h5: bool = typer.Option(False, "--h5", help="Also write the OPD h5 layout."),
-    randomize_fixed_links: bool = typer.Option(
-        False,
-        "--randomize-fixed-links",
-        help="Turn knobs, dials and wheels (continuous joints) to a seeded angle per object instead of 0.",
-    ),
-    randomize: str = typer.Option(
-        "none", "--randomize", help="none | light | full (light, materials, sensor depth); labels never change."
-    ),
-    randomize_file: Path = typer.Option(None, "--randomize-file", help="JSON ranges over the --randomize preset."),
-    keep_exact_depth: bool = typer.Option(
-        False, "--keep-exact-depth", help="With depth noise, also write the exact depth to depth_exact/."
-    ),
-    envmaps: Path = typer.Option(
-        None, "--envmaps", help="Folder of environment maps (.ktx, lat-long images) for --randomize full."
-    ),
-    shader: str = typer.Option("default", "--shader", help="default (raster) | rt (ray tracing: a GPU feature)."),
-    spp: int = typer.Option(2, "--spp", help="Ray-tracing samples per pixel (--shader rt)."),
-    scenes: int = typer.Option(0, "--scenes", help="Render N rooms of 2-5 of the objects instead."),
-    flavour: str = typer.Option("opd", "--flavour", help="Scenes: opd (OPD's loader) | opdmulti (OPDMulti's)."),
-    camera: str = typer.Option(None, "--camera", help="Scenes: default (--size square) | opdmulti (256 x 192)."),
-    min_part_frac: float = typer.Option(
-        None, "--min-part-frac", help="Scenes: share of the image a part needs (default 0.005; opdmulti 0.05)."
-    ),
-) -> None:
-    """Render articulated objects to an OPD-compatible COCO dataset."""
-    from opdsynth.batch.runner import RunConfig, Terminated, run_render, sigterm_raises
+def _run_config(v: dict):
+    """The RunConfig of the parsed options: an object run reads RenderConfig, a scene run its SceneConfig."""
+    from opdsynth.batch.runner import RunConfig, ScenesJob
     from opdsynth.render.plan import RenderConfig
     from opdsynth.render.randomize import randomize_config
+    from opdsynth.scenes.plan import SceneConfig
 
-    try:
-        rcfg = RenderConfig(
-            size=size,
-            views=views,
-            random_states=random_states,
-            backgrounds_per_image=backgrounds_per_image,
-            supersample=supersample,
-            resample_views_per_state=resample_views,
-            min_part_pixels=min_part_pixels,
-            rle=rle,
-            max_mesh_mb=max_mesh_mb,
-            encode_threads=encode_threads,
-            randomize_fixed_links=randomize_fixed_links,
-            randomize=randomize_config(randomize, randomize_file, keep_exact_depth, envmaps),
-            shader=shader,
-            spp=spp,
-        )
-        cfg = RunConfig(
-            out=out,
-            render=rcfg,
-            data_root=data_root,
-            manifest=manifest,
-            objects=objects,
-            seed=seed,
-            workers=workers,
-            executor=executor,
-            ray_address=ray_address,
-            shard=_parse_shard(shard),
-            backgrounds=backgrounds,
-            force=force,
-            timeout_s=timeout,
-            demo_count=demo_count,
-            merge=_parse_shard(shard) is None,
-        )
-    except ValueError as e:
-        error(console, e)
-        raise typer.Exit(2) from None
-    output_folder("--out", out)
-    if scenes:
-        _render_scenes(cfg, scenes, flavour, camera, min_part_frac, h5)
-        return
-    if (flavour, camera, min_part_frac) != ("opd", None, None):
-        error(console, "--flavour, --camera and --min-part-frac are options of --scenes N")
-        raise typer.Exit(2)
-    progress = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[images]} images {task.fields[rate]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
+    shard = _parse_shard(v["shard"])
+    run = dict(
+        out=v["out"], data_root=v["data_root"], manifest=v["manifest"], objects=v["objects"], seed=v["seed"]
     )
-    state = {"task": None, "images": 0, "t0": None}
+    run.update(workers=v["workers"], executor=v["executor"], ray_address=v["ray_address"], shard=shard)
+    run.update(force=v["force"], timeout_s=v["timeout"], retries=v["retries"], demo_count=v["demo_count"])
+    run.update(merge=shard is None)
+    if v["scenes"]:
+        picture = RenderConfig(size=v["size"], rle=v["rle"])
+        scene = SceneConfig(picture, views=v["views"], flavour=v["flavour"], camera=v["camera"], min_part_frac=v["min_part_frac"])  # fmt: skip
+        return RunConfig(**run, scenes=ScenesJob(scene, v["scenes"]))
+    looks = randomize_config(v["randomize"], v["randomize_file"], v["keep_exact_depth"], v["envmaps"])
+    names = ("size", "views", "random_states", "backgrounds_per_image", "supersample", "min_part_pixels", "rle")
+    names += ("max_mesh_mb", "encode_threads", "randomize_fixed_links", "shader", "spp")
+    fields = {k: v[k] for k in names}
+    render = RenderConfig(**fields, resample_views_per_state=v["resample_views"], randomize=looks)
+    return RunConfig(**run, render=render, backgrounds=v["backgrounds"])
 
-    def on_plan(n_objects: int, n_images: int) -> None:
-        import time
 
-        state["t0"] = time.perf_counter()
-        state["task"] = progress.add_task("objects", total=n_objects, images=0, rate="")
-        say(console, f"rendering {n_objects} objects, up to {n_images} images")
+def render_body(ctx: typer.Context, v: dict) -> None:
+    """Render articulated objects (or rooms of them: --scenes N) to an OPD-compatible COCO dataset."""
+    from opdsynth.batch.runner import Terminated, run_dataset, sigterm_raises
 
-    def on_result(r) -> None:
-        import time
-
-        state["images"] += r.images
-        rate = state["images"] / max(time.perf_counter() - state["t0"], 1e-9)
-        progress.update(state["task"], advance=1, images=state["images"], rate=f"({rate:.1f}/s)")
-        if not r.ok:
-            say(progress.console, (f"failed {r.model_id}", "red"), f" ({r.category}): {r.error}")
-
+    kind = "scenes" if v["scenes"] else "objects"
+    refused = unread_flags(ctx, RENDER_OPTIONS, kind)
+    if refused:
+        what = f"a scene run (--scenes {v['scenes']})" if v["scenes"] else "an object run (no --scenes)"
+        raise ValueError(f"{', '.join(refused)}: not read by {what}; drop {'it' if len(refused) == 1 else 'them'}")
+    cfg = _run_config(v)
+    output_folder("--out", v["out"])
+    progress = RunProgress(console, kind)
     try:
-        with sigterm_raises(), progress:
-            report = run_render(cfg, on_plan, on_result)
-    except (ValueError, RuntimeError) as e:
-        error(console, e)
-        raise typer.Exit(2) from None
+        with sigterm_raises(), progress.bar:
+            report = run_dataset(cfg, progress.on_plan, progress.on_result)
     except (KeyboardInterrupt, Terminated) as e:
-        raise typer.Exit(_stopped(out, e)) from None
-    _summary(report)
-    if h5 and cfg.merge:
+        raise typer.Exit(_stopped(v["out"], e)) from None
+    _summary(report, cfg.out)
+    if v["h5"] and cfg.merge:
         from opdsynth.dataset.h5export import export_h5
 
-        say(console, f"h5: {', '.join(str(p) for p in export_h5(out))}")
+        say(console, f"h5: {', '.join(str(p) for p in export_h5(cfg.out))}")
     if report.failed:
         raise typer.Exit(1)
 
 
-def _render_scenes(
-    cfg, count: int, flavour: str, camera: str | None, min_part_frac: float | None, h5: bool
-) -> None:
-    """--scenes N: rooms of several of the resolved objects (opdsynth/scenes/), one task per scene through the
-    same executors as objects (--workers, --executor, --shard, --force, --timeout); complete scenes are skipped."""
-    import json
+render_cmd = command_with(RENDER_OPTIONS, render_body)
 
-    from opdsynth.assets.coverage import CoverageRow, coverage_table
-    from opdsynth.batch.runner import Terminated, run_scenes, sigterm_raises
-    from opdsynth.scenes.pipeline import scene_report_path
-    from opdsynth.scenes.plan import SceneConfig
 
-    def on_scene(r) -> None:
-        if r.skipped:
-            return
+class RunProgress:
+    """The progress bar of a run and one line per finished scene or failed task."""
+
+    def __init__(self, console: Console, kind: str):
+        self.kind, self.images, self.t0, self.task = kind, 0, 0.0, None
+        columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn())
+        rate = TextColumn("{task.fields[images]} images {task.fields[rate]}")
+        self.bar = Progress(*columns, rate, TimeElapsedColumn(), TimeRemainingColumn(), console=console)
+
+    def on_plan(self, n_tasks: int, n_images: int) -> None:
+        self.t0 = time.perf_counter()
+        self.task = self.bar.add_task(self.kind, total=n_tasks, images=0, rate="")
+        say(self.bar.console, f"rendering {n_tasks} {self.kind}, up to {n_images} images")
+
+    def on_result(self, r) -> None:
+        self.images += r.images
+        rate = self.images / max(time.perf_counter() - self.t0, 1e-9)
+        self.bar.update(self.task, advance=1, images=self.images, rate=f"({rate:.1f}/s)")
+        name = f"{r.kind} {r.task_id}" + ("" if r.kind == "scene" else f" ({r.category})")
         if not r.ok:
-            say(console, (f"failed scene {r.model_id}", "red"), f": {r.error}")
-            return
-        say(console, f"scene {r.model_id}: {r.images} images, {r.annotations} parts, {r.seconds:.1f} s")
-
-    try:
-        scene_cfg = SceneConfig(
-            render=cfg.render, views=cfg.render.views, flavour=flavour, camera=camera, min_part_frac=min_part_frac
-        )
-        with sigterm_raises():
-            results = run_scenes(cfg, scene_cfg, count, progress=on_scene)
-    except (ValueError, RuntimeError) as e:
-        error(console, e)
-        raise typer.Exit(2) from None
-    except (KeyboardInterrupt, Terminated) as e:
-        raise typer.Exit(_stopped(cfg.out, e)) from None
-    report = json.loads(scene_report_path(cfg.out, cfg.shard).read_text())
-    for f in (f for f in report["failures"] if "model_id" in f):
-        say(console, (f"left out object {f['model_id']}", "yellow"), f" ({f['category']}): {f['error']}")
-    rows = [CoverageRow(c, v["found"], v["kept"], v["dropped"]) for c, v in report["coverage"]["per_category"].items()]  # fmt: skip
-    cov = coverage_table(rows)
-    console.print(plain_table(cov[0], cov[1:], title="coverage: objects found, kept, dropped by reason"))
-    done = [r for r in results if r.ok and not r.skipped]
-    failed = [r for r in results if not r.ok]
-    say(
-        console,
-        f"{len(done)} scenes rendered, {sum(r.skipped for r in results)} already complete, {len(failed)} failed: "
-        f"{sum(r.images for r in done)} images, {sum(r.annotations for r in done)} annotations in {cfg.out}",
-    )
-    if h5 and cfg.merge:
-        from opdsynth.dataset.h5export import export_h5
-
-        say(console, f"h5: {', '.join(str(p) for p in export_h5(cfg.out))}")
-    if failed:
-        raise typer.Exit(1)
+            say(self.bar.console, (f"failed {name}", "red"), f": {r.error}")
+        elif r.kind == "scene":
+            say(self.bar.console, f"{name}: {r.images} images, {r.annotations} parts, {r.seconds:.1f} s")
 
 
 def _stopped(out: Path, e: BaseException) -> int:
@@ -245,41 +131,40 @@ def _stopped(out: Path, e: BaseException) -> int:
     except ValueError:
         pass  # not the main thread (an embedding caller): signals are not ours to change there
     complete = len(shard_files(DatasetPaths(out)))  # a shard, written last and atomically, marks one complete
-    args = [a for a in sys.argv[1:] if a != "--force"]  # resuming must not redo the complete objects
+    args = [a for a in sys.argv[1:] if a != "--force"]  # resuming must not redo the complete tasks
     name = "Ctrl-C" if isinstance(e, KeyboardInterrupt) else "SIGTERM"
     say(
         console,
         ("stopped", "yellow"),
-        f" by {name}: {complete} objects complete in {out}; resume with: opdsynth {shlex.join(args)}",
+        f" by {name}: {complete} tasks complete in {out}; resume with: opdsynth {shlex.join(args)}",
     )
     return 130 if isinstance(e, KeyboardInterrupt) else 143
 
 
-def _summary(report) -> None:
+def _summary(report, out: Path) -> None:
     from opdsynth.assets.coverage import coverage_table
 
-    done = [r for r in report.results if r.ok and not r.skipped]
-    skipped = [r for r in report.results if r.skipped]
+    done = report.rendered
     per = Counter()
     for r in done:
-        per[(r.category, "objects")] += 1
+        per[(r.category, "tasks")] += 1
         per[(r.category, "images")] += r.images
         per[(r.category, "annotations")] += r.annotations
-    rows = [
-        (cat, per[(cat, "objects")], per[(cat, "images")], per[(cat, "annotations")])
-        for cat in sorted({r.category for r in done})
-    ]
+    cats = sorted({r.category for r in done})
+    rows = [(c, per[(c, "tasks")], per[(c, "images")], per[(c, "annotations")]) for c in cats]
     rows.append(("total", len(done), sum(r.images for r in done), sum(r.annotations for r in done)))
-    console.print(plain_table(("category", "objects", "images", "annotations"), rows, title="render summary"))
+    console.print(plain_table(("category", report.kind, "images", "annotations"), rows, title="render summary"))
+    for r in report.left_out:
+        say(console, (f"left out object {r.task_id}", "yellow"), f" ({r.category}): {r.error}")
     cov = coverage_table(report.coverage)
     console.print(plain_table(cov[0], cov[1:], title="coverage: objects found, kept, dropped by reason"))
     say(
         console,
-        f"{len(done)} rendered, {len(skipped)} already complete, {len(report.failed)} failed; "
-        f"images per split {report.counts}; {report.seconds:.1f} s; report {report.report_path}",
+        f"{len(done)} {report.kind} rendered, {len(report.skipped)} already complete, {len(report.failed)} failed: "
+        f"images per split {report.counts.images}; {report.seconds:.1f} s; report {report.report_path}",
     )
     for r in report.failed:
-        say(console, "  ", (str(r.model_id), "red"), f" ({r.category}): {r.error}")
+        say(console, "  ", (str(r.task_id), "red"), f" ({r.category}): {r.error}")
 
 
 def merge_cmd(out: Path = typer.Argument(..., help="Dataset folder whose shards/ to merge.")) -> None:

@@ -256,10 +256,10 @@ def test_a_full_disk_while_rendering_reports_every_object_with_the_reason(requir
     assert r.exit_code == 1, r.output + repr(r.exception)
     assert "Traceback" not in r.output
     report = json.loads((out / "report.json").read_text())
-    assert report["objects"]["failed"] == 2 and len(report["failures"]) == 2
+    assert report["tasks"]["failed"] == 2 and len(report["failures"]) == 2
     for f in report["failures"]:
         assert NO_SPACE in f["error"] and "could not write" in f["error"] and ".png" in f["error"], f
-        assert f"{f['model_id']}" in r.output
+        assert f"{f['task_id']}" in r.output
     assert r.output.count(NO_SPACE) >= 2
     images = [p for d in ("train", "valid", "test", "depth") for p in (out / d).glob("*.png")]
     assert not images and not list(out.rglob("*.tmp"))  # no truncated file is left

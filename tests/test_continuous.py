@@ -15,7 +15,7 @@ from motion_proof import check_motion_proofs, load_all
 
 from opdsynth.assets.manifest import load_manifest
 from opdsynth.assets.relabel import apply_overrides, load_label_table, relabel_parts
-from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.batch.runner import RunConfig, run_dataset
 from opdsynth.render.plan import RenderConfig, plan_held_qpos
 
 SMALL = RenderConfig(size=96, views=3, random_states=1, backgrounds_per_image=0)
@@ -24,7 +24,7 @@ FLIPPED = {"axis": "0 1 0", "lower": "-1.5707963", "upper": "0"}  # the same mot
 
 
 def _render(root: Path, out: Path, render: RenderConfig = SMALL, **kw):
-    return run_render(RunConfig(out=out, data_root=root, objects="all", workers=0, render=render, **kw))
+    return run_dataset(RunConfig(out=out, data_root=root, objects="all", workers=0, render=render, **kw))
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -203,7 +203,7 @@ def test_coverage_counts_and_a_batch_with_broken_objects_finishes(require_render
     report = json.loads((out / "report.json").read_text())
     cov = report["coverage"]["per_category"]["StorageFurniture"]
     assert cov == {"found": 6, "kept": 2, "dropped": {"no openable part": 1, "broken file": 3}}
-    assert report["coverage"]["total"]["kept"] == report["objects"]["rendered"] == 2
+    assert report["coverage"]["total"]["kept"] == report["tasks"]["rendered"] == 2
     failed = {f["model_id"]: f for f in report["failures"]}
     assert set(failed) == {13, 14, 15, 16} and failed[15]["reason"] == "broken file"
     assert "texture_0.jpg" in failed[15]["error"] and "coverage" in r.output

@@ -37,7 +37,7 @@ def test_render_demo_then_train_and_evaluate(require_renderer, tmp_path):
             "1",
         ]
     )
-    assert "render summary" in r.output and "11 rendered" in r.output
+    assert "render summary" in r.output and "11 objects rendered" in r.output
     counts = json.loads((data / "report.json").read_text())["images_per_split"]
     assert all(counts[s] > 0 for s in ("train", "valid", "test")), counts
     run = tmp_path / "run"

@@ -1,6 +1,6 @@
 """Renderer and merge processes SIGKILLed from outside, at random moments of a seeded schedule.
 
-The render runs in this process (run_render, two workers) while a thread kills its pool processes: some in the
+The render runs in this process (run_dataset, two workers) while a thread kills its pool processes: some in the
 first second of their life (starting, warming up), the others wherever they are (rendering, writing, sending a
 result, idle). Each run must end within a bound, and every object that succeeded must be byte-identical to a
 clean run. `retries` is raised for these runs (RunConfig.retries, default 1) so that an object outlives the
@@ -27,7 +27,7 @@ import pytest
 from fixtures_procs import MARK, age_s, clean_render, kill_child, linked_objects, marked, pool_children, wait_gone
 from test_scale import tree_digest
 
-from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.batch.runner import RunConfig, run_dataset
 from opdsynth.dataset.writer import merge_shards
 from opdsynth.render.plan import RenderConfig
 
@@ -104,7 +104,7 @@ def test_seeded_kills_of_renderer_processes_never_hang_and_never_change_a_byte(r
         t0 = time.monotonic()
         killer.start()
         try:
-            rep = run_render(cfg)
+            rep = run_dataset(cfg)
         finally:
             killer.done.set()
             killer.join()

@@ -208,10 +208,10 @@ def test_no_depth_beyond_the_sensors_range():
 
 
 def _render(out, root, randomize: str, ids="all", keep_exact_depth=False):
-    from opdsynth.batch.runner import RunConfig, run_render
+    from opdsynth.batch.runner import RunConfig, run_dataset
 
     rcfg = RenderConfig(**SMALL, randomize=randomize_config(randomize, keep_exact_depth=keep_exact_depth))
-    report = run_render(RunConfig(out=out, render=rcfg, data_root=root, objects=ids, workers=0, seed=0))
+    report = run_dataset(RunConfig(out=out, render=rcfg, data_root=root, objects=ids, workers=0, seed=0))
     assert not report.failed, report.failed
 
 

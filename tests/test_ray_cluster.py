@@ -206,7 +206,7 @@ def test_cluster_survives_losing_a_node(reference, small_root, ray_cluster, tmp_
     assert not _alive(node_raylet) and not any(_alive(pid) for pid in victims)
     assert tree_digest(out) == tree_digest(reference)  # nothing lost, same bytes as the local run
     report = json.loads((out / "report.json").read_text())
-    per_object = report["per_object"]
+    per_object = report["per_task"]
     assert len(per_object) == 3 and all(r["ok"] for r in per_object), per_object
     pids = {r["pid"] for r in per_object}
     # the object the killed node was rendering came back from a head-node worker, not from the dead one

@@ -15,7 +15,7 @@ from motion_proof import K_of, T_world_cam_of, backproject, check_motion_proofs,
 from pycocotools.coco import COCO
 
 from opdsynth.assets.partnet import load_object
-from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.batch.runner import RunConfig, run_dataset
 from opdsynth.render.plan import RenderConfig, intrinsic_K, look_at_T_world_cam
 
 pytestmark = pytest.mark.render
@@ -31,7 +31,7 @@ def dataset(require_renderer, samples_root, tmp_path_factory):
     (gen,) = make_objects(1, seed=0, out_dir=root / "gen", categories=["StorageFurniture"])
     (root / str(gen.model_id)).symlink_to(gen.path, target_is_directory=True)
     out = tmp_path_factory.mktemp("render")
-    report = run_render(RunConfig(out=out, data_root=root, objects="all", workers=0, seed=0))
+    report = run_dataset(RunConfig(out=out, data_root=root, objects="all", workers=0, seed=0))
     assert not report.failed, report.failed
     return {"out": out, "root": root, "gen": gen, "report": report}
 

@@ -45,18 +45,19 @@ def test_a_broken_object_is_left_out_and_reported_and_the_scenes_render(require_
     assert r.exit_code == 0, r.output
     assert "left out object 23" in r.output and "3 scenes rendered, 0 already complete, 0 failed" in r.output
     report = json.loads((out / "report.json").read_text())
-    reasons = {f["model_id"]: f for f in report["failures"] if "model_id" in f}
+    reasons = {f["task_id"]: f for f in report["failures"] if f["kind"] == "object"}
     assert "mesh missing" in reasons[23]["error"] and reasons[23]["reason"] == "broken file"
     assert "malformed XML" in reasons[24]["error"]
     assert report["coverage"]["total"] == {"found": 4, "kept": 2, "dropped": {"broken file": 2}}
-    assert report["scenes"] == {"selected": 3, "rendered": 3, "skipped_complete": 0, "failed": 0}
+    assert report["tasks"] == {"selected": 3, "rendered": 3, "skipped_complete": 0, "failed": 0}
     drawn = {o["model_id"] for img in json.loads((out / "annotations" / "MotionNet_train.json").read_text())["images"] for o in img["opdsynth"]["scene"]["objects"]}  # fmt: skip
     assert drawn <= {21, 22}, drawn
 
 
 def test_a_scene_that_fails_to_render_is_reported_and_the_others_go_on(require_renderer, root, tmp_path):
+    from fixtures_scenes import render_scenes
+
     from opdsynth.assets.manifest import load_manifest
-    from opdsynth.scenes.pipeline import render_scenes
 
     manifest = load_manifest(root / "manifest.json")
     stale = [  # a manifest whose door opens further than the URDF lets SAPIEN load it
@@ -66,13 +67,13 @@ def test_a_scene_that_fails_to_render_is_reported_and_the_others_go_on(require_r
     ]
     config = SceneConfig(render=RenderConfig(size=64), objects=(1, 1), views=1)
     out = tmp_path / "lib"
-    results = render_scenes(config, 0, stale, root, out, 6)
-    failed = {r.model_id: r.error for r in results if not r.ok}
+    results = render_scenes(config, 0, stale, root, out, 6).results
+    failed = {r.task_id: r.error for r in results if not r.ok}
     report = json.loads((out / "report.json").read_text())
-    by_scene = {f["scene_id"]: f["error"] for f in report["failures"] if "scene_id" in f}
+    by_scene = {f["task_id"]: f["error"] for f in report["failures"] if f["kind"] == "scene"}
     assert failed and by_scene == failed and len(failed) < 6, failed
     assert all("object 22" in e and "limits" in e for e in failed.values()), failed
-    assert report["scenes"]["rendered"] == 6 - len(failed) and report["images"] == 2 * (6 - len(failed))
+    assert report["tasks"]["rendered"] == 6 - len(failed) and report["images"] == 2 * (6 - len(failed))
 
     only_stale = replace(manifest, objects=tuple(o for o in stale if o.model_id != 21))
     only_stale.save(root / "stale.json")

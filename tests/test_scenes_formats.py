@@ -44,12 +44,12 @@ def records(samples_root):
 
 @pytest.fixture(scope="module")
 def sets(require_renderer, samples_root, records, tmp_path_factory):
-    from opdsynth.scenes.pipeline import render_scenes
+    from fixtures_scenes import render_scenes
 
     out = {}
     for flavour, config in CONFIGS.items():
         root = tmp_path_factory.mktemp(flavour)
-        results = render_scenes(config, SEED, records, samples_root, root, SCENES)
+        results = render_scenes(config, SEED, records, samples_root, root, SCENES).results
         assert all(r.ok for r in results), results
         out[flavour] = root
     return out
@@ -228,12 +228,14 @@ def test_origin_threshold_uses_each_parts_own_object_diagonal(sets, flavour):
 
 
 def test_rerun_skips_complete_scenes_and_the_hash_follows_the_config(sets, samples_root, records):
-    from opdsynth.scenes.pipeline import render_scenes, scene_hash
+    from fixtures_scenes import render_scenes
+
+    from opdsynth.scenes.task import scene_hash
 
     root = sets["opd"]
     shard = root / "shards" / "1000000.json"
     before = shard.stat().st_mtime_ns
-    results = render_scenes(CONFIGS["opd"], SEED, records, samples_root, root, SCENES)
+    results = render_scenes(CONFIGS["opd"], SEED, records, samples_root, root, SCENES).results
     assert [r.skipped for r in results] == [True] * SCENES and shard.stat().st_mtime_ns == before
     assert json.loads(shard.read_text())["config_hash"] == scene_hash(CONFIGS["opd"], SEED, 1_000_000, json.loads((root / "report.json").read_text())["pool_hash"])  # fmt: skip
     base = scene_hash(CONFIGS["opd"], SEED, 1_000_000, "pool")
@@ -331,12 +333,9 @@ def test_train_and_evaluate_run_on_scene_data(sets, tmp_path):
 def test_scenes_through_the_batch_worker_pool_write_the_same_bytes(sets, samples_root, records, tmp_path):
     import os
 
-    from opdsynth.batch.executors import run_pool
-    from opdsynth.scenes.pipeline import render_scenes
+    from fixtures_scenes import render_scenes
 
-    results = render_scenes(
-        CONFIGS["opd"], SEED, records, samples_root, tmp_path, 2, execute=lambda tasks: run_pool(tasks, 1, 300)
-    )
+    results = render_scenes(CONFIGS["opd"], SEED, records, samples_root, tmp_path, 2, workers=1).results
     assert all(r.ok and not r.skipped for r in results), results
     assert {r.pid for r in results} != {os.getpid()} and all(r.pid for r in results)  # rendered by the worker
     for scene_id in (1_000_000, 1_000_001):
@@ -346,12 +345,11 @@ def test_scenes_through_the_batch_worker_pool_write_the_same_bytes(sets, samples
 
 def test_scenes_on_ray_write_the_same_bytes(sets, samples_root, records, tmp_path):
     """`--executor ray` for scenes: each scene a Ray task, the shards and obj_info those of the in-process run."""
-    from opdsynth.batch.executors import run_ray
-    from opdsynth.scenes.pipeline import render_scenes
+    from fixtures_scenes import render_scenes
 
     results = render_scenes(
-        CONFIGS["opd"], SEED, records, samples_root, tmp_path, 2, execute=lambda tasks: run_ray(tasks, None, 2)
-    )
+        CONFIGS["opd"], SEED, records, samples_root, tmp_path, 2, workers=2, executor="ray"
+    ).results
     assert all(r.ok and not r.skipped for r in results), results
     for scene_id in (1_000_000, 1_000_001):
         for part in ("shards", "obj_info"):
@@ -361,7 +359,7 @@ def test_scenes_on_ray_write_the_same_bytes(sets, samples_root, records, tmp_pat
 def test_a_stale_scene_is_rendered_again_to_the_same_bytes(sets, samples_root, records, tmp_path):
     import shutil
 
-    from opdsynth.scenes.pipeline import render_scenes
+    from fixtures_scenes import render_scenes
 
     root = tmp_path / "stale"
     shutil.copytree(sets["opd"], root)
@@ -371,8 +369,8 @@ def test_a_stale_scene_is_rendered_again_to_the_same_bytes(sets, samples_root, r
     shard.write_text(json.dumps({**record, "config_hash": "made-before"}))
     stale_image = root / record["split"] / record["images"][0]["file_name"]
     stale_image.write_bytes(b"not a png")
-    results = render_scenes(CONFIGS["opd"], SEED, records, samples_root, root, 2)
-    assert [(r.model_id, r.skipped) for r in results] == [(1_000_000, False), (1_000_001, True)]
+    results = render_scenes(CONFIGS["opd"], SEED, records, samples_root, root, 2).results
+    assert [(r.task_id, r.skipped) for r in results] == [(1_000_000, False), (1_000_001, True)]
     assert shard.read_bytes() == original
     assert stale_image.read_bytes() == (sets["opd"] / record["split"] / stale_image.name).read_bytes()
 

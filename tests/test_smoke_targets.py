@@ -20,6 +20,7 @@ from fixtures_dataset import write_fixture_dataset
 REPO = Path(__file__).resolve().parents[1]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 TINY_DEMO = "--demo-count 2 --size 128 --views 1 --random-states 1 --backgrounds-per-image 0 --workers 0"
+TINY_DEMO_SCENES = "--size 128 --views 1 --workers 0"
 
 # what each named target or script gets here; a new one named in the docs must be added (test below)
 SMOKED = {
@@ -112,9 +113,11 @@ def test_make_lint():
 def demo(tmp_path_factory, require_renderer) -> Path:
     """`make demo` with tiny settings: two objects, one view, one random state, 128 px, in-process."""
     out = tmp_path_factory.mktemp("demo") / "demo"
-    p = make("demo", f"DEMO_OUT={out}", f"DEMO_ARGS={TINY_DEMO}", timeout=300)
+    p = make(
+        "demo", f"DEMO_OUT={out}", f"DEMO_ARGS={TINY_DEMO}", f"DEMO_SCENE_ARGS={TINY_DEMO_SCENES}", timeout=300
+    )
     assert p.returncode == 0, p.output
-    assert "2 rendered, 0 already complete, 0 failed" in p.output, p.output
+    assert "2 objects rendered, 0 already complete, 0 failed" in p.output, p.output
     assert "3 scenes rendered, 0 already complete, 0 failed" in p.output, p.output
     return out
 
@@ -123,10 +126,10 @@ def demo(tmp_path_factory, require_renderer) -> Path:
 @pytest.mark.timeout(360)
 def test_make_demo(demo):
     report = json.loads((demo / "report.json").read_text())
-    assert report["objects"]["rendered"] == 2 and report["images"] > 0
+    assert report["tasks"]["rendered"] == 2 and report["images"] > 0
     assert len(list((demo / "train").glob("*.png"))) == report["images_per_split"]["train"]
     scenes = json.loads((demo.with_name("demo_scenes") / "report.json").read_text())  # DEMO_SCENES_OUT
-    assert scenes["mode"] == "scenes" and scenes["scenes"]["rendered"] == 3 and scenes["images"] > 0
+    assert scenes["kind"] == "scenes" and scenes["tasks"]["rendered"] == 3 and scenes["images"] > 0
 
 
 @pytest.mark.render

@@ -73,7 +73,7 @@ def _reason_order(item: tuple[str, int]) -> int:
 
 
 def result_outcomes(results: Sequence) -> list[tuple[str, str | None]]:
-    """Render: from ObjectResults; complete objects skipped on a rerun count as kept."""
+    """Render: from task results (dataset.runs.TaskResult); complete objects skipped on a rerun count as kept."""
     return [(r.category, None if r.ok else (r.reason or drop_reason(r.error))) for r in results]
 
 

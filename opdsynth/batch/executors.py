@@ -1,7 +1,7 @@
-"""Run object tasks in this process, in a pool of renderer processes, or on a Ray cluster.
+"""Run tasks (objects or scenes: batch/tasks.py) in this process, in a pool of renderer processes, or on Ray.
 
-Every executor yields one ObjectResult per task, in completion order; output files do not depend on that order.
-Pool workers keep one renderer across objects, each behind a pipe of its own (a worker that dies breaks its own
+Every executor yields one TaskResult per task, in completion order; output files do not depend on that order.
+Pool workers keep one renderer across tasks of the same renderer spec, each behind a pipe of its own (a worker that dies breaks its own
 channel, never another's). A task that runs past its timeout gets its worker killed and is reported; a worker
 that dies (the renderer can crash natively) is replaced and its task retried (once by default). Workers ignore
 Ctrl-C (the parent stops them) and die with the parent, however it ends.
@@ -12,62 +12,34 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import pickle
-import shutil
 import socket
 import sys
 import threading
 import time
-import traceback
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from multiprocessing.connection import wait
-from pathlib import Path
 
+from opdsynth.batch.tasks import (
+    Task,
+    close_process_renderer,
+    failed,
+    process_renderer,
+    remove_leftovers,
+    render_here,
+)
 from opdsynth.children import live_as_child, start_child, watch_parent
-from opdsynth.dataset.writer import DatasetPaths
-from opdsynth.render.pipeline import ObjectResult, ObjectTask, render_object
+from opdsynth.dataset.runs import TaskResult
 
 STARTUP_S = 300.0  # a renderer process not started (SAPIEN, Vulkan, a first frame) in this long is stuck
 _FAILED_STARTS = 10  # this many deaths in a row before any "ready" (at least two a worker): stop replacing
-_WORKER_STATE: dict = {}
 
 
-def _renderer_for(task: ObjectTask):
-    """One renderer and background set per process, made on first use and reused."""
-    return _renderer_of(task.config, task.backgrounds_dir)
-
-
-def _renderer_of(config, backgrounds_dir: str | None):
-    from opdsynth.render.backgrounds import load_backgrounds
-    from opdsynth.render.sapien_renderer import SapienRenderer
-
-    key = (config, backgrounds_dir)
-    if _WORKER_STATE.get("key") != key:
-        if "renderer" in _WORKER_STATE:
-            _WORKER_STATE["renderer"].close()
-        _WORKER_STATE["renderer"] = SapienRenderer(config)
-        _WORKER_STATE["backgrounds"] = load_backgrounds(backgrounds_dir, config.size)
-        _WORKER_STATE["key"] = key
-    return _WORKER_STATE["renderer"], _WORKER_STATE["backgrounds"]
-
-
-def _inject_fault(model_id: int) -> None:
-    """Testing hook: OPDSYNTH_FAULT_INJECT="crash:<id>,hang:<id>" makes a worker die or hang on that object."""
-    spec = os.environ.get("OPDSYNTH_FAULT_INJECT", "")
-    for item in filter(None, spec.split(",")):
-        kind, _, target = item.partition(":")
-        if target == str(model_id):
-            if kind == "crash":
-                os._exit(134)  # what a native crash of the renderer looks like from outside
-            if kind == "hang":
-                time.sleep(3600)
-
-
-def run_task(task: ObjectTask) -> ObjectResult:
-    """Render one object; any error becomes a failed result so the batch goes on."""
+def run_task(task: Task) -> TaskResult:
+    """Render one task here, with where and when it ran; any error becomes a failed result."""
     start = time.time()
-    result = _run_task(task)
+    result = render_here(task)
     lp = os.environ.get("LP_NUM_THREADS", "")
     return replace(
         result,
@@ -88,29 +60,16 @@ def _node_name() -> str:
     return host
 
 
-def _run_task(task: ObjectTask) -> ObjectResult:
-    t0 = time.perf_counter()
-    _inject_fault(task.record.model_id)
+def run_inprocess(tasks: Sequence[Task]) -> Iterator[TaskResult]:
+    """Every task in this process with one renderer per spec, closed at the end."""
     try:
-        if hasattr(task, "render"):  # a task that renders itself in this process (scenes.pipeline.SceneTask)
-            return task.render()
-        renderer, backgrounds = _renderer_for(task)
-        return render_object(renderer, task, backgrounds)
-    except Exception as e:  # noqa: BLE001 - one broken object must not stop the batch; the reason is reported
-        detail = f"{type(e).__name__}: {e}"
-        if not isinstance(e, (ValueError, KeyError, OSError)):
-            detail += " | " + traceback.format_exc(limit=3).replace("\n", " ")
-        return ObjectResult(
-            task.record.model_id, task.record.category, False, error=detail, seconds=time.perf_counter() - t0
-        )
+        for task in tasks:
+            yield run_task(task)
+    finally:
+        close_process_renderer()
 
 
-def run_inprocess(tasks: Sequence[ObjectTask]) -> Iterator[ObjectResult]:
-    for task in tasks:
-        yield run_task(task)
-
-
-def _worker_main(conn, parent_pid: int, lp_threads: int, warm: tuple | None, die_with_parent: bool) -> None:
+def _worker_main(conn, parent_pid: int, lp_threads: int, warm, die_with_parent: bool) -> None:
     live_as_child(parent_pid, die_with_parent)
     # Before the renderer starts: lavapipe spawns one raster thread per core in every process; N workers
     # on N cores each get their share instead of oversubscribing the machine.
@@ -123,10 +82,10 @@ def _worker_main(conn, parent_pid: int, lp_threads: int, warm: tuple | None, die
     if warm is not None:  # started ahead of its tasks: pay the start-up while the parent relabels and plans
         t0 = time.perf_counter()
         try:
-            warm.warm_up() if hasattr(warm, "warm_up") else _renderer_of(*warm)[0].warm_up()  # scenes: SceneWarmUp
+            process_renderer(warm).warm_up()
             warmed = time.perf_counter() - t0
         except Exception as e:  # noqa: BLE001 - the first task makes the renderer again and reports the error
-            _WORKER_STATE.clear()
+            close_process_renderer()
             warmed = f"{type(e).__name__}: {e}"
     try:
         conn.send(("ready", os.getpid(), warmed))
@@ -142,7 +101,7 @@ class _Worker:
     """One renderer process and its own duplex pipe. No lock is shared with any other worker, so a process
     that dies at any moment breaks this channel and nothing else (EOF or an error on receive: its death)."""
 
-    def __init__(self, ctx, lp_threads: int, warm: tuple | None):
+    def __init__(self, ctx, lp_threads: int, warm=None):
         self.conn, child_end = ctx.Pipe(duplex=True)
         main = threading.current_thread() is threading.main_thread()
         args = (child_end, os.getpid(), lp_threads, warm, main)
@@ -160,12 +119,12 @@ class _Worker:
         self.ready_at = 0.0  # monotonic time of that
         self.warm_up: float | str | None = None  # seconds its warm-up took, or the error
         self.index: int | None = None  # the task it holds
-        self.task: ObjectTask | None = None
+        self.task: Task | None = None
         self.handed = 0.0  # monotonic time the task was handed over: its timeout counts from here (or "ready")
         self.started = False  # it said it began the task: from then on a death costs the task an attempt
         self.dead = False
 
-    def hand(self, index: int, task: ObjectTask) -> None:
+    def hand(self, index: int, task: Task) -> None:
         self.index, self.task, self.handed, self.started = index, task, time.monotonic(), False
         try:
             self.conn.send((index, task))
@@ -193,25 +152,14 @@ class _Worker:
         self.conn.close()
         self.dead = True
         if self.task is not None:
-            _remove_leftovers(self.task, self.proc.pid)
-
-
-def _remove_leftovers(task: ObjectTask, pid: int) -> None:
-    """What a process stopped mid-object leaves: its private folder (render_object's) and the temporary of
-    the shard's atomic write (atomic_write_text's name). Files already moved into place are rewritten with the
-    same bytes by the next attempt; the shard, the object's completion mark, is never half written."""
-    paths = DatasetPaths(Path(task.out_root))
-    shutil.rmtree(paths.tmp_dir / f"{task.record.model_id}.{pid}", ignore_errors=True)
-    shard = paths.shard(task.record.model_id)
-    shard.with_name(f".{shard.name}.{pid}.tmp").unlink(missing_ok=True)
+            remove_leftovers(self.task, self.proc.pid)
 
 
 class WorkerPool:
-    """Renderer processes; started ahead of their tasks with `warm` = (RenderConfig, backgrounds dir), or an object
-    with a `warm_up()` method (scenes.pipeline.SceneWarmUp), each makes its renderer and draws one empty frame
-    while the parent is still relabelling and planning."""
+    """Renderer processes; started ahead of their tasks with `warm` (a task's renderer spec), each makes that
+    renderer and draws one empty frame while the parent is still relabelling and planning."""
 
-    def __init__(self, workers: int, warm: tuple | None = None):
+    def __init__(self, workers: int, warm=None):
         self.ctx = mp.get_context("spawn")  # a fresh interpreter: no Vulkan state inherited through fork
         self.lp_threads = max(1, len(os.sched_getaffinity(0)) // max(1, workers))  # the cores we may use
         self.warm = warm
@@ -280,12 +228,12 @@ class WorkerPool:
 
 
 def run_pool(
-    tasks: Sequence[ObjectTask],
+    tasks: Sequence[Task],
     workers: int,
     timeout_s: float | None = None,
     retries: int = 1,
     pool: WorkerPool | None = None,
-) -> Iterator[ObjectResult]:
+) -> Iterator[TaskResult]:
     """Tasks over `pool` (closed by its owner), or over a pool of min(workers, tasks) made and closed here.
 
     A task's timeout counts from its hand-over to the worker, or from the worker's "ready" if it was still
@@ -301,7 +249,7 @@ def run_pool(
     left = len(tasks)
     failed_starts = 0  # deaths before "ready" with none ready between: a renderer that cannot start at all
 
-    def lost(w: _Worker, exit_code: int | None) -> ObjectResult | None:
+    def lost(w: _Worker, exit_code: int | None) -> TaskResult | None:
         """After the death of `w`: its task back in line, or reported once it has used its attempts."""
         nonlocal failed_starts, left
         failed_starts += not w.ready
@@ -313,7 +261,7 @@ def run_pool(
             pending.appendleft(index)
             return None
         left -= 1
-        return _failed(
+        return failed(
             task, f"the worker process died (exit code {exit_code}) {attempts[index]} times on this object"
         )
 
@@ -325,7 +273,7 @@ def run_pool(
                 why = f"the renderer processes died {failed_starts} times in a row before they were ready"
                 while pending:
                     left -= 1
-                    yield _failed(tasks[pending.popleft()], f"{why}; `opdsynth doctor` checks the renderer")
+                    yield failed(tasks[pending.popleft()], f"{why}; `opdsynth doctor` checks the renderer")
                 continue
             for w in pool.workers:
                 if pending and not w.dead and w.index is None:  # one each, ready or still starting
@@ -353,7 +301,7 @@ def run_pool(
                         w.stop(kill=True)
                         w.free()
                         left -= 1
-                        yield _failed(task, f"timed out after {timeout_s:.0f} s; the worker was stopped")
+                        yield failed(task, f"timed out after {timeout_s:.0f} s; the worker was stopped")
                 elif not w.ready and now - w.born > STARTUP_S:
                     w.stop(kill=True)
                     if (result := lost(w, w.proc.exitcode)) is not None:
@@ -363,11 +311,7 @@ def run_pool(
             pool.close()
 
 
-def _failed(task: ObjectTask, error: str) -> ObjectResult:
-    return ObjectResult(task.record.model_id, task.record.category, False, error=error)
-
-
-def run_ray(tasks: Sequence[ObjectTask], address: str | None, workers: int) -> Iterator[ObjectResult]:
+def run_ray(tasks: Sequence[Task], address: str | None, workers: int) -> Iterator[TaskResult]:
     try:
         import ray
     except ImportError:
@@ -388,7 +332,7 @@ def run_ray(tasks: Sequence[ObjectTask], address: str | None, workers: int) -> I
                 try:
                     yield ray.get(ref)
                 except ray.exceptions.RayError as e:
-                    yield ObjectResult(task.record.model_id, task.record.category, False, error=f"ray: {e}")
+                    yield failed(task, f"ray: {e}")
     finally:
         if started_here:
             ray.shutdown()

@@ -1,4 +1,5 @@
-"""`opdsynth render` at dataset scale: resolve objects, skip finished ones, run an executor, merge, report."""
+"""`opdsynth render` at dataset scale, objects or scenes alike: resolve the objects, make the tasks (jobs.py),
+skip the complete ones, run an executor, merge the shards, write report.json, return one RunReport."""
 
 from __future__ import annotations
 
@@ -15,28 +16,41 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from opdsynth import __version__
-from opdsynth.assets.coverage import (
-    NO_PART,
-    CoverageRow,
-    coverage_json,
-    coverage_rows,
-    drop_reason,
-    result_outcomes,
-)
+from opdsynth.assets.coverage import CoverageRow, coverage_json, drop_reason
 from opdsynth.assets.manifest import Manifest, load_manifest
-from opdsynth.dataset.writer import DatasetPaths, atomic_write_json, merge_shards
-from opdsynth.render.backgrounds import load_backgrounds
-from opdsynth.render.pipeline import ObjectResult, ObjectTask, config_hash, object_hash, shard_status
-from opdsynth.render.plan import RenderConfig, planned_renders
+from opdsynth.batch.jobs import Job, object_job, object_warm_spec, scene_job, scene_warm_spec
+from opdsynth.batch.tasks import Task, remove_task_files, task_status
+from opdsynth.dataset.obj_info import merge_obj_info
+from opdsynth.dataset.runs import TaskResult, report_path
+from opdsynth.dataset.writer import DatasetPaths, MergeCounts, atomic_write_json, merge_shards
+from opdsynth.render.plan import RenderConfig
+from opdsynth.scenes.records import FIRST_SCENE_ID, SceneConfig
 
 EXECUTORS = ("local", "ray")
 DEMO_COUNT = 11  # one object of each category
 
 
 @dataclass(frozen=True)
+class ScenesJob:
+    """`render --scenes N`: N rooms of several of the resolved objects, ids first_id, first_id + 1, ..."""
+
+    config: SceneConfig = field(default_factory=SceneConfig)
+    count: int = 1
+    first_id: int = FIRST_SCENE_ID
+
+    def __post_init__(self) -> None:
+        if self.count < 1:
+            raise ValueError(f"scenes: count {self.count}: need 1 or more")
+
+
+@dataclass(frozen=True)
 class RunConfig:
+    """One run. `render` and `backgrounds` are what an object run reads; `scenes` makes it a scene run, which reads
+    its SceneConfig instead (and refuses the object settings)."""
+
     out: Path
     render: RenderConfig = field(default_factory=RenderConfig)
+    scenes: ScenesJob | None = None
     data_root: Path | None = None
     manifest: Path | None = None
     objects: str = "demo"  # demo | all | comma-separated ids
@@ -48,7 +62,7 @@ class RunConfig:
     backgrounds: Path | None = None
     force: bool = False
     timeout_s: float | None = 900.0
-    retries: int = 1  # more attempts of an object whose renderer process died (local workers)
+    retries: int = 1  # more attempts of a task whose renderer process died (local workers)
     demo_count: int = DEMO_COUNT
     merge: bool = True
 
@@ -59,24 +73,15 @@ class RunConfig:
             raise ValueError(f"retries {self.retries}: need 0 or more")
         if self.shard is not None and not 0 <= self.shard[0] < self.shard[1]:
             raise ValueError(f"shard {self.shard[0]}/{self.shard[1]}: need 0 <= I < N")
+        if self.scenes is not None and (self.render != RenderConfig() or self.backgrounds is not None):
+            raise ValueError(
+                "a scene run reads its SceneConfig (scenes.config.render), not RunConfig.render or backgrounds"
+            )
         if self.objects == "demo" and (self.data_root or self.manifest):
             raise ValueError(
                 "--objects demo renders opdsynth's own objects: drop --data-root/--manifest, "
                 "or pass --objects all or a list of ids"
             )
-
-
-@dataclass
-class RunReport:
-    results: list[ObjectResult]
-    counts: dict[str, int]
-    seconds: float
-    report_path: Path
-    coverage: list[CoverageRow] = field(default_factory=list)
-
-    @property
-    def failed(self) -> list[ObjectResult]:
-        return [r for r in self.results if not r.ok]
 
 
 def _demo_manifest(cfg: RunConfig) -> tuple[Manifest, Path]:
@@ -126,21 +131,6 @@ def shard_slice(model_ids: list[int], shard: tuple[int, int] | None) -> set[int]
     return set(ids[i::n])
 
 
-def _remove_object_files(paths: DatasetPaths, model_id: int) -> None:
-    shard_path = paths.shard(model_id)
-    try:
-        shard = json.loads(shard_path.read_text())
-    except (OSError, json.JSONDecodeError):
-        shard = {"images": [], "split": None}
-    for img in shard["images"]:
-        for p in (
-            paths.image(shard["split"], img["file_name"][:-4]),
-            paths.root / "depth" / img["depth_file_name"],
-        ):
-            p.unlink(missing_ok=True)
-    shard_path.unlink(missing_ok=True)
-
-
 def versions() -> dict:
     out = {"opdsynth": __version__, "python": platform.python_version(), "platform": platform.platform()}
     try:
@@ -154,12 +144,6 @@ def versions() -> dict:
     out["mesa"] = mesa_version()
     out["vulkan_devices"] = [f"{n} [{t}]" for n, t in vulkan_devices()]
     return out
-
-
-def longest_first(tasks: list[ObjectTask]) -> list[ObjectTask]:
-    """Objects with the most renders first (ties by id): the last to start are the small ones, so workers finish
-    together instead of one rendering a four-part cabinet while the others wait. Output does not depend on it."""
-    return sorted(tasks, key=lambda t: (-planned_renders(t.record, t.config), t.record.model_id))
 
 
 class Terminated(BaseException):
@@ -186,9 +170,11 @@ def sigterm_raises() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
-def _expected_objects(cfg: RunConfig) -> int:
-    """A cheap upper bound of the objects a run renders, known before relabelling (0: unknown)."""
-    if cfg.objects == "demo":
+def _expected_tasks(cfg: RunConfig) -> int:
+    """A cheap upper bound of the tasks a run renders, known before relabelling (0: unknown)."""
+    if cfg.scenes is not None:
+        n = cfg.scenes.count
+    elif cfg.objects == "demo":
         n = cfg.demo_count
     elif cfg.objects != "all":
         n = len(cfg.objects.replace(",", " ").split())
@@ -206,152 +192,155 @@ def _expected_objects(cfg: RunConfig) -> int:
     return n
 
 
-def _prestarted_pool(cfg: RunConfig, bg_dir: str | None):
+@dataclass
+class RunReport:
+    """What a run did, as the caller gets it (report.json holds the same)."""
+
+    kind: str  # "objects" | "scenes"
+    results: list[TaskResult]  # one per selected task, by task id
+    left_out: list[TaskResult]  # scenes: objects left out of the pool, with their reason
+    counts: MergeCounts  # images and annotations per split (empty without a merge)
+    seconds: float
+    report_path: Path
+    coverage: list[CoverageRow] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[TaskResult]:
+        return [r for r in self.results if not r.ok]
+
+    @property
+    def rendered(self) -> list[TaskResult]:
+        return [r for r in self.results if r.ok and not r.skipped]
+
+    @property
+    def skipped(self) -> list[TaskResult]:
+        return [r for r in self.results if r.skipped]
+
+
+def _prestarted_pool(cfg: RunConfig):
     """Local renderer processes started before relabelling and planning, so that their start-up (SAPIEN, the
     Vulkan device, an empty first frame) overlaps the parent's work; None for in-process and Ray runs."""
     if cfg.executor != "local" or cfg.workers < 1:
         return None
-    n = min(cfg.workers, _expected_objects(cfg))
+    n = min(cfg.workers, _expected_tasks(cfg))
     if n < 1:
         return None
     from opdsynth.batch.executors import WorkerPool
 
-    return WorkerPool(n, warm=(cfg.render, bg_dir))
+    spec = object_warm_spec(cfg.render, cfg.backgrounds) if cfg.scenes is None else scene_warm_spec(cfg.scenes)
+    return WorkerPool(n, warm=spec)
 
 
-def _tasks_and_known_results(cfg, manifest, root, out, chash, selected, bg_dir):
-    """The objects to render (longest first), and the results known without rendering: failures of the
-    manifest, objects without a part, objects already complete under the same config and record."""
-    tasks, results = [], []
-    paths = DatasetPaths(out)
-    for f in manifest.failures:
-        model_id = int(f.object) if f.object.isdigit() else -1
-        results.append(ObjectResult(model_id, f.category, False, error=f.error, reason=f.reason))
-    for o in manifest.objects:
-        if o.model_id not in selected:
-            continue
-        if not o.parts:
-            results.append(ObjectResult(o.model_id, o.category, False, error=NO_PART, reason=NO_PART))
-            continue
-        ohash = object_hash(chash, o)
-        status = shard_status(out, o.model_id, ohash)
-        if status == "complete" and not cfg.force:
-            results.append(ObjectResult(o.model_id, o.category, True, skipped=True))
-            continue
-        if status != "missing":
-            _remove_object_files(paths, o.model_id)
-        folder = (root / o.path).resolve()
-        tasks.append(ObjectTask(o, str(folder), cfg.render, cfg.seed, str(out), bg_dir, ohash))
-    return longest_first(tasks), results
-
-
-def executor_of(cfg: RunConfig, pool=None) -> Callable[[Sequence], Iterator] | None:
+def executor_of(cfg: RunConfig, pool=None) -> Callable[[Sequence[Task]], Iterator[TaskResult]]:
     """The executor `cfg` names (tasks in, results out in completion order): Ray, the local renderer processes
-    (`pool` if started ahead), or None for this process."""
-    from opdsynth.batch.executors import run_pool, run_ray
+    (`pool` if started ahead), or this process."""
+    from opdsynth.batch.executors import run_inprocess, run_pool, run_ray
 
     if cfg.executor == "ray":
         return lambda tasks: run_ray(tasks, cfg.ray_address, max(1, cfg.workers))
     if cfg.workers >= 1:
         return lambda tasks: run_pool(tasks, cfg.workers, cfg.timeout_s, cfg.retries, pool=pool)
-    return None
+    return run_inprocess
 
 
-def run_scenes(cfg: RunConfig, scene_cfg, count: int, progress: Callable | None = None) -> list:
-    """`render --scenes N`: rooms of several of the resolved objects (opdsynth/scenes/), one task per scene
-    through the executor `cfg` names, complete scenes skipped; the scenes' results (report.json beside them)."""
-    from opdsynth.batch.executors import WorkerPool
-    from opdsynth.scenes.pipeline import SceneWarmUp, render_scenes
-
-    pool = None
-    if cfg.executor == "local" and cfg.workers >= 1:  # started now: their warm-up overlaps the planning
-        pool = WorkerPool(min(cfg.workers, count), warm=SceneWarmUp(scene_cfg))
-    try:
-        manifest, root = resolve_objects(cfg)
-        return render_scenes(
-            scene_cfg,
-            cfg.seed,
-            manifest.objects,
-            root,
-            cfg.out,
-            count,
-            progress=progress,
-            execute=executor_of(cfg, pool),
-            force=cfg.force,
-            shard=cfg.shard,
-            failures=manifest.failures,
-        )
-    finally:
-        if pool is not None:
-            pool.close()
+def _job(cfg: RunConfig, out: Path, resolved: tuple[Manifest, Path] | None) -> Job:
+    manifest, root = resolve_objects(cfg) if resolved is None else resolved
+    if cfg.scenes is None:
+        return object_job(cfg.render, cfg.seed, manifest, root, out, cfg.backgrounds, cfg.shard)
+    return scene_job(cfg.scenes, cfg.seed, manifest, root, out, cfg.shard)
 
 
-def run_render(
+def _to_render(cfg: RunConfig, job: Job) -> tuple[list[Task], list[TaskResult]]:
+    """Resume: a complete task is skipped (unless --force); one stale or incomplete has its files removed."""
+    todo, skipped = [], []
+    for task in job.tasks:
+        status = task_status(task)
+        if status == "complete" and not cfg.force:
+            skipped.append(TaskResult(task.kind, task.task_id, task.category, True, skipped=True))
+            continue
+        if status != "missing":
+            remove_task_files(task)
+        todo.append(job.prepare(task))
+    return todo, skipped
+
+
+def run_dataset(
     cfg: RunConfig,
     on_plan: Callable[[int, int], None] | None = None,
-    on_result: Callable[[ObjectResult], None] | None = None,
+    on_result: Callable[[TaskResult], None] | None = None,
+    resolved: tuple[Manifest, Path] | None = None,
 ) -> RunReport:
-    """Render every selected object, then merge the shards into the split files and write report.json."""
-    from opdsynth.batch.executors import run_inprocess
-
+    """Render every selected task (objects or scenes), then merge the shards into the split files (and
+    obj_info.json for scenes) and write report.json. `on_plan(tasks, images)` once the tasks to render are
+    known, `on_result(result)` as each of them ends. `resolved` (manifest, data root): objects the caller has
+    already resolved, used instead of cfg's data root, manifest and --objects."""
     t0 = time.perf_counter()
     out = Path(cfg.out).resolve()
     paths = DatasetPaths(out)
-    bg_dir = str(Path(cfg.backgrounds).resolve()) if cfg.backgrounds else None
-    pool = _prestarted_pool(cfg, bg_dir)
+    pool = _prestarted_pool(cfg)
     side = ThreadPoolExecutor(max_workers=1)  # the version probe (subprocesses) runs beside the rendering
     probed = side.submit(versions)
     try:
-        manifest, root = resolve_objects(cfg)
-        backgrounds = load_backgrounds(cfg.backgrounds, cfg.render.size)
-        chash = config_hash(cfg.render, cfg.seed, backgrounds)
-        selected = shard_slice([o.model_id for o in manifest.objects], cfg.shard)
-        tasks, results = _tasks_and_known_results(cfg, manifest, root, out, chash, selected, bg_dir)
-        per_render = 1 + min(cfg.render.backgrounds_per_image, len(backgrounds))
-        planned = sum(planned_renders(t.record, cfg.render) * per_render for t in tasks)
+        job = _job(cfg, out, resolved)
+        todo, skipped = _to_render(cfg, job)
+        results = [*job.known, *skipped]
         if on_plan:
-            on_plan(len(tasks), planned)
-        for result in (executor_of(cfg, pool) or run_inprocess)(tasks):
+            on_plan(len(todo), sum(t.planned_images(job.backgrounds) for t in todo))
+        for result in executor_of(cfg, pool)(todo):
             results.append(result)
             if on_result:
                 on_result(result)
         if pool is not None:
             pool.release()  # the workers exit while the shards are merged
         shutil.rmtree(paths.tmp_dir, ignore_errors=True)
-        merged = merge_shards(out) if cfg.merge else None
+        counts = merge_shards(out) if cfg.merge else MergeCounts({}, {})
+        if cfg.merge:
+            merge_obj_info(out)  # scenes: obj_info.json from obj_info/ (nothing for objects)
     finally:
         if pool is not None:
             pool.close()
         side.shutdown(wait=False)
-    counts = merged.images if merged else {}
-    coverage = coverage_rows(result_outcomes(results))
-    report = {
-        "config": {**asdict(cfg), "out": str(out)},
-        "config_hash": chash,
+    results.sort(key=lambda r: r.task_id)
+    coverage = job.coverage(results)
+    report = RunReport(job.kind, results, job.left_out, counts, 0.0, report_path(out, cfg.shard), coverage)
+    report.seconds = time.perf_counter() - t0
+    _write_report(cfg, job, report, probed.result())
+    return report
+
+
+def _failure(r: TaskResult) -> dict:
+    return {
+        "kind": r.kind,
+        "task_id": r.task_id,
+        "category": r.category,
+        "reason": r.reason or drop_reason(r.error),
+        "error": r.error,
+    }
+
+
+def _write_report(cfg: RunConfig, job: Job, report: RunReport, versions_found: dict) -> None:
+    results = report.results
+    body = {
+        "kind": job.kind,
+        "config": {**asdict(cfg), "out": str(Path(cfg.out).resolve())},
+        "config_hash": job.config_hash,
+        "pool_hash": job.pool_hash,
         "seed": cfg.seed,
-        "versions": probed.result(),
-        "objects": {
-            "selected": len(selected),
-            "rendered": sum(r.ok and not r.skipped for r in results),
-            "skipped_complete": sum(r.skipped for r in results),
-            "failed": sum(not r.ok for r in results),
+        "versions": versions_found,
+        "tasks": {
+            "selected": len(results),
+            "rendered": len(report.rendered),
+            "skipped_complete": len(report.skipped),
+            "failed": len(report.failed),
         },
-        "coverage": coverage_json(coverage),
-        "images_per_split": counts,
-        "images": sum(counts.values()),
-        "annotations": sum(merged.annotations.values()) if merged else None,
-        "failures": [
-            {
-                "model_id": r.model_id,
-                "category": r.category,
-                "reason": r.reason or drop_reason(r.error),
-                "error": r.error,
-            }
-            for r in results
-            if not r.ok
-        ],
+        "coverage": coverage_json(report.coverage),
+        "images_per_split": report.counts.images,
+        "annotations_per_split": report.counts.annotations,
+        "images": sum(report.counts.images.values()),
+        "annotations": sum(report.counts.annotations.values()),
+        "failures": [_failure(r) for r in (*report.failed, *report.left_out)],
         "timings": {
-            "seconds": time.perf_counter() - t0,
+            "seconds": report.seconds,
             "render_s": sum(r.render_s for r in results),
             "encode_s": sum(r.encode_s for r in results),
             "renders": sum(r.renders for r in results),
@@ -359,8 +348,6 @@ def run_render(
             "executor": cfg.executor,
             "pid": os.getpid(),
         },
-        "per_object": [asdict(r) for r in sorted(results, key=lambda r: r.model_id)],
+        "per_task": [asdict(r) for r in results],
     }
-    report_path = paths.report if cfg.shard is None else out / f"report.shard{cfg.shard[0]}of{cfg.shard[1]}.json"
-    atomic_write_json(report_path, json.loads(json.dumps(report, default=str)))
-    return RunReport(results, counts, time.perf_counter() - t0, report_path, coverage)
+    atomic_write_json(report.report_path, json.loads(json.dumps(body, default=str)))

@@ -14,12 +14,14 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from opdsynth.assets.coverage import NO_PART, NOT_VISIBLE_ERROR
 from opdsynth.assets.manifest import ObjectRecord
 from opdsynth.assets.partnet import load_object
+from opdsynth.dataset.runs import TaskResult, shard_listed_files
 from opdsynth.dataset.writer import (
     SHARD_VERSION,
     DatasetPaths,
@@ -31,9 +33,9 @@ from opdsynth.dataset.writer import (
     write_sensor_depth_png,
 )
 from opdsynth.render.annotate import annotate_part, build_motion
-from opdsynth.render.backgrounds import Background, composite, depth_shift_m
+from opdsynth.render.backgrounds import Background, composite, depth_shift_m, load_backgrounds
 from opdsynth.render.depth_noise import DepthNoise, RenderSensorDepth, background_sensor_depth
-from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object
+from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object, planned_renders
 from opdsynth.render.randomize import (
     depth_rng,
     draw_environment,
@@ -44,36 +46,70 @@ from opdsynth.render.randomize import (
 
 
 @dataclass(frozen=True)
+class ObjectRenderer:
+    """What a process keeps to render objects: the SAPIEN renderer and the background pool."""
+
+    sapien: object  # render.sapien_renderer.SapienRenderer
+    backgrounds: list[Background]
+
+    def warm_up(self) -> dict[str, float]:
+        return self.sapien.warm_up()
+
+    def close(self) -> None:
+        self.sapien.close()
+
+
+@dataclass(frozen=True)
+class ObjectRendererSpec:
+    """The key of a process's object renderer: a task whose spec equals the one in use reuses it."""
+
+    config: RenderConfig
+    backgrounds_dir: str | None
+
+    def make(self) -> ObjectRenderer:
+        from opdsynth.render.sapien_renderer import SapienRenderer
+
+        sapien = SapienRenderer(self.config)
+        return ObjectRenderer(sapien, load_backgrounds(self.backgrounds_dir, self.config.size))
+
+
+@dataclass(frozen=True)
 class ObjectTask:
+    """One object to render: the batch task protocol (batch/tasks.py) for objects."""
+
     record: ObjectRecord
     object_dir: str  # absolute folder of the object
     config: RenderConfig
     seed: int
     out_root: str
     backgrounds_dir: str | None
-    config_hash: str
+    config_hash: str  # the content hash of its shard (object_hash)
 
+    kind: ClassVar[str] = "object"
 
-@dataclass(frozen=True)
-class ObjectResult:
-    model_id: int
-    category: str
-    ok: bool
-    images: int = 0
-    annotations: int = 0
-    renders: int = 0
-    error: str | None = None
-    seconds: float = 0.0
-    render_s: float = 0.0
-    encode_s: float = 0.0
-    skipped: bool = False  # already complete under the same config
-    peak_rss_mb: float = 0.0  # of the process that rendered it
-    pid: int = 0  # the process that rendered it (one per worker)
-    node: str = ""  # the host it ran on; under Ray "host/<Ray node id>"
-    start_unix_s: float = 0.0  # when that process began the object, wall clock
-    end_unix_s: float = 0.0
-    lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)
-    reason: str | None = None  # coverage reason of a failure when known at the source (else from `error`)
+    @property
+    def task_id(self) -> int:
+        return self.record.model_id
+
+    @property
+    def category(self) -> str:
+        return self.record.category
+
+    @property
+    def renderer_spec(self) -> ObjectRendererSpec:
+        return ObjectRendererSpec(self.config, self.backgrounds_dir)
+
+    def render(self, renderer: ObjectRenderer) -> TaskResult:
+        return render_object(renderer.sapien, self, renderer.backgrounds)
+
+    def owned_files(self, shard: dict) -> list[Path]:
+        return shard_listed_files(self.out_root, shard)
+
+    def planned_images(self, backgrounds: int) -> int:
+        """Images an object renders at most: every planned render, plain and composited."""
+        return planned_renders(self.record, self.config) * (
+            1 + min(self.config.backgrounds_per_image, backgrounds)
+        )
 
 
 NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change a written byte
@@ -100,18 +136,6 @@ def object_hash(chash: str, record: ObjectRecord) -> str:
     h = hashlib.sha256(chash.encode())
     h.update(json.dumps(asdict(record), sort_keys=True, default=str).encode())
     return h.hexdigest()[:16]
-
-
-def shard_status(out_root: Path, model_id: int, chash: str) -> str:
-    """'missing', 'complete' (same config) or 'stale' (made under another config)."""
-    path = DatasetPaths(out_root).shard(model_id)
-    if not path.is_file():
-        return "missing"
-    try:
-        shard = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        return "missing"
-    return "complete" if shard.get("config_hash") == chash else "stale"
 
 
 def _move_into_place(tmp: Path, root: Path) -> None:
@@ -192,12 +216,12 @@ class _Rendered:
     encode_s: float = 0.0
 
 
-def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> ObjectResult:
+def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> TaskResult:
     """Plan, check, render every state and view, write into a private folder, move it into place, write the shard."""
     t_start = time.perf_counter()
     obj, cfg = task.record, task.config
     if not obj.parts:
-        return ObjectResult(obj.model_id, obj.category, False, error=NO_PART)
+        return TaskResult("object", obj.model_id, obj.category, False, error=NO_PART)
     plan = plan_object(cfg, task.seed, obj, len(backgrounds))
     urdf = _checked_urdf(task)
     tmp = DatasetPaths(Path(task.out_root)).tmp_dir / f"{obj.model_id}.{os.getpid()}"
@@ -212,7 +236,8 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
         encoder.close()
     if not out.images:
         shutil.rmtree(tmp, ignore_errors=True)
-        return ObjectResult(
+        return TaskResult(
+            "object",
             obj.model_id,
             obj.category,
             False,
@@ -222,7 +247,8 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
             f"{max(cfg.min_part_pixels, 1)} pixels, --min-part-pixels)",
         )
     _commit(task, out, tmp)
-    return ObjectResult(
+    return TaskResult(
+        "object",
         obj.model_id,
         obj.category,
         True,

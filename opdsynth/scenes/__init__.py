@@ -5,7 +5,7 @@ holds the per-category size priors; `plan.py` draws, purely from seeds, a room (
 objects' scales, poses and joint states (openings clamped so that they clear walls and neighbours) and the
 cameras; `sapien_scene.py` builds that room in SAPIEN and renders it; `pipeline.py` renders one scene end to end
 (visible-only masks, motion in the camera frame with the room as the world) and writes its images, obj_info
-entries and shard, and runs many scenes as tasks (SceneTask, which batch's executors run through their hook) with
-resume by config hash; `flavours.py` writes the records for OPD's loader or OPDMulti's; `check.py` re-renders a
+entries and shard; `task.py` makes one scene a batch task (SceneTask: its content hash, renderer spec and files),
+which the one batch runner runs like an object; `flavours.py` writes the records for OPD's loader or OPDMulti's; `check.py` re-renders a
 written dataset and compares its masks. Imports assets, dataset and render.
 """

@@ -6,43 +6,31 @@ segmentation: an occluded pixel belongs to the occluder); each part's `visible_f
 part's pixels in a render of its object alone from the same camera. Motion is in the camera frame with the room
 as the world, and in the object frame of the scaled object; the flavour (flavours.py) writes it for its loader.
 
-`render_scenes` runs scenes as tasks (SceneTask) through an executor it is given (batch.executors' pool or Ray,
-through their task hook; a pool started ahead warms up with SceneWarmUp) or in this process; a scene whose shard
-has its config hash is skipped.
+Many scenes run as tasks (scenes/task.py) through the one batch runner (batch/), like objects.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
-from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from opdsynth.assets.coverage import NO_PART, coverage_json, coverage_rows, drop_reason
-from opdsynth.assets.manifest import Failure, ObjectRecord
-from opdsynth.dataset.obj_info import merge_obj_info, scene_obj_info_path, write_scene_obj_info
+from opdsynth.dataset.obj_info import write_scene_obj_info
 from opdsynth.dataset.writer import (
     SHARD_VERSION,
     DatasetPaths,
-    MergeCounts,
     annotation_record,
     atomic_write_json,
     image_record,
-    merge_shards,
-    read_shard,
     write_depth_png,
     write_rgb_png,
 )
 from opdsynth.render.annotate import annotate_part, build_motion
-from opdsynth.render.pipeline import NOT_IN_OUTPUT, ObjectResult, current_rss_mb, peak_rss_mb, shard_status
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, frame_name, object_key
-from opdsynth.scenes.geometry import ObjectGeometry, measure_objects
-from opdsynth.scenes.plan import FIRST_SCENE_ID, PlacedObject, SceneConfig, ScenePlan, plan_scene
+from opdsynth.scenes.plan import PlacedObject, SceneConfig, ScenePlan
 from opdsynth.scenes.sapien_scene import SceneFrame, SceneRenderer
 
 SCENE_LABEL = "Scene"  # the image `label` of a scene image (OPD's single-object images carry the category)
@@ -299,219 +287,3 @@ def render_scene(
         time.perf_counter() - t0,
         plan.notes,
     )
-
-
-# ---- many scenes: hashes, tasks, resume ----------------------------------------------------------------------
-
-
-def pool_hash(records: Sequence[ObjectRecord], geometry: dict[int, ObjectGeometry]) -> str:
-    """Everything of the object pool a plan can depend on: the records (parts, closed states, split, path) and
-    their measured boxes. Any change re-plans every scene, since the objects a scene draws depend on the pool."""
-    h = hashlib.sha256()
-    for r in sorted(records, key=lambda r: r.model_id):
-        h.update(json.dumps(asdict(r), sort_keys=True, default=str).encode())
-        h.update(json.dumps(asdict(geometry[r.model_id]), sort_keys=True).encode())
-    return h.hexdigest()[:16]
-
-
-def scene_hash(config: SceneConfig, seed: int, scene_id: int, pool: str) -> str:
-    """The config hash of one scene's shard: the output-changing config, the seed, the scene id, the pool."""
-    cfg = asdict(config)
-    cfg["render"] = {k: v for k, v in cfg["render"].items() if k not in NOT_IN_OUTPUT}
-    text = json.dumps(
-        {"config": cfg, "seed": seed, "scene_id": scene_id, "pool": pool}, sort_keys=True, default=str
-    )
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-@dataclass(frozen=True)
-class SceneKey:
-    """What an executor names a task by (`task.record.model_id`, `.category`): the scene id and "Scene"."""
-
-    model_id: int
-    category: str = SCENE_LABEL
-
-
-@dataclass(frozen=True)
-class SceneTask:
-    """One scene to render, as a batch executor runs it: `render()` is the hook its workers call."""
-
-    plan: ScenePlan
-    config: SceneConfig
-    data_root: str
-    out_root: str
-    config_hash: str
-
-    @property
-    def record(self) -> SceneKey:
-        return SceneKey(self.plan.scene_id)
-
-    def render(self) -> ObjectResult:
-        """Render in this process with its scene renderer (made on first use, reused by later scenes)."""
-        return run_scene_task(self, _process_renderer(self.config))
-
-
-@dataclass(frozen=True)
-class SceneWarmUp:
-    """The `warm` of a batch.executors.WorkerPool started ahead of scene tasks: each worker makes the scene
-    renderer that SceneTask.render will reuse and draws an empty frame from each of its cameras."""
-
-    config: SceneConfig
-
-    def warm_up(self) -> dict[str, float]:
-        return _process_renderer(self.config).warm_up()
-
-
-_PROCESS: dict = {}
-
-
-def _process_renderer(config: SceneConfig) -> SceneRenderer:
-    key = (config.render, config.camera_spec)
-    if _PROCESS.get("key") != key:
-        if "renderer" in _PROCESS:
-            _PROCESS.pop("renderer").close()
-        _PROCESS["renderer"] = SceneRenderer(config.render, config.camera_spec)
-        _PROCESS["key"] = key
-    return _PROCESS["renderer"]
-
-
-def run_scene_task(task: SceneTask, renderer: SceneRenderer) -> ObjectResult:
-    r = render_scene(renderer, task.plan, task.config, task.data_root, task.out_root, task.config_hash)
-    return ObjectResult(
-        r.scene_id,
-        SCENE_LABEL,
-        True,
-        images=r.images,
-        annotations=r.annotations,
-        renders=r.images,
-        seconds=r.seconds,
-        peak_rss_mb=peak_rss_mb(),
-        end_unix_s=time.time(),
-    )
-
-
-def remove_scene_files(out_root: Path | str, scene_id: int) -> None:
-    """The images, depth, obj_info entries and shard of a scene rendered under another config."""
-    paths = DatasetPaths(Path(out_root))
-    try:
-        shard = read_shard(paths.shard(scene_id))
-    except (OSError, ValueError):
-        shard = {"images": [], "split": None}
-    for img in shard["images"]:
-        paths.image(shard["split"], img["file_name"][:-4]).unlink(missing_ok=True)
-        paths.depth(img["depth_file_name"][:-6]).unlink(missing_ok=True)
-    scene_obj_info_path(out_root, scene_id).unlink(missing_ok=True)
-    paths.shard(scene_id).unlink(missing_ok=True)
-
-
-def _in_process(tasks: Sequence[SceneTask], config: SceneConfig) -> Iterable[ObjectResult]:
-    """Every task in this process with one renderer; a scene that fails is reported and the others go on."""
-    if not tasks:
-        return
-    renderer = SceneRenderer(config.render, config.camera_spec)
-    try:
-        for task in tasks:
-            t0 = time.perf_counter()
-            try:
-                yield run_scene_task(task, renderer)
-            except (ValueError, KeyError, OSError, RuntimeError) as e:
-                yield ObjectResult(
-                    task.plan.scene_id, SCENE_LABEL, False, error=f"{type(e).__name__}: {e}",
-                    seconds=time.perf_counter() - t0,
-                )  # fmt: skip
-    finally:
-        renderer.close()
-
-
-Executor = Callable[[Sequence[SceneTask]], Iterable[ObjectResult]]
-
-
-def render_scenes(
-    config: SceneConfig,
-    seed: int,
-    records: Sequence[ObjectRecord],
-    data_root: Path | str,
-    out_root: Path | str,
-    count: int,
-    first_id: int = FIRST_SCENE_ID,
-    progress: Callable[[ObjectResult], None] | None = None,
-    execute: Executor | None = None,
-    force: bool = False,
-    shard: tuple[int, int] | None = None,
-    failures: Sequence[Failure] = (),
-) -> list[ObjectResult]:
-    """`count` scenes (ids first_id, first_id + 1, ...) of objects drawn from `records`: planned here, rendered by
-    `execute` (tasks in, results out in any order: batch.executors.run_pool / run_ray; default this process). A
-    scene whose shard has its config hash is skipped (unless `force`), one under another hash re-rendered. Then
-    the split files and obj_info.json are merged and report.json is written. `shard` (i, n) renders the scene
-    ids i, i + n, ... of them only, merges nothing and writes report.shard<i>of<n>.json.
-
-    An object that cannot be measured (a missing mesh, a malformed URDF) is left out of the pool: the scenes are
-    drawn without it, and it is reported in report.json's `failures` and `coverage`, as are `failures` (the
-    manifest's). A scene that fails to render is reported with its reason; the others go on."""
-    t0 = time.perf_counter()
-    out = Path(out_root).resolve()
-    with_parts = sorted((r for r in records if r.parts), key=lambda r: r.model_id)
-    geometry, broken = measure_objects(with_parts, data_root)
-    usable = [r for r in with_parts if r.model_id not in broken]
-    pool = pool_hash(usable, geometry)
-    tasks, results = [], []
-    scene_ids = range(first_id, first_id + count)
-    for scene_id in scene_ids if shard is None else scene_ids[shard[0] :: shard[1]]:
-        chash = scene_hash(config, seed, scene_id, pool)
-        status = shard_status(out, scene_id, chash)
-        if status == "complete" and not force:
-            results.append(ObjectResult(scene_id, SCENE_LABEL, True, skipped=True))
-            if progress is not None:
-                progress(results[-1])
-            continue
-        if status != "missing":
-            remove_scene_files(out, scene_id)
-        plan = plan_scene(config, seed, scene_id, usable, geometry)
-        tasks.append(SceneTask(plan, config, str(Path(data_root).resolve()), str(out), chash))
-    stream = _in_process(tasks, config) if execute is None else execute(tasks)
-    for result in stream:
-        results.append(result)
-        if progress is not None:
-            progress(result)
-    results.sort(key=lambda r: r.model_id)
-    counts = merge_shards(out) if shard is None else MergeCounts({}, {})
-    left_out = [(_model_id(f.object), f.category, f.error, f.reason) for f in failures]
-    left_out += [(r.model_id, r.category, NO_PART, NO_PART) for r in records if not r.parts]
-    left_out += [(r.model_id, r.category, broken[r.model_id], drop_reason(broken[r.model_id])) for r in with_parts if r.model_id in broken]  # fmt: skip
-    kept = [(r.category, None) for r in usable]
-    if shard is None:
-        merge_obj_info(out)
-    report = {
-        "mode": "scenes",
-        "config": asdict(config),
-        "seed": seed,
-        "pool_hash": pool,
-        "scenes": {
-            "selected": count,
-            "rendered": sum(r.ok and not r.skipped for r in results),
-            "skipped_complete": sum(r.skipped for r in results),
-            "failed": sum(not r.ok for r in results),
-        },
-        "images_per_split": counts.images,
-        "annotations_per_split": counts.annotations,
-        "images": sum(counts.images.values()),
-        "annotations": sum(counts.annotations.values()),
-        "failures": [{"scene_id": r.model_id, "error": r.error} for r in results if not r.ok]
-        + [{"model_id": i, "category": c, "error": e, "reason": why} for i, c, e, why in left_out],
-        "coverage": coverage_json(coverage_rows([(c, why) for _, c, _, why in left_out] + kept)),
-        "timings": {"seconds": time.perf_counter() - t0, "rss_mb": current_rss_mb()},
-        "per_scene": [asdict(r) for r in results],
-    }
-    atomic_write_json(scene_report_path(out, shard), json.loads(json.dumps(report, default=str)))
-    return results
-
-
-def scene_report_path(out_root: Path | str, shard: tuple[int, int] | None = None) -> Path:
-    """report.json, or report.shard<i>of<n>.json of a `shard` (i, n) run."""
-    out = Path(out_root)
-    return DatasetPaths(out).report if shard is None else out / f"report.shard{shard[0]}of{shard[1]}.json"
-
-
-def _model_id(name: str) -> int:
-    return int(name) if name.isdigit() else -1

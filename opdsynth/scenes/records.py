@@ -24,6 +24,18 @@ MIN_PART_FRAC = {"opd": 0.005, "opdmulti": 0.05}  # default share of the image a
 VIEW_INTENTS = ("objects", "empty")
 FIRST_SCENE_ID = 1_000_000  # scene ids start here, above every PartNet-Mobility model id
 WALL_THICKNESS_M = 0.1
+# The render settings a scene reads (its image size and field of view, the PNG level, how masks are written, the
+# light's ranges); every other field of SceneConfig.render must keep its default, since no scene reads it.
+SCENE_RENDER_READS = (
+    "size",
+    "fov_deg",
+    "png_compression",
+    "polygon_tolerance",
+    "rle",
+    "ambient_range",
+    "light_range",
+)
+SCENE_RENDER_IGNORES = ("encode_threads",)  # read by nothing that writes a scene's bytes, so free to differ
 
 Vec3 = tuple[float, float, float]
 Box = tuple[Vec3, Vec3]
@@ -52,6 +64,17 @@ class SceneConfig:
     camera: str | None = None  # one of CAMERAS; None: "opdmulti" for the opdmulti flavour, else "default"
 
     def __post_init__(self) -> None:
+        base = RenderConfig()
+        unread = [
+            f"{k} = {getattr(self.render, k)!r}"
+            for k in RenderConfig.__dataclass_fields__
+            if k not in SCENE_RENDER_READS + SCENE_RENDER_IGNORES and getattr(self.render, k) != getattr(base, k)
+        ]
+        if unread:
+            raise ValueError(
+                f"SceneConfig.render: {', '.join(unread)} would be ignored (a scene reads only "
+                f"{', '.join(SCENE_RENDER_READS)} of it); leave them at their defaults"
+            )
         if self.flavour not in FLAVOURS:
             raise ValueError(f"SceneConfig.flavour = {self.flavour!r}: expected one of {', '.join(FLAVOURS)}")
         if self.camera is not None and self.camera not in CAMERAS:

@@ -1,0 +1,67 @@
+"""What a dataset run writes about itself, for objects and scenes alike: the result of one task (one object or
+one scene), the files a shard lists, and where report.json goes. (batch/tasks.py decides from these whether a
+task is complete.)
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from opdsynth.dataset.writer import DatasetPaths
+
+TASK_KINDS = ("object", "scene")
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """One task's outcome, as every executor yields it and report.json's `per_task` lists it."""
+
+    kind: str  # one of TASK_KINDS
+    task_id: int  # the model id of an object, the scene id of a scene
+    category: str  # the object's category; "Scene" for a scene
+    ok: bool
+    images: int = 0
+    annotations: int = 0
+    renders: int = 0
+    error: str | None = None
+    seconds: float = 0.0
+    render_s: float = 0.0
+    encode_s: float = 0.0
+    skipped: bool = False  # already complete under the same content hash
+    peak_rss_mb: float = 0.0  # of the process that rendered it
+    pid: int = 0  # the process that rendered it (one per worker)
+    node: str = ""  # the host it ran on; under Ray "host/<Ray node id>"
+    start_unix_s: float = 0.0  # when that process began the task, wall clock
+    end_unix_s: float = 0.0
+    lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)
+    reason: str | None = None  # coverage reason of a failure when known at the source (else from `error`)
+    notes: tuple[str, ...] = ()  # what planning had to give up (scenes: a blocked opening, a skipped object)
+
+
+def shard_listed_files(root: Path | str, shard: dict) -> list[Path]:
+    """The files a shard lists besides itself: each image, its depth, and its exact depth when one was kept."""
+    paths = DatasetPaths(Path(root))
+    out = []
+    for img in shard.get("images", []):
+        out.append(paths.image(shard["split"], img["file_name"][:-4]))
+        out.append(paths.root / "depth" / img["depth_file_name"])
+        noise = ((img.get("opdsynth") or {}).get("randomization") or {}).get("depth_noise") or {}
+        if noise.get("exact_file_name"):
+            out.append(paths.root / "depth_exact" / noise["exact_file_name"])
+    return out
+
+
+def read_shard_or_none(root: Path | str, task_id: int) -> dict | None:
+    """A task's shard, or None when it is missing or unreadable (a run cut short)."""
+    try:
+        return json.loads(DatasetPaths(Path(root)).shard(task_id).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def report_path(root: Path | str, shard: tuple[int, int] | None = None) -> Path:
+    """report.json, or report.shard<i>of<n>.json of a `--shard i/n` run."""
+    root = Path(root)
+    return DatasetPaths(root).report if shard is None else root / f"report.shard{shard[0]}of{shard[1]}.json"

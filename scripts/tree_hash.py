@@ -1,0 +1,44 @@
+"""One sha256 of a dataset folder: every file's path and bytes, report*.json left out (they hold timings).
+
+    python scripts/tree_hash.py OUT [--ignore-content-hash]
+
+`--ignore-content-hash` blanks each shard's `config_hash` first: the hash that resume compares, which a change
+of what it covers changes while no image, depth map or annotation does. Prints `<hash16> <files> <folder>`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from pathlib import Path
+
+
+def tree_hash(root: Path, ignore_content_hash: bool = False) -> tuple[str, int]:
+    h, n = hashlib.sha256(), 0
+    for p in sorted(root.rglob("*")):
+        rel = p.relative_to(root)
+        if not p.is_file() or p.name.startswith("report") or rel.parts[0] == ".tmp":
+            continue
+        data = p.read_bytes()
+        if ignore_content_hash and rel.parts[0] == "shards":
+            data = json.dumps({**json.loads(data), "config_hash": None}, sort_keys=True).encode()
+        h.update(str(rel).encode())
+        h.update(hashlib.sha256(data).digest())
+        n += 1
+    return h.hexdigest()[:16], n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("root", type=Path)
+    ap.add_argument("--ignore-content-hash", action="store_true")
+    args = ap.parse_args()
+    if not args.root.is_dir():
+        raise SystemExit(f"error: {args.root}: no such folder")
+    digest, n = tree_hash(args.root, args.ignore_content_hash)
+    print(digest, n, args.root)
+
+
+if __name__ == "__main__":
+    main()
