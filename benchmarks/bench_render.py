@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 
 from opdsynth.assets.relabel import relabel_parts
-from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.batch.runner import RunConfig, run_dataset
 from opdsynth.render.pipeline import current_rss_mb
 from opdsynth.render.plan import RenderConfig, plan_object
 from opdsynth.render.sapien_renderer import SapienRenderer
@@ -282,7 +282,7 @@ def _cpu_s() -> float:
 
 
 def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2, one_core: bool = False) -> dict:
-    """One `run_render` over `root`; with `one_core` the run (and the workers it spawns) may use one core only."""
+    """One `run_dataset` over `root`; with `one_core` the run (and the workers it spawns) may use one core only."""
     shutil.rmtree(out, ignore_errors=True)
     cfg = RenderConfig(encode_threads=encode_threads)
     cores = os.sched_getaffinity(0)
@@ -290,7 +290,7 @@ def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2, one_c
         os.sched_setaffinity(0, {min(cores)})
     try:
         cpu0, t0 = _cpu_s(), time.perf_counter()
-        rep = run_render(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=workers, seed=0))
+        rep = run_dataset(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=workers, seed=0))
         wall, cpu = time.perf_counter() - t0, _cpu_s() - cpu0
     finally:
         os.sched_setaffinity(0, cores)

@@ -21,6 +21,7 @@ class Opt:
     help: str
     panel: str
     reads: str | None = None  # the kind of run that reads it (e.g. "objects", "scenes"); None: every kind
+    into: str | None = None  # "config.field" it sets (`fields_for`); None: the command reads it itself
 
     def parameter(self) -> inspect.Parameter:
         option = typer.Option(self.default, self.flag, help=self.help, rich_help_panel=self.panel)
@@ -50,3 +51,12 @@ def given(ctx: typer.Context, name: str) -> bool:
 def unread_flags(ctx: typer.Context, options: Sequence[Opt], kind: str) -> list[str]:
     """The flags the user set that a run of `kind` does not read."""
     return [o.flag for o in options if o.reads is not None and o.reads != kind and given(ctx, o.name)]
+
+
+def fields_for(config: str, options: Sequence[Opt], values: dict[str, Any]) -> dict[str, Any]:
+    """The fields of `config` (the part before the dot of each option's `into`) that the parsed values set."""
+    out = {}
+    for o in options:
+        if o.into is not None and o.into.split(".")[0] == config:
+            out[o.into.split(".")[1]] = values[o.name]
+    return out

@@ -18,7 +18,7 @@ from rich.progress import (
 )
 
 from .errors import dataset_folder, output_folder
-from .options import command_with, unread_flags
+from .options import command_with, fields_for, unread_flags
 from .output import plain_table, say
 from .render_options import RENDER_OPTIONS
 
@@ -45,22 +45,14 @@ def _run_config(v: dict):
     from opdsynth.scenes.plan import SceneConfig
 
     shard = _parse_shard(v["shard"])
-    run = dict(
-        out=v["out"], data_root=v["data_root"], manifest=v["manifest"], objects=v["objects"], seed=v["seed"]
-    )
-    run.update(workers=v["workers"], executor=v["executor"], ray_address=v["ray_address"], shard=shard)
-    run.update(force=v["force"], timeout_s=v["timeout"], retries=v["retries"], demo_count=v["demo_count"])
-    run.update(merge=shard is None)
-    if v["scenes"]:
-        picture = RenderConfig(size=v["size"], rle=v["rle"])
-        scene = SceneConfig(picture, views=v["views"], flavour=v["flavour"], camera=v["camera"], min_part_frac=v["min_part_frac"])  # fmt: skip
+    run = {**fields_for("run", RENDER_OPTIONS, v), "out": v["out"], "shard": shard, "merge": shard is None}
+    render = fields_for("render", RENDER_OPTIONS, v)
+    if v["scenes"]:  # a scene reads the image size and the mask format of the render settings
+        picture = RenderConfig(size=render["size"], rle=render["rle"])
+        scene = SceneConfig(picture, views=render["views"], **fields_for("scene", RENDER_OPTIONS, v))
         return RunConfig(**run, scenes=ScenesJob(scene, v["scenes"]))
     looks = randomize_config(v["randomize"], v["randomize_file"], v["keep_exact_depth"], v["envmaps"])
-    names = ("size", "views", "random_states", "backgrounds_per_image", "supersample", "min_part_pixels", "rle")
-    names += ("max_mesh_mb", "encode_threads", "randomize_fixed_links", "shader", "spp")
-    fields = {k: v[k] for k in names}
-    render = RenderConfig(**fields, resample_views_per_state=v["resample_views"], randomize=looks)
-    return RunConfig(**run, render=render, backgrounds=v["backgrounds"])
+    return RunConfig(**run, render=RenderConfig(**render, randomize=looks))
 
 
 def render_body(ctx: typer.Context, v: dict) -> None:

@@ -204,7 +204,7 @@ def test_coverage_counts_and_a_batch_with_broken_objects_finishes(require_render
     cov = report["coverage"]["per_category"]["StorageFurniture"]
     assert cov == {"found": 6, "kept": 2, "dropped": {"no openable part": 1, "broken file": 3}}
     assert report["coverage"]["total"]["kept"] == report["tasks"]["rendered"] == 2
-    failed = {f["model_id"]: f for f in report["failures"]}
+    failed = {f["task_id"]: f for f in report["failures"]}
     assert set(failed) == {13, 14, 15, 16} and failed[15]["reason"] == "broken file"
     assert "texture_0.jpg" in failed[15]["error"] and "coverage" in r.output
 
@@ -224,7 +224,7 @@ def test_every_real_object_with_an_openable_part_renders(real_render):
     root, out, report = real_render
     m = relabel_parts(root)
     assert len(m.objects) == 30 and not m.failures and all(o.parts for o in m.objects)
-    assert not report.failed, [(r.model_id, r.error) for r in report.failed]
+    assert not report.failed, [(r.task_id, r.error) for r in report.failed]
     assert {r.model_id for r in report.results if r.ok} == {o.model_id for o in m.objects}
     continuous = {o.model_id for o in m.objects if any(h.continuous for h in o.held)}
     assert len(continuous) == 8  # the Safes, Microwaves, the WashingMachine and the TrashCan of SOURCES.md

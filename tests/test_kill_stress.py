@@ -113,7 +113,7 @@ def test_seeded_kills_of_renderer_processes_never_hang_and_never_change_a_byte(r
         print(f"run {run}: {elapsed:.1f} s, {len(killer.kills)} kills, {rep.failed}")
         assert elapsed < RUN_BOUND_S, f"run {run} took {elapsed:.0f} s with {len(killer.kills)} kills"
         assert not pool_children(os.getpid()), "the pool was closed"
-        ok = [r.model_id for r in rep.results if r.ok]
+        ok = [r.task_id for r in rep.results if r.ok]
         assert ok, [r.error for r in rep.results]
         assert all("died" in r.error for r in rep.results if not r.ok), [r.error for r in rep.results]
         for m in ok:

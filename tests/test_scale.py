@@ -151,7 +151,7 @@ def test_rerun_rerenders_an_object_whose_manifest_record_changed(reference, smal
     moved = replace(m.object(20279), parts=(replace(drawer, closed_value=drawer.closed_value + 0.05),))
     replace(m, objects=tuple(moved if o.model_id == 20279 else o for o in m.objects)).save(manifest_path)
     rep = run_dataset(cfg)
-    assert {r.model_id for r in rep.results if not r.skipped} == {20279} and not rep.failed
+    assert {r.task_id for r in rep.results if not r.skipped} == {20279} and not rep.failed
     closed = json.loads((out / "shards" / "20279.json").read_text())["annotations"][0]["motion"]["closedValue"]
     assert closed == pytest.approx(drawer.closed_value + 0.05)
 
@@ -205,7 +205,7 @@ def test_broken_objects_never_break_the_batch(require_renderer, samples_root, tm
     )
     assert r.exit_code == 1, r.output
     report = json.loads((out / "report.json").read_text())
-    reasons = {f["model_id"]: f["error"] for f in report["failures"]}
+    reasons = {f["task_id"]: f["error"] for f in report["failures"]}
     assert set(reasons) >= {11, 12, 13}, reasons
     assert "escapes the object folder" in reasons[11] and "malformed XML" in reasons[12]
     assert "no openable part" in reasons[13]
@@ -219,7 +219,7 @@ def test_crashed_and_hung_workers(require_renderer, small_root, tmp_path, monkey
     rep = run_dataset(
         RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=2, timeout_s=20)
     )
-    by_id = {r.model_id: r for r in rep.results}
+    by_id = {r.task_id: r for r in rep.results}
     assert by_id[20279].ok
     assert not by_id[7236].ok and "died" in by_id[7236].error and "2 times" in by_id[7236].error
     assert not by_id[47645].ok and "timed out" in by_id[47645].error
@@ -254,7 +254,7 @@ def test_validate_finds_problems(reference, tmp_path):
 def test_too_large_meshes_are_skipped_with_the_reason(require_renderer, small_root, tmp_path):
     cfg = RenderConfig(views=1, random_states=0, backgrounds_per_image=0, max_mesh_mb=0.22)
     rep = run_dataset(RunConfig(out=tmp_path / "o", render=cfg, data_root=small_root, objects="all", workers=0))
-    failed = {r.model_id: r.error for r in rep.results if not r.ok}
+    failed = {r.task_id: r.error for r in rep.results if not r.ok}
     assert set(failed) == {20279}, failed
     assert "meshes total 0.24 MB, over the limit of 0.22 MB" in failed[20279]
     assert any(r.ok for r in rep.results)  # the small ones still render
@@ -288,9 +288,9 @@ def test_supersampled_render_and_h5_export(require_renderer, small_root, tmp_pat
 def test_prestarted_workers_warm_up_before_their_first_task(require_renderer, small_root, tmp_path):
     from opdsynth.assets.relabel import relabel_parts
     from opdsynth.batch.executors import WorkerPool, run_pool
-    from opdsynth.render.pipeline import ObjectTask
+    from opdsynth.render.pipeline import ObjectRendererSpec, ObjectTask
 
-    pool = WorkerPool(1, warm=(SMALL, None))
+    pool = WorkerPool(1, warm=ObjectRendererSpec(SMALL, None))
     try:
         ((pid, seconds),) = pool.wait_ready(timeout=120)  # before any task was sent
         assert pid == pool.workers[0].proc.pid and isinstance(seconds, float), seconds

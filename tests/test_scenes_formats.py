@@ -388,7 +388,7 @@ def test_cli_scene_options_are_checked(tmp_path):
         assert result.exit_code == 2, result.output + repr(result.exception)
         return result.output
 
-    assert "options of --scenes" in refused("--out", tmp_path / "x", "--flavour", "opdmulti")
+    assert "--flavour: not read by an object run" in refused("--out", tmp_path / "x", "--flavour", "opdmulti")
     out = refused("--out", tmp_path / "y", "--scenes", "1", "--flavour", "opdmultii")
     assert "opdmultii" in out and "opd, opdmulti" in out
     assert "default, opdmulti" in refused("--out", tmp_path / "z", "--scenes", "1", "--camera", "wide")

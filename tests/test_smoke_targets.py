@@ -41,6 +41,7 @@ SMOKED = {
     "benchmarks/bench_scenes.py": "tiny run",
     "scripts/setup_system.sh": "syntax check (installs system packages)",
     "scripts/check_motion_proofs.py": "run on the tiny demo",
+    "scripts/tree_hash.py": "run on a copy of the tiny demo",
     "make gpu-check": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.sh": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.py": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
@@ -130,6 +131,31 @@ def test_make_demo(demo):
     assert len(list((demo / "train").glob("*.png"))) == report["images_per_split"]["train"]
     scenes = json.loads((demo.with_name("demo_scenes") / "report.json").read_text())  # DEMO_SCENES_OUT
     assert scenes["kind"] == "scenes" and scenes["tasks"]["rendered"] == 3 and scenes["images"] > 0
+
+
+@pytest.mark.render
+@pytest.mark.timeout(360)
+def test_tree_hash_script_sees_every_byte_but_reports(demo, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(demo, copy)
+
+    def digest(*flags):
+        p = run([sys.executable, "scripts/tree_hash.py", copy, *flags], 60)
+        assert p.returncode == 0, p.output
+        return p.stdout.split()[0]
+
+    first, ignoring = digest(), digest("--ignore-content-hash")
+    (copy / "report.json").write_text("{}")  # timings: left out
+    assert digest() == first
+    shard = next((copy / "shards").glob("*.json"))
+    record = json.loads(shard.read_text())
+    shard.write_text(json.dumps({**record, "config_hash": "another"}))
+    assert digest() != first and digest("--ignore-content-hash") == ignoring
+    png = next((copy / "train").glob("*.png"))
+    png.write_bytes(png.read_bytes() + b"\0")
+    assert digest("--ignore-content-hash") != ignoring
 
 
 @pytest.mark.render

@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from opdsynth.dataset.writer import DatasetPaths
+from opdsynth.dataset.writer import SHARD_VERSION, DatasetPaths
 
 TASK_KINDS = ("object", "scene")
 
@@ -38,6 +38,36 @@ class TaskResult:
     lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)
     reason: str | None = None  # coverage reason of a failure when known at the source (else from `error`)
     notes: tuple[str, ...] = ()  # what planning had to give up (scenes: a blocked opening, a skipped object)
+
+
+def shard_record(
+    task_id: int,
+    category: str,
+    split: str,
+    content_hash: str,
+    seed: int,
+    images: list[dict],
+    annotations: list[dict],
+    attrs: tuple[float, list[float], list[float]],
+    renders: int,
+    **extra,
+) -> dict:
+    """A task's shard: its images and annotations (ids local to it, renumbered by the merge), its urdf-attr entry
+    `attrs` (diameter, min_bound, max_bound) and the content hash that marks it complete; `extra` fields last."""
+    diameter, lo, hi = attrs
+    return {
+        "version": SHARD_VERSION,
+        "model_id": task_id,
+        "category": category,
+        "split": split,
+        "config_hash": content_hash,
+        "seed": seed,
+        "images": images,
+        "annotations": annotations,
+        "urdf_attr": {"diameter": diameter, "min_bound": list(lo), "max_bound": list(hi)},
+        "renders": renders,
+        **extra,
+    }
 
 
 def shard_listed_files(root: Path | str, shard: dict) -> list[Path]:

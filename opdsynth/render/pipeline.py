@@ -12,18 +12,17 @@ import os
 import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 
 from opdsynth.assets.coverage import NO_PART, NOT_VISIBLE_ERROR
-from opdsynth.assets.manifest import ObjectRecord
+from opdsynth.assets.manifest import ObjectRecord, PartRecord
 from opdsynth.assets.partnet import load_object
-from opdsynth.dataset.runs import TaskResult, shard_listed_files
+from opdsynth.dataset.runs import TaskResult, shard_listed_files, shard_record
 from opdsynth.dataset.writer import (
-    SHARD_VERSION,
     DatasetPaths,
     annotation_record,
     atomic_write_json,
@@ -229,7 +228,7 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
     encoder = _Encoder(cfg.encode_threads)
     renderer.load(urdf, plan.light)
     try:
-        _check_limits(renderer, obj)
+        check_limits(renderer.qlimits(), obj)
         out = _render_plan(renderer, task, plan, backgrounds, encoder, DatasetPaths(tmp))
     finally:
         renderer.unload()
@@ -276,14 +275,30 @@ def _checked_urdf(task: ObjectTask) -> Path:
     return Path(task.object_dir) / "mobility.urdf"
 
 
-def _check_limits(renderer, obj: ObjectRecord) -> None:
-    limits = renderer.qlimits()
+def scaled_part(part: PartRecord, scale: float) -> PartRecord:
+    """The part's record at an object's scale: prismatic limits and values scale (as SAPIEN loads them)."""
+    if part.joint_type != "prismatic" or scale == 1.0:
+        return part
+    return replace(
+        part,
+        lower=part.lower * scale,
+        upper=part.upper * scale,
+        closed_value=part.closed_value * scale,
+        open_value=part.open_value * scale,
+    )
+
+
+def check_limits(loaded: dict, obj: ObjectRecord, scale: float = 1.0) -> None:
+    """The joint limits SAPIEN loaded (`loaded`: joint -> (lower, upper)) are the manifest's, at `scale`; a
+    manifest made from other data raises, naming the object, the joint and both ranges."""
+    where = f"object {obj.model_id}" + ("" if scale == 1.0 else f" at scale {scale:.4f}")
     for p in obj.parts:
-        lo, hi = limits.get(p.joint, (None, None))
-        if lo is None or abs(lo - p.lower) > 1e-4 or abs(hi - p.upper) > 1e-4:
+        sp = scaled_part(p, scale)
+        lo, hi = loaded.get(p.joint, (None, None))
+        if lo is None or abs(lo - sp.lower) > 1e-4 or abs(hi - sp.upper) > 1e-4:
             raise ValueError(
-                f"object {obj.model_id} {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest "
-                f"says ({p.lower}, {p.upper}): re-run relabel-parts on this data"
+                f"{where}, {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest says "
+                f"({sp.lower}, {sp.upper}): re-run relabel-parts on this data"
             )
 
 
@@ -489,22 +504,18 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
 def _commit(task: ObjectTask, out: _Rendered, tmp: Path) -> None:
     """Move the finished files into place, then write the shard: its presence marks the object complete."""
     obj = task.record
-    shard = {
-        "version": SHARD_VERSION,
-        "model_id": obj.model_id,
-        "category": obj.category,
-        "split": obj.split,
-        "config_hash": task.config_hash,
-        "seed": task.seed,
-        "images": out.images,
-        "annotations": out.annotations,
-        "urdf_attr": {
-            "diameter": obj.diagonal,
-            "min_bound": list(obj.bbox_min_obj),
-            "max_bound": list(obj.bbox_max_obj),
-        },
-        "renders": out.renders,
-    }
+    attrs = (obj.diagonal, obj.bbox_min_obj, obj.bbox_max_obj)
+    shard = shard_record(
+        obj.model_id,
+        obj.category,
+        obj.split,
+        task.config_hash,
+        task.seed,
+        out.images,
+        out.annotations,
+        attrs,
+        out.renders,
+    )
     root = Path(task.out_root)
     _move_into_place(tmp, root)
     shutil.rmtree(tmp, ignore_errors=True)

@@ -12,14 +12,14 @@ Many scenes run as tasks (scenes/task.py) through the one batch runner (batch/),
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from opdsynth.dataset.obj_info import write_scene_obj_info
+from opdsynth.dataset.runs import shard_record
 from opdsynth.dataset.writer import (
-    SHARD_VERSION,
     DatasetPaths,
     annotation_record,
     atomic_write_json,
@@ -28,6 +28,7 @@ from opdsynth.dataset.writer import (
     write_rgb_png,
 )
 from opdsynth.render.annotate import annotate_part, build_motion
+from opdsynth.render.pipeline import check_limits, scaled_part
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, frame_name, object_key
 from opdsynth.scenes.plan import PlacedObject, SceneConfig, ScenePlan
@@ -45,31 +46,6 @@ class SceneResult:
     annotations: int
     seconds: float
     notes: tuple[str, ...] = ()
-
-
-def scaled_part(part, scale: float):
-    """The part's record at the object's scale: prismatic limits and values scale (as SAPIEN loads them)."""
-    if part.joint_type != "prismatic":
-        return part
-    return replace(
-        part,
-        lower=part.lower * scale,
-        upper=part.upper * scale,
-        closed_value=part.closed_value * scale,
-        open_value=part.open_value * scale,
-    )
-
-
-def check_limits(renderer: SceneRenderer, obj: PlacedObject) -> None:
-    limits = renderer.qlimits(obj.instance)
-    for p in obj.record.parts:
-        sp = scaled_part(p, obj.scale)
-        lo, hi = limits.get(p.joint, (None, None))
-        if lo is None or abs(lo - sp.lower) > 1e-4 or abs(hi - sp.upper) > 1e-4:
-            raise ValueError(
-                f"object {obj.model_id} at scale {obj.scale:.4f}, {p.joint}: SAPIEN loads limits ({lo}, {hi}), "
-                f"the manifest scaled says ({sp.lower}, {sp.upper}): re-run relabel-parts on this data"
-            )
 
 
 def intrinsic_K_of(camera: CameraSpec) -> np.ndarray:
@@ -217,7 +193,7 @@ def render_scene(
     writer = flavour_writer(config.flavour)
     renderer.build(plan, data_root)
     for obj in plan.objects:
-        check_limits(renderer, obj)
+        check_limits(renderer.qlimits(obj.instance), obj.record, obj.scale)
     joints = [(o.instance, p.joint) for o in plan.objects for p in o.record.parts]
     K = intrinsic_K_of(cam)
     diagonal = min((o.diagonal_m for o in plan.objects), default=1.0)
@@ -260,22 +236,13 @@ def render_scene(
                 infos[info.key] = info.record()
     lo = np.min([o.box_room[0] for o in plan.objects], 0) if plan.objects else np.zeros(3)
     hi = np.max([o.box_room[1] for o in plan.objects], 0) if plan.objects else np.zeros(3)
-    shard = {
-        "version": SHARD_VERSION,
-        "model_id": plan.scene_id,
-        "category": SCENE_LABEL,
-        "split": plan.split,
-        "config_hash": config_hash,
-        "seed": plan.seed,
-        "flavour": config.flavour,
-        "images": images,
-        "annotations": annotations,
-        # OPD's evaluator takes one diameter per image: the smallest object's, so no object's origin is judged
-        # more loosely than its own size allows (opdsynth's and OPDMulti's take each part's object's, obj_info)
-        "urdf_attr": {"diameter": diagonal, "min_bound": lo.tolist(), "max_bound": hi.tolist()},
-        "renders": len(images),
-        "notes": list(plan.notes),
-    }
+    # OPD's evaluator takes one diameter per image: the smallest object's, so no object's origin is judged more
+    # loosely than its own size allows (opdsynth's and OPDMulti's take each part's object's, obj_info)
+    attrs = (diagonal, lo.tolist(), hi.tolist())
+    shard = shard_record(
+        plan.scene_id, SCENE_LABEL, plan.split, config_hash, plan.seed, images, annotations, attrs, len(images),
+        flavour=config.flavour, notes=list(plan.notes),
+    )  # fmt: skip
     write_scene_obj_info(out_root, plan.scene_id, infos)  # before the shard, which marks the scene complete
     atomic_write_json(paths.shard(plan.scene_id), shard)
     return SceneResult(
