@@ -1,7 +1,10 @@
 """One scene end to end: plan, build, articulate, render, annotate, write its images, obj_info and shard.
 
-Every state of the plan (0 = all closed) is rendered from every view; the stem is `<scene_id>-<frame>` with the
-frame `<state>-<view>` (opd flavour) or `state * views + view` (opdmulti). Masks are visible-only (the camera's
+The all-closed state is rendered from the plan's views, each drawn state (states.py) from its own views; an image
+of a drawn state in which none of its openings is annotated is dropped, a drawn state none of whose images shows an
+opening is redrawn (plan.draw_open_state, from its next try; `state_tries` in all, then it is left out), and an
+image whose pixels are those of one already written for the scene is not written again. The stem is
+`<scene_id>-<frame>` with the frame `<state>-<view>` (opd flavour) or `state * views + view` (opdmulti). Masks are visible-only (the camera's
 segmentation: an occluded pixel belongs to the occluder); each part's `visible_fraction` divides them by the
 part's pixels in a render of its object alone from the same camera. Motion is in the camera frame with the room
 as the world, and in the object frame of the scaled object; the flavour (flavours.py) writes it for its loader.
@@ -41,9 +44,19 @@ from opdsynth.render.annotate import annotate_part, build_motion
 from opdsynth.render.pipeline import NOT_IN_OUTPUT, ObjectResult, current_rss_mb, peak_rss_mb, shard_status
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, frame_name, object_key
-from opdsynth.scenes.geometry import ObjectGeometry, measure_objects
-from opdsynth.scenes.plan import FIRST_SCENE_ID, PlacedObject, SceneConfig, ScenePlan, plan_scene
+from opdsynth.scenes.geometry import ObjectGeometry, measure_objects, object_geometry
+from opdsynth.scenes.plan import (
+    FIRST_SCENE_ID,
+    PlacedObject,
+    SceneConfig,
+    ScenePlan,
+    SceneState,
+    SceneView,
+    draw_open_state,
+    plan_scene,
+)
 from opdsynth.scenes.sapien_scene import SceneFrame, SceneRenderer
+from opdsynth.scenes.states import acceptable, opened
 
 SCENE_LABEL = "Scene"  # the image `label` of a scene image (OPD's single-object images carry the category)
 
@@ -57,6 +70,8 @@ class SceneResult:
     annotations: int
     seconds: float
     notes: tuple[str, ...] = ()
+    states: tuple[SceneState, ...] = ()  # the states rendered (after redraws), each with what it was seen from
+    draws: dict | None = None  # the counts of scene_draws: states redrawn, left out, images dropped
 
 
 def scaled_part(part, scale: float):
@@ -100,13 +115,13 @@ def annotate_view(
     config: SceneConfig,
     frame: SceneFrame,
     T_room_cam: np.ndarray,
-    state_index: int,
+    scene_state: SceneState,
     frame_id: str,
     poses: dict,
     initial: dict,
 ) -> list[tuple[dict, object]]:
     """(extra fields, PartAnnotation) of every part with at least `config.min_part_pixels` visible pixels."""
-    state = {o.instance: dict(o.qpos) for o in plan.states[state_index].objects}
+    state = {o.instance: dict(o.qpos) for o in scene_state.objects}
     link_index = {key: i + 1 for i, key in enumerate(renderer.links)}
     masks = {
         (obj.instance, part.part_id): np.isin(frame.link_ids, [link_index[(obj.instance, n)] for n in part.links])
@@ -147,9 +162,10 @@ def annotate_view(
     return out
 
 
-def scene_record(plan: ScenePlan, state_index: int) -> dict:
-    """The `opdsynth.scene` block of an image: the room, the supports and every object's scale, pose and state."""
-    state = {o.instance: o for o in plan.states[state_index].objects}
+def scene_record(plan: ScenePlan, scene_state: SceneState, draws: dict | None = None) -> dict:
+    """The `opdsynth.scene` block of an image: the room, the supports, the distractors, every object's scale, pose
+    and state, which draw of its state the image shows and the scene's `draws` (scene_draws)."""
+    state = {o.instance: o for o in scene_state.objects}
     room = plan.room
     return {
         "scene_id": plan.scene_id,
@@ -163,6 +179,23 @@ def scene_record(plan: ScenePlan, state_index: int) -> dict:
             ],
         },
         "supports": [{"name": s.name, "box": [list(b) for b in s.box_room]} for s in plan.supports],
+        "distractors": [
+            {
+                "index": d.index,
+                "kind": d.kind,
+                "source": d.source,
+                "model_id": None if d.record is None else d.record.model_id,
+                "scale": d.scale,
+                "pose_room": [float(v) for v in np.array(d.T_room_obj).T.reshape(-1)],
+                "place": d.place,
+                "wall": d.wall,
+                "box_room": [list(b) for b in d.box_room],
+                "pieces": [asdict(p) for p in d.pieces],
+            }
+            for d in plan.distractors
+        ],
+        "state_attempt": scene_state.attempt,
+        "draws": draws or {},
         "objects": [
             {
                 "instance": o.instance,
@@ -218,11 +251,94 @@ def object_infos(plan: ScenePlan, frame_id: str, T_room_cam, instances, flavour:
     return out
 
 
+@dataclass(frozen=True)
+class Shot:
+    """One rendered (state, view), before it is written."""
+
+    state: SceneState
+    view: SceneView
+    frame_id: str
+    T_room_cam: np.ndarray
+    frame: SceneFrame
+    annotations: list  # annotate_view's (fields, PartAnnotation)
+
+
+def rgb_sha256(rgb: np.ndarray) -> str:
+    """The hash of an image's pixels (and shape), to find an image that repeats another."""
+    return hashlib.sha256(repr(rgb.shape).encode() + np.ascontiguousarray(rgb).tobytes()).hexdigest()
+
+
+def shows_opening(shot: Shot, min_openness: float) -> bool:
+    """Whether an annotated part of the image is one its state opens by `min_openness`."""
+    opens = opened(shot.state, min_openness)
+    return any((f["instance_id"], ann.motion.part_id) in opens for f, ann in shot.annotations)
+
+
+def shoot_state(renderer: SceneRenderer, plan: ScenePlan, config: SceneConfig, state: SceneState, joints, initial):
+    """(poses, shots) of `state` from each of its views (the plan's for state 0); `initial` is the all-closed
+    poses (state 0 gives them)."""
+    renderer.set_state(state)
+    poses = {key: renderer.joint_pose_room(*key) for key in joints}
+    shots = []
+    views = plan.views_of(state)
+    for view in views:
+        T = np.array(view.T_world_cam)
+        frame = renderer.render(T)
+        frame_id = frame_name(config.flavour, state.index, view.index, len(views))
+        anns = annotate_view(renderer, plan, config, frame, T, state, frame_id, poses, initial or poses)
+        shots.append(Shot(state, view, frame_id, T, frame, anns))
+    return poses, shots
+
+
+def shoot_open_state(renderer, plan: ScenePlan, config: SceneConfig, k: int, joints, initial, kept, data_root):
+    """(state, shots that show one of its openings, images dropped) of drawn state `k`: the plan's, or, while it is
+    not acceptable after the states `kept` so far or none of its images shows an opening, the next draw
+    (plan.draw_open_state); (None, [], dropped) when `state_tries` draws gave none."""
+    state = next((s for s in plan.states if s.index == k), None)
+    next_try = config.state_tries if state is None else state.attempt + 1  # planning left it out: none is left
+    geometry, dropped = None, 0
+    while True:
+        if state is not None and not acceptable(config, state, kept):
+            next_try, state = state.attempt + 1, None
+        if state is None:
+            if geometry is None:
+                geometry = {o.model_id: object_geometry(o.record, data_root) for o in plan.objects}
+            state = draw_open_state(
+                config, plan.seed, plan.scene_id, k, next_try, plan.room, plan.supports, plan.objects,
+                plan.distractors, geometry, kept,
+            )  # fmt: skip
+            if state is None:
+                return None, [], dropped
+        _, shots = shoot_state(renderer, plan, config, state, joints, initial)
+        shown = [s for s in shots if shows_opening(s, config.min_openness)]
+        dropped += len(shots) - len(shown)
+        if shown:
+            return state, shown, dropped
+        next_try, state = state.attempt + 1, None
+
+
+def scene_draws(config: SceneConfig, states: list[SceneState], dropped: int, duplicates: int) -> dict:
+    """What it took to render the scene's drawn states: `state_redraws` (draws beyond the first of each drawn
+    state, at planning and after renders that showed none of its openings), `states_left_out` (drawn states with
+    no acceptable draw in `state_tries`), `images_dropped` (images of a drawn state that show none of its
+    openings), `duplicate_images` (images whose pixels repeat one already written for the scene)."""
+    kept = [s for s in states if s.index >= 1]
+    left_out = config.states - len(kept)
+    return {
+        "states_drawn": config.states,
+        "state_redraws": sum(s.attempt for s in kept) + left_out * (config.state_tries - 1),
+        "states_left_out": left_out,
+        "images_dropped": dropped,
+        "duplicate_images": duplicates,
+    }
+
+
 def render_scene(
     renderer: SceneRenderer, plan: ScenePlan, config: SceneConfig, data_root, out_root, config_hash: str = ""
 ) -> SceneResult:
-    """Render every (state, view) of `plan`; write images, depth, the scene's obj_info entries and, last, its shard
-    `shards/<scene_id>.json` (under `config_hash`: a rerun skips the scene)."""
+    """Render the all-closed state and each drawn state of `plan` (redrawn when no image of it shows one of its
+    openings); write images, depth, the scene's obj_info entries and, last, its shard `shards/<scene_id>.json`
+    (under `config_hash`: a rerun skips the scene)."""
     t0 = time.perf_counter()
     paths = DatasetPaths(Path(out_root))
     cfg, cam = config.render, config.camera_spec
@@ -233,43 +349,52 @@ def render_scene(
     joints = [(o.instance, p.joint) for o in plan.objects for p in o.record.parts]
     K = intrinsic_K_of(cam)
     diagonal = min((o.diagonal_m for o in plan.objects), default=1.0)
+    initial, shots = shoot_state(renderer, plan, config, plan.states[0], joints, None)
+    states, dropped = [plan.states[0]], 0
+    for k in range(1, config.states + 1):
+        state, shown, lost = shoot_open_state(renderer, plan, config, k, joints, initial, states, data_root)
+        dropped += lost
+        if state is not None:
+            states.append(state)
+            shots += shown
+    written, seen_rgb, duplicates = [], set(), 0
+    for shot in shots:
+        digest = rgb_sha256(shot.frame.rgb)
+        if digest in seen_rgb:
+            duplicates += 1
+            continue
+        seen_rgb.add(digest)
+        stem = f"{plan.scene_id}-{shot.frame_id}"
+        write_rgb_png(paths.image(plan.split, stem), shot.frame.rgb, cfg.png_compression)
+        write_depth_png(paths.depth(stem), shot.frame.depth_m, cfg.png_compression)
+        written.append((shot, stem, digest))
+    draws = scene_draws(config, states, dropped, duplicates)
     images, annotations, infos = [], [], {}
-    initial: dict = {}
-    for state in plan.states:
-        renderer.set_state(state)
-        poses = {key: renderer.joint_pose_room(*key) for key in joints}
-        if state.index == 0:  # all closed: the initial pose of every joint
-            initial = poses
-        for view in plan.views:
-            T = np.array(view.T_world_cam)
-            frame = renderer.render(T)
-            frame_id = frame_name(config.flavour, state.index, view.index, len(plan.views))
-            anns = annotate_view(renderer, plan, config, frame, T, state.index, frame_id, poses, initial)
-            stem = f"{plan.scene_id}-{frame_id}"
-            write_rgb_png(paths.image(plan.split, stem), frame.rgb, cfg.png_compression)
-            write_depth_png(paths.depth(stem), frame.depth_m, cfg.png_compression)
-            extra = {
-                "scene_id": plan.scene_id,
-                "state_index": state.index,
-                "view_index": view.index,
-                "view_intent": view.intent,
-                "view_targets": list(view.targets),
-                "background": None,
-                "flavour": config.flavour,
-                "scene": scene_record(plan, state.index),
-            }
-            image_id = len(images) + 1
-            record = scene_image_record(image_id, stem, plan, config, K, T, view, diagonal, extra)
-            images.append(writer.image(record, T, K))
-            for fields, ann in anns:
-                record = annotation_record(len(annotations) + 1, image_id, ann, cam.width)
-                record["height"] = cam.height
-                record.update(fields)
-                record["motion"]["object_key"] = fields["object_key"]
-                annotations.append(writer.annotation(record))
-            seen = {fields["instance_id"] for fields, _ in anns}
-            for info in object_infos(plan, frame_id, T, seen, config.flavour):
-                infos[info.key] = info.record()
+    for shot, stem, digest in written:
+        view, T, anns = shot.view, shot.T_room_cam, shot.annotations
+        extra = {
+            "scene_id": plan.scene_id,
+            "state_index": shot.state.index,
+            "view_index": view.index,
+            "view_intent": view.intent,
+            "view_targets": list(view.targets),
+            "background": None,
+            "flavour": config.flavour,
+            "rgb_sha256": digest,
+            "scene": scene_record(plan, shot.state, draws),
+        }
+        image_id = len(images) + 1
+        record = scene_image_record(image_id, stem, plan, config, K, T, view, diagonal, extra)
+        images.append(writer.image(record, T, K))
+        for fields, ann in anns:
+            record = annotation_record(len(annotations) + 1, image_id, ann, cam.width)
+            record["height"] = cam.height
+            record.update(fields)
+            record["motion"]["object_key"] = fields["object_key"]
+            annotations.append(writer.annotation(record))
+        seen = {fields["instance_id"] for fields, _ in anns}
+        for info in object_infos(plan, shot.frame_id, T, seen, config.flavour):
+            infos[info.key] = info.record()
     lo = np.min([o.box_room[0] for o in plan.objects], 0) if plan.objects else np.zeros(3)
     hi = np.max([o.box_room[1] for o in plan.objects], 0) if plan.objects else np.zeros(3)
     shard = {
@@ -285,8 +410,9 @@ def render_scene(
         # OPD's evaluator takes one diameter per image: the smallest object's, so no object's origin is judged
         # more loosely than its own size allows (opdsynth's and OPDMulti's take each part's object's, obj_info)
         "urdf_attr": {"diameter": diagonal, "min_bound": lo.tolist(), "max_bound": hi.tolist()},
-        "renders": len(images),
+        "renders": len(shots),
         "notes": list(plan.notes),
+        **draws,
     }
     write_scene_obj_info(out_root, plan.scene_id, infos)  # before the shard, which marks the scene complete
     atomic_write_json(paths.shard(plan.scene_id), shard)
@@ -298,6 +424,8 @@ def render_scene(
         len(annotations),
         time.perf_counter() - t0,
         plan.notes,
+        tuple(states),
+        draws,
     )
 
 

@@ -3,7 +3,9 @@
 - floor categories stand with their back to a wall, their front (-x of the object frame) along the wall's inward
   normal, `wall_gap_m` from it, min z = 0, at least `neighbour_gap_m[0]` from every other box;
 - ON_SUPPORT categories stand on a plain box support (a counter) that is itself placed like a floor object;
-- yaws are multiples of 90 degrees, so the rest footprint (the all-closed box after scale and rotation) is exact.
+- yaws are multiples of 90 degrees, so the rest footprint (the all-closed box after scale and rotation) is exact;
+- distractors (objects without openable parts) are placed last, by the same rules or free-standing in the room,
+  clear of every object's fully open box, so that they hide parts from some cameras but never block an opening.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from opdsynth.assets.manifest import SPLITS, ObjectRecord
+from opdsynth.assets.procedural.distractors import INTERIOR_KINDS, make_distractor, pieces_box
 from opdsynth.scenes.geometry import (
     MAX_FOOTPRINT_M,
     ObjectGeometry,
@@ -26,6 +29,7 @@ from opdsynth.scenes.geometry import (
 from opdsynth.scenes.records import (
     WALL_THICKNESS_M,
     Box,
+    Distractor,
     PlacedObject,
     RoomSpec,
     SceneConfig,
@@ -221,3 +225,98 @@ def place_objects(config, rng, room: RoomSpec, chosen: list[ObjectRecord], geome
         )
         obstacles.append((f"object {instance}", pose.box))
     return placed, supports, notes
+
+
+# ---- distractors --------------------------------------------------------------------------------------------
+
+
+def opening_boxes(placed: Sequence[PlacedObject], geometry: Mapping[int, ObjectGeometry]) -> list[tuple[str, Box]]:
+    """Per object the box around it with every part fully open: no distractor stands there, so that distractors
+    never clamp an opening."""
+    out = []
+    for obj in placed:
+        T = np.array(obj.T_room_obj)
+        boxes = [obj.box_room] + [
+            box_room(*geo_part.swept_obj(1.0), obj.scale, T) for geo_part in geometry[obj.model_id].parts
+        ]
+        out.append((f"object {obj.instance} open", _box(np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0))))  # fmt: skip
+    return out
+
+
+def _interior_corner(rng, room: RoomSpec, ext, placed, fronts) -> np.ndarray:
+    """The min-xy corner of a free-standing footprint of `ext`: in front of an object (between it and where
+    cameras stand) or anywhere in the room."""
+    lx, ly = room.size_m
+    if placed and rng.random() < 0.7:
+        i = int(rng.integers(len(placed)))
+        obj, (_, (lo, hi)) = placed[i], fronts[i]
+        normal = np.array([-np.cos(obj.yaw_rad), -np.sin(obj.yaw_rad)]).round(12)
+        centre = (np.asarray(lo[:2]) + np.asarray(hi[:2])) / 2.0
+        half = (np.asarray(hi[:2]) - np.asarray(lo[:2])) / 2.0
+        reach = float(np.abs(normal) @ half) + float(np.abs(normal) @ ext[:2]) / 2.0
+        side = np.array([-normal[1], normal[0]])
+        along = float(rng.uniform(-1.0, 1.0)) * float(np.abs(side) @ half)
+        centre = centre + normal * (reach + float(rng.uniform(0.25, 1.2))) + side * along
+    else:
+        centre = rng.uniform([0.0, 0.0], [lx, ly])
+    corner = centre - ext[:2] / 2.0
+    return np.clip(corner, [0.05, 0.05], [lx - ext[0] - 0.05, ly - ext[1] - 0.05])
+
+
+def place_distractors(
+    config: SceneConfig,
+    rng: np.random.Generator,
+    room: RoomSpec,
+    placed: Sequence[PlacedObject],
+    supports: Sequence[SupportBox],
+    geometry: Mapping[int, ObjectGeometry],
+    partless: Sequence[ObjectRecord] = (),
+) -> tuple[list[Distractor], list[str]]:
+    """`config.distractors` objects without openable parts: free-standing (a table, a chair, a box on the floor;
+    share `distractor_interior_share`) or back to a wall (a shelf, a table, a box, or a PartNet-Mobility object of
+    `partless`, whose geometry is in `geometry`), clear of the walls, the supports, each other and every object's
+    fully open box. Returns (distractors, notes on those with no free place)."""
+    fronts = opening_boxes(placed, geometry)
+    obstacles = room_obstacles(room) + [(s.name, s.box_room) for s in supports] + fronts
+    out: list[Distractor] = []
+    notes = []
+    for _ in range(config.distractors):
+        interior = rng.random() < config.distractor_interior_share
+        record = None
+        if interior:
+            kind = INTERIOR_KINDS[int(rng.integers(len(INTERIOR_KINDS)))]
+        elif partless and rng.random() < 0.5:
+            record = partless[int(rng.integers(len(partless)))]
+            kind = record.category
+        else:
+            kind = ("shelf", "table", "box")[int(rng.integers(3))]
+        if record is None:
+            pieces = make_distractor(kind, rng)
+            geo, scale = ObjectGeometry(-1, *pieces_box(pieces), ()), 1.0
+        else:
+            pieces, geo = (), geometry[record.model_id]
+            scale, _ = draw_scale(rng, record.category, geo)
+        got = None
+        if interior:
+            for _ in range(config.placement_tries):
+                yaw = float(rng.integers(4)) * np.pi / 2.0
+                corner = _interior_corner(rng, room, _rotated_extent(geo, scale, yaw), placed, fronts)
+                pose = _posed(geo, scale, yaw, corner, 0.0)
+                if _clear(pose.box, obstacles, config.neighbour_gap_m[0]) is None:
+                    got = (pose, None)
+                    break
+        else:
+            at_wall = _place(rng, config, room, geo, scale, obstacles, None)
+            got = None if at_wall is None else at_wall[:2]
+        index = len(out) + 1
+        if got is None:
+            notes.append(f"distractor {kind} left out: no free place in {config.placement_tries} tries")
+            continue
+        pose, wall = got
+        d = Distractor(
+            index, kind, record, pieces, float(scale), float(pose.yaw), _matrix(pose.T),
+            "interior" if interior else "wall", wall, pose.box,
+        )  # fmt: skip
+        out.append(d)
+        obstacles.append((d.name, d.box_room))
+    return out, notes

@@ -1,25 +1,36 @@
-"""Pure, seeded planning of one scene: a room, 2-5 articulated objects placed in it, their joint states, cameras.
+"""Pure, seeded planning of one scene: a room, 2-5 articulated objects placed in it, distractors, joint states,
+cameras.
 
 The plan is a function of (config, seed, scene id, object records, their measured geometry) alone: no SAPIEN.
-The records are in records.py, the room and the placement of objects in placement.py; here the joint states, the
-cameras, the light and `plan_scene`, which runs them in order (each from its own seeded stream).
+The records are in records.py, the room and the placement of objects and distractors in placement.py, the joint
+states in states.py; here the cameras, the light, `draw_open_state` (a drawn state with its own views, redrawn
+until acceptable) and `plan_scene`, which runs them in order (each from its own seeded stream).
 
 Openings: each opened part's swept box (geometry.PartBoxes.swept_obj) must clear the walls, the floor, the
-supports, every other object's rest box and the openings already chosen for other objects; if the drawn openness
-does not, the largest sampled openness that does is found by bisection and the blocker is recorded.
+supports, the distractors, every other object's rest box and the openings already chosen for other objects; if
+the drawn openness does not, the largest sampled openness that does is found by bisection and the blocker is
+recorded (states.clamp_openness).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 
 import numpy as np
 
-from opdsynth.assets.manifest import ObjectRecord, PartRecord
+from opdsynth.assets.manifest import ObjectRecord
 from opdsynth.render.plan import LightSpec, look_at_T_world_cam
-from opdsynth.scenes.geometry import ObjectGeometry, PartBoxes, box_room, boxes_overlap, inflate
-from opdsynth.scenes.placement import draw_room, floor_box, pick_objects, place_objects, room_obstacles
+from opdsynth.scenes.geometry import ObjectGeometry, boxes_overlap, inflate
+from opdsynth.scenes.placement import (
+    draw_room,
+    floor_box,
+    pick_objects,
+    place_distractors,
+    place_objects,
+    room_obstacles,
+)
 from opdsynth.scenes.records import (
     FIRST_SCENE_ID,
     FLAVOURS,
@@ -27,7 +38,7 @@ from opdsynth.scenes.records import (
     STATE_KINDS,
     VIEW_INTENTS,
     WALL_THICKNESS_M,
-    Box,
+    Distractor,
     ObjectState,
     PartState,
     PlacedObject,
@@ -38,97 +49,18 @@ from opdsynth.scenes.records import (
     SceneView,
     SupportBox,
     Wall,
-    _box,
     _matrix,
     scene_rng,
 )
+from opdsynth.scenes.states import acceptable, clamp_openness, closed_state, draw_state, opened, scaled_value
 
 __all__ = [  # what callers import from here: the records and placement as well as the planning
     "FIRST_SCENE_ID", "FLAVOURS", "MIN_PART_FRAC", "STATE_KINDS", "VIEW_INTENTS", "WALL_THICKNESS_M",
-    "ObjectState", "PartState", "PlacedObject", "RoomSpec", "SceneConfig", "ScenePlan", "SceneState", "SceneView",
-    "SupportBox", "Wall", "clamp_openness", "draw_light", "draw_room", "draw_state", "draw_view", "floor_box",
-    "pick_objects", "place_objects", "plan_scene", "room_obstacles", "scaled_value", "scene_rng",
+    "Distractor", "ObjectState", "PartState", "PlacedObject", "RoomSpec", "SceneConfig", "ScenePlan", "SceneState",
+    "SceneView", "SupportBox", "Wall", "clamp_openness", "draw_light", "draw_open_state", "draw_room",
+    "draw_state", "draw_view", "floor_box", "pick_objects", "place_distractors", "place_objects", "plan_scene",
+    "room_obstacles", "scaled_value", "scene_rng",
 ]  # fmt: skip
-
-# ---- joint states -------------------------------------------------------------------------------------------
-
-
-def scaled_value(part: PartRecord, scale: float, openness: float) -> float:
-    """The joint value at `openness` of an object loaded at `scale`: prismatic values scale with it."""
-    value = part.closed_value + part.range * openness
-    return value * scale if part.joint_type == "prismatic" else value
-
-
-def clamp_openness(
-    boxes: PartBoxes, target: float, scale: float, T_room_obj: np.ndarray, obstacles: list[tuple[str, Box]]
-) -> tuple[float, str | None]:
-    """(openness, blocker): `target` if the part's swept box up to it clears every obstacle; else the largest
-    sampled openness k / K below it that clears (bisection: the swept box only grows with k), and the first
-    obstacle the target hit. 0 when no opening clears."""
-
-    def blocker(openness: float) -> str | None:
-        box = box_room(*boxes.swept_obj(openness), scale, T_room_obj)
-        return next((name for name, other in obstacles if boxes_overlap(box, other)), None)
-
-    hit = blocker(target)
-    if hit is None:
-        return target, None
-    k = len(boxes.boxes_obj) - 1
-    lo, hi = 0, min(k, int(math.floor(target * k + 1e-9)))  # lo clears (closed), the answer is in [lo, hi]
-    if blocker(hi / k) is None:
-        return hi / k, hit
-    while hi - lo > 1:  # invariant: lo clears, hi does not
-        mid = (lo + hi) // 2
-        if blocker(mid / k) is None:
-            lo = mid
-        else:
-            hi = mid
-    return lo / k, hit
-
-
-def _closed_state(obj: PlacedObject) -> ObjectState:
-    qpos = {p.joint: scaled_value(p, obj.scale, 0.0) for p in obj.record.parts}
-    return ObjectState(obj.instance, "closed", (), tuple({**qpos, **_held(obj)}.items()))
-
-
-def _held(obj: PlacedObject) -> dict[str, float]:
-    return {h.joint: h.value * (obj.scale if h.type == "prismatic" else 1.0) for h in obj.record.held}
-
-
-def draw_state(config: SceneConfig, rng, index: int, room, supports, placed, geometry) -> SceneState:
-    """Per object a kind (all closed / one part open / several open, `state_probs`), openness U(openness_range)
-    per opened part, each clamped against walls, floor, supports, other objects and their openings so far."""
-    static = room_obstacles(room) + [(s.name, s.box_room) for s in supports]
-    openings: list[tuple[int, str, Box]] = []  # (instance, name, swept box) of parts opened so far
-    probs = np.array(config.state_probs, float)
-    out = []
-    for obj in placed:
-        kind = STATE_KINDS[int(rng.choice(3, p=probs / probs.sum()))]
-        parts = obj.record.parts
-        if kind == "several open" and len(parts) < 2:
-            kind = "one open"
-        n_open = (
-            {"closed": 0, "one open": 1}[kind] if kind != "several open" else int(rng.integers(2, len(parts) + 1))
-        )
-        chosen = sorted(int(i) for i in rng.choice(len(parts), size=n_open, replace=False))
-        targets = rng.uniform(*config.openness_range, n_open)
-        T = np.array(obj.T_room_obj)
-        obstacles = static + [(f"object {o.instance}", o.box_room) for o in placed if o.instance != obj.instance]
-        obstacles += [(name, box) for inst, name, box in openings if inst != obj.instance]
-        states, qpos = [], {p.joint: scaled_value(p, obj.scale, 0.0) for p in parts}
-        for i, target in zip(chosen, targets, strict=True):
-            part = parts[i]
-            boxes = geometry[obj.model_id].part(part.part_id)
-            openness, hit = clamp_openness(boxes, float(target), obj.scale, T, obstacles)
-            value = scaled_value(part, obj.scale, openness)
-            qpos[part.joint] = value
-            states.append(PartState(part.part_id, part.joint, float(target), float(openness), value, hit))
-            if openness > 0:
-                swept = _box(*box_room(*boxes.swept_obj(openness), obj.scale, T))
-                openings.append((obj.instance, f"object {obj.instance} part {part.part_id}", swept))
-        out.append(ObjectState(obj.instance, kind, tuple(states), tuple({**qpos, **_held(obj)}.items())))
-    return SceneState(index, tuple(out))
-
 
 # ---- cameras ------------------------------------------------------------------------------------------------
 
@@ -155,15 +87,26 @@ def _inside_room(room: RoomSpec, xy, margin: float = 0.3) -> np.ndarray:
     return np.clip(np.asarray(xy, float), [margin, margin], [lx - margin, ly - margin])
 
 
-def _eye_free(eye, placed, supports) -> bool:
-    boxes = [o.box_room for o in placed] + [s.box_room for s in supports]
+def _eye_free(eye, placed, supports, distractors=()) -> bool:
+    boxes = [o.box_room for o in placed] + [s.box_room for s in supports] + [d.box_room for d in distractors]
     return not any(boxes_overlap(inflate(b, 0.3), (eye - 0.01, eye + 0.01), 0.0) for b in boxes)
 
 
-def draw_view(config: SceneConfig, rng, index: int, room: RoomSpec, placed, supports) -> SceneView:
-    """A camera at eye height: aimed at 1-3 neighbouring objects from in front (+-45 degrees), or, with
-    probability `empty_view_share`, at the stretch of wall farthest from every object."""
-    intent = "empty" if rng.random() < config.empty_view_share or not placed else "objects"
+def draw_view(
+    config: SceneConfig,
+    rng,
+    index: int,
+    room: RoomSpec,
+    placed,
+    supports,
+    distractors: Sequence[Distractor] = (),
+    anchors: Sequence[PlacedObject] = (),
+) -> SceneView:
+    """A camera at eye height, outside every object, support and distractor: aimed at 1-3 neighbouring objects
+    from in front (+-45 degrees), or, with probability `empty_view_share`, at the stretch of wall farthest from
+    every object. Given `anchors` (the objects a state opens), always at one of them and its neighbours."""
+    empty = not anchors and (rng.random() < config.empty_view_share or not placed)
+    intent = "empty" if empty else "objects"
     cam = config.camera_spec
     # the narrower field of view frames what is aimed at
     fov = math.radians(cam.fov_deg) if cam.width >= cam.height else 2.0 * math.atan(cam.width / 2.0 / cam.focal_px)
@@ -185,7 +128,8 @@ def draw_view(config: SceneConfig, rng, index: int, room: RoomSpec, placed, supp
             eye_xy = target[:2] + np.asarray(wall.normal_room) * float(rng.uniform(0.8, 1.6))
             width, targets = 1.0, ()
         else:
-            anchor = placed[int(rng.integers(len(placed)))]
+            pool = anchors or placed
+            anchor = pool[int(rng.integers(len(pool)))]
             k = int(rng.integers(1, min(3, len(placed)) + 1))
             centre = lambda o: np.mean(o.box_room, 0)  # noqa: E731
             near = sorted(placed, key=lambda o: float(np.linalg.norm(centre(o) - centre(anchor))))[:k]
@@ -204,7 +148,7 @@ def draw_view(config: SceneConfig, rng, index: int, room: RoomSpec, placed, supp
             eye_xy = target[:2] + dist * direction
             targets = tuple(o.instance for o in near)
         eye = np.array([*_inside_room(room, eye_xy), eye_z])
-        if _eye_free(eye, placed, supports):
+        if _eye_free(eye, placed, supports, distractors):
             break
     return _view(index, intent, targets, eye, target, width)
 
@@ -225,6 +169,38 @@ def draw_light(config: SceneConfig, rng) -> LightSpec:
     )
 
 
+def draw_open_state(
+    config: SceneConfig,
+    seed: int,
+    scene_id: int,
+    index: int,
+    first_try: int,
+    room: RoomSpec,
+    supports: Sequence[SupportBox],
+    placed: Sequence[PlacedObject],
+    distractors: Sequence[Distractor],
+    geometry: Mapping[int, ObjectGeometry],
+    previous: Sequence[SceneState],
+) -> SceneState | None:
+    """Drawn state `index`: the first of the draws `first_try`, ..., `state_tries` - 1 (each from the stream
+    state<index>.try<t>) that is acceptable (states.acceptable against `previous`), with `views` views of its own
+    aimed at the objects it opens (stream state<index>.try<t>.views); None if no draw is."""
+    for t in range(first_try, config.state_tries):
+        rng = scene_rng(seed, scene_id, f"state{index}.try{t}")
+        state = draw_state(config, rng, index, room, supports, placed, geometry, distractors)
+        if not acceptable(config, state, previous):
+            continue
+        opened_at = {inst for inst, _ in opened(state, config.min_openness)}
+        anchors = [o for o in placed if o.instance in opened_at]
+        view_rng = scene_rng(seed, scene_id, f"state{index}.try{t}.views")
+        views = tuple(
+            draw_view(config, view_rng, i, room, placed, supports, distractors, anchors)
+            for i in range(config.views)
+        )
+        return replace(state, attempt=t, views=views)
+    return None
+
+
 def plan_scene(
     config: SceneConfig,
     seed: int,
@@ -233,7 +209,8 @@ def plan_scene(
     geometry: Mapping[int, ObjectGeometry],
 ) -> ScenePlan:
     """Every decision of one scene, from (config, seed, scene id) and the objects to draw from; `geometry` maps
-    each model id of `records` to its measured boxes (geometry.object_geometry)."""
+    each model id of `records` to its measured boxes (geometry.object_geometry). Records without openable parts
+    that have geometry are the scene's PartNet-Mobility distractors (those of the scene's split)."""
     room = draw_room(config, scene_rng(seed, scene_id, "room"))
     obj_rng = scene_rng(seed, scene_id, "objects")
     split, chosen = pick_objects(config, obj_rng, records)
@@ -241,13 +218,29 @@ def plan_scene(
     if missing:
         raise KeyError(f"plan_scene: no geometry for objects {missing}; measure them with object_geometry")
     placed, supports, notes = place_objects(config, obj_rng, room, chosen, geometry)
-    states = [SceneState(0, tuple(_closed_state(o) for o in placed))]
-    for k in range(1, config.open_states + 1):
-        rng = scene_rng(seed, scene_id, f"state{k}")
-        states.append(draw_state(config, rng, k, room, supports, placed, geometry))
+    partless = sorted(
+        (r for r in records if not r.parts and r.split == split and r.model_id in geometry),
+        key=lambda r: r.model_id,
+    )
+    distractors, more_notes = place_distractors(
+        config, scene_rng(seed, scene_id, "distractors"), room, placed, supports, geometry, partless
+    )
+    states = [SceneState(0, tuple(closed_state(o) for o in placed))]
+    left_out = []
+    for k in range(1, config.states + 1):
+        state = draw_open_state(
+            config, seed, scene_id, k, 0, room, supports, placed, distractors, geometry, states
+        )
+        if state is None:
+            left_out.append(k)
+            more_notes.append(f"state {k} left out: no draw of {config.state_tries} opens a part by "
+                              f"{config.min_openness} and differs from the states before it")  # fmt: skip
+        else:
+            states.append(state)
     view_rng = scene_rng(seed, scene_id, "views")
-    views = tuple(draw_view(config, view_rng, i, room, placed, supports) for i in range(config.views))
+    views = tuple(draw_view(config, view_rng, i, room, placed, supports, distractors) for i in range(config.views))
     light = draw_light(config, scene_rng(seed, scene_id, "light"))
     return ScenePlan(
-        scene_id, seed, split, room, tuple(supports), tuple(placed), tuple(states), views, light, tuple(notes)
-    )
+        scene_id, seed, split, room, tuple(supports), tuple(placed), tuple(states), views, light,
+        tuple(notes + more_notes), tuple(distractors), tuple(left_out),
+    )  # fmt: skip

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from opdsynth.assets.manifest import ObjectRecord
+from opdsynth.assets.procedural.distractors import BoxPiece
 from opdsynth.render.plan import LightSpec, RenderConfig
 from opdsynth.render.seeds import object_rng
 from opdsynth.scenes.camera import CAMERAS, OPDMULTI_CAMERA, CameraSpec
@@ -22,6 +23,7 @@ STATE_KINDS = ("closed", "one open", "several open")
 FLAVOURS = ("opd", "opdmulti")  # what the files are written for: OPD's loader, or OPDMulti's (scenes/flavours.py)
 MIN_PART_FRAC = {"opd": 0.005, "opdmulti": 0.05}  # default share of the image a part needs, per flavour
 VIEW_INTENTS = ("objects", "empty")
+DISTRACTOR_PLACES = ("wall", "interior")  # back to a wall like the objects, or free-standing in the room
 FIRST_SCENE_ID = 1_000_000  # scene ids start here, above every PartNet-Mobility model id
 WALL_THICKNESS_M = 0.1
 
@@ -35,9 +37,15 @@ class SceneConfig:
     render: RenderConfig = field(default_factory=lambda: RenderConfig(size=256))  # size, fov, rle, png level
     objects: tuple[int, int] = (2, 5)  # articulated objects per scene, inclusive
     views: int = 4
-    open_states: int = 1  # drawn joint states per scene, rendered from every view besides the all-closed one
-    state_probs: tuple[float, float, float] = (0.4, 0.4, 0.2)  # per object: all closed / one open / several open
-    openness_range: tuple[float, float] = (0.2, 1.0)  # drawn openness of an opened part, uniform
+    # drawn joint states per scene besides the all-closed one, each with its own `views` views aimed at the
+    # objects it opens (states.py); a state opens at least one part by `min_openness` after clamping
+    states: int = 3
+    state_probs: tuple[float, float, float] = (0.3, 0.4, 0.3)  # per object: all closed / one open / several open
+    openness_range: tuple[float, float] = (0.3, 1.0)  # drawn openness of an opened part, uniform
+    min_openness: float = 0.3  # an opening clamped below this (by a neighbour, a wall) leaves the part closed
+    state_tries: int = 8  # draws of one state (at planning and after a render that shows none of its openings)
+    distractors: int = 3  # objects without openable parts per scene (never annotated); 0: none
+    distractor_interior_share: float = 0.6  # of the distractors, the share free-standing in the room
     empty_view_share: float = 0.1  # probability that a view aims at a bare wall (no openable part meant in view)
     min_part_frac: float | None = None  # share of the image's pixels a part needs; None: MIN_PART_FRAC[flavour]
     eye_height_m: tuple[float, float] = (1.0, 1.7)
@@ -59,8 +67,23 @@ class SceneConfig:
         lo, hi = self.objects
         if not 1 <= lo <= hi:
             raise ValueError(f"SceneConfig.objects = {self.objects}: need 1 <= low <= high")
-        if self.views < 1 or self.open_states < 0:
-            raise ValueError(f"SceneConfig: views = {self.views} must be >= 1, open_states >= 0")
+        if self.views < 1:
+            raise ValueError(f"SceneConfig.views = {self.views}: must be >= 1")
+        if self.states < 0 or self.state_tries < 1 or self.distractors < 0:
+            raise ValueError(
+                f"SceneConfig: states = {self.states} and distractors = {self.distractors} must be >= 0, "
+                f"state_tries = {self.state_tries} >= 1"
+            )
+        lo_open, hi_open = self.openness_range
+        if not 0.0 < self.min_openness <= hi_open <= 1.0 or not 0.0 <= lo_open <= hi_open:
+            raise ValueError(
+                f"SceneConfig: min_openness = {self.min_openness}, openness_range = {self.openness_range}: need "
+                "0 < min_openness <= high, 0 <= low <= high <= 1"
+            )
+        if not 0.0 <= self.distractor_interior_share <= 1.0:
+            raise ValueError(
+                f"SceneConfig.distractor_interior_share = {self.distractor_interior_share}: in [0, 1]"
+            )
         if len(self.state_probs) != 3 or min(self.state_probs) < 0 or sum(self.state_probs) <= 0:
             raise ValueError(f"SceneConfig.state_probs = {self.state_probs}: three weights >= 0 for {STATE_KINDS}")
         if not 0.0 <= self.part_frac < 1.0 or not 0.0 <= self.empty_view_share <= 1.0:
@@ -145,9 +168,36 @@ class ObjectState:
 
 
 @dataclass(frozen=True)
+class Distractor:
+    """An object without openable parts: a PartNet-Mobility object whose record has no part (`record`), or one of
+    opdsynth's own box-built tables, chairs, shelves and boxes (`pieces`, object frame). Never annotated."""
+
+    index: int  # 1..n in the scene
+    kind: str  # table | chair | shelf | box (procedural), or the PartNet-Mobility category
+    record: ObjectRecord | None  # a PartNet-Mobility object, loaded like the objects; None: procedural
+    pieces: tuple[BoxPiece, ...]  # procedural: boxes in the object frame (front -x, min z = 0); () for PartNet
+    scale: float
+    yaw_rad: float
+    T_room_obj: Matrix4
+    place: str  # one of DISTRACTOR_PLACES
+    wall: str | None  # the wall its back is to (place "wall")
+    box_room: Box
+
+    @property
+    def source(self) -> str:
+        return "procedural" if self.record is None else "partnet"
+
+    @property
+    def name(self) -> str:
+        return f"distractor{self.index}"
+
+
+@dataclass(frozen=True)
 class SceneState:
     index: int  # 0: every part of every object closed
     objects: tuple[ObjectState, ...]
+    attempt: int = 0  # the draw (states.py: stream state<index>.try<attempt>) this state is; 0 for state 0
+    views: tuple[SceneView, ...] = ()  # its own views (drawn states); () for state 0, which has the plan's
 
 
 @dataclass(frozen=True)
@@ -175,6 +225,11 @@ class ScenePlan:
     views: tuple[SceneView, ...]
     light: LightSpec
     notes: tuple[str, ...] = ()  # what planning gave up on (an object with no free place)
+    distractors: tuple[Distractor, ...] = ()
+    states_left_out: tuple[int, ...] = ()  # drawn states with no acceptable draw in `state_tries` at planning
+
+    def views_of(self, state: SceneState) -> tuple[SceneView, ...]:
+        return state.views or self.views
 
 
 def scene_rng(seed: int, scene_id: int, stream: str) -> np.random.Generator:

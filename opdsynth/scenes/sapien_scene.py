@@ -24,7 +24,9 @@ from opdsynth.render.sapien_renderer import (
     use_flat_brdf_lut,
 )
 from opdsynth.scenes.camera import CameraSpec
+from opdsynth.scenes.geometry import box_room
 from opdsynth.scenes.plan import ScenePlan, SceneState
+from opdsynth.scenes.states import held_values
 
 PICTURES = ("Color", "Position", "Segmentation")
 
@@ -62,6 +64,7 @@ class SceneRenderer:
         self._lights: list = []
         self._entity_to_link = np.zeros(1, np.int32)
         self._joints: dict[tuple[int, str], object] = {}
+        self._distractor_arts: list = []
 
     def warm_up(self) -> dict[str, float]:
         """This process's one-off costs before any scene (SapienRenderer.warm_up, then an empty frame from the
@@ -85,7 +88,8 @@ class SceneRenderer:
         boxes += [(s.name, s.box_room, s.color_rgb) for s in plan.supports]
         for name, box, color in boxes:
             self._statics.append((name, self._static_box(name, box, color)))
-        self._support_boxes = [s.box_room for s in plan.supports]
+        self._support_boxes = [s.box_room for s in plan.supports] + [d.box_room for d in plan.distractors]
+        self._build_distractors(plan, data_root)
         entity_links = []
         for obj in plan.objects:
             loader = self.scene.create_urdf_loader()
@@ -107,6 +111,26 @@ class SceneRenderer:
             lut[eid] = index
         self._entity_to_link = lut
         self._set_lights(plan.light)
+
+    def _build_distractors(self, plan: ScenePlan, data_root: Path | str) -> None:
+        """Distractors occlude like supports (render_solo) and are never a part: their entities map to link id 0."""
+        for d in plan.distractors:
+            T = np.array(d.T_room_obj)
+            for piece in d.pieces:
+                box = box_room(piece.lo_obj, piece.hi_obj, d.scale, T)
+                name = f"{d.name} {piece.name}"
+                self._statics.append((name, self._static_box(name, box, piece.color_rgb)))
+            if d.record is None:
+                continue
+            loader = self.scene.create_urdf_loader()
+            loader.fix_root_link, loader.scale = True, float(d.scale)
+            art = loader.load(str(Path(data_root) / d.record.path / "mobility.urdf"))
+            if art is None:
+                raise RuntimeError(f"SAPIEN could not load distractor {d.record.path}/mobility.urdf")
+            art.set_root_pose(self.sapien.Pose(T))
+            held = held_values(d)
+            art.set_qpos(np.array([held.get(j.name, 0.0) for j in art.get_active_joints()], np.float32))
+            self._distractor_arts.append(art)
 
     def _add_camera(self, spec: CameraSpec):
         """A camera of another size than the base renderer's square one, made the way it makes its own (Color
@@ -140,8 +164,9 @@ class SceneRenderer:
         ]
 
     def clear(self) -> None:
-        for art in self.articulations.values():
+        for art in [*self.articulations.values(), *self._distractor_arts]:
             self.scene.remove_articulation(art)
+        self._distractor_arts = []
         for _, entity in self._statics:
             self.scene.remove_entity(entity)
         for lt in self._lights:
@@ -285,6 +310,7 @@ class SceneRenderer:
             if inst not in keep:
                 hidden += [link.entity for link in art.get_links()]
         hidden += [entity for _, entity in self._statics]
+        hidden += [link.entity for art in self._distractor_arts for link in art.get_links()]
         bodies = [b for b in (self._render_body(e) for e in hidden) if b is not None]
         for b in bodies:
             b.visibility = 0.0
