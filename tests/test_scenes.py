@@ -17,7 +17,7 @@ from motion_proof import K_of, T_world_cam_of, backproject, decode, depth_m, lan
 
 from opdsynth.assets.partnet import load_object
 from opdsynth.render.plan import RenderConfig
-from opdsynth.scenes.geometry import object_geometry
+from opdsynth.scenes.geometry import box_room, object_geometry
 from opdsynth.scenes.plan import SceneConfig, plan_scene
 
 pytestmark = [pytest.mark.render, pytest.mark.timeout(300)]
@@ -44,12 +44,11 @@ def scenes(require_renderer, real_root, tmp_path_factory):
             break
     out = tmp_path_factory.mktemp("scenes")
     renderer = SceneRenderer(CONFIG.render)
-    for plan in plans:
-        render_scene(renderer, plan, CONFIG, real_root, out)
+    results = [render_scene(renderer, plan, CONFIG, real_root, out) for plan in plans]
     from opdsynth.dataset.writer import merge_shards
 
     merge_shards(out)
-    yield {"out": out, "plans": plans, "renderer": renderer, "root": real_root}
+    yield {"out": out, "plans": plans, "results": results, "renderer": renderer, "root": real_root}
     renderer.close()
 
 
@@ -62,21 +61,24 @@ def _by_image(out):
 
 
 def _each_image(scenes, by):
-    """Every rendered image with the renderer built and posed as it was: (plan, state, view, link index, image
+    """Every written image with the renderer built and posed as it was: (plan, state, view, link index, image
     record, its annotations)."""
     renderer = scenes["renderer"]
-    for plan in scenes["plans"]:
+    for plan, result in zip(scenes["plans"], scenes["results"], strict=True):
         renderer.build(plan, scenes["root"])
         index = {key: i + 1 for i, key in enumerate(renderer.links)}
-        for state in plan.states:
+        for state in result.states:
             renderer.set_state(state)
-            for view in plan.views:
-                yield (plan, state, view, index, *by[f"{plan.scene_id}-{state.index}-{view.index}.png"])
+            for view in plan.views_of(state):
+                name = f"{plan.scene_id}-{state.index}-{view.index}.png"
+                if name in by:  # not dropped (no opening in view) nor a repeat
+                    yield (plan, state, view, index, *by[name])
 
 
 def test_masks_are_disjoint_and_equal_the_visible_part_pixels(scenes):
     renderer, by = scenes["renderer"], _by_image(scenes["out"])
-    assert len(by) == 2 * 2 * 2 and sum(len(a) for _, a in by.values()) > 0
+    assert 2 * 2 <= len(by) <= 2 * (1 + CONFIG.states) * 2 and sum(len(a) for _, a in by.values()) > 0
+    assert len(list(_each_image(scenes, by))) == len(by)
     for plan, state, view, index, img, anns in _each_image(scenes, by):
         frame = renderer.render(T_world_cam_of(img))
         union = np.zeros(frame.link_ids.shape, int)
@@ -106,12 +108,17 @@ def _posed_vertices(renderer, plan, root):
 
 def test_no_interpenetration_and_objects_stand_on_floor_or_support(scenes):
     renderer = scenes["renderer"]
-    for plan in scenes["plans"]:
+    for plan, result in zip(scenes["plans"], scenes["results"], strict=True):
         renderer.build(plan, scenes["root"])
         statics = [(w.name, w.box_room) for w in plan.room.walls] + [("floor", plan.room.floor_box_room)]
         statics += [(s.name, s.box_room) for s in plan.supports]
+        statics += [
+            (f"{d.name} {pc.name}", box_room(pc.lo_obj, pc.hi_obj, d.scale, np.array(d.T_room_obj)))
+            for d in plan.distractors
+            for pc in d.pieces
+        ]
         tops = {s.name: s.box_room[1][2] for s in plan.supports}
-        for state in plan.states:
+        for state in result.states:
             renderer.set_state(state)
             between_objects = [
                 c
@@ -127,6 +134,10 @@ def test_no_interpenetration_and_objects_stand_on_floor_or_support(scenes):
                     obj = plan.objects[inst - 1]
                     ground = 0.0 if obj.support == "floor" else tops[obj.support]
                     assert abs(v[:, 2].min() - ground) < FLOOR_TOL_M, (plan.scene_id, inst, v[:, 2].min(), ground)
+
+
+def _apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return points @ T[:3, :3].T + T[:3, 3]
 
 
 def test_motion_in_the_camera_frame_moves_each_part_onto_its_open_state(scenes):
@@ -147,23 +158,28 @@ def test_motion_in_the_camera_frame_moves_each_part_onto_its_open_state(scenes):
             )
             if meta["state_index"] == 0:
                 continue
-            closed_name = f"{meta['scene_id']}-0-{meta['view_index']}.png"
-            a = next(
-                (x for x in by[closed_name][1] if (x["instance_id"], x["motion"]["partId"]) == (b["instance_id"], m["partId"])),
-                None,
-            )  # fmt: skip
+            # the part closed, in the all-closed image that shows most of it (drawn states have their own views)
+            same = (b["instance_id"], m["partId"])
+            closed = [
+                (x, other) for other, xs in by.values() for x in xs
+                if other["opdsynth"]["scene_id"] == meta["scene_id"] and other["opdsynth"]["state_index"] == 0
+                and (x["instance_id"], x["motion"]["partId"]) == same
+            ]  # fmt: skip
+            a, closed_img = max(closed, key=lambda c: c[0]["area"], default=(None, None))
             delta = m["value"] - m["closedValue"]
             if a is None or abs(delta) < 0.05 or min(a["area"], b["area"]) < 150:
                 continue
             K, diag = K_of(img), objects[b["instance_id"]]["diagonal"]
-            pts_a = backproject(decode(a), depth_m(out, by[closed_name][0]), K)
+            T_b_a = np.linalg.inv(T) @ T_world_cam_of(closed_img)  # closed camera to this one
+            pts_a = backproject(decode(a), depth_m(out, closed_img), K)
+            moved, moved_wrong = (
+                _apply(T_b_a, move(pts_a, a["motion"], sign * delta)) for sign in (1.0, -1.0)
+            )  # fmt: skip
             pts_b = backproject(decode(b), depth_m(out, img), K)
-            right = nn_median(move(pts_a, a["motion"], delta), pts_b) / diag
-            wrong_sign = nn_median(move(pts_a, a["motion"], -delta), pts_b) / diag
+            right = nn_median(moved, pts_b) / diag
+            wrong_sign = nn_median(moved_wrong, pts_b) / diag
             if not (right < 0.02 and wrong_sign > 2 * right):
-                on, hidden, wrong = landing(
-                    move(pts_a, a["motion"], delta), decode(b), depth_m(out, img), K, 0.01 * diag
-                )
+                on, hidden, wrong = landing(moved, decode(b), depth_m(out, img), K, 0.01 * diag)
                 assert wrong < 0.1 and on > 0.1, (name, b["object_key"], right, wrong_sign, on, hidden, wrong)
             checked += 1
     assert checked >= 1, "no opened part was seen closed and open in the same view"
@@ -196,3 +212,50 @@ def test_visible_fraction_divides_by_the_parts_pixels_with_its_object_alone(scen
             assert a["visible_fraction"] == pytest.approx(a["area"] / amodal)
             checked += 1
     assert checked > 0
+
+
+def test_drawn_states_show_an_opening_no_image_repeats_and_distractors_are_never_parts(scenes):
+    import hashlib
+
+    out, by, renderer = scenes["out"], _by_image(scenes["out"]), scenes["renderer"]
+    files = [out / img["_split"] / img["file_name"] for img, _ in by.values()]
+    assert len({hashlib.sha256(f.read_bytes()).hexdigest() for f in files}) == len(files)
+    assert len({img["opdsynth"]["rgb_sha256"] for img, _ in by.values()}) == len(files)
+    for img, anns in by.values():
+        meta = img["opdsynth"]
+        plan = next(p for p in scenes["plans"] if p.scene_id == meta["scene_id"])
+        assert [d["kind"] for d in meta["scene"]["distractors"]] == [d.kind for d in plan.distractors]
+        assert {a["instance_id"] for a in anns} <= {o.instance for o in plan.objects}
+        if meta["state_index"] >= 1:
+            assert any(a["motion"]["openness"] >= CONFIG.min_openness - 1e-6 for a in anns), img["file_name"]
+    for plan, result in zip(scenes["plans"], scenes["results"], strict=True):
+        shard = json.loads((out / "shards" / f"{plan.scene_id}.json").read_text())
+        assert {k: shard[k] for k in result.draws} == result.draws
+        assert result.draws["states_left_out"] == CONFIG.states - (len(result.states) - 1)
+        assert all(s.index >= 1 and s.views for s in result.states[1:])
+        renderer.build(plan, scenes["root"])
+        ids = [e.per_scene_id for name, e in renderer._statics if name.startswith("distractor")]
+        assert len(ids) == sum(len(d.pieces) for d in plan.distractors) > 0
+        lut = renderer._entity_to_link
+        assert all(i >= len(lut) or lut[i] == 0 for i in ids)  # a distractor's pixel is never a part's
+
+
+def test_stats_report_the_open_share_hidden_share_and_draws(scenes, tmp_path):
+    from opdsynth.inspect.stats import stats_markdown, write_stats
+
+    out = scenes["out"]
+    stats, _ = write_stats(out, tmp_path)
+    images, anns = load_all(out)
+    opened = [a["motion"]["openness"] for a in anns if not a["motion"]["isClosed"]]
+    got = stats.scenes
+    assert got["annotated_parts"] == len(anns) and got["open_share"] == pytest.approx(len(opened) / len(anns))
+    assert 0 < got["open_share"] < 1 and min(opened) >= CONFIG.min_openness - 1e-6
+    counts, _ = np.histogram(opened, bins=10, range=(0.0, 1.0))
+    assert got["openness_counts"] == counts.tolist()
+    hidden = sum(a["visible_fraction"] < 0.9 for a in anns) / len(anns)
+    assert got["hidden_share"] == pytest.approx(hidden)
+    for key in ("state_redraws", "states_left_out", "images_dropped", "duplicate_images"):
+        assert got[key] == sum(r.draws[key] for r in scenes["results"]), key
+    assert got["states_drawn"] == CONFIG.states * len(scenes["plans"])
+    assert got["images_hashed"] == len(images) and got["repeated_images"] == 0
+    assert "partly hidden" in stats_markdown(stats)

@@ -161,7 +161,7 @@ def test_a_redraw_starts_from_its_own_seeded_stream(pool, plans):
     assert draw_open_state(config, 3, p.scene_id, 1, config.state_tries, *args) is None
 
 
-def test_distractors_stand_clear_of_everything_and_of_every_opening(pool, plans):
+def test_distractors_stand_clear_of_everything_and_of_each_minimum_opening(pool, plans):
     _, geometry = pool
     config = SceneConfig()
     places = {"wall": 0, "interior": 0}
@@ -169,7 +169,9 @@ def test_distractors_stand_clear_of_everything_and_of_every_opening(pool, plans)
         notes = [n for n in p.notes if n.startswith("distractor ")]
         assert len(p.distractors) + len(notes) == config.distractors, p.notes
         lx, ly = p.room.size_m
-        others = opening_boxes(p.objects, geometry) + [(s.name, s.box_room) for s in p.supports]
+        others = opening_boxes(p.objects, geometry, config.min_openness) + [
+            (s.name, s.box_room) for s in p.supports
+        ]
         for i, d in enumerate(p.distractors):
             places[d.place] += 1
             lo, hi = np.array(d.box_room[0]), np.array(d.box_room[1])

@@ -2,7 +2,10 @@
 
 Per image: the objects of its scene, and those with at least one annotated part (an object none of whose parts is
 visible enough to annotate does not count); the share of images with two or more objects that have parts; and a
-histogram of the annotated parts' `visible_fraction` (visible pixels / the part's pixels with its object alone).
+histogram of the annotated parts' `visible_fraction` (visible pixels / the part's pixels with its object alone)
+and the share partly hidden (below HIDDEN_BELOW); the share of annotated parts that are open and a histogram of
+their openness; per scene (its images' `scene.draws`) the drawn states redrawn and left out and the images dropped
+for showing no opening; and images whose pixels repeat another's (`rgb_sha256`).
 """
 
 from __future__ import annotations
@@ -13,6 +16,9 @@ from pathlib import Path
 import numpy as np
 
 VISIBLE_BINS = 10  # visible_fraction histogram over [0, 1]
+OPENNESS_BINS = 10  # openness histogram of the open parts over (0, 1]
+HIDDEN_BELOW = 0.9  # a part with a smaller visible_fraction is partly hidden
+DRAW_COUNTS = ("states_drawn", "state_redraws", "states_left_out", "images_dropped", "duplicate_images")
 
 
 def scene_objects(image: dict) -> dict[int, tuple[int, str]] | None:
@@ -28,6 +34,9 @@ class SceneCounter:
 
     def __init__(self) -> None:
         self.in_scene, self.with_parts, self.visible = Counter(), Counter(), []
+        self.openness: list[float] = []  # every annotated part's, 0 for a closed one
+        self.draws: dict[int, dict] = {}  # scene id -> its scene.draws
+        self.rgb: Counter = Counter()  # rgb_sha256 -> images
 
     def add(self, image: dict, annotations: list[dict]) -> None:
         objects = scene_objects(image)
@@ -35,6 +44,13 @@ class SceneCounter:
         self.in_scene[len(objects)] += 1
         self.with_parts[len({int(a["instance_id"]) for a in annotations})] += 1
         self.visible += [float(a["visible_fraction"]) for a in annotations if "visible_fraction" in a]
+        self.openness += [
+            0.0 if a["motion"].get("isClosed") else float(a["motion"]["openness"]) for a in annotations
+        ]
+        meta = image["opdsynth"]
+        self.draws.setdefault(int(meta["scene"]["scene_id"]), meta["scene"].get("draws") or {})
+        if "rgb_sha256" in meta:
+            self.rgb[meta["rgb_sha256"]] += 1
 
     def result(self) -> dict | None:
         images = sum(self.in_scene.values())
@@ -42,7 +58,19 @@ class SceneCounter:
             return None
         counts, _ = np.histogram(self.visible, bins=VISIBLE_BINS, range=(0.0, 1.0))
         several = sum(n for k, n in self.with_parts.items() if k >= 2)
+        opened = [x for x in self.openness if x > 0]
+        open_counts, _ = np.histogram(opened, bins=OPENNESS_BINS, range=(0.0, 1.0))
+        draws = {k: sum(int(d.get(k, 0)) for d in self.draws.values()) for k in DRAW_COUNTS}
         return {
+            "scenes": len(self.draws),
+            "annotated_parts": len(self.openness),
+            "open_share": len(opened) / max(len(self.openness), 1),
+            "openness_bins": [i / OPENNESS_BINS for i in range(OPENNESS_BINS + 1)],
+            "openness_counts": [int(c) for c in open_counts],
+            "hidden_share": sum(v < HIDDEN_BELOW for v in self.visible) / max(len(self.visible), 1),
+            **draws,
+            "images_hashed": sum(self.rgb.values()),
+            "repeated_images": sum(n - 1 for n in self.rgb.values()),  # images whose pixels another image has
             "images": images,
             "objects_per_image": {str(k): self.in_scene[k] for k in sorted(self.in_scene)},
             "objects_with_parts_per_image": {str(k): self.with_parts[k] for k in sorted(self.with_parts)},
@@ -60,6 +88,13 @@ def scenes_markdown(scenes: dict) -> list[str]:
         f"{scenes['mean_objects_with_parts']:.2f} on average, {100 * scenes['share_two_or_more_with_parts']:.1f}% "
         "of the images have two or more.",
         "",
+        f"Annotated parts: {scenes['annotated_parts']}, open {100 * scenes['open_share']:.1f}%, partly hidden "
+        f"(visible fraction below {HIDDEN_BELOW}) {100 * scenes['hidden_share']:.1f}%. Drawn states over "
+        f"{scenes['scenes']} scenes: {scenes['states_drawn']}, {scenes['state_redraws']} redraws, "
+        f"{scenes['states_left_out']} left out; {scenes['images_dropped']} images dropped for showing no opening, "
+        f"{scenes['duplicate_images']} not written as repeats; {scenes['repeated_images']} of "
+        f"{scenes['images_hashed']} hashed images repeat another.",
+        "",
         "| objects | images (in the scene) | images (with an annotated part) |",
         "|---|---|---|",
     ]
@@ -70,6 +105,9 @@ def scenes_markdown(scenes: dict) -> list[str]:
         )
     edges, counts = scenes["visible_fraction_bins"], scenes["visible_fraction_counts"]
     lines += ["", "| visible fraction | parts |", "|---|---|"]
+    lines += [f"| {edges[i]:.1f}-{edges[i + 1]:.1f} | {c} |" for i, c in enumerate(counts)]
+    edges, counts = scenes["openness_bins"], scenes["openness_counts"]
+    lines += ["", "| openness (open parts) | parts |", "|---|---|"]
     lines += [f"| {edges[i]:.1f}-{edges[i + 1]:.1f} | {c} |" for i, c in enumerate(counts)]
     return lines
 

@@ -15,11 +15,13 @@ from pathlib import Path
 import numpy as np
 
 from opdsynth.assets.manifest import SPLITS, ObjectRecord
+from opdsynth.assets.procedural.distractors import BoxPiece
 from opdsynth.dataset.validate import extrinsic16
 from opdsynth.dataset.writer import DatasetPaths
 from opdsynth.render.plan import LightSpec
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.plan import (
+    Distractor,
     ObjectState,
     PlacedObject,
     RoomSpec,
@@ -60,7 +62,21 @@ def plan_of_record(scene: dict, records: Mapping[int, ObjectRecord]) -> ScenePla
         states.append(ObjectState(o["instance"], o["state_kind"], (), tuple(o["qpos"].items())))
     light = LightSpec(0.5, ((0.0, 0.0, -1.0),), (1.0,))
     state = SceneState(0, tuple(states))
-    return ScenePlan(scene["scene_id"], 0, scene["split"], spec, supports, tuple(objects), (state,), (), light)
+    distractors = tuple(_distractor(d, records, scene["scene_id"]) for d in scene.get("distractors", ()))
+    return ScenePlan(
+        scene["scene_id"], 0, scene["split"], spec, supports, tuple(objects), (state,), (), light,
+        distractors=distractors,
+    )  # fmt: skip
+
+
+def _distractor(d: dict, records: Mapping[int, ObjectRecord], scene_id: int) -> Distractor:
+    """A distractor as its scene record describes it (they hide parts, so the re-render needs them)."""
+    if d["model_id"] is not None and d["model_id"] not in records:
+        raise KeyError(f"scene {scene_id}: distractor {d['model_id']} is not in the manifest")
+    record = None if d["model_id"] is None else records[d["model_id"]]
+    pieces = tuple(BoxPiece(p["name"], tuple(p["lo_obj"]), tuple(p["hi_obj"]), tuple(p["color_rgb"])) for p in d["pieces"])  # fmt: skip
+    T = tuple(map(tuple, np.reshape(d["pose_room"], (4, 4)).T))
+    return Distractor(d["index"], d["kind"], record, pieces, d["scale"], 0.0, T, d["place"], d["wall"], _box(d["box_room"]))  # fmt: skip
 
 
 def _placed(o: dict) -> list:

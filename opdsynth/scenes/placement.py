@@ -5,7 +5,8 @@
 - ON_SUPPORT categories stand on a plain box support (a counter) that is itself placed like a floor object;
 - yaws are multiples of 90 degrees, so the rest footprint (the all-closed box after scale and rotation) is exact;
 - distractors (objects without openable parts) are placed last, by the same rules or free-standing in the room,
-  clear of every object's fully open box, so that they hide parts from some cameras but never block an opening.
+  clear of every object's box with its parts open by `min_openness`: they hide parts from some cameras and may
+  clamp a wide opening, never one below the minimum.
 """
 
 from __future__ import annotations
@@ -230,14 +231,16 @@ def place_objects(config, rng, room: RoomSpec, chosen: list[ObjectRecord], geome
 # ---- distractors --------------------------------------------------------------------------------------------
 
 
-def opening_boxes(placed: Sequence[PlacedObject], geometry: Mapping[int, ObjectGeometry]) -> list[tuple[str, Box]]:
-    """Per object the box around it with every part fully open: no distractor stands there, so that distractors
-    never clamp an opening."""
+def opening_boxes(
+    placed: Sequence[PlacedObject], geometry: Mapping[int, ObjectGeometry], openness: float
+) -> list[tuple[str, Box]]:
+    """Per object the box around it with every part open by `openness`: no distractor stands there, so that a
+    distractor may clamp a wider opening but never keeps a part from opening by `openness`."""
     out = []
     for obj in placed:
         T = np.array(obj.T_room_obj)
         boxes = [obj.box_room] + [
-            box_room(*geo_part.swept_obj(1.0), obj.scale, T) for geo_part in geometry[obj.model_id].parts
+            box_room(*geo_part.swept_obj(openness), obj.scale, T) for geo_part in geometry[obj.model_id].parts
         ]
         out.append((f"object {obj.instance} open", _box(np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0))))  # fmt: skip
     return out
@@ -256,7 +259,7 @@ def _interior_corner(rng, room: RoomSpec, ext, placed, fronts) -> np.ndarray:
         reach = float(np.abs(normal) @ half) + float(np.abs(normal) @ ext[:2]) / 2.0
         side = np.array([-normal[1], normal[0]])
         along = float(rng.uniform(-1.0, 1.0)) * float(np.abs(side) @ half)
-        centre = centre + normal * (reach + float(rng.uniform(0.25, 1.2))) + side * along
+        centre = centre + normal * (reach + float(rng.uniform(0.05, 0.6))) + side * along
     else:
         centre = rng.uniform([0.0, 0.0], [lx, ly])
     corner = centre - ext[:2] / 2.0
@@ -275,8 +278,8 @@ def place_distractors(
     """`config.distractors` objects without openable parts: free-standing (a table, a chair, a box on the floor;
     share `distractor_interior_share`) or back to a wall (a shelf, a table, a box, or a PartNet-Mobility object of
     `partless`, whose geometry is in `geometry`), clear of the walls, the supports, each other and every object's
-    fully open box. Returns (distractors, notes on those with no free place)."""
-    fronts = opening_boxes(placed, geometry)
+    box with its parts open by `min_openness`. Returns (distractors, notes on those with no free place)."""
+    fronts = opening_boxes(placed, geometry, config.min_openness)
     obstacles = room_obstacles(room) + [(s.name, s.box_room) for s in supports] + fronts
     out: list[Distractor] = []
     notes = []

@@ -44,8 +44,8 @@ class SceneConfig:
     openness_range: tuple[float, float] = (0.3, 1.0)  # drawn openness of an opened part, uniform
     min_openness: float = 0.3  # an opening clamped below this (by a neighbour, a wall) leaves the part closed
     state_tries: int = 8  # draws of one state (at planning and after a render that shows none of its openings)
-    distractors: int = 3  # objects without openable parts per scene (never annotated); 0: none
-    distractor_interior_share: float = 0.6  # of the distractors, the share free-standing in the room
+    distractors: int = 4  # objects without openable parts per scene (never annotated); 0: none
+    distractor_interior_share: float = 0.7  # of the distractors, the share free-standing in the room
     empty_view_share: float = 0.1  # probability that a view aims at a bare wall (no openable part meant in view)
     min_part_frac: float | None = None  # share of the image's pixels a part needs; None: MIN_PART_FRAC[flavour]
     eye_height_m: tuple[float, float] = (1.0, 1.7)
