@@ -13,7 +13,7 @@ import json
 
 import numpy as np
 import pytest
-from motion_proof import K_of, T_world_cam_of, backproject, decode, depth_m, landing, load_all, move, nn_median
+from motion_proof import K_of, T_world_cam_of, backproject, decode, landing, load_all, move, nn_median
 
 from opdsynth.assets.partnet import load_object
 from opdsynth.render.plan import RenderConfig
@@ -136,17 +136,32 @@ def test_no_interpenetration_and_objects_stand_on_floor_or_support(scenes):
                     assert abs(v[:, 2].min() - ground) < FLOOR_TOL_M, (plan.scene_id, inst, v[:, 2].min(), ground)
 
 
-def _apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return points @ T[:3, :3].T + T[:3, 3]
+def _alone(renderer, plan, state, instance: int, T: np.ndarray):
+    """A render of object `instance` alone at `state`, from camera T."""
+    renderer.set_state(state)
+    others = [i for i in renderer.articulations if i != instance]
+    hidden = [link.entity for i in others for link in renderer.articulations[i].get_links()]
+    hidden += [e for _, e in renderer._statics] + [
+        lk.entity for a in renderer._distractor_arts for lk in a.get_links()
+    ]
+    bodies = [b for b in map(renderer._render_body, hidden) if b is not None]
+    for body in bodies:
+        body.visibility = 0.0
+    try:
+        return renderer.render(T)
+    finally:
+        for body in bodies:
+            body.visibility = 1.0
 
 
 def test_motion_in_the_camera_frame_moves_each_part_onto_its_open_state(scenes):
-    out, by = scenes["out"], _by_image(scenes["out"])
-    checked = 0
-    for name, (img, anns) in sorted(by.items()):
-        meta = img["opdsynth"]
+    """The annotated motion (its initial axis and origin in this camera) moves the part's pixels in a render of its
+    object alone in the all-closed state from the image's camera (drawn states have their own views, so it is
+    rendered here) onto its pixels in a render of the object alone as the image shows it."""
+    out, by, renderer = scenes["out"], _by_image(scenes["out"]), scenes["renderer"]
+    for img, anns in by.values():
         T = T_world_cam_of(img)
-        objects = {o["instance"]: o for o in meta["scene"]["objects"]}
+        objects = {o["instance"]: o for o in img["opdsynth"]["scene"]["objects"]}
         for b in anns:
             m = b["motion"]
             # the camera-frame motion is the object-frame one mapped by the object's pose and the camera
@@ -156,33 +171,34 @@ def test_motion_in_the_camera_frame_moves_each_part_onto_its_open_state(scenes):
             np.testing.assert_allclose(
                 T_cam_obj[:3, :3] @ m["origin_obj"] + T_cam_obj[:3, 3], m["current_origin"], atol=1e-6
             )
-            if meta["state_index"] == 0:
+    checked = 0
+    for plan, state, _, index, img, anns in _each_image(scenes, by):
+        opened = [b for b in anns if abs(b["motion"]["value"] - b["motion"]["closedValue"]) >= 0.05]
+        if state.index == 0 or not opened:
+            continue
+        T, K = T_world_cam_of(img), K_of(img)
+        for b in opened:
+            m, obj = b["motion"], plan.objects[b["instance_id"] - 1]
+            part = next(p for p in obj.record.parts if str(p.part_id) == m["partId"])
+            ids = [index[(obj.instance, n)] for n in part.links]
+            # the object alone (nothing hides it: distractors stand in front of some parts), closed and as rendered
+            (closed, now) = (_alone(renderer, plan, s, obj.instance, T) for s in (plan.states[0], state))
+            mask_a, mask_b = np.isin(closed.link_ids, ids), np.isin(now.link_ids, ids)
+            if min(mask_a.sum(), mask_b.sum()) < 150:
                 continue
-            # the part closed, in the all-closed image that shows most of it (drawn states have their own views)
-            same = (b["instance_id"], m["partId"])
-            closed = [
-                (x, other) for other, xs in by.values() for x in xs
-                if other["opdsynth"]["scene_id"] == meta["scene_id"] and other["opdsynth"]["state_index"] == 0
-                and (x["instance_id"], x["motion"]["partId"]) == same
-            ]  # fmt: skip
-            a, closed_img = max(closed, key=lambda c: c[0]["area"], default=(None, None))
-            delta = m["value"] - m["closedValue"]
-            if a is None or abs(delta) < 0.05 or min(a["area"], b["area"]) < 150:
-                continue
-            K, diag = K_of(img), objects[b["instance_id"]]["diagonal"]
-            T_b_a = np.linalg.inv(T) @ T_world_cam_of(closed_img)  # closed camera to this one
-            pts_a = backproject(decode(a), depth_m(out, closed_img), K)
-            moved, moved_wrong = (
-                _apply(T_b_a, move(pts_a, a["motion"], sign * delta)) for sign in (1.0, -1.0)
-            )  # fmt: skip
-            pts_b = backproject(decode(b), depth_m(out, img), K)
-            right = nn_median(moved, pts_b) / diag
-            wrong_sign = nn_median(moved_wrong, pts_b) / diag
+            delta, diag = m["value"] - m["closedValue"], obj.diagonal_m
+            pts_a = backproject(mask_a, closed.depth_m.astype(np.float64), K)
+            pts_b = backproject(mask_b, now.depth_m.astype(np.float64), K)
+            right = nn_median(move(pts_a, m, delta), pts_b) / diag
+            wrong_sign = nn_median(move(pts_a, m, -delta), pts_b) / diag
             if not (right < 0.02 and wrong_sign > 2 * right):
-                on, hidden, wrong = landing(moved, decode(b), depth_m(out, img), K, 0.01 * diag)
-                assert wrong < 0.1 and on > 0.1, (name, b["object_key"], right, wrong_sign, on, hidden, wrong)
+                on, hidden, wrong = landing(move(pts_a, m, delta), mask_b, now.depth_m, K, 0.01 * diag)
+                if hidden > 0.8 and wrong < 0.1:  # undecided (motion_proof's rule): the other face is what shows
+                    continue
+                assert wrong < 0.1 and on > 0.1, (img["file_name"], b["object_key"], right, wrong_sign, on, hidden, wrong)  # fmt: skip
             checked += 1
-    assert checked >= 1, "no opened part was seen closed and open in the same view"
+        renderer.set_state(state)
+    assert checked >= 1, "no opened part was seen closed and open from the same camera"
     report = json.loads((out / "urdf-attr.json").read_text())
     assert set(report) == {str(p.scene_id) for p in scenes["plans"]}
 
