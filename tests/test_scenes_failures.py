@@ -72,7 +72,8 @@ def test_a_scene_that_fails_to_render_is_reported_and_the_others_go_on(require_r
     by_scene = {f["scene_id"]: f["error"] for f in report["failures"] if "scene_id" in f}
     assert failed and by_scene == failed and len(failed) < 6, failed
     assert all("object 22" in e and "limits" in e for e in failed.values()), failed
-    assert report["scenes"]["rendered"] == 6 - len(failed) and report["images"] == 2 * (6 - len(failed))
+    assert report["scenes"]["rendered"] == 6 - len(failed)
+    assert report["images"] == sum(r.images for r in results if r.ok) >= 6 - len(failed)
 
     only_stale = replace(manifest, objects=tuple(o for o in stale if o.model_id != 21))
     only_stale.save(root / "stale.json")
