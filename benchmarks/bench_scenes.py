@@ -46,7 +46,7 @@ def raw_render(renderer: SceneRenderer, plan, root: Path) -> tuple[int, float, f
     n = 0
     for state in plan.states:
         renderer.set_state(state)
-        for view in plan.views:
+        for view in plan.views_of(state):  # drawn states have their own views
             renderer.render(np.array(view.T_world_cam))
             n += 1
     return n, t1 - t0, time.perf_counter() - t1

@@ -272,4 +272,5 @@ def test_bench_scenes_tiny_run(require_renderer, tmp_path):
     )  # targets are reported, never an exit status (a run this tiny cannot meet them)
     assert re.search(r"^rate: target (met|NOT met)$", p.stdout, re.M), p.output
     result = json.loads(out.read_text())
-    assert result["rate"]["images"] == 2 and result["memory"]["scenes"] == 3, result
+    # one view of the all-closed state and of each drawn state kept (SceneConfig.states, default 3)
+    assert 2 <= result["rate"]["images"] <= 4 and result["memory"]["scenes"] == 3, result
