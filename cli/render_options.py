@@ -63,6 +63,8 @@ RENDER_OPTIONS = (
     _opt("flavour", str, "--flavour", "opd (OPD's loader) | opdmulti (OPDMulti's).", SCENES, "scenes", "scene.flavour"),
     _opt("camera", str | None, "--camera", "default (--size square) | opdmulti (256 x 192).", SCENES, "scenes", "scene.camera"),
     _opt("min_part_frac", float | None, "--min-part-frac", "Share of the image a part needs (default 0.005; opdmulti 0.05).", SCENES, "scenes", "scene.min_part_frac"),
+    _opt("scene_states", int, "--scene-states", "Drawn joint states per scene besides the all-closed one.", SCENES, "scenes", "scene.states"),
+    _opt("distractors", int, "--distractors", "Objects without openable parts per scene (tables, chairs, shelves, boxes); 0: none.", SCENES, "scenes", "scene.distractors"),
     _opt("rle", bool, "--rle", "RLE masks instead of polygons.", FORMAT, into="render.rle"),
     _opt("h5", bool, "--h5", "Also write the OPD h5 layout.", FORMAT, default=False),
     _opt("workers", int, "--workers", "Renderer processes; 0 = this process.", SCALE, default=len(os.sched_getaffinity(0))),

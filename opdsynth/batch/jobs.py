@@ -95,16 +95,17 @@ def object_warm_spec(render: RenderConfig, backgrounds_dir) -> ObjectRendererSpe
 
 def scene_job(scenes, seed: int, manifest: Manifest, root: Path, out: Path, shard) -> Job:
     """`scenes` (runner.ScenesJob): scene ids first_id .. first_id + count - 1 (the `shard` slice of them), drawn
-    from the manifest's objects with a part that can be measured; the others are left out, with their reason."""
+    from the manifest's objects that can be measured (those without an openable part as distractors); the others
+    are left out, with their reason."""
     from opdsynth.scenes.geometry import measure_objects
     from opdsynth.scenes.task import SceneTask, pool_hash, scene_hash
 
-    with_parts = sorted((r for r in manifest.objects if r.parts), key=lambda r: r.model_id)
-    geometry, broken = measure_objects(with_parts, root)
-    usable = [r for r in with_parts if r.model_id not in broken]
+    # objects without an openable part are drawn as distractors (never annotated); every object is measured
+    records = sorted(manifest.objects, key=lambda r: r.model_id)
+    geometry, broken = measure_objects(records, root)
+    usable = [r for r in records if r.model_id not in broken]
     pool = pool_hash(usable, geometry)
-    left_out = _left_out(manifest) + [_no_part(r) for r in manifest.objects if not r.parts]
-    left_out += [
+    left_out = _left_out(manifest) + [
         TaskResult(
             "object",
             r.model_id,
@@ -113,7 +114,7 @@ def scene_job(scenes, seed: int, manifest: Manifest, root: Path, out: Path, shar
             error=broken[r.model_id],
             reason=drop_reason(broken[r.model_id]),
         )
-        for r in with_parts
+        for r in records
         if r.model_id in broken
     ]
     data_root = str(Path(root).resolve())
