@@ -295,7 +295,7 @@ def evaluate_model(
     it, or a seeded subset of `max_images`)."""
     import numpy as np
 
-    from opdsynth.dataset.reader import OpdDataset
+    from opdsynth.learn.data import OpdDataset
     from opdsynth.learn.evaluation.baselines import run_baseline
     from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
     from opdsynth.learn.evaluation.ground_truth import GroundTruth

@@ -118,6 +118,29 @@ def test_the_checker_sees_an_upward_import(tmp_path):
 
 
 REPO = ROOT.parent
+TORCH_FREE = ("dataset", "inspect")  # the format and the tools that look at it load no torch
+
+
+def _modules_of(stage: str) -> list[str]:
+    return sorted(m for m in _graph() if _stage(m) == stage)
+
+
+def _torch_loaded_after(modules: list[str]) -> bool:
+    import subprocess
+    import sys
+
+    code = "import importlib, sys\n" + "".join(f"importlib.import_module({m!r})\n" for m in modules)
+    code += "print('torch' in sys.modules)\n"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    return out.stdout.strip().splitlines()[-1] == "True"
+
+
+def test_the_format_and_the_inspection_tools_load_no_torch():
+    """Every module of opdsynth.dataset and opdsynth.inspect, imported in a fresh interpreter, leaves torch out."""
+    modules = [m for stage in TORCH_FREE for m in _modules_of(stage)]
+    assert "opdsynth.dataset.reader" in modules and "opdsynth.inspect.preview" in modules, modules
+    assert not _torch_loaded_after(modules)
+    assert _torch_loaded_after(["opdsynth.learn.data"])  # the probe can see torch: the check above can fail
 
 
 def test_every_path_the_readme_names_exists():

@@ -144,7 +144,7 @@ def test_sheet_size_grid_and_mask_tint(dataset, tmp_path):
 
 @render
 def test_selection_is_seeded_and_spreads_over_objects(dataset):
-    from opdsynth.inspect.coco import load_split, model_id_of
+    from opdsynth.dataset.reader import load_split, model_id_of
 
     data = load_split(dataset["out"], dataset["split"])
     a, b = pv.select_images(data, 6, seed=1), pv.select_images(data, 6, seed=1)

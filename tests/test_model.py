@@ -10,13 +10,12 @@ import torch
 from fixtures_dataset import write_fixture_dataset
 
 from opdsynth.dataset.reader import (
-    OpdDataset,
     extrinsic_matrix,
     extrinsic_vector12,
-    hflip_sample,
     intrinsic_matrix,
     project_points_cam,
 )
+from opdsynth.learn.data import OpdDataset, hflip_sample
 from opdsynth.learn.model.frames import (
     affine_inverse,
     matrix_from_vector12,

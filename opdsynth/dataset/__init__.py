@@ -2,7 +2,8 @@
 
 `records.py`: what one annotation holds (PartAnnotation, MotionRecord, in camera, object and ANOCS frames).
 `writer.py`: paths of the layout, per-object shards written atomically, the merge into OPD's COCO files.
-`reader.py`: the split files read back for training and evaluation (torch datasets, intrinsics, extrinsics).
+`reader.py`: the one reader of the format (paths, COCO splits, model id, K, extrinsic, masks, scene fields),
+used by inspect, validate, the scene check, the evaluator and learn's torch datasets; it loads no torch.
 `validate.py` checks a rendered dataset; `h5export.py` writes OPD's h5 layout. Takes split and label names
 from assets; knows nothing of the renderer or the model.
 """

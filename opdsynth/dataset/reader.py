@@ -1,9 +1,19 @@
-"""Read an opdsynth dataset (docs/dataset_format.md) as `(image, target)` samples for OpdRcnn.
+"""Read an opdsynth dataset (docs/dataset_format.md) back: the one reader of the format, torch-free.
 
-Every on-disk path of the reader lives here. Images come back as float32 tensors (C, H, W) in the
-units the model normalises: RGB 0..255, depth in millimetres. Targets carry torchvision's detection
-keys plus the motion ground truth in the **camera frame** (`motion_axis`, `motion_origin`) and the
-camera-to-world extrinsic as OPD's 12-vector; OpdRcnn-O maps the motion to the world frame itself.
+The inspection tools, `validate`, the scene re-render check, the evaluator and the torch datasets of
+`opdsynth/learn/data.py` all read the split files through this module (numpy, Pillow and pycocotools only):
+
+- paths: `annotation_path`, `image_path`, `depth_path`, `model_attr_path` (the layout is `writer.DatasetPaths`);
+- a split: `load_coco` (pycocotools), `load_split` (plain records, for the tools), `load_model_attributes`;
+- an image record: `model_id_of`, `flavour_of`, `intrinsic_matrix` (K), `fov_deg_of`, `extrinsic_matrix`
+  (T_world_cam as stored), `T_world_cam_gl`, `R_gl_cam`, `read_channels` (the pixels, in the model's units);
+- an annotation: `segmentation_rle` / `decode_mask` (polygons or RLE, one rule), `motion_cam`, `label_of`;
+- scene fields: `scene_of`, `scene_id_of`, `scene_objects`, `instance_of`, `object_key_of`, `visible_fraction_of`.
+
+The model id of an image is OPD's rule, the integer before the first '-' of its file name, for every image. It is
+what `urdf-attr.json` is keyed by, what OPD's and OPDMulti's loaders read, and it is present in data opdsynth did
+not write; a scene image's file name starts with its scene id (one `urdf-attr.json` entry per scene). The
+`opdsynth.model_id` field of a single-object image must equal it (`validate` checks that).
 """
 
 from __future__ import annotations
@@ -12,25 +22,32 @@ import contextlib
 import io
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from PIL import Image
+from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
+
+from opdsynth.assets.manifest import PART_LABELS, SPLITS
+from opdsynth.dataset.writer import DatasetPaths
 
 CATEGORY_NAMES = {1: "drawer", 2: "door", 3: "lid"}
 MOTION_TYPES = {"rotation": 0, "translation": 1}
 MOTION_TYPE_NAMES = {v: k for k, v in MOTION_TYPES.items()}
 INPUT_CHANNELS = {"rgb": 3, "depth": 1, "rgbd": 4}
-SPLITS = ("train", "valid", "test")
+FLAVOURS = ("opd", "opdmulti")
+DEFAULT_FOV_DEG = 50.0  # vertical, of a record without a stored K and of a bare image
+T_GL_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera (y down, looks along +z) <-> OpenGL camera
+
+
+# ---- paths and splits --------------------------------------------------------------------------------------------
 
 
 def annotation_path(data_dir: Path, split: str) -> Path:
-    return Path(data_dir) / "annotations" / f"MotionNet_{split}.json"
+    return DatasetPaths(Path(data_dir)).annotations(split)
 
 
 def image_path(data_dir: Path, split: str, file_name: str) -> Path:
@@ -42,7 +59,13 @@ def depth_path(data_dir: Path, depth_file_name: str) -> Path:
 
 
 def model_attr_path(data_dir: Path) -> Path:
-    return Path(data_dir) / "urdf-attr.json"
+    return DatasetPaths(Path(data_dir)).urdf_attr
+
+
+def check_split(split: str) -> str:
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
+    return split
 
 
 def check_input(input: str) -> int:
@@ -52,12 +75,23 @@ def check_input(input: str) -> int:
     return INPUT_CHANNELS[input]
 
 
+def read_annotations(path: Path) -> dict[str, Any]:
+    """The JSON of one annotation file. A missing file names the annotation files its folder does have."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        have = sorted(p.name for p in path.parent.glob("MotionNet_*.json"))
+        raise FileNotFoundError(
+            f"annotation file not found: {path}; {path.parent.parent} has {have or 'no annotation files'}"
+        ) from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not JSON: {e}") from None
+
+
 def load_coco(path: Path) -> COCO:
     """pycocotools COCO of one annotation file, without its progress prints."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"annotation file not found: {path}")
-    return coco_from_dict(json.loads(path.read_text()))
+    return coco_from_dict(read_annotations(path))
 
 
 def coco_from_dict(dataset: dict[str, Any]) -> COCO:
@@ -68,6 +102,32 @@ def coco_from_dict(dataset: dict[str, Any]) -> COCO:
     return coco
 
 
+@dataclass(frozen=True)
+class SplitData:
+    """One split as plain records (the inspection tools' view; the trainer and evaluator use `load_coco`)."""
+
+    root: Path
+    split: str
+    images: tuple[dict, ...]  # COCO image records, in id order
+    annotations_by_image: dict[int, tuple[dict, ...]]
+
+    def image_path(self, image: dict) -> Path:
+        return image_path(self.root, self.split, image["file_name"])
+
+    def annotations(self, image_id: int) -> tuple[dict, ...]:
+        return self.annotations_by_image.get(image_id, ())
+
+
+def load_split(root: Path, split: str) -> SplitData:
+    root = Path(root)
+    d = read_annotations(annotation_path(root, check_split(split)))
+    by_image: dict[int, list[dict]] = {}
+    for a in d["annotations"]:
+        by_image.setdefault(int(a["image_id"]), []).append(a)
+    images = tuple(sorted(d["images"], key=lambda im: im["id"]))
+    return SplitData(root, split, images, {k: tuple(v) for k, v in by_image.items()})
+
+
 def load_model_attributes(data_dir: Path) -> dict[str, dict[str, Any]]:
     path = model_attr_path(data_dir)
     if not path.is_file():
@@ -75,13 +135,29 @@ def load_model_attributes(data_dir: Path) -> dict[str, dict[str, Any]]:
     return json.loads(path.read_text())
 
 
-def model_id_of(file_name: str) -> int:
-    """OPD's model id: the integer before the first '-' of the image file name."""
+# ---- an image record ---------------------------------------------------------------------------------------------
+
+
+def model_id_of(image: dict[str, Any]) -> int:
+    """OPD's model id of an image: the integer before the first '-' of its file name (see the module's docstring)."""
+    file_name = image["file_name"]
     head = Path(file_name).name.split("-")[0]
     try:
         return int(head)
     except ValueError:
         raise ValueError(f"image file name {file_name!r} does not start with an integer model id") from None
+
+
+def flavour_of(image: dict[str, Any]) -> str:
+    """opdmulti for images written for OPDMulti's loader (a flat camera extrinsic), else opd."""
+    return "opdmulti" if isinstance(image.get("camera", {}).get("extrinsic"), list) else "opd"
+
+
+def extrinsic16(camera: dict[str, Any]) -> list[float] | None:
+    """The column-major camera-to-world 16 of an image's camera: OPD's `extrinsic.matrix`, or OPDMulti's flat
+    `extrinsic`; None when the camera has none."""
+    ext = camera.get("extrinsic")
+    return ext.get("matrix") if isinstance(ext, dict) else ext
 
 
 def extrinsic_vector12(matrix16: list[float]) -> np.ndarray:
@@ -92,30 +168,51 @@ def extrinsic_vector12(matrix16: list[float]) -> np.ndarray:
     return np.concatenate([m[0:3], m[4:7], m[8:11], m[12:15]])
 
 
-def extrinsic16(camera: dict[str, Any]) -> list[float] | None:
-    """The column-major camera-to-world 16 of an image's camera: OPD's `extrinsic.matrix`, or OPDMulti's flat
-    `extrinsic` (scenes of that flavour)."""
-    ext = camera.get("extrinsic")
-    return ext.get("matrix") if isinstance(ext, dict) else ext
+def extrinsic_matrix(image: dict[str, Any]) -> np.ndarray:
+    """T_world_cam (4x4) of an image as stored: the camera is the flavour's (OpenGL for opd, OpenCV for opdmulti),
+    the frame its motion is written in."""
+    m16 = extrinsic16(image.get("camera", {}))
+    if m16 is None:
+        raise ValueError(f"image {image.get('file_name')!r} has no camera extrinsic")
+    return np.reshape(np.asarray(m16, dtype=np.float64), (4, 4)).T
 
 
-def extrinsic_matrix(image_info: dict[str, Any]) -> np.ndarray:
-    """T_world_cam (4x4) of a COCO image entry."""
-    return np.reshape(np.asarray(extrinsic16(image_info["camera"]), dtype=np.float64), (4, 4)).T
+def T_world_cam_gl(image: dict[str, Any]) -> np.ndarray:
+    """T_world_cam (4x4) with the OpenGL camera (x right, y up, looks along -z) whatever the flavour."""
+    T = extrinsic_matrix(image)
+    return T @ T_GL_CV if flavour_of(image) == "opdmulti" else T
+
+
+def R_gl_cam(image: dict[str, Any]) -> np.ndarray:
+    """Vectors in the image's stored camera frame to the OpenGL camera frame: diag(1, -1, -1) for opdmulti images,
+    else the identity."""
+    return T_GL_CV[:3, :3].copy() if flavour_of(image) == "opdmulti" else np.eye(3)
+
+
+def fov_deg_of(image: dict[str, Any]) -> float:
+    """The vertical field of view (degrees): OPDMulti-flavoured records keep it in `opdsynth.fov_deg`."""
+    extra = image.get("opdsynth") or {}
+    if "fov_deg" in extra:
+        return float(extra["fov_deg"])
+    intrinsic = image.get("camera", {}).get("intrinsic")
+    if isinstance(intrinsic, dict) and "fov" in intrinsic:
+        return float(intrinsic["fov"])
+    return DEFAULT_FOV_DEG
 
 
 def intrinsic_matrix(
-    image_info: dict[str, Any] | None, height: int, width: int, fov_deg: float = 50.0
+    image: dict[str, Any] | None, height: int, width: int, fov_deg: float = DEFAULT_FOV_DEG
 ) -> np.ndarray:
-    """K (3x3, OpenCV pixel convention) of an image: the stored matrix, else from the vertical fov."""
-    camera = (image_info or {}).get("camera", {})
-    if isinstance(camera.get("intrinsic"), list):  # OPDMulti's flat K
-        camera = {"intrinsic": {"matrix": camera["intrinsic"]}}
-    stored = camera.get("intrinsic", {}).get("matrix")
-    if stored is not None:
-        return np.reshape(np.asarray(stored, dtype=np.float64), (3, 3)).T
-    fov = camera.get("intrinsic", {}).get("fov", fov_deg)
-    f = height / (2.0 * math.tan(math.radians(fov) / 2.0))
+    """K (3x3, OpenCV pixel convention) of an image of height x width: its record's stored matrix (column-major;
+    flat in the opdmulti flavour), else built from the record's vertical fov, or `fov_deg` for a bare image (None):
+    f = H / (2 tan(fov/2)), principal point at the centre."""
+    if image is not None:
+        intrinsic = image.get("camera", {}).get("intrinsic", {})
+        stored = intrinsic if isinstance(intrinsic, list) else intrinsic.get("matrix")
+        if stored is not None:
+            return np.reshape(np.asarray(stored, dtype=np.float64), (3, 3)).T
+        fov_deg = fov_deg_of(image)
+    f = height / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
     return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
 
 
@@ -144,179 +241,76 @@ def read_channels(rgb_file: Path | None, depth_file: Path | None, input: str) ->
     return np.ascontiguousarray(np.concatenate(arrays, axis=2).transpose(2, 0, 1))
 
 
-@dataclass(frozen=True)
-class Augmentation:
-    """OPD's training augmentation. Brightness and contrast act on the RGB channels only: scaling a
-    depth map would change the geometry the motion targets describe."""
-
-    flip_probability: float = 0.5
-    brightness: tuple[float, float] = (0.5, 1.5)
-    contrast: tuple[float, float] = (0.5, 1.5)
-    mirror_motion: bool = True  # False: a flipped image carries no motion target (OpdRcnn-O)
+# ---- an annotation -----------------------------------------------------------------------------------------------
 
 
-def hflip_sample(
-    image: torch.Tensor, target: dict[str, torch.Tensor], mirror_motion: bool
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Flip an image left-right. In the OpenGL camera frame (cx = W/2) the flip maps x -> -x, so a
-    mirrored axis is (-ax, ay, az) and a mirrored origin (-ox, oy, oz). Without `mirror_motion` the
-    sample is marked motion-invalid instead (the extrinsic of a mirrored view is not a rigid motion)."""
-    width = image.shape[-1]
-    target = dict(target)
-    boxes = target["boxes"].clone()
-    boxes[:, [0, 2]] = width - target["boxes"][:, [2, 0]]
-    target["boxes"] = boxes
-    target["masks"] = target["masks"].flip(-1)
-    if mirror_motion:
-        sign = torch.tensor([-1.0, 1.0, 1.0], dtype=target["motion_axis"].dtype)
-        target["motion_axis"] = target["motion_axis"] * sign
-        target["motion_origin"] = target["motion_origin"] * sign
-    else:
-        target["motion_valid"] = torch.tensor(False)
-    return image.flip(-1), target
+def segmentation_rle(segmentation: Any, height: int, width: int) -> dict[str, Any]:
+    """The compressed RLE of COCO polygons, uncompressed RLE or compressed RLE (counts as str or bytes)."""
+    if isinstance(segmentation, list):
+        return mask_utils.merge(mask_utils.frPyObjects(segmentation, height, width))
+    if isinstance(segmentation, dict) and isinstance(segmentation.get("counts"), list):
+        return mask_utils.frPyObjects(segmentation, height, width)
+    if isinstance(segmentation, dict) and "counts" in segmentation:
+        counts = segmentation["counts"]
+        return {
+            "size": list(segmentation.get("size", [height, width])),
+            "counts": counts.encode("ascii") if isinstance(counts, str) else counts,
+        }
+    raise ValueError(f"segmentation of type {type(segmentation).__name__}: expected polygons or RLE")
 
 
-def jitter_rgb(image: torch.Tensor, brightness: float, contrast: float) -> torch.Tensor:
-    """detectron2's RandomBrightness then RandomContrast (blend with 0, then with the mean) on RGB."""
-    if image.shape[0] < 3:
-        return image
-    rgb = image[:3] * brightness
-    rgb = (rgb.mean() + contrast * (rgb - rgb.mean())).clamp(0.0, 255.0)
-    return torch.cat([rgb, image[3:]], dim=0)
+def decode_mask(segmentation: Any, height: int, width: int) -> np.ndarray:
+    """H x W bool of a segmentation (see segmentation_rle)."""
+    return mask_utils.decode(segmentation_rle(segmentation, height, width)).astype(bool)
 
 
-class OpdDataset(torch.utils.data.Dataset):
-    """One split of an opdsynth dataset as `(image (C,H,W) float32, target dict)` samples."""
-
-    def __init__(
-        self, data_dir: Path, split: str, input: str = "rgb", augmentation: Augmentation | None = None
-    ) -> None:
-        check_input(input)
-        self.data_dir = Path(data_dir)
-        self.split = split
-        self.input = input
-        self.augmentation = augmentation
-        self.coco = load_coco(annotation_path(self.data_dir, split))
-        self.image_ids = sorted(self.coco.imgs)
-
-    def __len__(self) -> int:
-        return len(self.image_ids)
-
-    def image_info(self, index: int) -> dict[str, Any]:
-        return self.coco.imgs[self.image_ids[index]]
-
-    def read_image(self, index: int) -> torch.Tensor:
-        info = self.image_info(index)
-        rgb = image_path(self.data_dir, self.split, info["file_name"])
-        depth = depth_path(self.data_dir, info["depth_file_name"]) if "depth_file_name" in info else None
-        return torch.from_numpy(read_channels(rgb, depth, self.input))
-
-    def target(self, index: int) -> dict[str, torch.Tensor]:
-        info = self.image_info(index)
-        anns = [a for a in self.coco.imgToAnns.get(info["id"], []) if a["bbox"][2] > 0 and a["bbox"][3] > 0]
-        return build_target(self.coco, info, anns)
-
-    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        image, target = self.read_image(index), self.target(index)
-        aug = self.augmentation
-        if aug is not None:
-            if torch.rand(()) < aug.flip_probability:
-                image, target = hflip_sample(image, target, aug.mirror_motion)
-            b = float(torch.empty(()).uniform_(*aug.brightness))
-            c = float(torch.empty(()).uniform_(*aug.contrast))
-            image = jitter_rgb(image, b, c)
-        return image, target
+def motion_cam(motion: dict[str, Any]) -> tuple[list[float], list[float]]:
+    """(axis, origin) of a GT motion in its image's stored camera frame: OPD's `current_*` (OpenGL camera), or
+    OPDMulti's `axis`/`origin` (OpenCV camera) in data of that flavour."""
+    if "current_axis" in motion:
+        return motion["current_axis"], motion["current_origin"]
+    return motion["axis"], motion["origin"]
 
 
-def build_target(coco: COCO, info: dict[str, Any], anns: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
-    """torchvision detection target of one image, with camera-frame motion GT."""
-    h, w = int(info["height"]), int(info["width"])
-    n = len(anns)
-    boxes = np.array(
-        [[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2], a["bbox"][1] + a["bbox"][3]] for a in anns],
-        dtype=np.float32,
-    ).reshape(n, 4)
-    masks = np.zeros((n, h, w), dtype=np.uint8)
-    for i, a in enumerate(anns):
-        masks[i] = coco.annToMask(a)
-    types, axes, origins, closed = [], [], [], []
-    for a in anns:
-        motion = a.get("motion")
-        if motion is None or motion.get("type") not in MOTION_TYPES:
-            raise ValueError(
-                f"annotation {a.get('id')} of image {info['file_name']}: motion.type must be one of "
-                f"{list(MOTION_TYPES)}, got {None if motion is None else motion.get('type')!r}"
-            )
-        types.append(MOTION_TYPES[motion["type"]])
-        axes.append(motion["current_axis"] if "current_axis" in motion else motion["axis"])  # OPD's or OPDMulti's
-        origins.append(motion["current_origin"] if "current_origin" in motion else motion["origin"])
-        closed.append(int(bool(motion["isClosed"])) if "isClosed" in motion else -1)
-    extrinsic = extrinsic16(info.get("camera", {}))
-    vec12 = extrinsic_vector12(extrinsic) if extrinsic is not None else np.full(12, np.nan)
-    return {
-        "boxes": torch.from_numpy(boxes),
-        "labels": torch.tensor([a["category_id"] for a in anns], dtype=torch.int64),
-        "masks": torch.from_numpy(masks),
-        "motion_type": torch.tensor(types, dtype=torch.int64),
-        "motion_axis": torch.tensor(axes, dtype=torch.float32).reshape(n, 3),
-        "motion_origin": torch.tensor(origins, dtype=torch.float32).reshape(n, 3),
-        "motion_closed": torch.tensor(closed, dtype=torch.int64),
-        "motion_valid": torch.tensor(True),
-        "extrinsic": torch.tensor(vec12, dtype=torch.float32),
-        "image_id": torch.tensor(int(info["id"])),
-    }
+def label_of(annotation: dict[str, Any]) -> str:
+    """drawer, door or lid: `motion.label`, else the category's name."""
+    label = annotation.get("motion", {}).get("label") or CATEGORY_NAMES.get(annotation.get("category_id"))
+    if label not in PART_LABELS:
+        raise ValueError(f"annotation {annotation.get('id')}: label {label!r}; valid: {PART_LABELS}")
+    return label
 
 
-class ImagesOf(torch.utils.data.Dataset):
-    """`(index, image)` of some images of an OpdDataset, for inference (no target, no augmentation)."""
-
-    def __init__(self, dataset: OpdDataset, indices: list[int] | None = None) -> None:
-        self.dataset = dataset
-        self.indices = list(range(len(dataset))) if indices is None else [int(i) for i in indices]
-
-    def __len__(self) -> int:
-        return len(self.indices)
-
-    def __getitem__(self, k: int) -> tuple[int, torch.Tensor]:
-        return self.indices[k], self.dataset.read_image(self.indices[k])
+# ---- scene fields ------------------------------------------------------------------------------------------------
 
 
-def usable_cpus() -> int:
-    """The cores this process may run on (its affinity, as under Slurm), else the machine's."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+def scene_of(image: dict[str, Any]) -> dict[str, Any] | None:
+    """`opdsynth.scene` of a scene image (room, supports, objects); None for an image of one object."""
+    return (image.get("opdsynth") or {}).get("scene")
 
 
-def default_num_workers(device: str | torch.device) -> int:
-    """Reader processes: decoding PNGs and building masks overlap the model's work. On the CPU the
-    model uses the cores too, so half of them read (one on a 2-core machine); on CUDA up to 8."""
-    cpus = usable_cpus()
-    if torch.device(device).type == "cuda":
-        return max(1, min(8, cpus - 1))
-    return max(0, min(4, cpus // 2))
+def scene_id_of(image: dict[str, Any]) -> int | None:
+    extra = image.get("opdsynth") or {}
+    return int(extra["scene_id"]) if "scene_id" in extra else None
 
 
-def collate(batch: list[tuple[torch.Tensor, dict[str, torch.Tensor]]]) -> tuple[list, list]:
-    images, targets = zip(*batch, strict=True)
-    return list(images), list(targets)
+def scene_objects(image: dict[str, Any]) -> dict[int, tuple[int, str]] | None:
+    """instance -> (model id, category) of a scene image; None for a single-object image."""
+    scene = scene_of(image)
+    if scene is None:
+        return None
+    return {int(o["instance"]): (int(o["model_id"]), o["category"]) for o in scene["objects"]}
 
 
-def compute_channel_stats(
-    data_dir: Path, split: str, input: str, max_images: int = 500
-) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Per-channel mean and std over (evenly spaced) images of a split, in the model's input units."""
-    dataset = OpdDataset(data_dir, split, input)
-    if len(dataset) == 0:
-        raise ValueError(f"split {split!r} of {data_dir} has no images to compute channel statistics on")
-    indices = np.unique(np.linspace(0, len(dataset) - 1, min(max_images, len(dataset))).astype(int))
-    total = count = total_sq = 0.0
-    for i in indices:
-        x = dataset.read_image(int(i)).double().flatten(1)
-        total = total + x.sum(1)
-        total_sq = total_sq + (x * x).sum(1)
-        count += x.shape[1]
-    mean = total / count
-    std = (total_sq / count - mean * mean).clamp_min(0.0).sqrt().clamp_min(1e-3)
-    return tuple(float(v) for v in mean), tuple(float(v) for v in std)
+def instance_of(annotation: dict[str, Any]) -> int | None:
+    """The part's object in its scene (1..); None outside scenes."""
+    return int(annotation["instance_id"]) if "instance_id" in annotation else None
+
+
+def object_key_of(annotation: dict[str, Any]) -> str | None:
+    """`<scene>_<frame>_<instance>`, the key of the part's object in obj_info.json; None outside scenes."""
+    return annotation.get("object_key")
+
+
+def visible_fraction_of(annotation: dict[str, Any]) -> float | None:
+    """Visible pixels over the pixels of the part with its object alone; None outside scenes."""
+    return float(annotation["visible_fraction"]) if "visible_fraction" in annotation else None

@@ -14,30 +14,32 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
+from pycocotools import mask as mask_utils
 
 from opdsynth.assets.manifest import SPLITS
 from opdsynth.dataset.obj_info import load_obj_info
+from opdsynth.dataset.reader import (
+    CATEGORY_NAMES,
+    MOTION_TYPES,
+    decode_mask,
+    extrinsic16,
+    extrinsic_matrix,
+    flavour_of,
+    instance_of,
+    model_id_of,
+    object_key_of,
+    scene_of,
+    segmentation_rle,
+)
 from opdsynth.dataset.writer import DatasetPaths
 
-MOTION_TYPES = ("rotation", "translation")
-CATEGORY_IDS = (1, 2, 3)
+CATEGORY_IDS = tuple(CATEGORY_NAMES)
 MOTION_TOL = 1e-5  # metres / unit-vector components: camera-frame motion against the object frame's, mapped
 # the camera-frame motion keys of each flavour (opd: OpenGL camera, OPD's names; opdmulti: OpenCV, OPDMulti's)
 CAMERA_MOTION_KEYS = {
     "opd": ("current_axis", "current_origin", "initial_axis", "initial_origin"),
     "opdmulti": ("axis", "origin"),
 }
-
-
-def extrinsic16(camera: dict):
-    """OPD's `extrinsic.matrix` or OPDMulti's flat `extrinsic` (reader.extrinsic16, without reader's torch)."""
-    ext = camera.get("extrinsic")
-    return ext.get("matrix") if isinstance(ext, dict) else ext
-
-
-def flavour_of(image: dict) -> str:
-    """opdmulti for images written for OPDMulti's loader (a flat camera extrinsic), else opd."""
-    return "opdmulti" if isinstance(image.get("camera", {}).get("extrinsic"), list) else "opd"
 
 
 def _finite3(v) -> bool:
@@ -62,8 +64,6 @@ def _check_image_file(path: Path, w: int, h: int, kind: str, problems: list[str]
 
 
 def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[str]]:
-    from pycocotools import mask as mask_utils
-
     paths = DatasetPaths(Path(root))
     problems: list[str] = []
     models_by_split: dict[str, set[int]] = {}
@@ -93,12 +93,18 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
         for img in images:
             name = img.get("file_name", "")
             try:
-                model = int(name.split("-")[0])
-            except ValueError:
+                model = model_id_of(img)
+            except (ValueError, KeyError):
                 problems.append(
                     f"{ann_path}: image {img.get('id')}: file name {name!r} does not start with a model id"
                 )
                 continue
+            recorded = (img.get("opdsynth") or {}).get("model_id")
+            if recorded is not None and recorded != model:
+                problems.append(
+                    f"{ann_path}: image {img.get('id')}: opdsynth.model_id {recorded!r} is not the model id "
+                    f"{model} of its file name {name!r}"
+                )
             models.add(model)
             if str(model) not in attrs:
                 problems.append(f"{ann_path}: model {model} has no entry in urdf-attr.json")
@@ -136,22 +142,20 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
                 if isinstance(seg, list):
                     if not seg or any(len(p) < 6 or len(p) % 2 for p in seg):
                         raise ValueError("polygons need >= 6 numbers, an even count")
-                    rle = mask_utils.merge(mask_utils.frPyObjects(seg, img["height"], img["width"]))
-                else:
-                    rle = dict(seg)
+                rle = segmentation_rle(seg, img["height"], img["width"])
                 if int(mask_utils.area(rle)) == 0:
                     raise ValueError("decodes to an empty mask")
             except (ValueError, TypeError, KeyError) as e:
                 problems.append(f"{where}: segmentation does not decode ({e})")
             m = a.get("motion", {})
             if m.get("type") not in MOTION_TYPES:
-                problems.append(f"{where}: motion.type {m.get('type')!r} not in {MOTION_TYPES}")
+                problems.append(f"{where}: motion.type {m.get('type')!r} not in {tuple(MOTION_TYPES)}")
             for key in (*CAMERA_MOTION_KEYS[flavour_of(img)], "axis_obj", "origin_obj"):
                 if not _finite3(m.get(key)):
                     problems.append(f"{where}: motion.{key} is not 3 finite numbers")
                 elif "axis" in key and abs(float(np.linalg.norm(m[key])) - 1.0) > 1e-4:
                     problems.append(f"{where}: motion.{key} is not a unit vector")
-        scene_images = [img for img in images if "scene" in (img.get("opdsynth") or {})]
+        scene_images = [img for img in images if scene_of(img) is not None]
         if scene_images:
             if obj_info is None:
                 obj_info = load_obj_info(paths.root) or {}
@@ -181,17 +185,6 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
 # ---- scenes ------------------------------------------------------------------------------------------------------
 
 
-def _decode(a: dict):
-    from pycocotools import mask as mask_utils
-
-    seg = a["segmentation"]
-    if isinstance(seg, list):
-        rle = mask_utils.merge(mask_utils.frPyObjects(seg, a["height"], a["width"]))
-    else:
-        rle = seg if isinstance(seg.get("counts"), str) else mask_utils.frPyObjects(seg, a["height"], a["width"])
-    return mask_utils.decode(rle).astype(bool)
-
-
 def _close(a, b) -> bool:
     return bool(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))) <= MOTION_TOL)
 
@@ -204,15 +197,14 @@ def check_scenes(
     for a in annotations:
         by_image.setdefault(a.get("image_id"), []).append(a)
     for img in images:
-        scene = img["opdsynth"]["scene"]
-        objects = {o["instance"]: o for o in scene["objects"]}
+        objects = {o["instance"]: o for o in scene_of(img)["objects"]}
         flavour = flavour_of(img)
-        T_room_cam = np.reshape(np.asarray(extrinsic16(img["camera"]), float), (4, 4)).T  # its motion's camera
+        T_room_cam = extrinsic_matrix(img)  # its motion's camera
         union = None
         for a in by_image.get(img["id"], []):
             where = f"{ann_path}: annotation {a.get('id')} ({img.get('file_name')})"
             try:
-                mask = _decode(a)
+                mask = decode_mask(a["segmentation"], img["height"], img["width"])
             except (ValueError, TypeError, KeyError):
                 continue  # reported by the format checks
             union = mask.astype(np.int32) if union is None else union + mask
@@ -220,7 +212,7 @@ def check_scenes(
             n = int(mask.sum())
             if not (a.get("area") == n == m.get("pixel_count")):
                 problems.append(f"{where}: area {a.get('area')}, pixel_count {m.get('pixel_count')}, mask {n} px")
-            obj = objects.get(a.get("instance_id"))
+            obj = objects.get(instance_of(a))
             if obj is None or obj["model_id"] != a.get("model_id"):
                 problems.append(
                     f"{where}: instance {a.get('instance_id')} / model {a.get('model_id')} not in the scene"
@@ -235,9 +227,9 @@ def check_scenes(
                 problems.append(
                     f"{where}: motion.{axis_key}/{origin_key} is not the object-frame motion in the camera"
                 )
-            info = obj_info.get(a.get("object_key"))
+            info = obj_info.get(object_key_of(a))
             if info is None:
-                problems.append(f"{where}: object_key {a.get('object_key')!r} not in obj_info.json")
+                problems.append(f"{where}: object_key {object_key_of(a)!r} not in obj_info.json")
                 continue
             T = np.reshape(np.asarray(info["object_pose"], float), (4, 4)).T  # as OPDMulti's mapper applies it
             if not (_close(T[:3, :3] @ m[axis_key], m["axis_obj"]) and _close(T[:3, :3] @ m[origin_key] + T[:3, 3], m["origin_obj"])):  # fmt: skip

@@ -19,6 +19,8 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 FORMATS = (".png", ".svg", ".pdf")
+# Part colours everywhere in opdsynth's pictures and charts. Kept apart from the green/orange/red of axis accuracy.
+LABEL_COLOURS = {"drawer": (40, 110, 250), "door": (185, 60, 225), "lid": (0, 185, 185)}
 DPI = 100
 # The house look (matplotlib reads rcParams when an element is made, hence `figure` as a context).
 STYLE = {

@@ -17,18 +17,19 @@ import cv2
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from opdsynth.dataset.writer import DatasetPaths
-from opdsynth.inspect.coco import (
-    CATEGORY_LABELS,
-    LABEL_COLOURS,
-    K_of,
+from opdsynth.dataset.reader import (
+    CATEGORY_NAMES,
     R_gl_cam,
     SplitData,
     decode_mask,
+    intrinsic_matrix,
     label_of,
     load_split,
     model_id_of,
+    motion_cam,
 )
+from opdsynth.dataset.writer import DatasetPaths
+from opdsynth.inspect.charts import LABEL_COLOURS
 
 GT_AXIS_COLOUR = (255, 220, 0)
 AXIS_OK_COLOUR, AXIS_NEAR_COLOUR, AXIS_BAD_COLOUR = (0, 200, 0), (255, 140, 0), (230, 20, 20)
@@ -155,6 +156,10 @@ def _state_key(image: dict) -> tuple[str, int]:
     return (fields[1], int(fields[2])) if len(fields) >= 4 else ("", 0)
 
 
+def _K(image: dict) -> np.ndarray:
+    return intrinsic_matrix(image, int(image["height"]), int(image["width"]))
+
+
 def select_images(data: SplitData, n: int, seed: int) -> list[dict]:
     """n images with annotations, seeded: objects round-robin, each object cycling through its motion
     states (a random view and background variant of each) before it repeats a state."""
@@ -189,13 +194,14 @@ def gt_parts(data: SplitData, image: dict) -> list[DrawnPart]:
     out = []
     for a in data.annotations(image["id"]):
         m, label = a["motion"], label_of(a)
+        axis_cam, origin_cam = motion_cam(m)
         out.append(
             DrawnPart(
                 decode_mask(a["segmentation"], image["height"], image["width"]),
                 label,
                 m["type"],
-                R_gl_cam(image) @ np.asarray(m["current_axis"] if "current_axis" in m else m["axis"], float),
-                R_gl_cam(image) @ np.asarray(m["current_origin"] if "current_origin" in m else m["origin"], float),
+                R_gl_cam(image) @ np.asarray(axis_cam, float),
+                R_gl_cam(image) @ np.asarray(origin_cam, float),
                 GT_AXIS_COLOUR,
                 f"{label} · {m['type']}",
             )
@@ -252,7 +258,7 @@ def predicted_parts(
         best = int(np.argmax(ious)) if ious and max(ious) > 0 else None
         m = r["motion"]
         angle = None if best is None else axis_error_deg(m["axis"], gt[best].axis_cam)
-        label = CATEGORY_LABELS.get(int(r["category_id"]), "door")
+        label = CATEGORY_NAMES.get(int(r["category_id"]), "door")
         tag = f"{label} · {m['type'][:5]}. {r['score']:.2f}" + ("" if angle is None else f" · {angle:.0f}°")
         out.append(
             DrawnPart(
@@ -416,7 +422,7 @@ def make_preview(cfg: PreviewConfig) -> tuple[Image.Image, PreviewResult]:
         r, c = divmod(i, cols)
         x0, y0 = PAD_PX + c * (cell_w + PAD_PX), HEADER_PX + r * (cell_h + PAD_PX)
         rgb = cv2.cvtColor(cv2.imread(str(data.image_path(image)), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-        K, diag = K_of(image), float(image.get("diagonal", 1.0))
+        K, diag = _K(image), float(image.get("diagonal", 1.0))
         gt = gt_parts(data, image)
         panels = [("gt", gt)]
         if pairs:
@@ -528,7 +534,7 @@ def make_compare(cfg: CompareConfig) -> tuple[Image.Image, PreviewResult]:
         for k, (d, image) in enumerate(zip(data, images, strict=True)):
             x = PAD_PX + k * per_root * (cfg.tile + PAIR_GAP_PX)
             rgb = cv2.cvtColor(cv2.imread(str(d.image_path(image)), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-            tile = draw_tile(rgb, [], K_of(image), 1.0, cfg.tile)  # the looks: the labels are the same
+            tile = draw_tile(rgb, [], _K(image), 1.0, cfg.tile)  # the looks: the labels are the same
             sheet.paste(tile, (x, y0))
             boxes.append(TileBox(int(image["id"]), f"rgb:{k}", x, y0, cfg.tile))
             caption = image["file_name"] if k == 0 else _looks_caption(image)

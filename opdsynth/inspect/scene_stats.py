@@ -12,15 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from opdsynth.dataset.reader import instance_of, scene_objects, visible_fraction_of
+
 VISIBLE_BINS = 10  # visible_fraction histogram over [0, 1]
-
-
-def scene_objects(image: dict) -> dict[int, tuple[int, str]] | None:
-    """instance -> (model id, category) of a scene image; None for a single-object image."""
-    scene = (image.get("opdsynth") or {}).get("scene")
-    if scene is None:
-        return None
-    return {int(o["instance"]): (int(o["model_id"]), o["category"]) for o in scene["objects"]}
 
 
 class SceneCounter:
@@ -33,8 +27,8 @@ class SceneCounter:
         objects = scene_objects(image)
         assert objects is not None, image["id"]
         self.in_scene[len(objects)] += 1
-        self.with_parts[len({int(a["instance_id"]) for a in annotations})] += 1
-        self.visible += [float(a["visible_fraction"]) for a in annotations if "visible_fraction" in a]
+        self.with_parts[len({instance_of(a) for a in annotations})] += 1
+        self.visible += [v for a in annotations if (v := visible_fraction_of(a)) is not None]
 
     def result(self) -> dict | None:
         images = sum(self.in_scene.values())

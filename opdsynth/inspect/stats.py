@@ -17,10 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from opdsynth.assets.manifest import PART_LABELS, SPLITS
+from opdsynth.dataset.reader import instance_of, label_of, load_split, model_id_of, scene_objects
 from opdsynth.inspect.charts import FORMATS as CHART_FORMATS
-from opdsynth.inspect.coco import LABEL_COLOURS, MOTION_TYPES, label_of, load_split, model_id_of
-from opdsynth.inspect.scene_stats import SceneCounter, scene_objects, scenes_chart, scenes_markdown
+from opdsynth.inspect.charts import LABEL_COLOURS
+from opdsynth.inspect.scene_stats import SceneCounter, scenes_chart, scenes_markdown
 
+MOTION_TYPES = ("translation", "rotation")  # the order of the motion columns
 COMPOSITION_ORDER = ("door", "drawer", "lid")  # the paper's icon order
 TOP_COMPOSITIONS = 15
 LEGEND_COLUMNS = 4
@@ -89,7 +91,7 @@ def dataset_stats(root: Path) -> DatasetStats:
             anns = data.annotations(image["id"])
             if instances is not None:
                 scenes.add(image, anns)
-                shown = {instances[int(a["instance_id"])] for a in anns}
+                shown = {instances[instance_of(a)] for a in anns}
             else:
                 shown = {(model_id_of(image), image.get("label", "?"))}
             for model, category in shown:
@@ -100,7 +102,7 @@ def dataset_stats(root: Path) -> DatasetStats:
                 cat_images[category][split] += 1
             labels, motions = set(), set()
             for a in anns:
-                model = instances[int(a["instance_id"])][0] if instances is not None else model_id_of(image)
+                model = instances[instance_of(a)][0] if instances is not None else model_id_of(image)
                 category = object_category[model]
                 label, motion = label_of(a), a["motion"]["type"]
                 key = (model, str(a["motion"]["partId"]))

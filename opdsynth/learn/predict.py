@@ -25,13 +25,12 @@ from pycocotools import mask as mask_utils
 from opdsynth.dataset.reader import (
     CATEGORY_NAMES,
     MOTION_TYPE_NAMES,
-    ImagesOf,
-    OpdDataset,
-    default_num_workers,
+    decode_mask,
     intrinsic_matrix,
     project_points_cam,
     read_channels,
 )
+from opdsynth.learn.data import ImagesOf, OpdDataset, default_num_workers
 from opdsynth.learn.model.frames import matrix_from_vector12
 from opdsynth.learn.model.opdrcnn import OpdRcnn, load_checkpoint_model, resolve_device
 
@@ -163,7 +162,7 @@ def draw_predictions(rgb: np.ndarray, records: list[dict[str, Any]], K: np.ndarr
     scale = max(1, math.ceil(256 / min(h, w)))
     canvas = rgb.astype(np.float32).copy()
     for r in records:
-        mask = mask_utils.decode(r["segmentation"]).astype(bool)
+        mask = decode_mask(r["segmentation"], h, w)
         canvas[mask] = 0.55 * canvas[mask] + 0.45 * np.array(DRAW_COLOURS.get(r["category_id"], (255, 200, 0)))
     image = Image.fromarray(canvas.clip(0, 255).astype(np.uint8)).resize((w * scale, h * scale), Image.NEAREST)
     draw = ImageDraw.Draw(image)

@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from opdsynth.dataset.reader import OpdDataset, annotation_path, load_coco
+from opdsynth.dataset.reader import annotation_path, load_coco
+from opdsynth.learn.data import OpdDataset
 from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
 from opdsynth.learn.evaluation.ground_truth import GroundTruth
 from opdsynth.learn.model.opdrcnn import OpdRcnn

@@ -32,7 +32,7 @@ from typing import Any
 
 import torch
 
-from opdsynth.dataset.reader import (
+from opdsynth.learn.data import (
     Augmentation,
     OpdDataset,
     collate,

@@ -15,8 +15,15 @@ from pathlib import Path
 import numpy as np
 
 from opdsynth.assets.manifest import SPLITS, ObjectRecord
-from opdsynth.dataset.validate import extrinsic16
-from opdsynth.dataset.writer import DatasetPaths
+from opdsynth.dataset.reader import (
+    T_world_cam_gl,
+    decode_mask,
+    fov_deg_of,
+    instance_of,
+    load_split,
+    object_key_of,
+    scene_of,
+)
 from opdsynth.render.plan import LightSpec
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.plan import (
@@ -30,7 +37,6 @@ from opdsynth.scenes.plan import (
     floor_box,
 )
 
-T_GL_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 GREY = (0.7, 0.7, 0.7)
 
 
@@ -68,9 +74,7 @@ def _placed(o: dict) -> list:
 
 
 def _camera_of(img: dict) -> CameraSpec:
-    meta = img["opdsynth"]
-    fov = meta["fov_deg"] if "fov_deg" in meta else img["camera"]["intrinsic"]["fov"]
-    return CameraSpec(int(img["width"]), int(img["height"]), float(fov))
+    return CameraSpec(int(img["width"]), int(img["height"]), fov_deg_of(img))
 
 
 def check_scene_renders(
@@ -78,27 +82,21 @@ def check_scene_renders(
 ) -> list[str]:
     """Problems (empty: every mask equals its part's pixels in the re-render) over the scene images of a dataset,
     at most `limit` images. Needs SAPIEN."""
-    from pycocotools import mask as mask_utils
-
     from opdsynth.render.plan import RenderConfig
     from opdsynth.scenes.sapien_scene import SceneRenderer
 
-    paths = DatasetPaths(Path(root))
     problems: list[str] = []
     renderers: dict[CameraSpec, SceneRenderer] = {}
     checked = 0
     try:
         for split in SPLITS:
-            path = paths.annotations(split)
-            if not path.is_file():
+            try:
+                data = load_split(Path(root), split)
+            except FileNotFoundError:
                 continue
-            coco = json.loads(path.read_text())
-            anns: dict[int, list] = {}
-            for a in coco["annotations"]:
-                anns.setdefault(a["image_id"], []).append(a)
             built = None
-            for img in coco["images"]:
-                scene = (img.get("opdsynth") or {}).get("scene")
+            for img in data.images:
+                scene = scene_of(img)
                 if scene is None or (limit is not None and checked >= limit):
                     continue
                 cam = _camera_of(img)
@@ -111,23 +109,18 @@ def check_scene_renders(
                     renderer.build(plan, data_root)
                     built = layout
                 renderer.set_state(plan.states[0])
-                T = np.reshape(extrinsic16(img["camera"]), (4, 4)).T
-                if isinstance(img["camera"]["extrinsic"], list):  # opdmulti: camera(OpenCV)-to-room
-                    T = T @ T_GL_CV
-                frame = renderer.render(T)
+                frame = renderer.render(T_world_cam_gl(img))
                 index = {key: i + 1 for i, key in enumerate(renderer.links)}
                 objects = {o.instance: o for o in plan.objects}
-                for a in anns.get(img["id"], []):
-                    obj = objects[a["instance_id"]]
+                for a in data.annotations(img["id"]):
+                    obj = objects[instance_of(a)]
                     part_id = int(a["motion"]["partId"])
                     part = next(p for p in obj.record.parts if p.part_id == part_id)
                     want = np.isin(frame.link_ids, [index[(obj.instance, n)] for n in part.links])
-                    seg = a["segmentation"]
-                    rle = mask_utils.merge(mask_utils.frPyObjects(seg, a["height"], a["width"])) if isinstance(seg, list) else seg  # fmt: skip
-                    got = mask_utils.decode(rle).astype(bool)
+                    got = decode_mask(a["segmentation"], img["height"], img["width"])
                     if not np.array_equal(got, want):
                         problems.append(
-                            f"{img['file_name']}: {a['object_key']} part {part_id}: the mask differs from the part's "
+                            f"{img['file_name']}: {object_key_of(a)} part {part_id}: the mask differs from the part's "
                             f"pixels in the re-render in {int((got != want).sum())} px"
                         )
                 checked += 1

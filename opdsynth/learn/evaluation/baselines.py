@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPES, extrinsic_matrix
-from opdsynth.learn.evaluation.ground_truth import GroundTruth, motion_cam
+from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPES, extrinsic_matrix, motion_cam
+from opdsynth.learn.evaluation.ground_truth import GroundTruth
 
 BASELINES = ("randmot", "mostfreq")
 ANOCS_CANDIDATES = np.array(list(itertools.product((-0.5, 0.0, 0.5), repeat=3)), dtype=np.float64)  # (27, 3)

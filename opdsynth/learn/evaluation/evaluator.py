@@ -26,8 +26,8 @@ import numpy as np
 from pycocotools import mask as mask_utils
 from pycocotools.cocoeval import COCOeval
 
-from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPE_NAMES, MOTION_TYPES
-from opdsynth.learn.evaluation.ground_truth import GroundTruth, check_predictions, motion_cam
+from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPE_NAMES, MOTION_TYPES, motion_cam, segmentation_rle
+from opdsynth.learn.evaluation.ground_truth import GroundTruth, check_predictions
 from opdsynth.learn.evaluation.metrics import (
     average_precision,
     axis_error_deg,
@@ -48,14 +48,6 @@ class EvalConfig:
     origin_threshold: float = 0.25  # fraction of the object diagonal
     max_detections: int = 100  # per image and category, as pycocotools' maxDets[-1]
     coco_metrics: bool = True  # also pycocotools bbox/segm AP
-
-
-def _rle(segmentation: Any, height: int, width: int) -> dict[str, Any]:
-    if isinstance(segmentation, list):
-        return mask_utils.merge(mask_utils.frPyObjects(segmentation, height, width))
-    if isinstance(segmentation.get("counts"), list):
-        return mask_utils.frPyObjects(segmentation, height, width)
-    return segmentation
 
 
 @dataclass
@@ -101,8 +93,8 @@ def match_predictions(
                 continue
             if g_anns:
                 ious = mask_utils.iou(
-                    [_rle(d["segmentation"], h, w) for d in dets],
-                    [gt.coco.annToRLE(a) for a in g_anns],
+                    [segmentation_rle(d["segmentation"], h, w) for d in dets],
+                    [segmentation_rle(a["segmentation"], h, w) for a in g_anns],
                     [0] * len(g_anns),
                 )
             else:

@@ -21,15 +21,8 @@ from opdsynth.dataset.reader import (
     load_coco,
     load_model_attributes,
     model_id_of,
+    object_key_of,
 )
-
-
-def motion_cam(motion: dict[str, Any]) -> tuple[list[float], list[float]]:
-    """(axis, origin) of a GT motion in its image's camera frame: OPD's `current_*` (OpenGL camera), or OPDMulti's
-    `axis`/`origin` (OpenCV camera) in data of that flavour."""
-    if "current_axis" in motion:
-        return motion["current_axis"], motion["current_origin"]
-    return motion["axis"], motion["origin"]
 
 
 class GroundTruth:
@@ -79,10 +72,10 @@ class GroundTruth:
         return self.coco.imgToAnns.get(image_id, [])
 
     def model_attributes(self, image_id: int) -> dict[str, Any]:
-        file_name = self.coco.imgs[image_id]["file_name"]
-        key = str(model_id_of(file_name))
+        image = self.coco.imgs[image_id]
+        key = str(model_id_of(image))
         if key not in self.model_attr:
-            raise KeyError(f"model {key} of image {file_name!r} is missing from urdf-attr.json")
+            raise KeyError(f"model {key} of image {image['file_name']!r} is missing from urdf-attr.json")
         return self.model_attr[key]
 
     def diagonal(self, image_id: int) -> float:
@@ -91,7 +84,7 @@ class GroundTruth:
     def object_info(self, record: dict[str, Any]) -> dict[str, Any] | None:
         """The obj_info.json entry of a GT annotation (or a detection that carries its `object_key`); None for
         data without obj_info.json. A key missing from a dataset that has the file raises."""
-        key = record.get("object_key")
+        key = object_key_of(record)
         if self.obj_info is None or key is None:
             return None
         if key not in self.obj_info:
