@@ -6,9 +6,10 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
-from .errors import output_file, output_folder
-from .output import plain_table, say
+from .errors import exit_with, output_file, output_folder
+from .output import plain_table, say, stdout
 
 console = Console(stderr=True)
 
@@ -20,7 +21,7 @@ def parse_ids(text: str | None) -> list[int] | None:
     try:
         return [int(t) for t in text.replace(",", " ").split()]
     except ValueError:
-        raise typer.BadParameter(f"{text!r}: expected integer model ids separated by commas, or 'all'") from None
+        raise ValueError(f"--objects {text!r}: expected integer model ids separated by commas, or 'all'") from None
 
 
 def make_objects_cmd(
@@ -63,7 +64,7 @@ def relabel_parts_cmd(
         output_folder("--review", review)
     manifest = relabel_parts(data_root, parse_ids(objects), overrides, label_table, seed, on_object=report)
     written = manifest.save(out)
-    typer.echo(manifest.table_markdown())
+    say(stdout, manifest.table_markdown())
     for o in manifest.objects:
         for f in o.flags:
             say(console, ("flag", "yellow"), f" {o.model_id}: ", f)
@@ -71,19 +72,19 @@ def relabel_parts_cmd(
         say(console, ("note", "yellow"), ": ", n)
     say(console, "wrote " + ", ".join(str(p) for p in written))
     if review is not None:
-        from opdsynth.inspect.review import write_review_page
-
-        def rendered(model_id, problem) -> None:
-            say(
-                console,
-                f"review: {model_id} ",
-                *((("failed", "red"), f": {problem}") if problem else ("rendered",)),
-            )
-
-        page = write_review_page(manifest, review, on_object=rendered)
-        say(console, f"review page: {page}")
+        _write_review(manifest, review)
     if manifest.failures:
-        raise typer.Exit(1)
+        raise typer.Exit(1)  # each failure is named above ("skipped ...")
+
+
+def _write_review(manifest, review: Path) -> None:
+    from opdsynth.inspect.review import write_review_page
+
+    def rendered(model_id, problem) -> None:
+        say(console, f"review: {model_id} ", *((("failed", "red"), f": {problem}") if problem else ("rendered",)))
+
+    page = write_review_page(manifest, review, on_object=rendered)
+    say(console, f"review page: {page}")
 
 
 def doctor_cmd(
@@ -93,16 +94,13 @@ def doctor_cmd(
     from opdsynth.doctor import run_doctor
 
     report = run_doctor(render=not no_render)
-    from rich.text import Text
-
     rows = []
     for c in report.checks:
         status = Text("ok", "green") if c.ok else (Text("FAIL", "red") if c.fatal else Text("warn", "yellow"))
         rows.append((c.name, status, c.detail, "" if c.ok else (c.fix or "")))
-    Console().print(plain_table(("check", "status", "detail", "fix"), rows))
+    stdout.print(plain_table(("check", "status", "detail", "fix"), rows))
     if not report.can_render:
-        say(Console(), ("rendering cannot work here", "red"), ": run the fixes above")
-        raise typer.Exit(1)
+        raise exit_with("rendering cannot work here: run the fixes above", 1)
 
 
 def register(app: typer.Typer) -> None:

@@ -19,7 +19,7 @@ import typer
 from rich.console import Console
 from typer.exceptions import TyperException
 
-from .output import error
+from .output import error, say
 
 console = Console(stderr=True)
 DEBUG_ENV = "OPDSYNTH_DEBUG"
@@ -33,6 +33,13 @@ def describe(e: BaseException) -> str:
         paths = [str(p) for p in (e.filename, e.filename2) if p is not None]
         return ": ".join([" -> ".join(paths), e.strerror] if paths else [e.strerror])
     return str(e) or type(e).__name__
+
+
+def exit_with(message: str, code: int = BAD_INPUT, label: str = "error") -> typer.Exit:
+    """Say `label: message` on one line (stderr) and give the typer.Exit of `code` to raise: for an expected end
+    that is not bad input (a run stopped by Ctrl-C or a dead loader, a loss that went non-finite)."""
+    say(console, (label, "red"), ": ", message)
+    return typer.Exit(code)
 
 
 def _where(e: BaseException) -> str:

@@ -8,7 +8,7 @@ import typer
 from rich.console import Console
 
 from .errors import output_file, output_folder
-from .output import error, say
+from .output import say, stdout
 
 console = Console(stderr=True)
 
@@ -58,7 +58,7 @@ def stats_cmd(
     from opdsynth.inspect.stats import stats_markdown, write_stats
 
     stats, paths = write_stats(root, out_dir if out_dir is None else output_folder("--out-dir", out_dir))
-    typer.echo(stats_markdown(stats))
+    say(stdout, stats_markdown(stats))
     say(console, "wrote " + ", ".join(str(p) for p in paths.values()))
 
 
@@ -73,10 +73,7 @@ def review_serve_cmd(
         say(console, f"review page: {url}  (saves go to {review_dir / OVERRIDES_NAME}; Ctrl-C stops)")
 
     try:
-        serve_review(review_dir, port, on_ready=ready)
-    except (ValueError, OSError) as e:
-        error(console, e)
-        raise typer.Exit(2) from None
+        serve_review(review_dir, port, on_ready=ready)  # bad input: errors.handle_errors' one line, exit 2
     except KeyboardInterrupt:  # how the page is stopped (its line says so); every save is already on disk
         pass
 

@@ -64,7 +64,7 @@ def model_attr_path(data_dir: Path) -> Path:
 
 def check_split(split: str) -> str:
     if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
+        raise ValueError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
     return split
 
 

@@ -5,31 +5,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from opdsynth.learn.configs import EvaluateConfig
 from opdsynth.learn.evaluation.baselines import BASELINES, gt_detections, run_baseline
-from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
+from opdsynth.learn.evaluation.evaluator import evaluate_predictions
 from opdsynth.learn.evaluation.ground_truth import GroundTruth
-
-
-@dataclass(frozen=True)
-class EvaluateConfig:
-    """What `opdsynth evaluate` runs: predictions from a checkpoint or a file (or GT boxes for a
-    baseline), optionally with their motion replaced by a baseline."""
-
-    data_dir: Path
-    split: str = "test"
-    checkpoint: Path | None = None
-    predictions: Path | None = None
-    baseline: str | None = None  # randmot | mostfreq
-    out: Path | None = None
-    device: str = "auto"
-    seed: int = 0
-    batch_size: int = 4
-    num_workers: int | None = None  # image reader processes; None: automatic
-    metrics: EvalConfig = EvalConfig()
 
 
 def run_evaluation(config: EvaluateConfig, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,34 +29,13 @@ from opdsynth.dataset.reader import (
     project_points_cam,
     read_channels,
 )
+from opdsynth.learn.configs import PredictConfig, PredictImageConfig
 from opdsynth.learn.data import ImagesOf, OpdDataset, default_num_workers
 from opdsynth.learn.model.frames import matrix_from_vector12
 from opdsynth.learn.model.opdrcnn import OpdRcnn, load_checkpoint_model, resolve_device
 
 MASK_THRESHOLD = 0.5
 DRAW_COLOURS = {1: (230, 60, 50), 2: (40, 170, 80), 3: (60, 90, 230)}
-
-
-@dataclass(frozen=True)
-class PredictConfig:
-    data_dir: Path
-    checkpoint: Path
-    split: str = "test"
-    out: Path | None = None  # the JSON list; None: return only
-    device: str = "auto"
-    batch_size: int = 4
-    num_workers: int | None = None  # image reader processes; None: automatic
-
-
-@dataclass(frozen=True)
-class PredictImageConfig:
-    image: Path
-    checkpoint: Path
-    out: Path  # PNG
-    depth: Path | None = None
-    device: str = "auto"
-    fov_deg: float = 50.0  # vertical field of view for K (cx, cy at the image centre)
-    score_threshold: float = 0.5  # parts drawn
 
 
 def detections_to_records(output: dict[str, torch.Tensor], image_id: int) -> list[dict[str, Any]]:

@@ -27,6 +27,7 @@ from pycocotools import mask as mask_utils
 from pycocotools.cocoeval import COCOeval
 
 from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPE_NAMES, MOTION_TYPES, motion_cam, segmentation_rle
+from opdsynth.learn.configs import EvalConfig
 from opdsynth.learn.evaluation.ground_truth import GroundTruth, check_predictions
 from opdsynth.learn.evaluation.metrics import (
     average_precision,
@@ -39,15 +40,6 @@ from opdsynth.learn.evaluation.metrics import (
 PART_METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO")
 MOTION_METRICS = ("MDet", "MDet+MA", "MDet+MAO")
 TRANSLATION = MOTION_TYPES["translation"]
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    iou_threshold: float = 0.5
-    axis_threshold_deg: float = 10.0
-    origin_threshold: float = 0.25  # fraction of the object diagonal
-    max_detections: int = 100  # per image and category, as pycocotools' maxDets[-1]
-    coco_metrics: bool = True  # also pycocotools bbox/segm AP
 
 
 @dataclass

@@ -1,0 +1,104 @@
+"""What the learn stage's runs take: the configs of training, prediction and evaluation (frozen, torch-free).
+
+The CLI builds its options from these fields (cli/options.py), so they load without torch or pycocotools.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    data_dir: Path
+    out_dir: Path
+    model: str = "opdrcnn-c"
+    input: str = "rgb"
+    backbone: str = "resnet50"
+    pretrained: str = "none"  # none | coco | imagenet | PATH (never downloaded)
+    steps: int = 1000
+    batch_size: int = 2
+    lr: float = 0.001
+    optimizer: str = "sgd"  # sgd (OPD's, with momentum) | adamw (converges in far fewer steps from scratch)
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    grad_clip: float | None = None  # max gradient norm; None: no clipping (OPD's default)
+    warmup_steps: int = 500
+    warmup_factor: float = 0.001
+    lr_decay_at: tuple[float, float] = (0.6, 0.8)  # fractions of a stage's steps, x0.1 each
+    stages: int = 2  # the paper: detection only, then all losses from the best detection weights; 1: all at once
+    motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0)
+    extrinsic_weight: float = 15.0
+    state_head: bool = False
+    device: str = "auto"  # auto: CUDA when available
+    amp: bool | None = None  # automatic mixed precision; None: on with CUDA
+    seed: int = 0
+    resume: Path | None = None
+    checkpoint_every: int = 500
+    max_seconds: float | None = None  # stop (checkpoint, last validation) after the step that passes it
+    select_images: int = 200  # the seeded subset of the valid split that validation evaluates
+    select_max: int = 10  # evaluations per run at most
+    select_every: int = 100  # steps between two evaluations at least
+    valid_curve: bool = False  # also evaluate in stage 2 / a one-stage run (a learning curve; same cap)
+    select_window: int = 20  # moving window of the training detection loss (no valid split)
+    augment: bool = True
+    num_workers: int | None = None  # data loader processes; None: automatic (default_num_workers)
+    stats_max_images: int = 500
+    trainable_layers: int | None = None  # None: 3 with pretrained weights, else 5
+    representation_size: int = 1024
+    box_batch_size_per_image: int = 256
+    mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)  # Mask R-CNN's; (128, 128) for CPU work
+    fpn_channels: int = 256  # torchvision's; 128 for CPU work
+    # RPN anchor sizes in px, one per FPN level: OPD's. Halving them for 128 px renders (parts often under 16 px)
+    # did worse on the transfer benchmark's own objects: valid PDet 3.2 against 10.1 after 2,100 steps.
+    anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 192)
+
+
+@dataclass(frozen=True)
+class PredictConfig:
+    data_dir: Path
+    checkpoint: Path
+    split: str = "test"
+    out: Path | None = None  # the JSON list; None: return only
+    device: str = "auto"
+    batch_size: int = 4
+    num_workers: int | None = None  # image reader processes; None: automatic
+
+
+@dataclass(frozen=True)
+class PredictImageConfig:
+    image: Path
+    checkpoint: Path
+    out: Path  # PNG
+    depth: Path | None = None
+    device: str = "auto"
+    fov_deg: float = 50.0  # vertical field of view for K (cx, cy at the image centre)
+    score_threshold: float = 0.5  # parts drawn
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    iou_threshold: float = 0.5
+    axis_threshold_deg: float = 10.0
+    origin_threshold: float = 0.25  # fraction of the object diagonal
+    max_detections: int = 100  # per image and category, as pycocotools' maxDets[-1]
+    coco_metrics: bool = True  # also pycocotools bbox/segm AP
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """What `opdsynth evaluate` runs: predictions from a checkpoint or a file (or GT boxes for a
+    baseline), optionally with their motion replaced by a baseline."""
+
+    data_dir: Path
+    split: str = "test"
+    checkpoint: Path | None = None
+    predictions: Path | None = None
+    baseline: str | None = None  # randmot | mostfreq
+    out: Path | None = None
+    device: str = "auto"
+    seed: int = 0
+    batch_size: int = 4
+    num_workers: int | None = None  # image reader processes; None: automatic
+    metrics: EvalConfig = EvalConfig()
