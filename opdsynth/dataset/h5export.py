@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from opdsynth.assets.manifest import SPLITS
+from opdsynth.dataset.reader import depth_path
 from opdsynth.dataset.writer import DatasetPaths
 
 
@@ -58,7 +59,7 @@ def export_h5(root: Path) -> list[Path]:
         _write_h5(out, split, names, [paths.image(split, n[:-4]) for n in names], np.uint8, _read_rgb)
         written.append(out)
         depth_names += [img["depth_file_name"] for img in coco["images"]]
-        depth_files += [paths.root / "depth" / img["depth_file_name"] for img in coco["images"]]
+        depth_files += [depth_path(paths.root, img["depth_file_name"]) for img in coco["images"]]
     if depth_names:
         out = paths.root / "depth.h5"
         _write_h5(out, "depth", depth_names, depth_files, np.float32, _read_depth_mm)

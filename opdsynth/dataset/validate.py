@@ -22,6 +22,7 @@ from opdsynth.dataset.reader import (
     CATEGORY_NAMES,
     MOTION_TYPES,
     decode_mask,
+    depth_path,
     extrinsic16,
     extrinsic_matrix,
     flavour_of,
@@ -119,7 +120,7 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             if check_files:
                 _check_image_file(paths.image(split, name[:-4]), img["width"], img["height"], "rgb", problems)
                 _check_image_file(
-                    paths.root / "depth" / img.get("depth_file_name", "?"),
+                    depth_path(paths.root, img.get("depth_file_name", "?")),
                     img["width"],
                     img["height"],
                     "depth",

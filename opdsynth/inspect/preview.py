@@ -22,13 +22,13 @@ from opdsynth.dataset.reader import (
     R_gl_cam,
     SplitData,
     decode_mask,
+    depth_path,
     intrinsic_matrix,
     label_of,
     load_split,
     model_id_of,
     motion_cam,
 )
-from opdsynth.dataset.writer import DatasetPaths
 from opdsynth.inspect.charts import LABEL_COLOURS
 
 GT_AXIS_COLOUR = (255, 220, 0)
@@ -554,7 +554,7 @@ def make_compare(cfg: CompareConfig) -> tuple[Image.Image, PreviewResult]:
 
 
 def _read_depth(root: Path, image: dict) -> np.ndarray:
-    path = DatasetPaths(Path(root)).depth(image["file_name"].rsplit(".", 1)[0])
+    path = depth_path(root, image["depth_file_name"])
     depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if depth is None:
         raise ValueError(f"{path}: missing or not an image")

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from opdsynth.assets.manifest import PART_LABELS, SPLITS
-from opdsynth.dataset.reader import instance_of, label_of, load_split, model_id_of, scene_objects
+from opdsynth.dataset.reader import annotation_path, instance_of, label_of, load_split, model_id_of, scene_objects
 from opdsynth.inspect.charts import FORMATS as CHART_FORMATS
 from opdsynth.inspect.charts import LABEL_COLOURS
 from opdsynth.inspect.scene_stats import SceneCounter, scenes_chart, scenes_markdown
@@ -69,7 +69,7 @@ def composition_name(counts: dict[str, int]) -> str:
 
 def dataset_stats(root: Path) -> DatasetStats:
     root = Path(root)
-    present = [s for s in SPLITS if (root / "annotations" / f"MotionNet_{s}.json").is_file()]
+    present = [s for s in SPLITS if annotation_path(root, s).is_file()]
     if not present:
         raise ValueError(f"{root}/annotations has no MotionNet_<split>.json; valid splits: {SPLITS}")
     cat_objects: dict[str, dict[str, set]] = defaultdict(lambda: defaultdict(set))
