@@ -18,9 +18,9 @@ from rich.progress import (
 )
 
 from .errors import dataset_folder, output_folder
-from .options import command_with, fields_for, unread_flags
+from .options import build_config, command, refuse_unread
 from .output import plain_table, say
-from .render_options import RENDER_OPTIONS
+from .render_options import ALL, OBJECTS_READ, RENDER_OPTIONS, SCENES_READ, rows_of
 
 console = Console(stderr=True)
 
@@ -45,28 +45,28 @@ def _run_config(v: dict):
     from opdsynth.scenes.plan import SceneConfig
 
     shard = _parse_shard(v["shard"])
-    run = {**fields_for("run", RENDER_OPTIONS, v), "out": v["out"], "shard": shard, "merge": shard is None}
-    render = fields_for("render", RENDER_OPTIONS, v)
+    run = {"shard": shard, "merge": shard is None}
     if v["scenes"]:  # a scene reads the image size and the mask format of the render settings
-        picture = RenderConfig(size=render["size"], rle=render["rle"])
-        scene = SceneConfig(picture, views=render["views"], **fields_for("scene", RENDER_OPTIONS, v))
-        return RunConfig(**run, scenes=ScenesJob(scene, v["scenes"]))
+        picture = RenderConfig(size=v["size"], rle=v["rle"])
+        scene = build_config(SceneConfig, rows_of(SceneConfig), v, render=picture, views=v["views"])
+        return build_config(RunConfig, rows_of(RunConfig), v, scenes=ScenesJob(scene, v["scenes"]), **run)
     looks = randomize_config(v["randomize"], v["randomize_file"], v["keep_exact_depth"], v["envmaps"])
-    return RunConfig(**run, render=RenderConfig(**render, randomize=looks))
+    render = build_config(RenderConfig, rows_of(RenderConfig), v, randomize=looks)
+    return build_config(RunConfig, rows_of(RunConfig), v, render=render, **run)
 
 
-def render_body(ctx: typer.Context, v: dict) -> None:
+@command(RENDER_OPTIONS)
+def render_cmd(v: dict) -> None:
     """Render articulated objects (or rooms of them: --scenes N) to an OPD-compatible COCO dataset."""
     from opdsynth.batch.runner import Terminated, run_dataset, sigterm_raises
 
-    kind = "scenes" if v["scenes"] else "objects"
-    refused = unread_flags(ctx, RENDER_OPTIONS, kind)
-    if refused:
-        what = f"a scene run (--scenes {v['scenes']})" if v["scenes"] else "an object run (no --scenes)"
-        raise ValueError(f"{', '.join(refused)}: not read by {what}; drop {'it' if len(refused) == 1 else 'them'}")
+    if v["scenes"]:
+        refuse_unread(RENDER_OPTIONS, v, set(ALL) - set(OBJECTS_READ), f"by a scene run (--scenes {v['scenes']})")
+    else:
+        refuse_unread(RENDER_OPTIONS, v, set(ALL) - set(SCENES_READ), "by an object run (no --scenes)")
     cfg = _run_config(v)
     output_folder("--out", v["out"])
-    progress = RunProgress(console, kind)
+    progress = RunProgress(console, "scenes" if v["scenes"] else "objects")
     try:
         with sigterm_raises(), progress.bar:
             report = run_dataset(cfg, progress.on_plan, progress.on_result)
@@ -79,9 +79,6 @@ def render_body(ctx: typer.Context, v: dict) -> None:
         say(console, f"h5: {', '.join(str(p) for p in export_h5(cfg.out))}")
     if report.failed:
         raise typer.Exit(1)
-
-
-render_cmd = command_with(RENDER_OPTIONS, render_body)
 
 
 class RunProgress:

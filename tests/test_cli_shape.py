@@ -37,15 +37,15 @@ def test_bad_input_exits_and_messages_go_through_errors_and_output():
     assert not found, found
 
 
-def test_render_options_are_declared_once_and_each_names_what_reads_it():
-    from opdsynth_cli.render_options import RENDER_OPTIONS
-
-    names = [o.name for o in RENDER_OPTIONS]
-    flags = [o.flag for o in RENDER_OPTIONS]
-    assert len(set(names)) == len(names) and len(set(flags)) == len(flags)
-    assert {o.reads for o in RENDER_OPTIONS} == {None, "objects", "scenes"}
+def test_render_options_are_declared_once_and_each_kind_names_what_it_alone_reads():
     import inspect
 
     from opdsynth_cli.render_cmds import render_cmd
+    from opdsynth_cli.render_options import OBJECTS_READ, RENDER_OPTIONS, SCENES_READ
 
-    assert list(inspect.signature(render_cmd).parameters) == ["ctx", *names]  # the command is the table
+    names = [o.name for o in RENDER_OPTIONS]
+    flags = [o.flag_name for o in RENDER_OPTIONS]
+    assert len(set(names)) == len(names) and len(set(flags)) == len(flags)
+    assert set(OBJECTS_READ) <= set(names) and set(SCENES_READ) <= set(names)
+    assert not set(OBJECTS_READ) & set(SCENES_READ)
+    assert list(inspect.signature(render_cmd).parameters) == names  # the command is the table

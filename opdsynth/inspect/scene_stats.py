@@ -15,18 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from opdsynth.dataset.reader import instance_of, scene_objects, visible_fraction_of
+
 VISIBLE_BINS = 10  # visible_fraction histogram over [0, 1]
 OPENNESS_BINS = 10  # openness histogram of the open parts over (0, 1]
 HIDDEN_BELOW = 0.9  # a part with a smaller visible_fraction is partly hidden
 DRAW_COUNTS = ("states_drawn", "state_redraws", "states_left_out", "images_dropped", "duplicate_images")
-
-
-def scene_objects(image: dict) -> dict[int, tuple[int, str]] | None:
-    """instance -> (model id, category) of a scene image; None for a single-object image."""
-    scene = (image.get("opdsynth") or {}).get("scene")
-    if scene is None:
-        return None
-    return {int(o["instance"]): (int(o["model_id"]), o["category"]) for o in scene["objects"]}
 
 
 class SceneCounter:
@@ -42,8 +36,8 @@ class SceneCounter:
         objects = scene_objects(image)
         assert objects is not None, image["id"]
         self.in_scene[len(objects)] += 1
-        self.with_parts[len({int(a["instance_id"]) for a in annotations})] += 1
-        self.visible += [float(a["visible_fraction"]) for a in annotations if "visible_fraction" in a]
+        self.with_parts[len({instance_of(a) for a in annotations})] += 1
+        self.visible += [v for a in annotations if (v := visible_fraction_of(a)) is not None]
         self.openness += [
             0.0 if a["motion"].get("isClosed") else float(a["motion"]["openness"]) for a in annotations
         ]

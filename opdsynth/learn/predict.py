@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,40 +24,18 @@ from pycocotools import mask as mask_utils
 from opdsynth.dataset.reader import (
     CATEGORY_NAMES,
     MOTION_TYPE_NAMES,
-    ImagesOf,
-    OpdDataset,
-    default_num_workers,
+    decode_mask,
     intrinsic_matrix,
     project_points_cam,
     read_channels,
 )
+from opdsynth.learn.configs import PredictConfig, PredictImageConfig
+from opdsynth.learn.data import ImagesOf, OpdDataset, default_num_workers
 from opdsynth.learn.model.frames import matrix_from_vector12
 from opdsynth.learn.model.opdrcnn import OpdRcnn, load_checkpoint_model, resolve_device
 
 MASK_THRESHOLD = 0.5
 DRAW_COLOURS = {1: (230, 60, 50), 2: (40, 170, 80), 3: (60, 90, 230)}
-
-
-@dataclass(frozen=True)
-class PredictConfig:
-    data_dir: Path
-    checkpoint: Path
-    split: str = "test"
-    out: Path | None = None  # the JSON list; None: return only
-    device: str = "auto"
-    batch_size: int = 4
-    num_workers: int | None = None  # image reader processes; None: automatic
-
-
-@dataclass(frozen=True)
-class PredictImageConfig:
-    image: Path
-    checkpoint: Path
-    out: Path  # PNG
-    depth: Path | None = None
-    device: str = "auto"
-    fov_deg: float = 50.0  # vertical field of view for K (cx, cy at the image centre)
-    score_threshold: float = 0.5  # parts drawn
 
 
 def detections_to_records(output: dict[str, torch.Tensor], image_id: int) -> list[dict[str, Any]]:
@@ -163,7 +140,7 @@ def draw_predictions(rgb: np.ndarray, records: list[dict[str, Any]], K: np.ndarr
     scale = max(1, math.ceil(256 / min(h, w)))
     canvas = rgb.astype(np.float32).copy()
     for r in records:
-        mask = mask_utils.decode(r["segmentation"]).astype(bool)
+        mask = decode_mask(r["segmentation"], h, w)
         canvas[mask] = 0.55 * canvas[mask] + 0.45 * np.array(DRAW_COLOURS.get(r["category_id"], (255, 200, 0)))
     image = Image.fromarray(canvas.clip(0, 255).astype(np.uint8)).resize((w * scale, h * scale), Image.NEAREST)
     draw = ImageDraw.Draw(image)
