@@ -365,6 +365,10 @@ def test_time_limit_stops_with_a_checkpoint_and_a_last_validation(data_dir, tmp_
 
 # The log of a tiny deterministic run (CPU, seed 0): step, stage and the loss terms. Regenerate only for a
 # deliberate change of the model, the data order or the schedule, and say so in the commit.
+# Pinned on one machine; on an AMD EPYC machine the same run gave loss_classifier up to 0.54% apart (step 6) and
+# every other term within 0.1%: CPU kernels differ in the last bits, which add up over steps. A change of the
+# training code moves these by far more.
+PINNED_REL = 1e-2
 PINNED_LOSSES = {
     1: {"loss": 7.495175, "loss_mask": 4.577208, "loss_classifier": 1.246411, "loss_motion_axis": 1.724111},
     2: {"loss": 10.222882, "loss_mask": 7.446063, "loss_classifier": 1.239843, "loss_motion_axis": 2.221723},
@@ -413,8 +417,13 @@ def test_a_tiny_run_is_deterministic_and_pinned(tmp_path):
         terms = {k: float(v) for k, v in r.items() if k.startswith("loss_")}
         counted = [v for k, v in terms.items() if r["stage"] == "2" or not k.startswith("loss_motion_")]
         assert float(r["loss"]) == pytest.approx(sum(counted), rel=1e-5), step  # stage 1: detection only
-        for k, v in PINNED_LOSSES[step].items():
-            assert float(r[k]) == pytest.approx(v, rel=1e-3), (step, k)
+    off = [
+        (int(r["step"]), k, float(r[k]), v)
+        for r in log
+        for k, v in PINNED_LOSSES[int(r["step"])].items()
+        if float(r[k]) != pytest.approx(v, rel=PINNED_REL)
+    ]
+    assert not off, off  # (step, loss, this run, pinned)
     assert valid == [(2, "1", "select", "1"), (3, "1", "select", "0"), (6, "2", "curve", "0")]
     assert result.steps == 6 and result.stage1_best == {"score": 0.0, "step": 2, "metric": "valid PDet"}
     assert ckpt["step"] == 6 and ckpt["stage"] == 2 and ckpt["stage1_best"] == result.stage1_best
