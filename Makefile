@@ -83,8 +83,14 @@ bench-train-steps: setup
 bench-transfer: setup
 	$(BIN)/python benchmarks/transfer.py --out out/transfer
 
-# The GPU check (scripts/gpu_check.sh): on a GPU machine without a package registry, one command of at most 10
-# minutes that writes out/gpu_check.json; no `setup` (it installs from the wheels of scripts/gpu_wheels.sh).
-.PHONY: gpu-check
+# The GPU check (scripts/gpu_check.sh): on a GPU machine without a package registry, one command of at most 8
+# minutes that writes out/gpu_check.json; no `setup` (it installs from the bundle). `make gpu-bundle`, where PyPI
+# and Debian are reachable, writes that bundle: .gpu_bundle/ (at most 60 MiB; GPU_BUNDLE_PYTHON, default 3.12, or
+# `running` for this Python), what the GPU machine lacks (no torch) and its manifest.json. Carry .gpu_bundle.
+GPU_BUNDLE_PYTHON ?= 3.12
+.PHONY: gpu-check gpu-bundle
 gpu-check:
 	bash scripts/gpu_check.sh $(GPU_CHECK_ARGS)
+
+gpu-bundle: setup
+	$(BIN)/python scripts/gpu_bundle.py build --out .gpu_bundle --python $(GPU_BUNDLE_PYTHON)

@@ -1,6 +1,6 @@
 """The GPU check: what opdsynth does on a GPU machine, in one command of at most 10 minutes, one JSON out.
 
-    bash scripts/gpu_check.sh                                # on the GPU machine (make gpu-check)
+    bash scripts/gpu_check.sh                                # on the GPU machine (make gpu-check), see README
     python scripts/gpu_check.py --device cpu --tiny --out /tmp/gpu_check.json   # the dry run of the suite
 
 Steps, each in its own process with its own time limit inside the overall budget (`--budget-s`), each recorded
@@ -79,15 +79,26 @@ def _python_json(code: str, timeout_s: float, env: dict) -> dict:
 # ---- steps ----------------------------------------------------------------------------------------------------
 
 
+NVIDIA_SHARE = Path("/usr/local/nvidia/share")  # where the GPU machine's driver mount keeps its ICD files
+
+
 def vulkan_icd_env(work: Path) -> tuple[dict, dict]:
-    """The environment for the children, and what was found: the ICD files on the usual paths; when the NVIDIA
-    driver library is there without a `nvidia_icd.json` (a container without the graphics capability files),
-    a written one in VK_ICD_FILENAMES."""
+    """The environment for the children, and what was found: the ICD files on the usual paths; the NVIDIA
+    driver mount's own (VK_DRIVER_FILES and VK_ICD_FILENAMES, its EGL vendor file too) when the usual paths
+    have none; when the driver library is there without any `nvidia_icd.json` (a container without the
+    graphics capability files), a written one."""
     env = dict(os.environ)
     dirs = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d")
     icds = sorted(str(p) for d in dirs if Path(d).is_dir() for p in Path(d).glob("*.json"))
-    found = {"icd_files": icds, "written_icd": None}
-    if env.get("VK_ICD_FILENAMES") or any("nvidia" in Path(p).name for p in icds):
+    found = {"icd_files": icds, "written_icd": None, "driver_icd": None}
+    if env.get("VK_ICD_FILENAMES") or env.get("VK_DRIVER_FILES") or any("nvidia" in Path(p).name for p in icds):
+        return env, found
+    mounted = NVIDIA_SHARE / "vulkan" / "icd.d" / "nvidia_icd.json"
+    if mounted.is_file():
+        env["VK_DRIVER_FILES"] = env["VK_ICD_FILENAMES"] = found["driver_icd"] = str(mounted)
+        egl = NVIDIA_SHARE / "glvnd" / "egl_vendor.d" / "10_nvidia.json"
+        if egl.is_file() and not env.get("__EGL_VENDOR_LIBRARY_FILENAMES"):
+            env["__EGL_VENDOR_LIBRARY_FILENAMES"] = str(egl)
         return env, found
     try:
         libs = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True, timeout=20).stdout
@@ -96,14 +107,13 @@ def vulkan_icd_env(work: Path) -> tuple[dict, dict]:
     if "libGLX_nvidia.so.0" in libs:
         icd = work / "nvidia_icd.json"
         icd.write_text(json.dumps({"file_format_version": "1.0.0", "ICD": {"library_path": "libGLX_nvidia.so.0"}}))
-        env["VK_ICD_FILENAMES"] = str(icd)
-        found["written_icd"] = str(icd)
+        env["VK_DRIVER_FILES"] = env["VK_ICD_FILENAMES"] = found["written_icd"] = str(icd)
     return env, found
 
 
 def step_environment(a, env: dict, found: dict, limit: float) -> dict:
     out: dict = {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count()}
-    out["vulkan"] = found
+    out["vulkan"] = found | {"ld_library_path": env.get("LD_LIBRARY_PATH")}
     if shutil.which("nvidia-smi"):
         q = "--query-gpu=name,driver_version,memory.total,compute_cap"
         res = _run(["nvidia-smi", q, "--format=csv,noheader"], min(limit, 30), env)

@@ -43,7 +43,8 @@ SMOKED = {
     "make gpu-check": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.sh": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.py": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
-    "scripts/gpu_wheels.sh": "run with a fake pip (tests/test_gpu_check.py)",
+    "make gpu-bundle": "built for this Python, the dry run installs from it (tests/test_gpu_check.py)",
+    "scripts/gpu_bundle.py": "built for this Python, the dry run installs from it (tests/test_gpu_check.py)",
 }
 
 
