@@ -282,6 +282,8 @@ def site_paths(python: str) -> list[str]:
 
 def missing_libraries(debs: list[Path]) -> list[Path]:
     """The packages with a shared library (by its soname, `libX.so.N`) that the dynamic linker does not know."""
+    if not (shutil.which("ldconfig") and shutil.which("dpkg-deb")):
+        raise BundleError("no ldconfig or dpkg-deb here: cannot tell whether the Vulkan loader is missing")
     known = {
         line.split()[0]
         for line in subprocess.run(["ldconfig", "-p"], capture_output=True, text=True).stdout.splitlines()[1:]
@@ -295,6 +297,14 @@ def missing_libraries(debs: list[Path]) -> list[Path]:
         if sonames - known:
             out.append(deb)
     return out
+
+
+def _run_or_fail(cmd: list[str]) -> None:
+    """pip (no index, no configuration) or dpkg-deb; a failure is one line: the command's last words."""
+    p = subprocess.run(cmd, capture_output=True, text=True, env=_pip_env())
+    if p.returncode != 0:
+        last = (p.stderr.strip() or p.stdout.strip() or "no output").splitlines()[-1]
+        raise BundleError(f"`{' '.join(cmd[:4])} ...` exited {p.returncode}: {last}")
 
 
 def _pip_env() -> dict:
@@ -314,15 +324,15 @@ def install(bundle: Path, venv: Path, repo: Path = REPO) -> dict:
     line = "import site; " + "; ".join(f"site.addsitedir({p!r})" for p in outer)
     (Path(purelib.decode().strip()) / "_gpu_machine_site.pth").write_text(line + "\n")
     _check(vpy, bundle, "machine")  # a machine without what the list says it has fails before any install
-    pip = [str(vpy), "-m", "pip", "install", "-q", "--no-index", "--no-deps", "--no-compile"]
+    pip = [str(vpy), "-m", "pip", "install", "-q", "--no-index", "--no-deps"]
     wheels = sorted(str(bundle / f["path"]) for f in manifest["files"] if f["kind"] == "wheel")
-    subprocess.run([*pip, "--ignore-installed", *wheels], check=True, env=_pip_env())
-    subprocess.run([*pip, "--no-build-isolation", "-e", str(repo)], check=True, env=_pip_env())
+    _run_or_fail([*pip, "--ignore-installed", *wheels])
+    _run_or_fail([*pip, "--no-build-isolation", "-e", str(repo)])
     with lzma.open(bundle / SAMPLES_FILE) as xz, tarfile.open(fileobj=xz) as tar:
         tar.extractall(venv / "shared", **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
     debs = missing_libraries(sorted(bundle.glob("debs/*.deb")))
     for deb in debs:  # into the venv, not /: LD_LIBRARY_PATH (gpu_check.sh) finds them there
-        subprocess.run(["dpkg-deb", "-x", str(deb), str(venv / "gl")], check=True)
+        _run_or_fail(["dpkg-deb", "-x", str(deb), str(venv / "gl")])
     _check(vpy, bundle, None)
     return {"seconds": time.perf_counter() - t0, "machine_site": outer, "vulkan_debs": [d.name for d in debs]}
 

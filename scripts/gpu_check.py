@@ -16,7 +16,8 @@ run cut short still leaves what it measured:
  6. train_fp32, train_amp: `benchmarks/bench_train.py` (OpdRcnn-O RGBD against plain Mask R-CNN, seconds per
     step) without and with `--amp`;
  7. transfer: a short `benchmarks/transfer.py` run (few objects, few steps): training and evaluation end to end.
-`--tiny` shrinks every step to seconds (the suite runs it with `--device cpu`, tests/test_gpu_check.py).
+`--tiny` shrinks every step to seconds, each limited by the budget alone (the suite runs it with `--device cpu`
+on a shared CPU, tests/test_gpu_check.py).
 """
 
 from __future__ import annotations
@@ -282,7 +283,7 @@ def step_transfer(a, env: dict, limit: float) -> dict:
 
 # ---- driver ---------------------------------------------------------------------------------------------------
 
-LIMITS_S = {  # each step's own limit on a GPU machine (the tiny run stays far below)
+LIMITS_S = {  # each step's own limit on a GPU machine; the tiny dry run on a shared CPU has only --budget-s
     "environment": 120,
     "doctor": 90,
     "first_frame": 90,
@@ -345,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {"args": {k: str(v) for k, v in vars(a).items()}, "started_unix_s": time.time(), "steps": {}}
     for name in chosen:
         left = t_end - time.perf_counter()
-        limit = min(LIMITS_S[name], left - 5)
+        limit = left - 5 if a.tiny else min(LIMITS_S[name], left - 5)
         if limit < 10:
             result["steps"][name] = {"ok": False, "error": f"skipped: {left:.0f} s of the budget left"}
             continue
