@@ -42,6 +42,7 @@ SMOKED = {
     "scripts/setup_system.sh": "syntax check (installs system packages)",
     "scripts/check_motion_proofs.py": "run on the tiny demo",
     "scripts/tree_hash.py": "run on a copy of the tiny demo",
+    "benchmarks/scene_quality.py": "counts the tiny demo's scenes",
     "make gpu-check": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.sh": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.py": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
@@ -132,6 +133,20 @@ def test_make_demo(demo):
     assert len(list((demo / "train").glob("*.png"))) == report["images_per_split"]["train"]
     scenes = json.loads((demo.with_name("demo_scenes") / "report.json").read_text())  # DEMO_SCENES_OUT
     assert scenes["kind"] == "scenes" and scenes["tasks"]["rendered"] == 3 and scenes["images"] > 0
+
+
+@pytest.mark.render
+@pytest.mark.timeout(360)
+def test_scene_quality_counts_the_demo_scenes(demo):
+    scenes = demo.with_name("demo_scenes")  # DEMO_SCENES_OUT
+    p = run([sys.executable, "benchmarks/scene_quality.py", "--out", scenes], 120)
+    assert p.returncode == 0, p.output
+    counted = json.loads(p.stdout)
+    report = json.loads((scenes / "report.json").read_text())
+    assert counted["images"] == report["images"] and counted["scenes"] == 3
+    assert counted["annotated_parts"] == report["annotations"]
+    assert counted["identical_copies"] == 0 and counted["drawn_state_images_without_opening"] == 0
+    assert 0 < counted["open_share"] < 1
 
 
 @pytest.mark.render
