@@ -32,6 +32,7 @@ from opdsynth.dataset.writer import (
 )
 from opdsynth.render.annotate import annotate_part, build_motion
 from opdsynth.render.backgrounds import Background, composite, depth_shift_m
+from opdsynth.render.camera_effects import CameraLook, draw_camera_effects, with_camera
 from opdsynth.render.depth_noise import DepthNoise, RenderSensorDepth, background_sensor_depth
 from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object
 from opdsynth.render.randomize import (
@@ -140,6 +141,7 @@ def _write_variants(
     bgs: list[Background],
     compression: int,
     sensor: _SensorDepth | None = None,
+    camera: CameraLook | None = None,
 ) -> None:
     """The plain image and its background composites, with their depth maps. Compositing reads the exact depth;
     sensor noise, if any, is computed once for the render's object and once per background (render/depth_noise.py)
@@ -149,13 +151,13 @@ def _write_variants(
     if sensor is not None:
         rng = depth_rng(sensor.seed, sensor.model_id, names[0])
         noise = RenderSensorDepth(frame.depth_m, on_object, sensor.K, sensor.noise, rng)
-    write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
+    write_rgb_png(paths.image(split, names[0]), with_camera(camera, frame.rgb, names[0]), compression)
     _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain_mm)
     far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
     exact = sensor is None or sensor.noise.keep_exact  # else only the sensor depth is written
     for name, bg in zip(names[1:], bgs, strict=True):
         rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far, with_depth=exact)
-        write_rgb_png(paths.image(split, name), rgb, compression)
+        write_rgb_png(paths.image(split, name), with_camera(camera, rgb, name), compression)
         noisy_mm = None
         if noise is not None:
             own = (
@@ -301,6 +303,7 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
         if rz.depth is None
         else _SensorDepth(rz.depth, intrinsic_K(cfg.size, cfg.fov_deg), task.seed, obj.model_id)
     )
+    camera = None if rz.camera is None else CameraLook(rz.camera, task.seed, obj.model_id)
     looks = [_draw_looks(renderer, task, plan, item) for item in plan.items]
     out, kept = _Rendered([], []), [None] * len(plan.items)
     current_state, poses = None, {}
@@ -322,7 +325,7 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
         if anns:  # no openable part visible: the view is dropped
             names = _image_names(item, obj.model_id)
             bgs = [backgrounds[b] for b in item.backgrounds]
-            encoder.submit(tmp_paths, obj.split, names, frame, bgs, cfg.png_compression, sensor)
+            encoder.submit(tmp_paths, obj.split, names, frame, bgs, cfg.png_compression, sensor, camera)
             kept[i] = (names, qpos, T_world_cam, anns)
         out.encode_s += time.perf_counter() - t0
     for item, k, look in zip(plan.items, kept, looks, strict=True):
@@ -438,8 +441,9 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
         }
         if rz.enabled:
             exact = f"{name}_d.png" if rz.depth is not None and rz.depth.keep_exact else None
+            camera = None if rz.camera is None else draw_camera_effects(rz.camera, task.seed, obj.model_id, name)
             extra["randomization"] = randomization_record(
-                rz, looks.light, looks.materials, exact, names[0], looks.environment
+                rz, looks.light, looks.materials, exact, names[0], looks.environment, camera
             )
         out.images.append(
             image_record(

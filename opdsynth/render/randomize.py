@@ -1,11 +1,12 @@
-"""Domain randomisation of looks only: light, materials and sensor depth. Labels never depend on it.
+"""Domain randomisation of looks only: light, materials, sensor depth and the camera. Labels never depend on it.
 
 A `RandomizeConfig` (presets `none`, `light`, `full`, details from a JSON file) says what varies and within which
 ranges. Every draw is a pure function of (config, seed, object id, image stem), made from its own numpy Generator
 (`plan.object_rng`), so any image can be rendered again alone; the draws are written into the image record
 (`opdsynth.randomization`, docs/dataset_format.md). Masks, boxes and motion come from the segmentation and joint
 poses, which neither light nor material touch, and the depth noise (render/depth_noise.py) is applied to the
-saved depth only, after compositing, from the exact depth that the pipeline keeps.
+saved depth only, after compositing, from the exact depth that the pipeline keeps; the camera's effects
+(render/camera_effects.py) to each written RGB image only, after compositing, one draw per image name.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from opdsynth.render.camera_effects import CameraDraw, CameraEffects, camera_record
 from opdsynth.render.depth_noise import DepthNoise
 from opdsynth.render.seeds import object_rng
 
@@ -67,6 +69,7 @@ class RandomizeConfig:
     materials: MaterialRandomization | None = None
     depth: DepthNoise | None = None
     environment: EnvironmentRandomization | None = None
+    camera: CameraEffects | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -74,7 +77,7 @@ class RandomizeConfig:
 
     @property
     def enabled(self) -> bool:
-        return any(s is not None for s in (self.light, self.materials, self.depth, self.environment))
+        return any(s is not None for s in (self.light, self.materials, self.depth, self.environment, self.camera))
 
 
 SECTIONS = {
@@ -82,12 +85,13 @@ SECTIONS = {
     "materials": MaterialRandomization,
     "depth": DepthNoise,
     "environment": EnvironmentRandomization,
+    "camera": CameraEffects,
 }
 
 
 def preset(name: str) -> RandomizeConfig:
-    """`none`: today's images, byte for byte; `light`: light only; `full`: light, materials, depth noise and
-    environment maps."""
+    """`none`: today's images, byte for byte; `light`: light only; `full`: light, materials, depth noise,
+    environment maps and the camera's effects."""
     if name not in PRESETS:
         raise ValueError(f"--randomize {name!r}: expected one of {', '.join(PRESETS)}")
     if name == "none":
@@ -95,7 +99,12 @@ def preset(name: str) -> RandomizeConfig:
     if name == "light":
         return RandomizeConfig("light", LightRandomization())
     return RandomizeConfig(
-        "full", LightRandomization(), MaterialRandomization(), DepthNoise(), EnvironmentRandomization()
+        "full",
+        LightRandomization(),
+        MaterialRandomization(),
+        DepthNoise(),
+        EnvironmentRandomization(),
+        CameraEffects(),
     )
 
 
@@ -291,8 +300,10 @@ def randomization_record(
     depth_exact_file: str | None,
     render_stem: str,
     environment: str | None = None,
+    camera: CameraDraw | None = None,
 ) -> dict:
-    """What was drawn for one image, as written to `opdsynth.randomization`."""
+    """What was drawn for one image, as written to `opdsynth.randomization`; `camera` is the image's own draw
+    (camera_effects.draw_camera_effects with the image's name)."""
     rec: dict = {"preset": cfg.preset}
     if light is not None:
         rec["light"] = {
@@ -320,4 +331,6 @@ def randomization_record(
             "render_stem": render_stem,  # the draw is this render's, shared by its plain and +bg images
             "exact_file_name": depth_exact_file,
         }
+    if camera is not None:
+        rec["camera"] = camera_record(camera)
     return rec
