@@ -21,6 +21,7 @@ import numpy as np
 from opdsynth.render.camera_effects import CameraDraw, CameraEffects, camera_record
 from opdsynth.render.depth_noise import DepthNoise
 from opdsynth.render.seeds import object_rng
+from opdsynth.render.textures import TextureSpec, draw_texture, texture_record
 
 PRESETS = ("none", "light", "full")
 
@@ -42,14 +43,19 @@ class LightRandomization:
 @dataclass(frozen=True)
 class MaterialRandomization:
     """Per render and per link: roughness, metallic and specular shifted on every mesh part of the link (then
-    clipped to [0, 1]); on a seeded fraction of the links a new uniform base colour (texture cleared, alpha
-    kept)."""
+    clipped to [0, 1]); on a seeded fraction of the links a new look (alpha kept): a uniform base colour
+    (texture cleared) or, for `texture_fraction` of them, a procedural texture (render/textures.py: wood,
+    paint or brushed metal, `LINK_TEXTURES`)."""
 
     roughness_jitter: float = 0.3  # shift drawn in [-j, j]
     metallic_jitter: float = 0.2
     specular_jitter: float = 0.3
     recolor_fraction: float = 0.3
     color_value_range: tuple[float, float] = (0.15, 0.95)  # HSV value of a new colour (saturation up to 0.8)
+    texture_fraction: float = 0.5  # of the recoloured links: a texture instead of a uniform colour
+
+
+LINK_TEXTURES = ("wood", "paint", "metal")  # kinds of render/textures.py that a link may get
 
 
 @dataclass(frozen=True)
@@ -246,6 +252,7 @@ class LinkMaterialDraw:
     metallic_shift: float
     specular_shift: float
     base_color: tuple[float, float, float] | None  # None: the part keeps its colour and texture
+    texture: TextureSpec | None = None  # with a base colour: this texture over it (None: the colour alone)
 
 
 def _hsv_to_rgb(h: float, s: float, v: float) -> tuple[float, float, float]:
@@ -265,7 +272,10 @@ def draw_materials(
         shifts = rng.uniform(-1.0, 1.0, 3) * (cfg.roughness_jitter, cfg.metallic_jitter, cfg.specular_jitter)
         recolor, h, s, v = rng.random(), rng.random(), rng.uniform(0.0, 0.8), rng.uniform(*cfg.color_value_range)
         color = tuple(float(c) for c in _hsv_to_rgb(h, s, v)) if recolor < cfg.recolor_fraction else None
-        out.append(LinkMaterialDraw(link, *(float(x) for x in shifts), color))
+        textured, spec = rng.random() < cfg.texture_fraction, draw_texture(rng, LINK_TEXTURES)  # drawn last
+        out.append(
+            LinkMaterialDraw(link, *(float(x) for x in shifts), color, spec if color and textured else None)
+        )
     return tuple(out)
 
 
@@ -320,6 +330,7 @@ def randomization_record(
                 "metallic_shift": m.metallic_shift,
                 "specular_shift": m.specular_shift,
                 "base_color": None if m.base_color is None else list(m.base_color),
+                "texture": None if m.texture is None else texture_record(m.texture),
             }
             for m in materials
         ]

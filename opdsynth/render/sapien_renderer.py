@@ -17,6 +17,7 @@ import numpy as np
 from opdsynth.render.envmaps import EnvironmentMap
 from opdsynth.render.plan import LightSpec, RenderConfig
 from opdsynth.render.randomize import LightDraw, LinkMaterialDraw
+from opdsynth.render.textures import TextureSpec, texture_file
 
 INSTALL_HINT = (
     "SAPIEN needs a Vulkan device: on a CPU-only Debian machine run `make system` (Mesa lavapipe >= 24.3), "
@@ -25,6 +26,7 @@ INSTALL_HINT = (
 
 
 PICTURES = ("Color", "Position", "Segmentation")  # what a render reads back
+TEXTURE_MIP_LEVELS = 6  # 256 px down to 8: far floors and small parts without shimmering
 
 
 class RendererUnavailable(RuntimeError):
@@ -155,6 +157,7 @@ class SapienRenderer:
         self._environment: str | None = None  # the KTX file of the environment map set, if any
         self._cubemaps: dict[str, object] = {}  # loaded RenderCubemaps by file
         self._environment_sets: dict[str | None, dict[str, EnvironmentMap]] = {}
+        self._textures: dict[str, object] = {}  # loaded RenderTexture2Ds by TextureSpec name
         self.link_names: list[str] = []
         self._entity_to_link: np.ndarray | None = None
 
@@ -232,15 +235,27 @@ class SapienRenderer:
                         self._materials.append((link.name, m, loaded))
         return self._materials
 
+    def texture(self, spec: TextureSpec):
+        """The procedural texture `spec` as a SAPIEN texture: made into a cached PNG the first time ever
+        (render/textures.py), loaded once per process (sRGB, mipmapped, repeating)."""
+        if spec.name not in self._textures:
+            path = texture_file(spec)
+            self._textures[spec.name] = self.sapien.render.RenderTexture2D(
+                str(path), mipmap_levels=TEXTURE_MIP_LEVELS, filter_mode="linear", address_mode="repeat", srgb=True
+            )
+        return self._textures[spec.name]
+
     def set_material_draws(self, draws: tuple[LinkMaterialDraw, ...]) -> None:
         """Shift roughness, metallic and specular of each link's parts from their loaded values; a link with a
-        new colour loses its texture and keeps its alpha. Segmentation is untouched."""
+        new colour gets the draw's procedural texture, or none, and keeps its alpha. Segmentation is
+        untouched."""
         by_link = {d.link: d for d in draws}
         for i, (link, m, (color, texture, rough, metal, spec)) in enumerate(self._material_parts()):
             d = by_link[link]
             # colour and texture first: SAPIEN uploads a texture change with the next scalar set
             if d.base_color is not None:
-                m.base_color, m.base_color_texture = [*d.base_color, color[3]], None
+                m.base_color = [*d.base_color, color[3]]
+                m.base_color_texture = None if d.texture is None else self.texture(d.texture)
                 self._recolored.add(i)
             elif i in self._recolored:  # each set costs a buffer update: only what changes
                 m.base_color, m.base_color_texture = color, texture

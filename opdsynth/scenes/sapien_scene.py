@@ -1,6 +1,12 @@
 """A ScenePlan in SAPIEN 3: static boxes for the floor, walls and supports, one articulation per object loaded at
 its scale (`loader.scale`, which scales the meshes, the joint origins and the prismatic limits) and pose.
 
+The room's look (scenes/room_look.py, drawn per scene from its seed): floor and walls textured (procedural
+textures of render/textures.py over UVs in metres, so a texture keeps its scale on any wall), skirting boards
+(visual only: nothing collides with them), and one shadowed spot light, a ceiling lamp or a window (an emissive
+pane on a wall with the light just inside it), over the plan's ambient and two directional lights scaled by the
+look's `fill_scale`. Room geometry never maps to a link: its segmentation ids stay 0 in `link_ids`.
+
 The camera, its picture formats and its BRDF table are those of render/sapien_renderer.py's SapienRenderer, whose
 scene this class fills; conventions are converted there (`entity_pose_from_T_world_cam`).
 """
@@ -25,6 +31,7 @@ from opdsynth.render.sapien_renderer import (
 )
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.plan import ScenePlan, SceneState
+from opdsynth.scenes.room_look import RoomLook, Surface, draw_room_look
 
 PICTURES = ("Color", "Position", "Segmentation")
 
@@ -62,6 +69,7 @@ class SceneRenderer:
         self._lights: list = []
         self._entity_to_link = np.zeros(1, np.int32)
         self._joints: dict[tuple[int, str], object] = {}
+        self.room_look: RoomLook | None = None  # the built scene's (room_look.room_look_record for its record)
 
     def warm_up(self) -> dict[str, float]:
         """This process's one-off costs before any scene (SapienRenderer.warm_up, then an empty frame from the
@@ -80,11 +88,13 @@ class SceneRenderer:
     def build(self, plan: ScenePlan, data_root: Path | str) -> None:
         self.clear()
         room = plan.room
-        boxes = [("floor", room.floor_box_room, room.floor_color_rgb)]
-        boxes += [(w.name, w.box_room, w.color_rgb) for w in room.walls]
-        boxes += [(s.name, s.box_room, s.color_rgb) for s in plan.supports]
-        for name, box, color in boxes:
-            self._statics.append((name, self._static_box(name, box, color)))
+        look = self.room_look = draw_room_look(room, plan.seed, plan.scene_id)
+        boxes = [("floor", room.floor_box_room, room.floor_color_rgb, look.floor)]
+        boxes += [(w.name, w.box_room, w.color_rgb, look.wall) for w in room.walls]
+        boxes += [(s.name, s.box_room, s.color_rgb, None) for s in plan.supports]
+        for name, box, color, surface in boxes:
+            self._statics.append((name, self._static_box(name, box, color, surface)))
+        self._statics += self._room_details(room, look)
         self._support_boxes = [s.box_room for s in plan.supports]
         entity_links = []
         for obj in plan.objects:
@@ -106,7 +116,7 @@ class SceneRenderer:
         for eid, index in entity_links:
             lut[eid] = index
         self._entity_to_link = lut
-        self._set_lights(plan.light)
+        self._set_lights(plan.light, look)
 
     def _add_camera(self, spec: CameraSpec):
         """A camera of another size than the base renderer's square one, made the way it makes its own (Color
@@ -121,23 +131,79 @@ class SceneRenderer:
             use_flat_brdf_lut(self.scene, cam)
         return cam
 
-    def _static_box(self, name: str, box, color):
+    def _static_box(
+        self, name: str, box, color, surface: Surface | None = None, collide: bool = True, emission=None
+    ):
+        """A static box: a plain colour, or `surface`'s texture over UVs in metres; `emission` (rgb) makes it glow."""
+        render = self.sapien.render
         lo, hi = np.array(box[0]), np.array(box[1])
         half = ((hi - lo) / 2.0).tolist()
         builder = self.scene.create_actor_builder()
-        material = self.sapien.render.RenderMaterial(base_color=[*color, 1.0], roughness=0.8)
-        builder.add_box_visual(half_size=half, material=material)
-        builder.add_box_collision(half_size=half)
-        builder.set_initial_pose(self.sapien.Pose(((lo + hi) / 2.0).tolist()))
-        return builder.build_static(name=name)
+        if collide:
+            builder.add_box_collision(half_size=half)
+        material = render.RenderMaterial(base_color=[*color, 1.0], roughness=0.8)
+        if emission is not None:
+            material.emission = [*emission, 1.0]
+        if surface is None:
+            builder.add_box_visual(half_size=half, material=material)
+        entity = builder.build_entity()
+        if surface is not None:
+            material.roughness, material.specular = surface.roughness, surface.specular
+            material.base_color_texture = self.base.texture(surface.texture)
+            body = render.RenderBodyComponent()
+            body.attach(render.RenderShapeTriangleMesh(*box_mesh(lo, hi, surface.tile_m), material))
+            entity.add_component(body)
+        entity.name = name
+        entity.pose = self.sapien.Pose(((lo + hi) / 2.0).tolist())
+        self.scene.add_entity(entity)
+        return entity
 
-    def _set_lights(self, light: LightSpec) -> None:
-        a = light.ambient
+    def _room_details(self, room, look: RoomLook) -> list:
+        """Skirting boards along each wall's inner face, and the window pane; (name, entity) pairs."""
+        out, t = [], look.skirting_depth_m
+        for w in room.walls if look.skirting_height_m > 0 else ():
+            lo, hi = np.array(w.box_room[0], float), np.array(w.box_room[1], float)
+            axis = 0 if w.normal_room[0] != 0 else 1
+            if w.normal_room[axis] > 0:
+                lo[axis], hi[axis] = hi[axis], hi[axis] + t
+            else:
+                lo[axis], hi[axis] = lo[axis] - t, lo[axis]
+            hi[2] = look.skirting_height_m
+            box = (tuple(lo), tuple(hi))
+            out.append(
+                (
+                    f"skirting_{w.name}",
+                    self._static_box(f"skirting_{w.name}", box, look.skirting_rgb, collide=False),
+                )
+            )
+        if look.window is not None:
+            win = look.window
+            wall = next(w for w in room.walls if w.name == win.wall)
+            c, (width, height) = np.array(win.centre_room), win.size_m
+            axis = 0 if wall.normal_room[0] != 0 else 1
+            half = np.array([width / 2, width / 2, height / 2])
+            half[axis] = 0.003
+            c[axis] += 0.003 * wall.normal_room[axis]
+            box = (tuple(c - half), tuple(c + half))
+            out.append(
+                ("window", self._static_box("window", box, win.sky_rgb, collide=False, emission=win.sky_rgb))
+            )
+        return out
+
+    def _set_lights(self, light: LightSpec, look: RoomLook) -> None:
+        a, f = light.ambient * (0.5 + 0.5 * look.fill_scale), look.fill_scale
         self.scene.set_ambient_light([a, a, a])
         self._lights = [
-            self.scene.add_directional_light(list(d), [w, w, w])
+            self.scene.add_directional_light(list(d), [w * f, w * f, w * f])
             for d, w in zip(light.directions, light.intensities, strict=True)
         ]
+        lt = look.light
+        self._lights.append(
+            self.scene.add_spot_light(
+                list(lt.position_room), list(lt.direction_room), lt.inner_fov_rad, lt.outer_fov_rad,
+                list(lt.color_rgb), shadow=True, shadow_near=0.05, shadow_far=12.0, shadow_map_size=SHADOW_MAP_PX,
+            )
+        )  # fmt: skip
 
     def clear(self) -> None:
         for art in self.articulations.values():
@@ -328,6 +394,42 @@ class SceneRenderer:
             if deepest < -tol_m:
                 out.append(Penetration(a, b, deepest))
         return out
+
+
+SHADOW_MAP_PX = 1024
+
+
+def box_mesh(lo, hi, tile_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices, triangles, normals, uvs) of the box [lo, hi] about its centre: 6 faces of 4 vertices, wound
+    counter-clockwise seen from outside; UVs are room coordinates over `tile_m` (a floor by x and y, a wall
+    by its horizontal axis and z), so textures keep their size and meet across boxes."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    centre = (lo + hi) / 2.0
+    verts, tris, normals, uvs = [], [], [], []
+    uv_axes = {0: (1, 2), 1: (0, 2), 2: (0, 1)}
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3  # e_b x e_c = e_a
+        for sign, level in ((-1.0, lo[a]), (1.0, hi[a])):
+            quad = [(lo[b], lo[c]), (hi[b], lo[c]), (hi[b], hi[c]), (lo[b], hi[c])]
+            if sign < 0:
+                quad = quad[::-1]
+            base = len(verts)
+            for qb, qc in quad:
+                p = np.zeros(3)
+                p[a], p[b], p[c] = level, qb, qc
+                verts.append(p - centre)
+                n = np.zeros(3)
+                n[a] = sign
+                normals.append(n)
+                u, v = uv_axes[a]
+                uvs.append((p[u] / tile_m, p[v] / tile_m))
+            tris += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
+    return (
+        np.asarray(verts, np.float32),
+        np.asarray(tris, np.uint32),
+        np.asarray(normals, np.float32),
+        np.asarray(uvs, np.float32),
+    )
 
 
 def _corners(lo, hi) -> list[list[float]]:
