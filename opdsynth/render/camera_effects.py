@@ -26,10 +26,10 @@ BLURS = ("none", "gaussian", "defocus")
 class CameraEffects:
     """Ranges, each drawn uniformly per image."""
 
-    exposure_ev_range: tuple[float, float] = (-1.4, 1.0)  # stops: light x 2**ev, in linear light
+    exposure_ev_range: tuple[float, float] = (-1.6, 1.2)  # stops: light x 2**ev, in linear light
     white_balance_range: tuple[float, float] = (-0.18, 0.18)  # warm (+) / cool (-): red x (1+w), blue x (1-w)
     tint_range: tuple[float, float] = (-0.06, 0.06)  # green x (1+t): the magenta-green error of auto WB
-    gamma_range: tuple[float, float] = (0.8, 1.25)  # the tone curve: out = srgb ** gamma (>1 darker, contrastier)
+    gamma_range: tuple[float, float] = (0.78, 1.3)  # the tone curve: out = srgb ** gamma (>1 darker, contrastier)
     contrast_range: tuple[float, float] = (0.85, 1.2)  # around mid grey, after the gamma
     vignette_range: tuple[float, float] = (0.0, 0.35)  # light lost in the corners (fraction)
     # sigma in levels of 255 after the tone curve, the same everywhere: the gamma's steep slope in the shadows
