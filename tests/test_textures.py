@@ -11,7 +11,7 @@ import pytest
 
 from opdsynth.render.randomize import LINK_TEXTURES, MaterialRandomization, draw_materials
 from opdsynth.render.textures import KINDS, PALETTES, PATTERNS, TextureSpec, texture_file, texture_image
-from opdsynth.scenes.room_look import FLOORS, WALLS, draw_room_look, room_look_record
+from opdsynth.scenes.room_look import FLOORS, SUPPORTS, WALLS, draw_room_look, room_look_record
 from opdsynth.scenes.sapien_scene import box_mesh
 
 
@@ -75,6 +75,7 @@ def test_room_look_is_a_pure_draw_with_a_plain_record():
     assert looks[0] == draw_room_look(room, 0, 1_000_000) and looks[0] != looks[1]
     assert {lk.floor.texture.kind for lk in looks} == set(FLOORS)
     assert {lk.wall.texture.kind for lk in looks} == set(WALLS)
+    assert {lk.support.texture.kind for lk in looks} == set(SUPPORTS)
     assert {lk.light.kind for lk in looks} == {"ceiling", "window"}
     for lk in looks:
         rec = room_look_record(lk)

@@ -1,5 +1,5 @@
-"""How a scene's room looks: floor and wall textures, skirting boards, and its shadowed light (a ceiling lamp or
-a window). A pure draw per scene from its own stream (`scene_rng(seed, scene_id, "room_look")`), so a scene
+"""How a scene's room looks: floor, wall and support textures, skirting boards, and its shadowed light (a ceiling
+lamp or a window). A pure draw per scene from its own stream (`scene_rng(seed, scene_id, "room_look")`), so a scene
 plan's other draws do not move; sapien_scene.py builds it, `room_look_record` is what the scene record holds.
 
 Frames and units: the room frame of scenes/records.py (z up, floor at z = 0), metres, radians; colours linear RGB
@@ -20,6 +20,7 @@ from opdsynth.scenes.records import RoomSpec, Vec3, scene_rng
 
 FLOORS = {"wood": 0.5, "tiles": 0.25, "carpet": 0.25}  # kind: probability
 WALLS = {"paint": 0.85, "tiles": 0.15}
+SUPPORTS = {"wood": 0.6, "paint": 0.4}  # tables and counters under objects
 TILE_M = {"wood": 1.6, "tiles": 1.2, "carpet": 0.8, "paint": 1.5}  # metres one texture repeat covers
 ROUGHNESS = {"wood": (0.35, 0.6), "tiles": (0.15, 0.35), "carpet": (0.9, 1.0), "paint": (0.7, 0.95)}
 SPECULAR = {"wood": 0.4, "tiles": 0.6, "carpet": 0.05, "paint": 0.2}
@@ -64,6 +65,7 @@ class RoomLook:
     light: RoomLight
     window: Window | None  # with a window light
     fill_scale: float  # the plan's ambient and directional lights are scaled by this (the room light is the key)
+    support: Surface  # every support box of the scene
 
 
 def _pick(rng: np.random.Generator, probs: dict[str, float]) -> str:
@@ -113,7 +115,8 @@ def draw_room_look(room: RoomSpec, seed: int, scene_id: int) -> RoomLook:
     color = tuple(float(c * power) for c in kelvin_to_rgb(kelvin))
     light = RoomLight(kind, pos, direction, color, kelvin, fov, 0.6 * fov)
     fill = float(rng.uniform(0.35, 0.7))
-    return RoomLook(floor, wall, height, 0.008, skirting_rgb, light, window, fill)
+    support = _surface(rng, _pick(rng, SUPPORTS))
+    return RoomLook(floor, wall, height, 0.008, skirting_rgb, light, window, fill, support)
 
 
 def room_look_record(look: RoomLook) -> dict:
@@ -121,6 +124,7 @@ def room_look_record(look: RoomLook) -> dict:
     rec = asdict(look)
     rec["floor"]["texture"] = texture_record(look.floor.texture)
     rec["wall"]["texture"] = texture_record(look.wall.texture)
+    rec["support"]["texture"] = texture_record(look.support.texture)
     for key in ("position_room", "direction_room", "color_rgb"):
         rec["light"][key] = list(rec["light"][key])
     rec["skirting_rgb"] = list(look.skirting_rgb)

@@ -1,7 +1,7 @@
 """A ScenePlan in SAPIEN 3: static boxes for the floor, walls and supports, one articulation per object loaded at
 its scale (`loader.scale`, which scales the meshes, the joint origins and the prismatic limits) and pose.
 
-The room's look (scenes/room_look.py, drawn per scene from its seed): floor and walls textured (procedural
+The room's look (scenes/room_look.py, drawn per scene from its seed): floor, walls and supports textured (procedural
 textures of render/textures.py over UVs in metres, so a texture keeps its scale on any wall), skirting boards
 (visual only: nothing collides with them), and one shadowed spot light, a ceiling lamp or a window (an emissive
 pane on a wall with the light just inside it), over the plan's ambient and two directional lights scaled by the
@@ -91,7 +91,7 @@ class SceneRenderer:
         look = self.room_look = draw_room_look(room, plan.seed, plan.scene_id)
         boxes = [("floor", room.floor_box_room, room.floor_color_rgb, look.floor)]
         boxes += [(w.name, w.box_room, w.color_rgb, look.wall) for w in room.walls]
-        boxes += [(s.name, s.box_room, s.color_rgb, None) for s in plan.supports]
+        boxes += [(s.name, s.box_room, s.color_rgb, look.support) for s in plan.supports]
         for name, box, color, surface in boxes:
             self._statics.append((name, self._static_box(name, box, color, surface)))
         self._statics += self._room_details(room, look)
