@@ -123,6 +123,7 @@ def camera_record(draw: CameraDraw) -> dict:
 # ---- applying a draw ------------------------------------------------------------------------------------------
 
 NOISE_LEVELS_PER_SIGMA = 32.0  # the noise tile: 128 + 32 N(0, 1) in uint8 (clipped at 4 sigma)
+NOISE_GRAIN_PX = 0.7
 _LEVELS = np.arange(256, dtype=np.float64) / 255.0
 _SRGB_TO_LINEAR = np.where(_LEVELS <= 0.04045, _LEVELS / 12.92, ((_LEVELS + 0.055) / 1.055) ** 2.4)
 
@@ -139,8 +140,15 @@ def tone_table(draw: CameraDraw) -> np.ndarray:
 def noise_tile(height: int, width: int) -> np.ndarray:
     """A fixed field of Gaussian noise, 2H x 2W x 3 uint8 (128 + 32 N(0, 1)), made once per process from a fixed
     seed; an image takes the H x W window at its drawn offset. Drawing 200,000 normals per image would cost more
-    than the rest of the effects together."""
+    than the rest of the effects together. The grain is that of a phone's picture after its denoiser and a
+    downscale: correlated over about a pixel (Gaussian, sigma 0.7 px, then back to unit variance), which
+    also keeps the JPEG and PNG that follow about as cheap as for a clean picture (white pixel noise made them
+    dearer by a few ms)."""
+    import cv2
+
     n = np.random.default_rng(20240611).standard_normal((2 * height, 2 * width, 3), dtype=np.float32)
+    n = cv2.GaussianBlur(n, (5, 5), NOISE_GRAIN_PX, borderType=cv2.BORDER_REFLECT)
+    n /= n.std()
     tile = np.clip(np.round(128.0 + NOISE_LEVELS_PER_SIGMA * n), 0, 255).astype(np.uint8)
     tile.setflags(write=False)
     return tile
