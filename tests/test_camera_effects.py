@@ -44,7 +44,7 @@ def test_draws_are_pure_per_image_and_within_ranges():
     for d in draws:
         assert cfg.gamma_range[0] <= d.gamma <= cfg.gamma_range[1]
         assert cfg.contrast_range[0] <= d.contrast <= cfg.contrast_range[1]
-        assert cfg.vignette_range[0] <= d.vignette <= cfg.vignette_range[1]
+        assert d.vignette == 0.0 or cfg.vignette_range[0] <= d.vignette <= cfg.vignette_range[1]
         assert d.noise_sigma == 0.0 or cfg.noise_sigma_range[0] <= d.noise_sigma <= cfg.noise_sigma_range[1]
         assert d.blur in BLURS and (d.blur == "none") == (d.blur_px == 0.0)
         assert d.jpeg_quality == 0 or cfg.jpeg_quality_range[0] <= d.jpeg_quality <= cfg.jpeg_quality_range[1]
@@ -54,6 +54,7 @@ def test_draws_are_pure_per_image_and_within_ranges():
     assert abs(share(lambda d: d.blur != "none") - cfg.blur_probability) < 0.1
     assert abs(share(lambda d: d.jpeg_quality > 0) - cfg.jpeg_probability) < 0.1
     assert abs(share(lambda d: d.noise_sigma > 0) - cfg.noise_probability) < 0.1
+    assert abs(share(lambda d: d.vignette > 0) - cfg.vignette_probability) < 0.1
     assert json.loads(json.dumps(camera_record(a))) == camera_record(a)  # plain data
     assert set(camera_record(a)) == {f.name for f in fields(a)}
 

@@ -31,15 +31,16 @@ class CameraEffects:
     tint_range: tuple[float, float] = (-0.06, 0.06)  # green x (1+t): the magenta-green error of auto WB
     gamma_range: tuple[float, float] = (0.78, 1.3)  # the tone curve: out = srgb ** gamma (>1 darker, contrastier)
     contrast_range: tuple[float, float] = (0.85, 1.2)  # around mid grey, after the gamma
-    vignette_range: tuple[float, float] = (0.0, 0.35)  # light lost in the corners (fraction)
+    vignette_probability: float = 0.6  # else none
+    vignette_range: tuple[float, float] = (0.05, 0.35)  # light lost in the corners (fraction)
     # sigma in levels of 255 after the tone curve, the same everywhere: the gamma's steep slope in the shadows
     # about undoes shot noise's sqrt(signal), so a photo's noise is nearly level-free in sRGB
-    noise_probability: float = 0.6  # else none (a phone's picture scaled down to 256 px keeps little)
-    noise_sigma_range: tuple[float, float] = (0.8, 3.5)
+    noise_probability: float = 0.35  # else none (a phone's picture scaled down to 256 px keeps little)
+    noise_sigma_range: tuple[float, float] = (0.6, 2.5)
     blur_probability: float = 0.5  # else sharp
     defocus_fraction: float = 0.35  # of the blurred images: a disc (defocus) instead of a Gaussian (shake, optics)
     blur_px_range: tuple[float, float] = (0.4, 1.3)  # Gaussian sigma, or the disc's radius, in pixels
-    jpeg_probability: float = 0.7  # else no lossy re-encoding
+    jpeg_probability: float = 0.6  # else no lossy re-encoding
     jpeg_quality_range: tuple[float, float] = (40.0, 92.0)
 
     def __post_init__(self) -> None:
@@ -81,6 +82,7 @@ class CameraDraw:
     jpeg_quality: int  # 0: none
 
 
+@lru_cache(maxsize=4096)  # the writer and, after the object's last render, its image record each ask for it
 def draw_camera_effects(cfg: CameraEffects, seed: int, model_id: int, image_name: str) -> CameraDraw:
     """One image's camera, from its own stream: every written image (plain or composite) draws its own."""
     rng = object_rng(seed, model_id, f"randomize.camera:{image_name}")
@@ -98,6 +100,8 @@ def draw_camera_effects(cfg: CameraEffects, seed: int, model_id: int, image_name
     )
     blur = ("defocus" if defocus < cfg.defocus_fraction else "gaussian") if blurred else "none"
     jpeg, quality = rng.random() < cfg.jpeg_probability, int(round(rng.uniform(*cfg.jpeg_quality_range)))
+    if rng.random() >= cfg.vignette_probability:
+        vignette = 0.0
     return CameraDraw(
         ev, gains, gamma, contrast, vignette, sigma if noisy else 0.0, offset, blur, blur_px if blurred else 0.0,
         quality if jpeg else 0,
