@@ -396,7 +396,7 @@ class SceneRenderer:
         return out
 
 
-SHADOW_MAP_PX = 1024
+SHADOW_MAP_PX = 512  # a 1024 px map cost lavapipe about 10 CPU ms more a 256 px render (48 against 57 ms)
 
 
 def box_mesh(lo, hi, tile_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
