@@ -1,11 +1,12 @@
-"""Domain randomisation of looks only: light, materials and sensor depth. Labels never depend on it.
+"""Domain randomisation of looks only: light, materials, sensor depth and the camera. Labels never depend on it.
 
 A `RandomizeConfig` (presets `none`, `light`, `full`, details from a JSON file) says what varies and within which
 ranges. Every draw is a pure function of (config, seed, object id, image stem), made from its own numpy Generator
 (`plan.object_rng`), so any image can be rendered again alone; the draws are written into the image record
 (`opdsynth.randomization`, docs/dataset_format.md). Masks, boxes and motion come from the segmentation and joint
 poses, which neither light nor material touch, and the depth noise (render/depth_noise.py) is applied to the
-saved depth only, after compositing, from the exact depth that the pipeline keeps.
+saved depth only, after compositing, from the exact depth that the pipeline keeps; the camera's effects
+(render/camera_effects.py) to each written RGB image only, after compositing, one draw per image name.
 """
 
 from __future__ import annotations
@@ -17,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from opdsynth.render.camera_effects import CameraDraw, CameraEffects, camera_record
 from opdsynth.render.depth_noise import DepthNoise
 from opdsynth.render.seeds import object_rng
+from opdsynth.render.textures import TextureSpec, draw_texture, texture_record
 
 PRESETS = ("none", "light", "full")
 
@@ -40,14 +43,19 @@ class LightRandomization:
 @dataclass(frozen=True)
 class MaterialRandomization:
     """Per render and per link: roughness, metallic and specular shifted on every mesh part of the link (then
-    clipped to [0, 1]); on a seeded fraction of the links a new uniform base colour (texture cleared, alpha
-    kept)."""
+    clipped to [0, 1]); on a seeded fraction of the links a new look (alpha kept): a uniform base colour
+    (texture cleared) or, for `texture_fraction` of them, a procedural texture (render/textures.py: wood,
+    paint or brushed metal, `LINK_TEXTURES`)."""
 
     roughness_jitter: float = 0.3  # shift drawn in [-j, j]
     metallic_jitter: float = 0.2
     specular_jitter: float = 0.3
     recolor_fraction: float = 0.3
     color_value_range: tuple[float, float] = (0.15, 0.95)  # HSV value of a new colour (saturation up to 0.8)
+    texture_fraction: float = 0.5  # of the recoloured links: a texture instead of a uniform colour
+
+
+LINK_TEXTURES = ("wood", "paint", "metal")  # kinds of render/textures.py that a link may get
 
 
 @dataclass(frozen=True)
@@ -67,6 +75,7 @@ class RandomizeConfig:
     materials: MaterialRandomization | None = None
     depth: DepthNoise | None = None
     environment: EnvironmentRandomization | None = None
+    camera: CameraEffects | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -74,7 +83,7 @@ class RandomizeConfig:
 
     @property
     def enabled(self) -> bool:
-        return any(s is not None for s in (self.light, self.materials, self.depth, self.environment))
+        return any(s is not None for s in (self.light, self.materials, self.depth, self.environment, self.camera))
 
 
 SECTIONS = {
@@ -82,12 +91,13 @@ SECTIONS = {
     "materials": MaterialRandomization,
     "depth": DepthNoise,
     "environment": EnvironmentRandomization,
+    "camera": CameraEffects,
 }
 
 
 def preset(name: str) -> RandomizeConfig:
-    """`none`: today's images, byte for byte; `light`: light only; `full`: light, materials, depth noise and
-    environment maps."""
+    """`none`: today's images, byte for byte; `light`: light only; `full`: light, materials, depth noise,
+    environment maps and the camera's effects."""
     if name not in PRESETS:
         raise ValueError(f"--randomize {name!r}: expected one of {', '.join(PRESETS)}")
     if name == "none":
@@ -95,7 +105,12 @@ def preset(name: str) -> RandomizeConfig:
     if name == "light":
         return RandomizeConfig("light", LightRandomization())
     return RandomizeConfig(
-        "full", LightRandomization(), MaterialRandomization(), DepthNoise(), EnvironmentRandomization()
+        "full",
+        LightRandomization(),
+        MaterialRandomization(),
+        DepthNoise(),
+        EnvironmentRandomization(),
+        CameraEffects(),
     )
 
 
@@ -237,6 +252,7 @@ class LinkMaterialDraw:
     metallic_shift: float
     specular_shift: float
     base_color: tuple[float, float, float] | None  # None: the part keeps its colour and texture
+    texture: TextureSpec | None = None  # with a base colour: this texture over it (None: the colour alone)
 
 
 def _hsv_to_rgb(h: float, s: float, v: float) -> tuple[float, float, float]:
@@ -256,7 +272,10 @@ def draw_materials(
         shifts = rng.uniform(-1.0, 1.0, 3) * (cfg.roughness_jitter, cfg.metallic_jitter, cfg.specular_jitter)
         recolor, h, s, v = rng.random(), rng.random(), rng.uniform(0.0, 0.8), rng.uniform(*cfg.color_value_range)
         color = tuple(float(c) for c in _hsv_to_rgb(h, s, v)) if recolor < cfg.recolor_fraction else None
-        out.append(LinkMaterialDraw(link, *(float(x) for x in shifts), color))
+        textured, spec = rng.random() < cfg.texture_fraction, draw_texture(rng, LINK_TEXTURES)  # drawn last
+        out.append(
+            LinkMaterialDraw(link, *(float(x) for x in shifts), color, spec if color and textured else None)
+        )
     return tuple(out)
 
 
@@ -291,8 +310,10 @@ def randomization_record(
     depth_exact_file: str | None,
     render_stem: str,
     environment: str | None = None,
+    camera: CameraDraw | None = None,
 ) -> dict:
-    """What was drawn for one image, as written to `opdsynth.randomization`."""
+    """What was drawn for one image, as written to `opdsynth.randomization`; `camera` is the image's own draw
+    (camera_effects.draw_camera_effects with the image's name)."""
     rec: dict = {"preset": cfg.preset}
     if light is not None:
         rec["light"] = {
@@ -309,6 +330,7 @@ def randomization_record(
                 "metallic_shift": m.metallic_shift,
                 "specular_shift": m.specular_shift,
                 "base_color": None if m.base_color is None else list(m.base_color),
+                "texture": None if m.texture is None else texture_record(m.texture),
             }
             for m in materials
         ]
@@ -320,4 +342,6 @@ def randomization_record(
             "render_stem": render_stem,  # the draw is this render's, shared by its plain and +bg images
             "exact_file_name": depth_exact_file,
         }
+    if camera is not None:
+        rec["camera"] = camera_record(camera)
     return rec
