@@ -46,11 +46,11 @@ def _run_config(v: dict):
 
     shard = _parse_shard(v["shard"])
     run = {"shard": shard, "merge": shard is None}
-    if v["scenes"]:  # a scene reads the image size and the mask format of the render settings
-        picture = RenderConfig(size=v["size"], rle=v["rle"])
+    looks = randomize_config(v["randomize"], v["randomize_file"], v["keep_exact_depth"], v["envmaps"])
+    if v["scenes"]:  # a scene reads the image size, the mask format and the looks of the render settings
+        picture = RenderConfig(size=v["size"], rle=v["rle"], randomize=looks)
         scene = build_config(SceneConfig, rows_of(SceneConfig), v, render=picture, views=v["views"])
         return build_config(RunConfig, rows_of(RunConfig), v, scenes=ScenesJob(scene, v["scenes"]), **run)
-    looks = randomize_config(v["randomize"], v["randomize_file"], v["keep_exact_depth"], v["envmaps"])
     render = build_config(RenderConfig, rows_of(RenderConfig), v, randomize=looks)
     return build_config(RunConfig, rows_of(RunConfig), v, render=render, **run)
 

@@ -68,8 +68,7 @@ RENDER_OPTIONS = (
 
 OBJECTS_READ = (  # options that only an object run reads
     "random_states", "backgrounds_per_image", "backgrounds", "resample_views", "min_part_pixels",
-    "randomize_fixed_links", "max_mesh_mb", "supersample", "randomize", "randomize_file", "keep_exact_depth",
-    "envmaps", "shader", "spp", "encode_threads",
+    "randomize_fixed_links", "max_mesh_mb", "supersample", "envmaps", "shader", "spp", "encode_threads",
 )  # fmt: skip
 SCENES_READ = ("flavour", "camera", "min_part_frac", "scene_states", "distractors")  # only a scene run reads these
 ALL = tuple(o.name for o in RENDER_OPTIONS)

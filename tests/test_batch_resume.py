@@ -90,7 +90,7 @@ def test_scene_rerun_renders_nothing_unless_a_setting_that_changes_its_bytes_cha
     "flags, kind",
     [
         (["--scenes", "1", "--random-states", "2"], "--random-states"),
-        (["--scenes", "1", "--randomize", "full"], "--randomize"),
+        (["--scenes", "1", "--envmaps", "."], "--envmaps"),
         (["--scenes", "1", "--backgrounds-per-image", "2", "--encode-threads", "0"], "--backgrounds-per-image, --encode-threads"),
         (["--flavour", "opdmulti"], "--flavour"),
     ],

@@ -345,7 +345,8 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
         else _SensorDepth(rz.depth, intrinsic_K(cfg.size, cfg.fov_deg), task.seed, obj.model_id)
     )
     camera = None if rz.camera is None else CameraLook(rz.camera, task.seed, obj.model_id)
-    looks = [_draw_looks(renderer, task, plan, item) for item in plan.items]
+    n_lights, model_id = len(plan.light.directions), obj.model_id
+    looks = [draw_looks(rz, renderer, task.seed, model_id, item.stem(model_id), n_lights) for item in plan.items]
     out, kept = _Rendered([], []), [None] * len(plan.items)
     current_state, poses = None, {}
     for i in render_order(looks, _current_environment(renderer, rz)):
@@ -357,7 +358,7 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
             current_state = item.state
         T_world_cam = np.array(item.view.T_world_cam)
         t0 = time.perf_counter()
-        _set_looks(renderer, rz, looks[i])
+        set_looks(renderer, rz, looks[i])
         frame = renderer.render(T_world_cam)
         out.render_s += time.perf_counter() - t0
         out.renders += 1
@@ -403,24 +404,23 @@ def _current_environment(renderer, rz) -> str | None:
     return next((n for n, m in maps.items() if str(m.ktx) == renderer.environment_ktx), None)
 
 
-def _draw_looks(renderer, task: ObjectTask, plan, item) -> _Looks:
-    """This render's light, materials and environment map, drawn (pure: from the seed, object and stem)."""
-    rz, model_id = task.config.randomize, task.record.model_id
+def draw_looks(rz, renderer, seed: int, task_id: int, stem: str, lights: int) -> _Looks:
+    """One render's light, materials and environment map, drawn (pure: from the seed, the task's id (a model or
+    a scene) and the render's stem) for `renderer`'s links and maps; objects and scenes alike."""
     if not rz.enabled:
         return _Looks()
-    stem = item.stem(model_id)
     env = light = materials = None
     if rz.environment is not None:
         maps = renderer.environment_maps(rz.environment.folder)
-        env = draw_environment(rz.environment, task.seed, model_id, stem, sorted(maps))
+        env = draw_environment(rz.environment, seed, task_id, stem, sorted(maps))
     if rz.light is not None:
-        light = draw_light(rz.light, task.seed, model_id, stem, len(plan.light.directions))
+        light = draw_light(rz.light, seed, task_id, stem, lights)
     if rz.materials is not None:
-        materials = draw_materials(rz.materials, task.seed, model_id, stem, renderer.link_names)
+        materials = draw_materials(rz.materials, seed, task_id, stem, renderer.link_names)
     return _Looks(light, materials, env)
 
 
-def _set_looks(renderer, rz, looks: _Looks) -> None:
+def set_looks(renderer, rz, looks: _Looks) -> None:
     """Set a render's drawn looks in full. Nothing is set without randomisation: today's pictures, byte for
     byte."""
     if rz.environment is not None:

@@ -154,6 +154,9 @@ class SapienRenderer:
         self.articulation = None
         self._materials: list | None = None  # (link name, RenderMaterial, original values) once asked for
         self._recolored: set[int] = set()  # parts whose colour a draw replaced
+        self.look_articulations: list[tuple[str, object]] | None = (
+            None  # a scene's objects (look_at_articulations)
+        )
         self._environment: str | None = None  # the KTX file of the environment map set, if any
         self._cubemaps: dict[str, object] = {}  # loaded RenderCubemaps by file
         self._environment_sets: dict[str | None, dict[str, EnvironmentMap]] = {}
@@ -223,17 +226,30 @@ class SapienRenderer:
             lt.pose = self.sapien.Pose([0, 0, 0], self.sapien.math.shortest_rotation([1, 0, 0], list(d)))
 
     def _material_parts(self) -> list:
-        """Every mesh part's material of the loaded object, with its values as loaded (each load copies them)."""
+        """Every mesh part's material of the loaded object (or of `look_articulations`, a scene's), with its link's
+        key and its values as loaded (each load copies them)."""
         if self._materials is None:
             sapien, self._materials = self.sapien, []
-            for link in self.articulation.get_links():
-                body = link.entity.find_component_by_type(sapien.render.RenderBodyComponent)
-                for shape in body.render_shapes if body else []:
-                    for part in shape.get_parts():
-                        m = part.material
-                        loaded = (list(m.base_color), m.base_color_texture, m.roughness, m.metallic, m.specular)
-                        self._materials.append((link.name, m, loaded))
+            for prefix, art in self.look_articulations or [("", self.articulation)]:
+                for link in art.get_links():
+                    body = link.entity.find_component_by_type(sapien.render.RenderBodyComponent)
+                    for shape in body.render_shapes if body else []:
+                        for part in shape.get_parts():
+                            m = part.material
+                            loaded = (
+                                list(m.base_color),
+                                m.base_color_texture,
+                                m.roughness,
+                                m.metallic,
+                                m.specular,
+                            )
+                            self._materials.append((prefix + link.name, m, loaded))
         return self._materials
+
+    def look_at_articulations(self, keyed: list[tuple[str, object]] | None) -> None:
+        """Material draws act on these (key prefix, articulation) pairs from now on (a scene's objects); None:
+        the loaded object."""
+        self.look_articulations, self._materials, self._recolored = keyed, None, set()
 
     def texture(self, spec: TextureSpec):
         """The procedural texture `spec` as a SAPIEN texture: made into a cached PNG the first time ever

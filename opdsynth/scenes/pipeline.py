@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +30,13 @@ from opdsynth.dataset.writer import (
     image_record,
     write_depth_png,
     write_rgb_png,
+    write_sensor_depth_png,
 )
 from opdsynth.render.annotate import annotate_part, build_motion
-from opdsynth.render.pipeline import check_limits, scaled_part
+from opdsynth.render.camera_effects import CameraLook, draw_camera_effects, with_camera
+from opdsynth.render.depth_noise import RenderSensorDepth
+from opdsynth.render.pipeline import check_limits, draw_looks, scaled_part, set_looks
+from opdsynth.render.randomize import depth_rng, randomization_record
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, frame_name, object_key
 from opdsynth.scenes.geometry import object_geometry
@@ -44,6 +48,7 @@ from opdsynth.scenes.plan import (
     SceneView,
     draw_open_state,
 )
+from opdsynth.scenes.room_look import room_look_record
 from opdsynth.scenes.sapien_scene import SceneFrame, SceneRenderer
 from opdsynth.scenes.states import acceptable, opened
 
@@ -126,9 +131,10 @@ def annotate_view(
     return out
 
 
-def scene_record(plan: ScenePlan, scene_state: SceneState, draws: dict | None = None) -> dict:
-    """The `opdsynth.scene` block of an image: the room, the supports, the distractors, every object's scale, pose
-    and state, which draw of its state the image shows and the scene's `draws` (scene_draws)."""
+def scene_record(plan: ScenePlan, scene_state: SceneState, draws: dict | None = None, room_look=None) -> dict:
+    """The `opdsynth.scene` block of an image: the room (and its look: room_look.room_look_record), the supports,
+    the distractors, every object's scale, pose and state, which draw of its state the image shows and the
+    scene's `draws` (scene_draws)."""
     state = {o.instance: o for o in scene_state.objects}
     room = plan.room
     return {
@@ -160,6 +166,7 @@ def scene_record(plan: ScenePlan, scene_state: SceneState, draws: dict | None = 
         ],
         "state_attempt": scene_state.attempt,
         "draws": draws or {},
+        "room_look": None if room_look is None else room_look_record(room_look),
         "objects": [
             {
                 "instance": o.instance,
@@ -225,11 +232,28 @@ class Shot:
     T_room_cam: np.ndarray
     frame: SceneFrame
     annotations: list  # annotate_view's (fields, PartAnnotation)
+    looks: object = None  # render.pipeline.draw_looks's draw for this render (None: not randomised)
 
 
 def rgb_sha256(rgb: np.ndarray) -> str:
-    """The hash of an image's pixels (and shape), to find an image that repeats another."""
+    """The hash of an image's pixels (and shape), as written (`rgb_sha256` of its record)."""
     return hashlib.sha256(repr(rgb.shape).encode() + np.ascontiguousarray(rgb).tobytes()).hexdigest()
+
+
+def content_sha256(frame: SceneFrame) -> str:
+    """The hash of what a render shows whatever its looks: its depth and segmentation. Two renders with the same
+    are the same picture under the same light (without randomisation, byte for byte): the second is not written,
+    and which ones are written never depends on the looks, so labels are those of `--randomize none`."""
+    h = hashlib.sha256(repr(frame.depth_m.shape).encode())
+    h.update(np.ascontiguousarray(frame.depth_m).tobytes())
+    h.update(np.ascontiguousarray(frame.link_ids).tobytes())
+    return h.hexdigest()
+
+
+def scene_randomize(config: SceneConfig):
+    """What a scene randomises of `--randomize`: light, object materials, sensor depth and camera effects; no
+    environment map (the room's walls hide it)."""
+    return replace(config.render.randomize, environment=None)
 
 
 def shows_opening(shot: Shot, min_openness: float) -> bool:
@@ -243,14 +267,16 @@ def shoot_state(renderer: SceneRenderer, plan: ScenePlan, config: SceneConfig, s
     poses (state 0 gives them)."""
     renderer.set_state(state)
     poses = {key: renderer.joint_pose_room(*key) for key in joints}
-    shots = []
+    shots, rz = [], scene_randomize(config)
     views = plan.views_of(state)
     for view in views:
         T = np.array(view.T_world_cam)
-        frame = renderer.render(T)
         frame_id = frame_name(config.flavour, state.index, view.index, len(views))
+        looks = draw_looks(rz, renderer, plan.seed, plan.scene_id, f"{plan.scene_id}-{frame_id}", len(plan.light.directions))  # fmt: skip
+        set_looks(renderer, rz, looks)
+        frame = renderer.render(T)
         anns = annotate_view(renderer, plan, config, frame, T, state, frame_id, poses, initial or poses)
-        shots.append(Shot(state, view, frame_id, T, frame, anns))
+        shots.append(Shot(state, view, frame_id, T, frame, anns, looks if rz.enabled else None))
     return poses, shots
 
 
@@ -281,6 +307,31 @@ def shoot_open_state(renderer, plan: ScenePlan, config: SceneConfig, k: int, joi
         next_try, state = state.attempt + 1, None
 
 
+def write_scene_image(paths: DatasetPaths, plan: ScenePlan, config: SceneConfig, shot: Shot, stem: str, K) -> str:
+    """Write one image and its depth: with `--randomize`, through the camera effects and the sensor depth (the
+    exact depth beside it with --keep-exact-depth); the sha256 of the written pixels."""
+    rz, level = scene_randomize(config), config.render.png_compression
+    rgb = shot.frame.rgb
+    if rz.camera is not None:
+        rgb = with_camera(CameraLook(rz.camera, plan.seed, plan.scene_id), rgb, stem)
+    write_rgb_png(paths.image(plan.split, stem), rgb, level)
+    if rz.depth is None or rz.depth.keep_exact:
+        write_depth_png((paths.depth if rz.depth is None else paths.depth_exact)(stem), shot.frame.depth_m, level)
+    if rz.depth is not None:
+        rng = depth_rng(plan.seed, plan.scene_id, stem)
+        noisy = RenderSensorDepth(shot.frame.depth_m, shot.frame.depth_m > 0, K, rz.depth, rng)
+        write_sensor_depth_png(paths.depth(stem), noisy.plain_mm, level)
+    return rgb_sha256(rgb)
+
+
+def scene_randomization_record(plan: ScenePlan, config: SceneConfig, shot: Shot, stem: str) -> dict:
+    """What was drawn for one scene image (`opdsynth.randomization`), as for objects."""
+    rz, looks = scene_randomize(config), shot.looks
+    exact = f"{stem}_d.png" if rz.depth is not None and rz.depth.keep_exact else None
+    camera = None if rz.camera is None else draw_camera_effects(rz.camera, plan.seed, plan.scene_id, stem)
+    return randomization_record(rz, looks.light, looks.materials, exact, stem, None, camera)
+
+
 def scene_draws(config: SceneConfig, states: list[SceneState], dropped: int, duplicates: int) -> dict:
     """What it took to render the scene's drawn states: `state_redraws` (draws beyond the first of each drawn
     state, at planning and after renders that showed none of its openings), `states_left_out` (drawn states with
@@ -305,7 +356,7 @@ def render_scene(
     (under `config_hash`: a rerun skips the scene)."""
     t0 = time.perf_counter()
     paths = DatasetPaths(Path(out_root))
-    cfg, cam = config.render, config.camera_spec
+    cam = config.camera_spec
     writer = flavour_writer(config.flavour)
     renderer.build(plan, data_root)
     for obj in plan.objects:
@@ -321,17 +372,15 @@ def render_scene(
         if state is not None:
             states.append(state)
             shots += shown
-    written, seen_rgb, duplicates = [], set(), 0
+    written, seen, duplicates = [], set(), 0
     for shot in shots:
-        digest = rgb_sha256(shot.frame.rgb)
-        if digest in seen_rgb:
+        content = content_sha256(shot.frame)
+        if content in seen:
             duplicates += 1
             continue
-        seen_rgb.add(digest)
+        seen.add(content)
         stem = f"{plan.scene_id}-{shot.frame_id}"
-        write_rgb_png(paths.image(plan.split, stem), shot.frame.rgb, cfg.png_compression)
-        write_depth_png(paths.depth(stem), shot.frame.depth_m, cfg.png_compression)
-        written.append((shot, stem, digest))
+        written.append((shot, stem, write_scene_image(paths, plan, config, shot, stem, K)))
     draws = scene_draws(config, states, dropped, duplicates)
     images, annotations, infos = [], [], {}
     for shot, stem, digest in written:
@@ -345,8 +394,10 @@ def render_scene(
             "background": None,
             "flavour": config.flavour,
             "rgb_sha256": digest,
-            "scene": scene_record(plan, shot.state, draws),
+            "scene": scene_record(plan, shot.state, draws, renderer.room_look),
         }
+        if shot.looks is not None:
+            extra["randomization"] = scene_randomization_record(plan, config, shot, stem)
         image_id = len(images) + 1
         record = scene_image_record(image_id, stem, plan, config, K, T, view, diagonal, extra)
         images.append(writer.image(record, T, K))

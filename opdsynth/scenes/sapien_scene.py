@@ -120,6 +120,7 @@ class SceneRenderer:
         for eid, index in entity_links:
             lut[eid] = index
         self._entity_to_link = lut
+        self.base.look_at_articulations([(f"{i}:", art) for i, art in self.articulations.items()])
         self._set_lights(plan.light, look)
 
     def _build_distractors(self, plan: ScenePlan, data_root: Path | str) -> None:
@@ -213,6 +214,33 @@ class SceneRenderer:
                 ("window", self._static_box("window", box, win.sky_rgb, collide=False, emission=win.sky_rgb))
             )
         return out
+
+    # ---- randomised looks (render/randomize.py; render.pipeline.draw_looks, set_looks) ---------------------
+    @property
+    def link_names(self) -> list[str]:
+        """The key of each object link for material draws: `<instance>:<link name>`."""
+        return [f"{instance}:{name}" for instance, name in self.links]
+
+    def set_light_draw(self, light) -> None:
+        """The drawn colours and directions on the plan's directional lights, the drawn ambient, both dimmed by
+        the room look's fill as the plan's are; the room's own shadowed light stays."""
+        n, f = len(light.directions), self.room_look.fill_scale
+        if n != len(self._lights) - 1:
+            raise ValueError(
+                f"a light draw of {n} lights for a scene of {len(self._lights) - 1} directional lights"
+            )
+        self.scene.set_ambient_light([c * (0.5 + 0.5 * f) for c in light.ambient_rgb])
+        for lt, d, c in zip(self._lights[:n], light.directions, light.colors_rgb, strict=True):
+            lt.color = [v * f for v in c]
+            lt.pose = self.sapien.Pose([0, 0, 0], self.sapien.math.shortest_rotation([1, 0, 0], list(d)))
+
+    def set_material_draws(self, draws) -> None:
+        self.base.set_material_draws(draws)
+
+    def set_environment_map(self, env) -> None:
+        """Scenes draw no environment map (a room's walls hide one): only None is taken."""
+        if env is not None:
+            raise ValueError("scenes are lit without environment maps")
 
     def _set_lights(self, light: LightSpec, look: RoomLook) -> None:
         a, f = light.ambient * (0.5 + 0.5 * look.fill_scale), look.fill_scale
