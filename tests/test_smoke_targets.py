@@ -43,6 +43,7 @@ SMOKED = {
     "scripts/check_motion_proofs.py": "run on the tiny demo",
     "scripts/tree_hash.py": "run on a copy of the tiny demo",
     "benchmarks/scene_quality.py": "counts the tiny demo's scenes",
+    "benchmarks/bench_looks.py": "tiny run: one sample, one view, 64 px",
     "make gpu-check": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.sh": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.py": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
@@ -133,6 +134,32 @@ def test_make_demo(demo):
     assert len(list((demo / "train").glob("*.png"))) == report["images_per_split"]["train"]
     scenes = json.loads((demo.with_name("demo_scenes") / "report.json").read_text())  # DEMO_SCENES_OUT
     assert scenes["kind"] == "scenes" and scenes["tasks"]["rendered"] == 3 and scenes["images"] > 0
+
+
+@pytest.mark.render
+@pytest.mark.timeout(360)
+def test_bench_looks_tiny(require_renderer, samples_root, tmp_path):
+    out = tmp_path / "looks.json"
+    cmd = [
+        "--samples",
+        samples_root,
+        "--objects",
+        "7179",
+        "--views",
+        "1",
+        "--random-states",
+        "0",
+        "--backgrounds-per-image",
+        "1",
+        "--size",
+        "64",
+    ]
+    p = run([sys.executable, "benchmarks/bench_looks.py", *cmd, "--out", out], 300)
+    assert p.returncode == 0, p.output
+    result = json.loads(out.read_text())
+    full = result["full"]["all"]
+    assert full["images"] > 0 and full["mean_abs_change_levels"] > result["full_without_camera"]["all"]["mean_abs_change_levels"] >= 0  # fmt: skip
+    assert set(result["targets"]) == {"mean_change_at_least_20", "spread_ratio_at_least_1.2"}
 
 
 @pytest.mark.render
