@@ -6,8 +6,10 @@ STAMP   := $(VENV)/.opdsynth-installed
 DEMO_OUT ?= out/demo
 DEMO_SCENES_OUT ?= $(DEMO_OUT)_scenes
 # Extra arguments for a tiny run (tests/test_smoke_targets.py runs every target the README names that way):
-# DEMO_ARGS to `opdsynth render` of demo; BENCH_*_ARGS to the benchmark scripts (the last of a repeated flag wins).
+# DEMO_ARGS to the object render of demo, DEMO_SCENE_ARGS to its scene render (a scene run refuses the object
+# options); BENCH_*_ARGS to the benchmark scripts (the last of a repeated flag wins).
 DEMO_ARGS ?=
+DEMO_SCENE_ARGS ?=
 BENCH_RENDER_ARGS ?=
 BENCH_RANDOMIZE_ARGS ?=
 BENCH_CPU_ARGS ?=
@@ -33,7 +35,7 @@ $(STAMP): requirements.lock pyproject.toml
 demo: setup
 	$(BIN)/opdsynth render --objects demo --out $(DEMO_OUT) $(DEMO_ARGS)
 	$(BIN)/opdsynth render --manifest $(DEMO_OUT)/assets/manifest.json --objects all --scenes 3 --views 2 \
-		--out $(DEMO_SCENES_OUT) $(DEMO_ARGS)
+		--out $(DEMO_SCENES_OUT) $(DEMO_SCENE_ARGS)
 
 test: setup
 	$(BIN)/python -m pytest -q -ra
@@ -86,8 +88,14 @@ bench-train-steps: setup
 bench-transfer: setup
 	$(BIN)/python benchmarks/transfer.py --out out/transfer
 
-# The GPU check (scripts/gpu_check.sh): on a GPU machine without a package registry, one command of at most 10
-# minutes that writes out/gpu_check.json; no `setup` (it installs from the wheels of scripts/gpu_wheels.sh).
-.PHONY: gpu-check
+# The GPU check (scripts/gpu_check.sh): on a GPU machine without a package registry, one command of at most 8
+# minutes that writes out/gpu_check.json; no `setup` (it installs from the bundle). `make gpu-bundle`, where PyPI
+# and Debian are reachable, writes that bundle: .gpu_bundle/ (at most 60 MiB; GPU_BUNDLE_PYTHON, default 3.12, or
+# `running` for this Python), what the GPU machine lacks (no torch) and its manifest.json. Carry .gpu_bundle.
+GPU_BUNDLE_PYTHON ?= 3.12
+.PHONY: gpu-check gpu-bundle
 gpu-check:
 	bash scripts/gpu_check.sh $(GPU_CHECK_ARGS)
+
+gpu-bundle: setup
+	$(BIN)/python scripts/gpu_bundle.py build --out .gpu_bundle --python $(GPU_BUNDLE_PYTHON)

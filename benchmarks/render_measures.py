@@ -2,7 +2,7 @@
 
 The raw floor (render + one PNG encode per frame), a fresh process's first frame, `opdsynth render` run as a user
 runs it (a fresh CLI process; CPU seconds of it and of the workers it waited for), views of one state drawn
-together, memory over many renders, and `run_render` at 1 and 2 workers. Temporary folders they make are removed
+together, memory over many renders, and `run_dataset` at 1 and 2 workers. Temporary folders they make are removed
 before they return, whatever happens.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from opdsynth.assets.relabel import relabel_parts
-from opdsynth.batch.runner import RunConfig, run_render
+from opdsynth.batch.runner import RunConfig, run_dataset
 from opdsynth.render.pipeline import current_rss_mb
 from opdsynth.render.plan import RenderConfig, plan_object
 from opdsynth.render.sapien_renderer import SapienRenderer
@@ -278,7 +278,7 @@ def cpu_s() -> float:
 
 
 def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2, one_core: bool = False) -> dict:
-    """One `run_render` over `root`; with `one_core` the run (and the workers it spawns) may use one core only."""
+    """One `run_dataset` over `root`; with `one_core` the run (and the workers it spawns) may use one core only."""
     shutil.rmtree(out, ignore_errors=True)
     cfg = RenderConfig(encode_threads=encode_threads)
     cores = os.sched_getaffinity(0)
@@ -286,13 +286,13 @@ def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2, one_c
         os.sched_setaffinity(0, {min(cores)})
     try:
         cpu0, t0 = cpu_s(), time.perf_counter()
-        rep = run_render(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=workers, seed=0))
+        rep = run_dataset(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=workers, seed=0))
         wall, cpu = time.perf_counter() - t0, cpu_s() - cpu0
     finally:
         os.sched_setaffinity(0, cores)
     report = json.loads(rep.report_path.read_text())
     t = report["timings"]
-    done = [r for r in report["per_object"] if r["ok"]]
+    done = [r for r in report["per_task"] if r["ok"]]
     last_end = {}
     for r in done:
         last_end[r["pid"]] = max(last_end.get(r["pid"], 0.0), r["end_unix_s"])

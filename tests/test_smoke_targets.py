@@ -22,6 +22,7 @@ from fixtures_dataset import write_fixture_dataset
 REPO = Path(__file__).resolve().parents[1]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 TINY_DEMO = "--demo-count 2 --size 128 --views 1 --random-states 1 --backgrounds-per-image 0 --workers 0"
+TINY_DEMO_SCENES = "--size 128 --views 1 --workers 0"
 
 # what each named target or script gets here; a new one named in the docs must be added (test below)
 SMOKED = {
@@ -45,10 +46,14 @@ SMOKED = {
     "benchmarks/png_encoders.py": "tiny run on the fixture dataset",
     "scripts/setup_system.sh": "syntax check (installs system packages)",
     "scripts/check_motion_proofs.py": "run on the tiny demo",
+    "scripts/tree_hash.py": "run on a copy of the tiny demo",
+    "benchmarks/scene_quality.py": "counts the tiny demo's scenes",
+    "benchmarks/bench_looks.py": "tiny run: one sample, one view, 64 px",
     "make gpu-check": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.sh": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
     "scripts/gpu_check.py": "dry run --device cpu --tiny (tests/test_gpu_check.py)",
-    "scripts/gpu_wheels.sh": "run with a fake pip (tests/test_gpu_check.py)",
+    "make gpu-bundle": "built for this Python, the dry run installs from it (tests/test_gpu_check.py)",
+    "scripts/gpu_bundle.py": "built for this Python, the dry run installs from it (tests/test_gpu_check.py)",
 }
 
 
@@ -117,9 +122,11 @@ def test_make_lint():
 def demo(tmp_path_factory, require_renderer) -> Path:
     """`make demo` with tiny settings: two objects, one view, one random state, 128 px, in-process."""
     out = tmp_path_factory.mktemp("demo") / "demo"
-    p = make("demo", f"DEMO_OUT={out}", f"DEMO_ARGS={TINY_DEMO}", timeout=300)
+    p = make(
+        "demo", f"DEMO_OUT={out}", f"DEMO_ARGS={TINY_DEMO}", f"DEMO_SCENE_ARGS={TINY_DEMO_SCENES}", timeout=300
+    )
     assert p.returncode == 0, p.output
-    assert "2 rendered, 0 already complete, 0 failed" in p.output, p.output
+    assert "2 objects rendered, 0 already complete, 0 failed" in p.output, p.output
     assert "3 scenes rendered, 0 already complete, 0 failed" in p.output, p.output
     return out
 
@@ -128,10 +135,75 @@ def demo(tmp_path_factory, require_renderer) -> Path:
 @pytest.mark.timeout(360)
 def test_make_demo(demo):
     report = json.loads((demo / "report.json").read_text())
-    assert report["objects"]["rendered"] == 2 and report["images"] > 0
+    assert report["tasks"]["rendered"] == 2 and report["images"] > 0
     assert len(list((demo / "train").glob("*.png"))) == report["images_per_split"]["train"]
     scenes = json.loads((demo.with_name("demo_scenes") / "report.json").read_text())  # DEMO_SCENES_OUT
-    assert scenes["mode"] == "scenes" and scenes["scenes"]["rendered"] == 3 and scenes["images"] > 0
+    assert scenes["kind"] == "scenes" and scenes["tasks"]["rendered"] == 3 and scenes["images"] > 0
+
+
+@pytest.mark.render
+@pytest.mark.timeout(360)
+def test_bench_looks_tiny(require_renderer, samples_root, tmp_path):
+    out = tmp_path / "looks.json"
+    cmd = [
+        "--samples",
+        samples_root,
+        "--objects",
+        "7179",
+        "--views",
+        "1",
+        "--random-states",
+        "0",
+        "--backgrounds-per-image",
+        "1",
+        "--size",
+        "64",
+    ]
+    p = run([sys.executable, "benchmarks/bench_looks.py", *cmd, "--out", out], 300)
+    assert p.returncode == 0, p.output
+    result = json.loads(out.read_text())
+    full = result["full"]["all"]
+    assert full["images"] > 0 and full["mean_abs_change_levels"] > result["full_without_camera"]["all"]["mean_abs_change_levels"] >= 0  # fmt: skip
+    assert set(result["targets"]) == {"mean_change_at_least_20", "spread_ratio_at_least_1.2"}
+
+
+@pytest.mark.render
+@pytest.mark.timeout(360)
+def test_scene_quality_counts_the_demo_scenes(demo):
+    scenes = demo.with_name("demo_scenes")  # DEMO_SCENES_OUT
+    p = run([sys.executable, "benchmarks/scene_quality.py", "--out", scenes], 120)
+    assert p.returncode == 0, p.output
+    counted = json.loads(p.stdout)
+    report = json.loads((scenes / "report.json").read_text())
+    assert counted["images"] == report["images"] and counted["scenes"] == 3
+    assert counted["annotated_parts"] == report["annotations"]
+    assert counted["identical_copies"] == 0 and counted["drawn_state_images_without_opening"] == 0
+    assert 0 < counted["open_share"] < 1
+
+
+@pytest.mark.render
+@pytest.mark.timeout(360)
+def test_tree_hash_script_sees_every_byte_but_reports(demo, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(demo, copy)
+
+    def digest(*flags):
+        p = run([sys.executable, "scripts/tree_hash.py", copy, *flags], 60)
+        assert p.returncode == 0, p.output
+        return p.stdout.split()[0]
+
+    first, ignoring = digest(), digest("--ignore-content-hash")
+    (copy / "report.json").write_text("{}")  # timings: left out
+    assert digest() == first
+    shard = next((copy / "shards").glob("*.json"))
+    record = json.loads(shard.read_text())
+    shard.write_text(json.dumps({**record, "config_hash": "another"}))
+    assert digest() != first and digest("--ignore-content-hash") == ignoring
+    png = next((copy / "train").glob("*.png"))
+    png.write_bytes(png.read_bytes() + b"\0")
+    assert digest("--ignore-content-hash") != ignoring
 
 
 @pytest.mark.render
@@ -311,7 +383,8 @@ def test_bench_scenes_tiny_run(require_renderer, tmp_path):
     )  # targets are reported, never an exit status (a run this tiny cannot meet them)
     assert re.search(r"^rate: target (met|NOT met)$", p.stdout, re.M), p.output
     result = json.loads(out.read_text())
-    assert result["rate"]["images"] == 2 and result["memory"]["scenes"] == 3, result
+    # one view of the all-closed state and of each drawn state kept (SceneConfig.states, default 3)
+    assert 2 <= result["rate"]["images"] <= 4 and result["memory"]["scenes"] == 3, result
 
 
 def test_same_pixels_script(tmp_path):

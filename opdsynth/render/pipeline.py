@@ -12,16 +12,17 @@ import os
 import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from opdsynth.assets.coverage import NO_PART, NOT_VISIBLE_ERROR
-from opdsynth.assets.manifest import ObjectRecord
+from opdsynth.assets.manifest import ObjectRecord, PartRecord
 from opdsynth.assets.partnet import load_object
+from opdsynth.dataset.runs import TaskResult, shard_listed_files, shard_record
 from opdsynth.dataset.writer import (
-    SHARD_VERSION,
     DatasetPaths,
     annotation_record,
     atomic_write_json,
@@ -31,9 +32,10 @@ from opdsynth.dataset.writer import (
     write_sensor_depth_png,
 )
 from opdsynth.render.annotate import annotate_part, build_motion
-from opdsynth.render.backgrounds import Background, composite, depth_shift_m
+from opdsynth.render.backgrounds import Background, composite, depth_shift_m, load_backgrounds
+from opdsynth.render.camera_effects import CameraLook, draw_camera_effects, with_camera
 from opdsynth.render.depth_noise import DepthNoise, RenderSensorDepth, background_sensor_depth
-from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object
+from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object, planned_renders
 from opdsynth.render.randomize import (
     depth_rng,
     draw_environment,
@@ -44,36 +46,70 @@ from opdsynth.render.randomize import (
 
 
 @dataclass(frozen=True)
+class ObjectRenderer:
+    """What a process keeps to render objects: the SAPIEN renderer and the background pool."""
+
+    sapien: object  # render.sapien_renderer.SapienRenderer
+    backgrounds: list[Background]
+
+    def warm_up(self) -> dict[str, float]:
+        return self.sapien.warm_up()
+
+    def close(self) -> None:
+        self.sapien.close()
+
+
+@dataclass(frozen=True)
+class ObjectRendererSpec:
+    """The key of a process's object renderer: a task whose spec equals the one in use reuses it."""
+
+    config: RenderConfig
+    backgrounds_dir: str | None
+
+    def make(self) -> ObjectRenderer:
+        from opdsynth.render.sapien_renderer import SapienRenderer
+
+        sapien = SapienRenderer(self.config)
+        return ObjectRenderer(sapien, load_backgrounds(self.backgrounds_dir, self.config.size))
+
+
+@dataclass(frozen=True)
 class ObjectTask:
+    """One object to render: the batch task protocol (batch/tasks.py) for objects."""
+
     record: ObjectRecord
     object_dir: str  # absolute folder of the object
     config: RenderConfig
     seed: int
     out_root: str
     backgrounds_dir: str | None
-    config_hash: str
+    config_hash: str  # the content hash of its shard (object_hash)
 
+    kind: ClassVar[str] = "object"
 
-@dataclass(frozen=True)
-class ObjectResult:
-    model_id: int
-    category: str
-    ok: bool
-    images: int = 0
-    annotations: int = 0
-    renders: int = 0
-    error: str | None = None
-    seconds: float = 0.0
-    render_s: float = 0.0
-    encode_s: float = 0.0
-    skipped: bool = False  # already complete under the same config
-    peak_rss_mb: float = 0.0  # of the process that rendered it
-    pid: int = 0  # the process that rendered it (one per worker)
-    node: str = ""  # the host it ran on; under Ray "host/<Ray node id>"
-    start_unix_s: float = 0.0  # when that process began the object, wall clock
-    end_unix_s: float = 0.0
-    lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)
-    reason: str | None = None  # coverage reason of a failure when known at the source (else from `error`)
+    @property
+    def task_id(self) -> int:
+        return self.record.model_id
+
+    @property
+    def category(self) -> str:
+        return self.record.category
+
+    @property
+    def renderer_spec(self) -> ObjectRendererSpec:
+        return ObjectRendererSpec(self.config, self.backgrounds_dir)
+
+    def render(self, renderer: ObjectRenderer) -> TaskResult:
+        return render_object(renderer.sapien, self, renderer.backgrounds)
+
+    def owned_files(self, shard: dict) -> list[Path]:
+        return shard_listed_files(self.out_root, shard)
+
+    def planned_images(self, backgrounds: int) -> int:
+        """Images an object renders at most: every planned render, plain and composited."""
+        return planned_renders(self.record, self.config) * (
+            1 + min(self.config.backgrounds_per_image, backgrounds)
+        )
 
 
 NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change a written byte
@@ -102,18 +138,6 @@ def object_hash(chash: str, record: ObjectRecord) -> str:
     return h.hexdigest()[:16]
 
 
-def shard_status(out_root: Path, model_id: int, chash: str) -> str:
-    """'missing', 'complete' (same config) or 'stale' (made under another config)."""
-    path = DatasetPaths(out_root).shard(model_id)
-    if not path.is_file():
-        return "missing"
-    try:
-        shard = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        return "missing"
-    return "complete" if shard.get("config_hash") == chash else "stale"
-
-
 def _move_into_place(tmp: Path, root: Path) -> None:
     for src in sorted(tmp.rglob("*")):
         if src.is_file():
@@ -140,6 +164,7 @@ def _write_variants(
     bgs: list[Background],
     compression: int,
     sensor: _SensorDepth | None = None,
+    camera: CameraLook | None = None,
 ) -> None:
     """The plain image and its background composites, with their depth maps. Compositing reads the exact depth;
     sensor noise, if any, is computed once for the render's object and once per background (render/depth_noise.py)
@@ -149,13 +174,13 @@ def _write_variants(
     if sensor is not None:
         rng = depth_rng(sensor.seed, sensor.model_id, names[0])
         noise = RenderSensorDepth(frame.depth_m, on_object, sensor.K, sensor.noise, rng)
-    write_rgb_png(paths.image(split, names[0]), frame.rgb, compression)
+    write_rgb_png(paths.image(split, names[0]), with_camera(camera, frame.rgb, names[0]), compression)
     _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain_mm)
     far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
     exact = sensor is None or sensor.noise.keep_exact  # else only the sensor depth is written
     for name, bg in zip(names[1:], bgs, strict=True):
         rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far, with_depth=exact)
-        write_rgb_png(paths.image(split, name), rgb, compression)
+        write_rgb_png(paths.image(split, name), with_camera(camera, rgb, name), compression)
         noisy_mm = None
         if noise is not None:
             own = (
@@ -192,12 +217,12 @@ class _Rendered:
     encode_s: float = 0.0
 
 
-def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> ObjectResult:
+def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> TaskResult:
     """Plan, check, render every state and view, write into a private folder, move it into place, write the shard."""
     t_start = time.perf_counter()
     obj, cfg = task.record, task.config
     if not obj.parts:
-        return ObjectResult(obj.model_id, obj.category, False, error=NO_PART)
+        return TaskResult("object", obj.model_id, obj.category, False, error=NO_PART)
     plan = plan_object(cfg, task.seed, obj, len(backgrounds))
     urdf = _checked_urdf(task)
     tmp = DatasetPaths(Path(task.out_root)).tmp_dir / f"{obj.model_id}.{os.getpid()}"
@@ -205,14 +230,15 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
     encoder = _Encoder(cfg.encode_threads)
     renderer.load(urdf, plan.light)
     try:
-        _check_limits(renderer, obj)
+        check_limits(renderer.qlimits(), obj)
         out = _render_plan(renderer, task, plan, backgrounds, encoder, DatasetPaths(tmp))
     finally:
         renderer.unload()
         encoder.close()
     if not out.images:
         shutil.rmtree(tmp, ignore_errors=True)
-        return ObjectResult(
+        return TaskResult(
+            "object",
             obj.model_id,
             obj.category,
             False,
@@ -222,7 +248,8 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
             f"{max(cfg.min_part_pixels, 1)} pixels, --min-part-pixels)",
         )
     _commit(task, out, tmp)
-    return ObjectResult(
+    return TaskResult(
+        "object",
         obj.model_id,
         obj.category,
         True,
@@ -250,14 +277,30 @@ def _checked_urdf(task: ObjectTask) -> Path:
     return Path(task.object_dir) / "mobility.urdf"
 
 
-def _check_limits(renderer, obj: ObjectRecord) -> None:
-    limits = renderer.qlimits()
+def scaled_part(part: PartRecord, scale: float) -> PartRecord:
+    """The part's record at an object's scale: prismatic limits and values scale (as SAPIEN loads them)."""
+    if part.joint_type != "prismatic" or scale == 1.0:
+        return part
+    return replace(
+        part,
+        lower=part.lower * scale,
+        upper=part.upper * scale,
+        closed_value=part.closed_value * scale,
+        open_value=part.open_value * scale,
+    )
+
+
+def check_limits(loaded: dict, obj: ObjectRecord, scale: float = 1.0) -> None:
+    """The joint limits SAPIEN loaded (`loaded`: joint -> (lower, upper)) are the manifest's, at `scale`; a
+    manifest made from other data raises, naming the object, the joint and both ranges."""
+    where = f"object {obj.model_id}" + ("" if scale == 1.0 else f" at scale {scale:.4f}")
     for p in obj.parts:
-        lo, hi = limits.get(p.joint, (None, None))
-        if lo is None or abs(lo - p.lower) > 1e-4 or abs(hi - p.upper) > 1e-4:
+        sp = scaled_part(p, scale)
+        lo, hi = loaded.get(p.joint, (None, None))
+        if lo is None or abs(lo - sp.lower) > 1e-4 or abs(hi - sp.upper) > 1e-4:
             raise ValueError(
-                f"object {obj.model_id} {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest "
-                f"says ({p.lower}, {p.upper}): re-run relabel-parts on this data"
+                f"{where}, {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest says "
+                f"({sp.lower}, {sp.upper}): re-run relabel-parts on this data"
             )
 
 
@@ -301,7 +344,9 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
         if rz.depth is None
         else _SensorDepth(rz.depth, intrinsic_K(cfg.size, cfg.fov_deg), task.seed, obj.model_id)
     )
-    looks = [_draw_looks(renderer, task, plan, item) for item in plan.items]
+    camera = None if rz.camera is None else CameraLook(rz.camera, task.seed, obj.model_id)
+    n_lights, model_id = len(plan.light.directions), obj.model_id
+    looks = [draw_looks(rz, renderer, task.seed, model_id, item.stem(model_id), n_lights) for item in plan.items]
     out, kept = _Rendered([], []), [None] * len(plan.items)
     current_state, poses = None, {}
     for i in render_order(looks, _current_environment(renderer, rz)):
@@ -313,7 +358,7 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
             current_state = item.state
         T_world_cam = np.array(item.view.T_world_cam)
         t0 = time.perf_counter()
-        _set_looks(renderer, rz, looks[i])
+        set_looks(renderer, rz, looks[i])
         frame = renderer.render(T_world_cam)
         out.render_s += time.perf_counter() - t0
         out.renders += 1
@@ -322,7 +367,7 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
         if anns:  # no openable part visible: the view is dropped
             names = _image_names(item, obj.model_id)
             bgs = [backgrounds[b] for b in item.backgrounds]
-            encoder.submit(tmp_paths, obj.split, names, frame, bgs, cfg.png_compression, sensor)
+            encoder.submit(tmp_paths, obj.split, names, frame, bgs, cfg.png_compression, sensor, camera)
             kept[i] = (names, qpos, T_world_cam, anns)
         out.encode_s += time.perf_counter() - t0
     for item, k, look in zip(plan.items, kept, looks, strict=True):
@@ -359,24 +404,23 @@ def _current_environment(renderer, rz) -> str | None:
     return next((n for n, m in maps.items() if str(m.ktx) == renderer.environment_ktx), None)
 
 
-def _draw_looks(renderer, task: ObjectTask, plan, item) -> _Looks:
-    """This render's light, materials and environment map, drawn (pure: from the seed, object and stem)."""
-    rz, model_id = task.config.randomize, task.record.model_id
+def draw_looks(rz, renderer, seed: int, task_id: int, stem: str, lights: int) -> _Looks:
+    """One render's light, materials and environment map, drawn (pure: from the seed, the task's id (a model or
+    a scene) and the render's stem) for `renderer`'s links and maps; objects and scenes alike."""
     if not rz.enabled:
         return _Looks()
-    stem = item.stem(model_id)
     env = light = materials = None
     if rz.environment is not None:
         maps = renderer.environment_maps(rz.environment.folder)
-        env = draw_environment(rz.environment, task.seed, model_id, stem, sorted(maps))
+        env = draw_environment(rz.environment, seed, task_id, stem, sorted(maps))
     if rz.light is not None:
-        light = draw_light(rz.light, task.seed, model_id, stem, len(plan.light.directions))
+        light = draw_light(rz.light, seed, task_id, stem, lights)
     if rz.materials is not None:
-        materials = draw_materials(rz.materials, task.seed, model_id, stem, renderer.link_names)
+        materials = draw_materials(rz.materials, seed, task_id, stem, renderer.link_names)
     return _Looks(light, materials, env)
 
 
-def _set_looks(renderer, rz, looks: _Looks) -> None:
+def set_looks(renderer, rz, looks: _Looks) -> None:
     """Set a render's drawn looks in full. Nothing is set without randomisation: today's pictures, byte for
     byte."""
     if rz.environment is not None:
@@ -438,8 +482,9 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
         }
         if rz.enabled:
             exact = f"{name}_d.png" if rz.depth is not None and rz.depth.keep_exact else None
+            camera = None if rz.camera is None else draw_camera_effects(rz.camera, task.seed, obj.model_id, name)
             extra["randomization"] = randomization_record(
-                rz, looks.light, looks.materials, exact, names[0], looks.environment
+                rz, looks.light, looks.materials, exact, names[0], looks.environment, camera
             )
         out.images.append(
             image_record(
@@ -463,22 +508,18 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
 def _commit(task: ObjectTask, out: _Rendered, tmp: Path) -> None:
     """Move the finished files into place, then write the shard: its presence marks the object complete."""
     obj = task.record
-    shard = {
-        "version": SHARD_VERSION,
-        "model_id": obj.model_id,
-        "category": obj.category,
-        "split": obj.split,
-        "config_hash": task.config_hash,
-        "seed": task.seed,
-        "images": out.images,
-        "annotations": out.annotations,
-        "urdf_attr": {
-            "diameter": obj.diagonal,
-            "min_bound": list(obj.bbox_min_obj),
-            "max_bound": list(obj.bbox_max_obj),
-        },
-        "renders": out.renders,
-    }
+    attrs = (obj.diagonal, obj.bbox_min_obj, obj.bbox_max_obj)
+    shard = shard_record(
+        obj.model_id,
+        obj.category,
+        obj.split,
+        task.config_hash,
+        task.seed,
+        out.images,
+        out.annotations,
+        attrs,
+        out.renders,
+    )
     root = Path(task.out_root)
     _move_into_place(tmp, root)
     shutil.rmtree(tmp, ignore_errors=True)

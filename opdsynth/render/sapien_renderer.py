@@ -17,6 +17,7 @@ import numpy as np
 from opdsynth.render.envmaps import EnvironmentMap
 from opdsynth.render.plan import LightSpec, RenderConfig
 from opdsynth.render.randomize import LightDraw, LinkMaterialDraw
+from opdsynth.render.textures import TextureSpec, texture_file
 
 INSTALL_HINT = (
     "SAPIEN needs a Vulkan device: on a CPU-only Debian machine run `make system` (Mesa lavapipe >= 24.3), "
@@ -25,6 +26,7 @@ INSTALL_HINT = (
 
 
 PICTURES = ("Color", "Position", "Segmentation")  # what a render reads back
+TEXTURE_MIP_LEVELS = 6  # 256 px down to 8: far floors and small parts without shimmering
 
 
 class RendererUnavailable(RuntimeError):
@@ -152,9 +154,13 @@ class SapienRenderer:
         self.articulation = None
         self._materials: list | None = None  # (link name, RenderMaterial, original values) once asked for
         self._recolored: set[int] = set()  # parts whose colour a draw replaced
+        self.look_articulations: list[tuple[str, object]] | None = (
+            None  # a scene's objects (look_at_articulations)
+        )
         self._environment: str | None = None  # the KTX file of the environment map set, if any
         self._cubemaps: dict[str, object] = {}  # loaded RenderCubemaps by file
         self._environment_sets: dict[str | None, dict[str, EnvironmentMap]] = {}
+        self._textures: dict[str, object] = {}  # loaded RenderTexture2Ds by TextureSpec name
         self.link_names: list[str] = []
         self._entity_to_link: np.ndarray | None = None
 
@@ -220,27 +226,52 @@ class SapienRenderer:
             lt.pose = self.sapien.Pose([0, 0, 0], self.sapien.math.shortest_rotation([1, 0, 0], list(d)))
 
     def _material_parts(self) -> list:
-        """Every mesh part's material of the loaded object, with its values as loaded (each load copies them)."""
+        """Every mesh part's material of the loaded object (or of `look_articulations`, a scene's), with its link's
+        key and its values as loaded (each load copies them)."""
         if self._materials is None:
             sapien, self._materials = self.sapien, []
-            for link in self.articulation.get_links():
-                body = link.entity.find_component_by_type(sapien.render.RenderBodyComponent)
-                for shape in body.render_shapes if body else []:
-                    for part in shape.get_parts():
-                        m = part.material
-                        loaded = (list(m.base_color), m.base_color_texture, m.roughness, m.metallic, m.specular)
-                        self._materials.append((link.name, m, loaded))
+            for prefix, art in self.look_articulations or [("", self.articulation)]:
+                for link in art.get_links():
+                    body = link.entity.find_component_by_type(sapien.render.RenderBodyComponent)
+                    for shape in body.render_shapes if body else []:
+                        for part in shape.get_parts():
+                            m = part.material
+                            loaded = (
+                                list(m.base_color),
+                                m.base_color_texture,
+                                m.roughness,
+                                m.metallic,
+                                m.specular,
+                            )
+                            self._materials.append((prefix + link.name, m, loaded))
         return self._materials
+
+    def look_at_articulations(self, keyed: list[tuple[str, object]] | None) -> None:
+        """Material draws act on these (key prefix, articulation) pairs from now on (a scene's objects); None:
+        the loaded object."""
+        self.look_articulations, self._materials, self._recolored = keyed, None, set()
+
+    def texture(self, spec: TextureSpec):
+        """The procedural texture `spec` as a SAPIEN texture: made into a cached PNG the first time ever
+        (render/textures.py), loaded once per process (sRGB, mipmapped, repeating)."""
+        if spec.name not in self._textures:
+            path = texture_file(spec)
+            self._textures[spec.name] = self.sapien.render.RenderTexture2D(
+                str(path), mipmap_levels=TEXTURE_MIP_LEVELS, filter_mode="linear", address_mode="repeat", srgb=True
+            )
+        return self._textures[spec.name]
 
     def set_material_draws(self, draws: tuple[LinkMaterialDraw, ...]) -> None:
         """Shift roughness, metallic and specular of each link's parts from their loaded values; a link with a
-        new colour loses its texture and keeps its alpha. Segmentation is untouched."""
+        new colour gets the draw's procedural texture, or none, and keeps its alpha. Segmentation is
+        untouched."""
         by_link = {d.link: d for d in draws}
         for i, (link, m, (color, texture, rough, metal, spec)) in enumerate(self._material_parts()):
             d = by_link[link]
             # colour and texture first: SAPIEN uploads a texture change with the next scalar set
             if d.base_color is not None:
-                m.base_color, m.base_color_texture = [*d.base_color, color[3]], None
+                m.base_color = [*d.base_color, color[3]]
+                m.base_color_texture = None if d.texture is None else self.texture(d.texture)
                 self._recolored.add(i)
             elif i in self._recolored:  # each set costs a buffer update: only what changes
                 m.base_color, m.base_color_texture = color, texture

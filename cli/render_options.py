@@ -1,0 +1,78 @@
+"""`opdsynth render`'s options, declared once: a row each (cli/options.py `Opt`) over the config it sets
+(RunConfig, RenderConfig or SceneConfig, whose field gives its type and default), grouped in --help by what a user
+looks for. OBJECTS_READ and SCENES_READ name the rows that only one kind of run reads: a flag the chosen kind
+does not read is refused before any work."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from opdsynth.batch.config import RunConfig
+from opdsynth.render.plan import RenderConfig
+from opdsynth.scenes.records import SceneConfig
+
+from .options import Opt
+
+WHAT, OBJECTS, LOOKS, SCENES, FORMAT, SCALE = (
+    "What to render",
+    "Objects (the paper's per-object images)",
+    "How it looks",
+    "Scenes (rooms of several objects)",
+    "Output format",
+    "Scale and resume",
+)
+RUN, RENDER, SCENE = RunConfig, RenderConfig, SceneConfig
+
+
+RENDER_OPTIONS = (
+    Opt("out", "Dataset folder to write.", WHAT, of=RUN),
+    Opt("data_root", "Folder of PartNet-Mobility objects.", WHAT, of=RUN),
+    Opt("manifest", "Manifest from relabel-parts (default: relabel now).", WHAT, of=RUN),
+    Opt("objects", "'demo' (opdsynth's own objects), 'all', or ids.", WHAT, of=RUN),
+    Opt("demo_count", "Objects made for --objects demo.", WHAT, of=RUN),
+    Opt("seed", "Seed of every draw; the same seed gives the same bytes.", WHAT, of=RUN),
+    Opt("scenes", "Render N rooms of 2-5 of the objects instead of single objects.", WHAT, field=None, type=int, default=0),
+    Opt("views", "Cameras per object (or per scene state).", WHAT, of=RENDER),
+    Opt("random_states", "Random states per part besides fully open.", OBJECTS, of=RENDER),
+    Opt("backgrounds_per_image", "Composites of each render.", OBJECTS, of=RENDER),
+    Opt("backgrounds", "Colour (+ _d depth) images; default: bundled.", OBJECTS, of=RUN),
+    Opt("resample_views", "New cameras for every state.", OBJECTS, field="resample_views_per_state", of=RENDER),
+    Opt("min_part_pixels", "Pixels a part needs to be annotated.", OBJECTS, of=RENDER),
+    Opt("randomize_fixed_links", "Turn knobs, dials and wheels (continuous joints) to a seeded angle per object instead of 0.", OBJECTS, of=RENDER),
+    Opt("max_mesh_mb", "Skip objects whose meshes are larger.", OBJECTS, of=RENDER),
+    Opt("size", "Image side in pixels (scenes: the default camera's).", LOOKS, of=RENDER),
+    Opt("supersample", "Render RGB at N x size and downscale.", LOOKS, of=RENDER),
+    Opt("randomize", "Looks drawn per image; labels never change.", LOOKS, field=None, type=str, default="none", choices=("none", "light", "full")),
+    Opt("randomize_file", "JSON ranges over the --randomize preset.", LOOKS, field=None, type=Path | None, default=None),
+    Opt("keep_exact_depth", "With depth noise, also write the exact depth to depth_exact/.", LOOKS, field=None, type=bool, default=False),
+    Opt("envmaps", "Environment maps (.ktx, lat-long) for --randomize full.", LOOKS, field=None, type=Path | None, default=None),
+    Opt("shader", "default is the rasteriser; rt ray traces (a GPU feature).", LOOKS, of=RENDER, choices=("default", "rt")),
+    Opt("spp", "Ray-tracing samples per pixel (--shader rt).", LOOKS, of=RENDER),
+    Opt("flavour", "Whose loader the files are written for.", SCENES, of=SCENE, choices=("opd", "opdmulti")),
+    Opt("camera", "default: --size square; opdmulti: 256 x 192.", SCENES, of=SCENE, choices=("default", "opdmulti")),
+    Opt("min_part_frac", "Share of the image a part needs (default 0.005; opdmulti 0.05).", SCENES, of=SCENE),
+    Opt("scene_states", "Drawn joint states per scene besides the all-closed one.", SCENES, field="states", of=SCENE),
+    Opt("distractors", "Objects without openable parts per scene (tables, chairs, shelves, boxes); 0: none.", SCENES, of=SCENE),
+    Opt("rle", "RLE masks instead of polygons.", FORMAT, of=RENDER),
+    Opt("h5", "Also write the OPD h5 layout.", FORMAT, field=None, type=bool, default=False),
+    Opt("workers", "Renderer processes; 0 = this process.", SCALE, of=RUN, default=len(os.sched_getaffinity(0))),
+    Opt("executor", "Where tasks run.", SCALE, of=RUN, choices=("local", "ray")),
+    Opt("ray_address", "Existing Ray cluster (default: start one).", SCALE, of=RUN),
+    Opt("shard", "I/N: render the I-th of N slices of the tasks (0-based).", SCALE, field=None, type=str | None, default=None),
+    Opt("force", "Re-render tasks that are already complete.", SCALE, of=RUN),
+    Opt("timeout", "Seconds per task before its worker is stopped.", SCALE, field="timeout_s", of=RUN, type=float),
+    Opt("retries", "More attempts of a task whose renderer process died.", SCALE, of=RUN),
+    Opt("encode_threads", "PNG encoder threads per worker; 0 = inline.", SCALE, of=RENDER),
+)  # fmt: skip
+
+OBJECTS_READ = (  # options that only an object run reads
+    "random_states", "backgrounds_per_image", "backgrounds", "resample_views", "min_part_pixels",
+    "randomize_fixed_links", "max_mesh_mb", "supersample", "envmaps", "shader", "spp", "encode_threads",
+)  # fmt: skip
+SCENES_READ = ("flavour", "camera", "min_part_frac", "scene_states", "distractors")  # only a scene run reads these
+ALL = tuple(o.name for o in RENDER_OPTIONS)
+
+
+def rows_of(config_class: type) -> list[Opt]:
+    return [o for o in RENDER_OPTIONS if o.of is config_class and o.config_field is not None]
