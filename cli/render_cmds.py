@@ -2,24 +2,15 @@
 
 from __future__ import annotations
 
-import time
 from collections import Counter
 from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from .errors import dataset_folder, output_folder
 from .options import build_config, command, refuse_unread
-from .output import plain_table, say
+from .output import Reporter, plain_table, say
 from .render_options import ALL, OBJECTS_READ, RENDER_OPTIONS, SCENES_READ, rows_of
 
 console = Console(stderr=True)
@@ -66,9 +57,9 @@ def render_cmd(v: dict) -> None:
         refuse_unread(RENDER_OPTIONS, v, set(ALL) - set(SCENES_READ), "by an object run (no --scenes)")
     cfg = _run_config(v)
     output_folder("--out", v["out"])
-    progress = RunProgress(console, "scenes" if v["scenes"] else "objects")
+    progress = RunProgress("scenes" if v["scenes"] else "objects")
     try:
-        with sigterm_raises(), progress.bar:
+        with sigterm_raises(), progress.reporter:
             report = run_dataset(cfg, progress.on_plan, progress.on_result)
     except (KeyboardInterrupt, Terminated) as e:
         raise typer.Exit(_stopped(v["out"], e)) from None
@@ -82,28 +73,25 @@ def render_cmd(v: dict) -> None:
 
 
 class RunProgress:
-    """The progress bar of a run and one line per finished scene or failed task."""
+    """A run's progress (cli/output.Reporter: a bar on a terminal, plain lines elsewhere) and one line per
+    finished scene or failed task."""
 
-    def __init__(self, console: Console, kind: str):
-        self.kind, self.images, self.t0, self.task = kind, 0, 0.0, None
-        columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn())
-        rate = TextColumn("{task.fields[images]} images {task.fields[rate]}")
-        self.bar = Progress(*columns, rate, TimeElapsedColumn(), TimeRemainingColumn(), console=console)
+    def __init__(self, kind: str):
+        self.kind, self.images, self.done, self.total = kind, 0, 0, None
+        self.reporter = Reporter(kind, kind[:-1], every=10, out=console)
 
     def on_plan(self, n_tasks: int, n_images: int) -> None:
-        self.t0 = time.perf_counter()
-        self.task = self.bar.add_task(self.kind, total=n_tasks, images=0, rate="")
-        say(self.bar.console, f"rendering {n_tasks} {self.kind}, up to {n_images} images")
+        self.total = n_tasks
+        self.reporter.message(f"rendering {n_tasks} {self.kind}, up to {n_images} images")
 
     def on_result(self, r) -> None:
-        self.images += r.images
-        rate = self.images / max(time.perf_counter() - self.t0, 1e-9)
-        self.bar.update(self.task, advance=1, images=self.images, rate=f"({rate:.1f}/s)")
+        self.done, self.images = self.done + 1, self.images + r.images
         name = f"{r.kind} {r.task_id}" + ("" if r.kind == "scene" else f" ({r.category})")
         if not r.ok:
-            say(self.bar.console, (f"failed {name}", "red"), f": {r.error}")
+            self.reporter.message(f"failed {name}: {r.error}")
         elif r.kind == "scene":
-            say(self.bar.console, f"{name}: {r.images} images, {r.annotations} parts, {r.seconds:.1f} s")
+            self.reporter.message(f"{name}: {r.images} images, {r.annotations} parts, {r.seconds:.1f} s")
+        self.reporter.update(self.done, self.total, info=f"{self.images} images")
 
 
 def _stopped(out: Path, e: BaseException) -> int:

@@ -14,9 +14,8 @@ Many scenes run as tasks (scenes/task.py) through the one batch runner (batch/),
 
 from __future__ import annotations
 
-import hashlib
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,25 +31,28 @@ from opdsynth.dataset.writer import (
     write_rgb_png,
     write_sensor_depth_png,
 )
-from opdsynth.render.annotate import annotate_part, build_motion
 from opdsynth.render.camera_effects import CameraLook, draw_camera_effects, with_camera
 from opdsynth.render.depth_noise import RenderSensorDepth
-from opdsynth.render.pipeline import check_limits, draw_looks, scaled_part, set_looks
+from opdsynth.render.pipeline import check_limits
 from opdsynth.render.randomize import depth_rng, randomization_record
-from opdsynth.scenes.camera import CameraSpec
-from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, frame_name, object_key
-from opdsynth.scenes.geometry import object_geometry
+from opdsynth.scenes.annotate import intrinsic_K_of
+from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, object_key
 from opdsynth.scenes.plan import (
-    PlacedObject,
     SceneConfig,
     ScenePlan,
     SceneState,
-    SceneView,
-    draw_open_state,
 )
 from opdsynth.scenes.room_look import room_look_record
-from opdsynth.scenes.sapien_scene import SceneFrame, SceneRenderer
-from opdsynth.scenes.states import acceptable, opened
+from opdsynth.scenes.sapien_scene import SceneRenderer
+from opdsynth.scenes.shots import (
+    Shot,
+    content_sha256,
+    rgb_sha256,
+    scene_draws,
+    scene_randomize,
+    shoot_open_state,
+    shoot_state,
+)
 
 SCENE_LABEL = "Scene"  # the image `label` of a scene image (OPD's single-object images carry the category)
 
@@ -66,69 +68,6 @@ class SceneResult:
     notes: tuple[str, ...] = ()
     states: tuple[SceneState, ...] = ()  # the states rendered (after redraws), each with what it was seen from
     draws: dict | None = None  # the counts of scene_draws: states redrawn, left out, images dropped
-
-
-def intrinsic_K_of(camera: CameraSpec) -> np.ndarray:
-    f = camera.focal_px
-    return np.array([[f, 0.0, camera.width / 2.0], [0.0, f, camera.height / 2.0], [0.0, 0.0, 1.0]])
-
-
-def _obj_frame(obj: PlacedObject, pose) -> tuple[np.ndarray, np.ndarray]:
-    T_obj_room = np.linalg.inv(np.array(obj.T_room_obj))
-    return T_obj_room[:3, :3] @ pose.axis_obj, T_obj_room[:3, :3] @ pose.origin_obj + T_obj_room[:3, 3]
-
-
-def annotate_view(
-    renderer: SceneRenderer,
-    plan: ScenePlan,
-    config: SceneConfig,
-    frame: SceneFrame,
-    T_room_cam: np.ndarray,
-    scene_state: SceneState,
-    frame_id: str,
-    poses: dict,
-    initial: dict,
-) -> list[tuple[dict, object]]:
-    """(extra fields, PartAnnotation) of every part with at least `config.min_part_pixels` visible pixels."""
-    state = {o.instance: dict(o.qpos) for o in scene_state.objects}
-    link_index = {key: i + 1 for i, key in enumerate(renderer.links)}
-    masks = {
-        (obj.instance, part.part_id): np.isin(frame.link_ids, [link_index[(obj.instance, n)] for n in part.links])
-        for obj in plan.objects
-        for part in obj.record.parts
-    }
-    seen = [o.instance for o in plan.objects if any(masks[(o.instance, p.part_id)].sum() >= config.min_part_pixels for p in o.record.parts)]  # fmt: skip
-    solo = renderer.render_solo(seen, T_room_cam, frame) if seen else {}
-    out = []
-    for obj in plan.objects:
-        T_obj_cam_gl = np.linalg.inv(np.array(obj.T_room_obj)) @ T_room_cam
-        lo = np.array(obj.record.bbox_min_obj) * obj.scale
-        hi = np.array(obj.record.bbox_max_obj) * obj.scale
-        for part in obj.record.parts:
-            ids = [link_index[(obj.instance, name)] for name in part.links]
-            mask = masks[(obj.instance, part.part_id)]
-            n = int(mask.sum())
-            if n < config.min_part_pixels:
-                continue
-            amodal = int(np.isin(solo[obj.instance], ids).sum())  # the part's pixels with its object alone
-            axis, origin = _obj_frame(obj, poses[(obj.instance, part.joint)])
-            axis0, origin0 = _obj_frame(obj, initial[(obj.instance, part.joint)])
-            sp = scaled_part(part, obj.scale)
-            value = state[obj.instance][part.joint]
-            motion = build_motion(sp, part.label, axis, origin, axis0, origin0, value, T_obj_cam_gl, lo, hi)
-            ann = annotate_part(mask, motion, config.render.rle, config.render.polygon_tolerance)
-            if ann is None:
-                continue
-            key = object_key(plan.scene_id, frame_id, obj.instance)
-            extra = {
-                "object_key": key,
-                "instance_id": obj.instance,
-                "model_id": obj.model_id,
-                "visible_fraction": float(n / max(amodal, n)),
-                "amodal_pixel_count": amodal,
-            }
-            out.append((extra, ann))
-    return out
 
 
 def scene_record(plan: ScenePlan, scene_state: SceneState, draws: dict | None = None, room_look=None) -> dict:
@@ -222,91 +161,6 @@ def object_infos(plan: ScenePlan, frame_id: str, T_room_cam, instances, flavour:
     return out
 
 
-@dataclass(frozen=True)
-class Shot:
-    """One rendered (state, view), before it is written."""
-
-    state: SceneState
-    view: SceneView
-    frame_id: str
-    T_room_cam: np.ndarray
-    frame: SceneFrame
-    annotations: list  # annotate_view's (fields, PartAnnotation)
-    looks: object = None  # render.pipeline.draw_looks's draw for this render (None: not randomised)
-
-
-def rgb_sha256(rgb: np.ndarray) -> str:
-    """The hash of an image's pixels (and shape), as written (`rgb_sha256` of its record)."""
-    return hashlib.sha256(repr(rgb.shape).encode() + np.ascontiguousarray(rgb).tobytes()).hexdigest()
-
-
-def content_sha256(frame: SceneFrame) -> str:
-    """The hash of what a render shows whatever its looks: its depth and segmentation. Two renders with the same
-    are the same picture under the same light (without randomisation, byte for byte): the second is not written,
-    and which ones are written never depends on the looks, so labels are those of `--randomize none`."""
-    h = hashlib.sha256(repr(frame.depth_m.shape).encode())
-    h.update(np.ascontiguousarray(frame.depth_m).tobytes())
-    h.update(np.ascontiguousarray(frame.link_ids).tobytes())
-    return h.hexdigest()
-
-
-def scene_randomize(config: SceneConfig):
-    """What a scene randomises of `--randomize`: light, object materials, sensor depth and camera effects; no
-    environment map (the room's walls hide it)."""
-    return replace(config.render.randomize, environment=None)
-
-
-def shows_opening(shot: Shot, min_openness: float) -> bool:
-    """Whether an annotated part of the image is one its state opens by `min_openness`."""
-    opens = opened(shot.state, min_openness)
-    return any((f["instance_id"], ann.motion.part_id) in opens for f, ann in shot.annotations)
-
-
-def shoot_state(renderer: SceneRenderer, plan: ScenePlan, config: SceneConfig, state: SceneState, joints, initial):
-    """(poses, shots) of `state` from each of its views (the plan's for state 0); `initial` is the all-closed
-    poses (state 0 gives them)."""
-    renderer.set_state(state)
-    poses = {key: renderer.joint_pose_room(*key) for key in joints}
-    shots, rz = [], scene_randomize(config)
-    views = plan.views_of(state)
-    for view in views:
-        T = np.array(view.T_world_cam)
-        frame_id = frame_name(config.flavour, state.index, view.index, len(views))
-        looks = draw_looks(rz, renderer, plan.seed, plan.scene_id, f"{plan.scene_id}-{frame_id}", len(plan.light.directions))  # fmt: skip
-        set_looks(renderer, rz, looks)
-        frame = renderer.render(T)
-        anns = annotate_view(renderer, plan, config, frame, T, state, frame_id, poses, initial or poses)
-        shots.append(Shot(state, view, frame_id, T, frame, anns, looks if rz.enabled else None))
-    return poses, shots
-
-
-def shoot_open_state(renderer, plan: ScenePlan, config: SceneConfig, k: int, joints, initial, kept, data_root):
-    """(state, shots that show one of its openings, images dropped) of drawn state `k`: the plan's, or, while it is
-    not acceptable after the states `kept` so far or none of its images shows an opening, the next draw
-    (plan.draw_open_state); (None, [], dropped) when `state_tries` draws gave none."""
-    state = next((s for s in plan.states if s.index == k), None)
-    next_try = config.state_tries if state is None else state.attempt + 1  # planning left it out: none is left
-    geometry, dropped = None, 0
-    while True:
-        if state is not None and not acceptable(config, state, kept):
-            next_try, state = state.attempt + 1, None
-        if state is None:
-            if geometry is None:
-                geometry = {o.model_id: object_geometry(o.record, data_root) for o in plan.objects}
-            state = draw_open_state(
-                config, plan.seed, plan.scene_id, k, next_try, plan.room, plan.supports, plan.objects,
-                plan.distractors, geometry, kept,
-            )  # fmt: skip
-            if state is None:
-                return None, [], dropped
-        _, shots = shoot_state(renderer, plan, config, state, joints, initial)
-        shown = [s for s in shots if shows_opening(s, config.min_openness)]
-        dropped += len(shots) - len(shown)
-        if shown:
-            return state, shown, dropped
-        next_try, state = state.attempt + 1, None
-
-
 def write_scene_image(paths: DatasetPaths, plan: ScenePlan, config: SceneConfig, shot: Shot, stem: str, K) -> str:
     """Write one image and its depth: with `--randomize`, through the camera effects and the sensor depth (the
     exact depth beside it with --keep-exact-depth); the sha256 of the written pixels."""
@@ -330,22 +184,6 @@ def scene_randomization_record(plan: ScenePlan, config: SceneConfig, shot: Shot,
     exact = f"{stem}_d.png" if rz.depth is not None and rz.depth.keep_exact else None
     camera = None if rz.camera is None else draw_camera_effects(rz.camera, plan.seed, plan.scene_id, stem)
     return randomization_record(rz, looks.light, looks.materials, exact, stem, None, camera)
-
-
-def scene_draws(config: SceneConfig, states: list[SceneState], dropped: int, duplicates: int) -> dict:
-    """What it took to render the scene's drawn states: `state_redraws` (draws beyond the first of each drawn
-    state, at planning and after renders that showed none of its openings), `states_left_out` (drawn states with
-    no acceptable draw in `state_tries`), `images_dropped` (images of a drawn state that show none of its
-    openings), `duplicate_images` (images whose pixels repeat one already written for the scene)."""
-    kept = [s for s in states if s.index >= 1]
-    left_out = config.states - len(kept)
-    return {
-        "states_drawn": config.states,
-        "state_redraws": sum(s.attempt for s in kept) + left_out * (config.state_tries - 1),
-        "states_left_out": left_out,
-        "images_dropped": dropped,
-        "duplicate_images": duplicates,
-    }
 
 
 def render_scene(
