@@ -225,7 +225,7 @@ def test_every_real_object_with_an_openable_part_renders(real_render):
     m = relabel_parts(root)
     assert len(m.objects) == 30 and not m.failures and all(o.parts for o in m.objects)
     assert not report.failed, [(r.task_id, r.error) for r in report.failed]
-    assert {r.model_id for r in report.results if r.ok} == {o.model_id for o in m.objects}
+    assert {r.task_id for r in report.results if r.ok} == {o.model_id for o in m.objects}
     continuous = {o.model_id for o in m.objects if any(h.continuous for h in o.held)}
     assert len(continuous) == 8  # the Safes, Microwaves, the WashingMachine and the TrashCan of SOURCES.md
     # knobs, wheels, buttons and trays are never annotated: only the manifest's parts are
