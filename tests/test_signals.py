@@ -98,9 +98,7 @@ def test_a_signal_stops_the_render_with_one_line_and_it_resumes(reference, root,
     text = log.read_text()
     assert rc == (130 if signame == "SIGINT" else 143), text
     assert "Traceback" not in text, text
-    found = re.search(
-        r"stopped by (Ctrl-C|SIGTERM): (\d+) tasks complete in (.+); resume with: (.+)$", text, re.M
-    )
+    found = re.search(r"stopped by (Ctrl-C|SIGTERM): (\d+) tasks complete in (.+); resume with: (.+)$", text, re.M)
     assert found, text
     assert found.group(3) == str(out) and found.group(4) == "opdsynth " + " ".join(cmd[3:]), found.group(0)
     assert not wait_gone(mark, 15), "processes of the render outlived it"
