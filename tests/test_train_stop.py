@@ -104,7 +104,10 @@ def test_a_killed_loader_worker_ends_the_run_with_one_line(data_dir, tmp_path):
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
     assert lines[0].startswith("error: stopped after step ")
-    assert f"DataLoader worker (pid {workers[0]}) is killed by signal" in lines[0]
+    # torch words it as the signal that killed the worker, or (when the loader sees the pipe close first) as a
+    # worker that exited unexpectedly; either names its pid
+    worded = (f"DataLoader worker (pid {workers[0]}) is killed by signal", f"DataLoader worker (pid(s) {workers[0]}) exited unexpectedly")  # fmt: skip
+    assert any(w in lines[0] for w in worded), lines[0]
     _kept_checkpoint(lines[0], run)
 
 
