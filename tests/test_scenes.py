@@ -139,19 +139,8 @@ def test_no_interpenetration_and_objects_stand_on_floor_or_support(scenes):
 def _alone(renderer, plan, state, instance: int, T: np.ndarray):
     """A render of object `instance` alone at `state`, from camera T."""
     renderer.set_state(state)
-    others = [i for i in renderer.articulations if i != instance]
-    hidden = [link.entity for i in others for link in renderer.articulations[i].get_links()]
-    hidden += [e for _, e in renderer._statics] + [
-        lk.entity for a in renderer._distractor_arts for lk in a.get_links()
-    ]
-    bodies = [b for b in map(renderer._render_body, hidden) if b is not None]
-    for body in bodies:
-        body.visibility = 0.0
-    try:
+    with renderer.only(instance):
         return renderer.render(T)
-    finally:
-        for body in bodies:
-            body.visibility = 1.0
 
 
 def test_motion_in_the_camera_frame_moves_each_part_onto_its_open_state(scenes):

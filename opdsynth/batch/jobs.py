@@ -70,7 +70,7 @@ def object_job(render: RenderConfig, seed: int, manifest: Manifest, root: Path, 
     chash = config_hash(render, seed, backgrounds)
     selected = set(shard_slice([o.model_id for o in manifest.objects], shard))
     known, tasks = _left_out(manifest), []
-    bg = None if backgrounds_dir is None else str(Path(backgrounds_dir).resolve())
+    bg = _resolved(backgrounds_dir)
     for o in manifest.objects:
         if o.model_id not in selected:
             continue
@@ -90,7 +90,11 @@ def longest_first(tasks: list[ObjectTask]) -> list[ObjectTask]:
 
 
 def object_warm_spec(render: RenderConfig, backgrounds_dir) -> ObjectRendererSpec:
-    return ObjectRendererSpec(render, None if backgrounds_dir is None else str(Path(backgrounds_dir).resolve()))
+    return ObjectRendererSpec(render, _resolved(backgrounds_dir))
+
+
+def _resolved(folder) -> str | None:
+    return None if folder is None else str(Path(folder).resolve())
 
 
 def scene_job(scenes, seed: int, manifest: Manifest, root: Path, out: Path, shard) -> Job:
@@ -136,4 +140,4 @@ def scene_job(scenes, seed: int, manifest: Manifest, root: Path, out: Path, shar
 def scene_warm_spec(scenes):
     from opdsynth.scenes.task import SceneRendererSpec
 
-    return SceneRendererSpec(scenes.config.render, scenes.config.camera_spec)
+    return SceneRendererSpec.of(scenes.config)

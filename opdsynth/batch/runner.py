@@ -244,8 +244,8 @@ def run_dataset(
         side.shutdown(wait=False)
     results.sort(key=lambda r: r.task_id)
     coverage = job.coverage(results)
-    report = RunReport(job.kind, results, job.left_out, counts, 0.0, report_path(out, cfg.shard), coverage)
-    report.seconds = time.perf_counter() - t0
+    seconds = time.perf_counter() - t0
+    report = RunReport(job.kind, results, job.left_out, counts, seconds, report_path(out, cfg.shard), coverage)
     _write_report(cfg, job, report, probed.result())
     return report
 

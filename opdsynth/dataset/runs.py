@@ -5,11 +5,10 @@ task is complete.)
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from opdsynth.dataset.writer import SHARD_VERSION, DatasetPaths
+from opdsynth.dataset.writer import SHARD_VERSION, DatasetPaths, read_shard
 
 TASK_KINDS = ("object", "scene")
 
@@ -86,8 +85,8 @@ def shard_listed_files(root: Path | str, shard: dict) -> list[Path]:
 def read_shard_or_none(root: Path | str, task_id: int) -> dict | None:
     """A task's shard, or None when it is missing or unreadable (a run cut short)."""
     try:
-        return json.loads(DatasetPaths(Path(root)).shard(task_id).read_text())
-    except (OSError, json.JSONDecodeError):
+        return read_shard(DatasetPaths(Path(root)).shard(task_id))
+    except (OSError, ValueError):  # read_shard's ValueError: a corrupt shard
         return None
 
 

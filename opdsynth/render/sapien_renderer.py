@@ -218,11 +218,18 @@ class SapienRenderer:
     def set_light_draw(self, light: LightDraw) -> None:
         """Colours, intensities and directions of the loaded lights, changed in place: the count stays (a new
         count rebuilds SAPIEN's pipeline)."""
-        if len(light.directions) != len(self._lights):
-            raise ValueError(f"a light draw of {len(light.directions)} lights for a scene of {len(self._lights)}")
-        self.scene.set_ambient_light(list(light.ambient_rgb))
-        for lt, d, c in zip(self._lights, light.directions, light.colors_rgb, strict=True):
-            lt.color = list(c)
+        self.apply_light_draw(light, self._lights)
+
+    def apply_light_draw(
+        self, light: LightDraw, lights: list, ambient_scale: float = 1.0, color_scale: float = 1.0
+    ) -> None:
+        """`light` on this scene's ambient and on the directional `lights` (the loaded object's, or a scene's),
+        their colours scaled by `color_scale` and the ambient by `ambient_scale`."""
+        if len(light.directions) != len(lights):
+            raise ValueError(f"a light draw of {len(light.directions)} lights for a scene of {len(lights)}")
+        self.scene.set_ambient_light([c * ambient_scale for c in light.ambient_rgb])
+        for lt, d, c in zip(lights, light.directions, light.colors_rgb, strict=True):
+            lt.color = [v * color_scale for v in c]
             lt.pose = self.sapien.Pose([0, 0, 0], self.sapien.math.shortest_rotation([1, 0, 0], list(d)))
 
     def _material_parts(self) -> list:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -224,15 +225,8 @@ class SceneRenderer:
     def set_light_draw(self, light) -> None:
         """The drawn colours and directions on the plan's directional lights, the drawn ambient, both dimmed by
         the room look's fill as the plan's are; the room's own shadowed light stays."""
-        n, f = len(light.directions), self.room_look.fill_scale
-        if n != len(self._lights) - 1:
-            raise ValueError(
-                f"a light draw of {n} lights for a scene of {len(self._lights) - 1} directional lights"
-            )
-        self.scene.set_ambient_light([c * (0.5 + 0.5 * f) for c in light.ambient_rgb])
-        for lt, d, c in zip(self._lights[:n], light.directions, light.colors_rgb, strict=True):
-            lt.color = [v * f for v in c]
-            lt.pose = self.sapien.Pose([0, 0, 0], self.sapien.math.shortest_rotation([1, 0, 0], list(d)))
+        f = self.room_look.fill_scale
+        self.base.apply_light_draw(light, self._lights[:-1], ambient_scale=0.5 + 0.5 * f, color_scale=f)
 
     def set_material_draws(self, draws) -> None:
         self.base.set_material_draws(draws)
@@ -398,18 +392,22 @@ class SceneRenderer:
     def render_alone(self, instances, T_world_cam: np.ndarray) -> np.ndarray:
         """The link ids (SceneFrame.link_ids) of the same camera with only the objects `instances` (one instance or
         several) drawn: the others, the room and supports hidden."""
+        with self.only(instances):
+            return self.link_ids(T_world_cam)
+
+    @contextmanager
+    def only(self, instances):
+        """While inside, only the objects `instances` (one instance or several) are drawn: the other objects, the
+        room, the supports and the distractors are hidden, and shown again on the way out."""
         keep = {instances} if isinstance(instances, int) else set(instances)
-        hidden = []
-        for inst, art in self.articulations.items():
-            if inst not in keep:
-                hidden += [link.entity for link in art.get_links()]
+        hidden = [link.entity for inst, art in self.articulations.items() if inst not in keep for link in art.get_links()]  # fmt: skip
         hidden += [entity for _, entity in self._statics]
         hidden += [link.entity for art in self._distractor_arts for link in art.get_links()]
         bodies = [b for b in (self._render_body(e) for e in hidden) if b is not None]
         for b in bodies:
             b.visibility = 0.0
         try:
-            return self.link_ids(T_world_cam)
+            yield
         finally:
             for b in bodies:
                 b.visibility = 1.0

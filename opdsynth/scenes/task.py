@@ -53,6 +53,10 @@ class SceneRendererSpec:
     render: RenderConfig
     camera: CameraSpec
 
+    @classmethod
+    def of(cls, config: SceneConfig) -> SceneRendererSpec:
+        return cls(config.render, config.camera_spec)
+
     def make(self):
         from opdsynth.scenes.sapien_scene import SceneRenderer
 
@@ -84,7 +88,7 @@ class SceneTask:
 
     @property
     def renderer_spec(self) -> SceneRendererSpec:
-        return SceneRendererSpec(self.config.render, self.config.camera_spec)
+        return SceneRendererSpec.of(self.config)
 
     def render(self, renderer) -> TaskResult:
         if self.plan is None:
