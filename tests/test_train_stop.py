@@ -128,3 +128,30 @@ def test_ctrl_c_keeps_the_checkpoint_and_exits_130(data_dir, tmp_path):
     assert len(lines) == 1 and lines[0].startswith("interrupted: stopped after step "), err
     assert "(Ctrl-C)" in lines[0]
     _kept_checkpoint(lines[0], run)
+
+
+class _Worker:
+    def __init__(self, pid: int, exitcode: int | None) -> None:
+        self.pid, self.exitcode = pid, exitcode
+
+    def join(self, timeout: float) -> None:
+        pass
+
+
+class _Batches:
+    def __init__(self, *workers: _Worker) -> None:
+        self._workers = list(workers)
+
+
+def test_a_broken_handover_from_a_dead_worker_is_named_as_torch_names_a_dead_worker():
+    from opdsynth.learn.train import _WORKER_DIED, _dead_worker_error
+
+    died = _dead_worker_error(_Batches(_Worker(11, None), _Worker(12, -9)), ConnectionResetError("reset by peer"))
+    assert isinstance(died, RuntimeError) and str(died).startswith(_WORKER_DIED)
+    assert "(pid(s) 12) exited unexpectedly (reset by peer)" in str(died)
+    # torch's own line is kept, and an error with every worker alive (a bad image) stays the error it is
+    assert (
+        _dead_worker_error(_Batches(_Worker(12, -9)), RuntimeError("DataLoader worker (pid 12) is killed")) is None
+    )
+    assert _dead_worker_error(_Batches(_Worker(11, None)), FileNotFoundError("x.png")) is None
+    assert _dead_worker_error(object(), EOFError()) is None  # num_workers 0: no worker processes

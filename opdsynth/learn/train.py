@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -32,6 +33,7 @@ from typing import Any
 
 import torch
 
+from opdsynth.children import held_signals
 from opdsynth.learn.configs import TrainConfig
 from opdsynth.learn.data import (
     Augmentation,
@@ -102,6 +104,7 @@ class NonFiniteLossError(RuntimeError):
 
 
 _WORKER_DIED = "DataLoader worker (pid"  # how torch's RuntimeError names a loader process that died
+_HELD_WHILE_SAVING = (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD)  # torch checks its workers on SIGCHLD
 
 
 class _StoppedRun:
@@ -212,7 +215,37 @@ def _batches(
         drop_last=len(dataset) >= config.batch_size,
     )
     while True:
-        yield from loader
+        batches = iter(loader)  # with persistent workers, the same worker processes every pass
+        while True:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                break
+            except Exception as error:
+                died = _dead_worker_error(batches, error)
+                if died is None:
+                    raise
+                raise died from error
+            yield batch
+
+
+def _dead_worker_error(batches, error: Exception) -> RuntimeError | None:
+    """torch's own wording for an error of `batches` that came from a loader worker that died (None: it did not).
+    torch names a dead worker itself when it sees it first; a worker killed while it handed over a batch can also
+    surface as a broken pipe or a shared-memory file gone (OSError, EOFError), seen before the process is reaped."""
+    if isinstance(error, RuntimeError) and str(error).startswith(_WORKER_DIED):
+        return None
+    dead = []
+    for worker in getattr(batches, "_workers", []):  # torch's multiprocessing iterator; none with num_workers 0
+        if worker.exitcode is None and isinstance(error, (OSError, EOFError)):
+            worker.join(timeout=1.0)  # a killed process may take a moment to be reaped
+        if worker.exitcode not in (None, 0):
+            dead.append(str(worker.pid))
+    return (
+        RuntimeError(f"DataLoader worker (pid(s) {', '.join(dead)}) exited unexpectedly ({error})")
+        if dead
+        else None
+    )
 
 
 def _to_device(images: list, targets: list, device: torch.device) -> tuple[list, list]:
@@ -520,7 +553,15 @@ def _score(
 
 
 def _save_checkpoint(run: _Run, optimizer, scheduler, stage: int) -> None:
+    """checkpoint.pt, written whole, and `run.kept` naming it: Ctrl-C, SIGTERM and a dead loader worker's SIGCHLD
+    wait until both are done, so the stop line never names an older step than the file on disk holds."""
     path = run.out / "checkpoint.pt"
+    with held_signals(_HELD_WHILE_SAVING):
+        _write_checkpoint(run, path, optimizer, scheduler, stage)
+        run.kept = (path, run.done)
+
+
+def _write_checkpoint(run: _Run, path: Path, optimizer, scheduler, stage: int) -> None:
     save_atomic(
         path,
         {
@@ -538,4 +579,3 @@ def _save_checkpoint(run: _Run, optimizer, scheduler, stage: int) -> None:
             "rng_state": torch.get_rng_state(),
         },
     )
-    run.kept = (path, run.done)

@@ -50,13 +50,42 @@ def _picture_format(name: str, fmt: str | None, sapien):
 SAPIEN_DEFAULT_FORMATS = {"Color": "r32g32b32a32sfloat"}
 
 
+_LEAN: list[Path | None] = []  # this process's lean shader folder, once looked for
+
+
+def _lean_shader_dir() -> Path | None:
+    """SAPIEN's default shader without what opdsynth never reads (render/lean_shader.py): the same pictures for
+    less CPU. None (SAPIEN's own) when switched off, or after one warning when SAPIEN's shader files differ."""
+    if not _LEAN:
+        from opdsynth.render import lean_shader
+
+        found = None
+        if lean_shader.enabled():
+            try:
+                found = lean_shader.lean_shader_dir()
+            except (lean_shader.LeanShaderUnavailable, OSError) as e:
+                import warnings
+
+                warnings.warn(f"SAPIEN's own shader is used (the same pictures, slower): {e}", stacklevel=3)
+        _LEAN.append(found)
+    return _LEAN[0]
+
+
 @contextmanager
 def _shader(config: RenderConfig, sapien):
     """Cameras made inside use `config.shader`; with "rt", SAPIEN's path tracer at `config.spp` samples per pixel
     and no denoiser (OIDN and OptiX need CUDA). Process-wide settings, read when a camera is added: the
     rasteriser is put back for cameras made after."""
     if config.shader == "default":
-        yield
+        lean = _lean_shader_dir()
+        if lean is None:
+            yield
+            return
+        sapien.render.set_camera_shader_dir(str(lean))
+        try:
+            yield
+        finally:
+            sapien.render.set_camera_shader_dir("default")
         return
     sapien.render.set_camera_shader_dir(config.shader)
     sapien.render.set_ray_tracing_samples_per_pixel(config.spp)
@@ -129,6 +158,29 @@ def _import_sapien():
     return sapien
 
 
+def load_visual_articulation(scene, urdf_path: Path):
+    """The URDF's one articulation, root fixed, with its visual shapes and no collision shapes. Rendering reads
+    none, and building them is most of a load: SAPIEN cooks a PhysX convex hull per collision mesh, about 170 of
+    the 175 ms of a PartNet-Mobility object on this machine's CPU (docs/scaling.md). Without them a link's
+    centre of mass is its own frame instead of its hulls' centroid, so link and joint poses come out of PhysX
+    rounded differently, by float32's last bits (a few 1e-7 m). Scenes keep theirs: their contact checks need
+    them (scenes/sapien_scene.py)."""
+    loader = scene.create_urdf_loader()
+    loader.fix_root_link = True
+    builders, loose_bodies, _cameras = loader.parse(str(urdf_path))
+    if len(builders) != 1 or loose_bodies:
+        raise RuntimeError(
+            f"{urdf_path}: SAPIEN reads {len(builders)} articulations and {len(loose_bodies)} loose bodies "
+            "from it; an object is one articulation"
+        )
+    for link in builders[0].link_builders:
+        link.collision_records = []
+    art = builders[0].build()
+    if art is None:
+        raise RuntimeError(f"SAPIEN could not load {urdf_path}")
+    return art
+
+
 class SapienRenderer:
     """Loads objects into a long-lived scene and renders Color, Position and Segmentation."""
 
@@ -192,11 +244,7 @@ class SapienRenderer:
     # ---- objects ------------------------------------------------------------------------------------
     def load(self, urdf_path: Path, light: LightSpec) -> None:
         self.unload()
-        loader = self.scene.create_urdf_loader()
-        loader.fix_root_link = True
-        art = loader.load(str(urdf_path))
-        if art is None:
-            raise RuntimeError(f"SAPIEN could not load {urdf_path}")
+        art = load_visual_articulation(self.scene, urdf_path)
         self.articulation = art
         self.link_names = [link.name for link in art.get_links()]
         ids = [link.entity.per_scene_id for link in art.get_links()]

@@ -1,0 +1,189 @@
+"""SAPIEN's rasteriser without the work opdsynth never reads back: the same pictures, about a third less CPU.
+
+SAPIEN's "default" camera shader (`sapien/vulkan_shader/default`) draws, besides the Color, Position and
+Segmentation opdsynth reads, a line pass and a point pass (for debug drawing, empty here), a false-colour picture
+of each segmentation channel (a 60-colour table per pixel), a linear-depth picture and an object-coordinate
+target, and it lights every background pixel before throwing the result away. On lavapipe a pass costs per pixel
+whether it draws anything or not: an empty scene takes as long as an object. `lean_shader_dir()` writes a copy of
+the installed default shader with exactly those parts taken out, and nothing else changed:
+
+- `line.*` and `point.*` left out (SAPIEN builds the passes it finds files for), and the composite pass no longer
+  samples them;
+- the composite writes Color and Position only (no SegmentationView0/1, no linear depth);
+- the G-buffer writes no object-coordinate target (and the lighting pass no longer declares it);
+- the lighting pass returns the background colour for a background pixel before it lights it (the same value).
+
+Colour, Position and Segmentation come out byte-identical to the default shader's (tests/test_lean_shader.py on
+real objects, with and without an environment map and shadowed lights), and a render of the paper's settings
+takes about 14 instead of 21 CPU ms on lavapipe (docs/scaling.md). Each edit must find the text it replaces in
+SAPIEN's file: if an installed SAPIEN's shader differs, `lean_shader_dir` raises `LeanShaderUnavailable`
+naming the file and edit, and the renderer uses SAPIEN's own shader (same pictures, slower) after one warning.
+`OPDSYNTH_LEAN_SHADER=0` uses SAPIEN's own shader always.
+
+The folder goes to the cache (`$OPDSYNTH_CACHE` or ~/.cache/opdsynth, then `shaders/<hash>`), named by the
+hash of SAPIEN's files and of these edits; it is written whole (a temporary folder renamed into place) so that
+processes that write it at once never see half of it, and no lock is shared between them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+ENV_SWITCH = "OPDSYNTH_LEAN_SHADER"  # "0": SAPIEN's default shader
+
+
+class LeanShaderUnavailable(RuntimeError):
+    """SAPIEN's default shader is not the one these edits were made for."""
+
+
+@dataclass(frozen=True)
+class Edit:
+    file: str  # in the default shader folder
+    what: str  # why, for the error
+    old: str  # a regular expression that must match exactly once
+    new: str
+
+
+_LINE_POINT_SAMPLERS = r"layout\(set = 0, binding = [3-6]\) uniform sampler2D sampler(Line|Point)(Depth)?;\n"
+
+EDITS: tuple[Edit, ...] = (
+    # composite: only Color and Position, no line or point pass to draw over them
+    Edit("composite0.frag", "line and point samplers", f"({_LINE_POINT_SAMPLERS}){{4}}", ""),
+    Edit(
+        "composite0.frag",
+        "the depth sampler's binding",
+        r"binding = 7\) uniform sampler2D samplerGbufferDepth;",
+        "binding = 2) uniform sampler2D samplerGbufferDepth;",
+    ),
+    Edit(
+        "composite0.frag",
+        "the segmentation sampler",
+        r"layout\(set = 0, binding = 1\) uniform usampler2D samplerSegmentation;\n",
+        "",
+    ),
+    Edit(
+        "composite0.frag",
+        "the position sampler's binding",
+        r"binding = 2\) uniform sampler2D samplerPositionRaw;",
+        "binding = 1) uniform sampler2D samplerPositionRaw;",
+    ),
+    Edit(
+        "composite0.frag",
+        "the outputs",
+        r"layout\(location = 1\) out vec4 outDepthLinear;\n"
+        r"layout\(location = 2\) out vec4 outSegmentationView0;\n"
+        r"layout\(location = 3\) out vec4 outSegmentationView1;\n"
+        r"layout\(location = 4\) out vec4 outPosition;",
+        "layout(location = 1) out vec4 outPosition;",
+    ),
+    Edit("composite0.frag", "the false-colour table", r"vec4 colors\[60\] = \{[^}]*\};\n", ""),
+    Edit(
+        "composite0.frag",
+        "linear depth and segmentation views",
+        r"  outDepthLinear\.x = position\.z;\n\n"
+        r"  uvec2 seg = texture\(samplerSegmentation, inUV\)\.xy;\n"
+        r"  outSegmentationView0 = [^\n]*\n  outSegmentationView1 = [^\n]*\n",
+        "",
+    ),
+    Edit(
+        "composite0.frag",
+        "the line and point overlays",
+        r"  vec4 lineColor = texture\(samplerLine, inUV\);\n.*?(?=  outPosition = )",
+        "",
+    ),
+    # G-buffer: no object-coordinate target
+    Edit(
+        "gbuffer.frag",
+        "the custom target",
+        r"layout\(location = 5\) out vec4 outCustom;\nlayout\(location = 6\) out vec4 outEmission;",
+        "layout(location = 5) out vec4 outEmission;",
+    ),
+    Edit("gbuffer.frag", "the custom value", r"  outCustom = vec4\(objectCoord, 1\);\n", ""),
+    Edit(
+        "deferred.frag",
+        "the custom sampler",
+        r"layout\(set = 2, binding = 6\) uniform sampler2D samplerCustom;\n",
+        "",
+    ),
+    # lighting: a background pixel gets the background colour without being lit first
+    Edit(
+        "deferred.frag",
+        "the background's early return",
+        r"(  csPosition /= csPosition\.w;\n)",
+        r"\1  if (depth == 1) {\n"
+        r"    outLighting = vec4(getBackgroundColor((cameraBuffer.viewMatrixInverse * csPosition).xyz), 0.f);\n"
+        r"    return;\n  }\n",
+    ),
+)
+LEFT_OUT = ("line.frag", "line.vert", "point.frag", "point.vert")
+
+
+def sapien_shader_root() -> Path:
+    import sapien
+
+    return Path(sapien.__file__).resolve().parent / "vulkan_shader"
+
+
+def cache_root() -> Path:
+    root = os.environ.get("OPDSYNTH_CACHE")
+    return (Path(root) if root else Path.home() / ".cache" / "opdsynth") / "shaders"
+
+
+def enabled() -> bool:
+    return os.environ.get(ENV_SWITCH, "1") != "0"
+
+
+def lean_sources(default_dir: Path) -> dict[str, str]:
+    """The lean shader's files (name -> text) from SAPIEN's default ones; raises LeanShaderUnavailable when an
+    edit does not find, exactly once, the text it replaces."""
+    files = {p.name: p.read_text() for p in sorted(default_dir.iterdir()) if p.is_file()}
+    missing = [n for n in (*LEFT_OUT, *{e.file for e in EDITS}) if n not in files]
+    if missing:
+        raise LeanShaderUnavailable(f"{default_dir} has no {', '.join(missing)}")
+    for name in LEFT_OUT:
+        del files[name]
+    for e in EDITS:
+        text, count = re.subn(e.old, e.new, files[e.file], flags=re.DOTALL)
+        if count != 1:
+            raise LeanShaderUnavailable(
+                f"{default_dir / e.file}: the edit for {e.what} matched {count} times, not once "
+                "(a SAPIEN whose shader differs from 3.0.3's)"
+            )
+        files[e.file] = text
+    return files
+
+
+def lean_shader_dir(root: Path | None = None, cache: Path | None = None) -> Path:
+    """The lean shader folder in the cache (written the first time), beside a copy of SAPIEN's `common` folder
+    that its files include."""
+    root = root or sapien_shader_root()
+    cache = cache or cache_root()
+    files = lean_sources(root / "default")
+    common = {p.name: p.read_text() for p in sorted((root / "common").iterdir()) if p.is_file()}
+    digest = hashlib.sha256()
+    for group in (files, common):
+        for name, text in group.items():
+            digest.update(name.encode() + b"\0" + text.encode() + b"\0")
+    home = cache / digest.hexdigest()[:16]
+    if not (home / "lean" / "composite0.frag").is_file():
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=cache))
+        try:
+            for folder, group in (("lean", files), ("common", common)):
+                (tmp / folder).mkdir()
+                for name, text in group.items():
+                    (tmp / folder / name).write_text(text)
+            try:
+                tmp.rename(home)
+            except OSError:  # another process put the same folder there first
+                if not (home / "lean" / "composite0.frag").is_file():
+                    raise
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return home / "lean"
