@@ -335,26 +335,32 @@ def _randomize_lines(record: dict) -> list[str]:
 
 
 def _cpu_lines(res: dict) -> list[str]:
-    m, shape = res["median"], res["shape"]
+    shape = res["shape"]
     rows = [
-        f"opdsynth render --workers {m['workers']} (fresh process): {t['images']} images in {t['seconds']:.1f} s, "
-        f"{t['cpu_s']:.1f} CPU s = {t['cpu_ms_per_image']:.2f} CPU ms/image; load {t['load_average'][0]:.1f} "
-        f"before, {t['load_average'][1]:.1f} after"
-        for t in res["runs"]
+        f"opdsynth render --workers {t['workers']} (fresh process{', each object twice' if twice else ''}): "
+        f"{t['images']} images in {t['seconds']:.1f} s, {t['cpu_s']:.1f} CPU s = {t['cpu_ms_per_image']:.2f} CPU "
+        f"ms/image; load {t['load_average'][0]:.1f} before, {t['load_average'][1]:.1f} after"
+        for twice, key in ((False, "runs"), (True, "twice_runs"))
+        for t in res[key]
     ]
     rows += [table(res["profile"]), ""]
     where = f"{res['objects']} objects, {shape['size']} px, {shape['views']} views, {shape['random_states']} random states"
+    split = (
+        f"{res['cpu_ms_per_image']:.2f} ms over this run's {res['median']['images']} images; "
+        f"{res['per_further_image_cpu_ms']:.2f} ms per further image and {res['per_run_cpu_s']:.1f} CPU s once per "
+        "run (from the run of each object twice)"
+    )
     if res["paper_settings"]:
         verdict = "met" if res["target_met"] else "NOT met"
         rows.append(
-            f"CPU per image at the paper's settings ({where}): {res['cpu_ms_per_image']:.2f} ms, target <= "
-            f"{res['target_cpu_ms_per_image']:.0f} ms: {verdict}; the paper's 151,375 images: "
-            f"{res['paper_images_minutes_on_2_cores']:.1f} minutes of 2 cores (target <= 10)"
+            f"CPU per image at the paper's settings ({where}): {split}; so the paper's 151,375 images: "
+            f"{res['paper_cpu_ms_per_image']:.2f} ms per image, {res['paper_images_minutes_on_2_cores']:.1f} minutes "
+            f"of 2 cores; target <= {res['target_cpu_ms_per_image']:.0f} ms (10 minutes): {verdict}"
         )
     else:
         rows.append(
             f"CPU per image ({where}; not the paper's settings, {PAPER_SHAPE} over all objects: no verdict): "
-            f"{res['cpu_ms_per_image']:.2f} ms, target <= {res['target_cpu_ms_per_image']:.0f} ms at the paper's"
+            f"{split}; target <= {res['target_cpu_ms_per_image']:.0f} ms at the paper's"
         )
     return rows
 

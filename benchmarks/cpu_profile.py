@@ -219,6 +219,31 @@ TARGET_CPU_MS_PER_IMAGE = 8.0  # so that PAPER_IMAGES take at most 10 minutes of
 PAPER_SHAPE = {"size": 256, "views": 5, "random_states": 3}  # RenderConfig's defaults, the paper's settings
 
 
+TWICE_OFFSET = (
+    90_000_000  # the second copy of an object in the twice run: its id plus this (no real id is as high)
+)
+
+
+def twice_root(data_root: Path, manifest_path: Path, ids: list[int], folder: Path) -> tuple[Path, Path]:
+    """A data root and a manifest holding each of `ids` twice: under its id and under id + TWICE_OFFSET, each a
+    link to the object's folder. The copy is another object to the renderer (its own id, so its own cameras,
+    states and backgrounds; its own paths, so SAPIEN's mesh cache does not know it): rendering both costs
+    what twice as many objects of the same kind cost."""
+    manifest = json.loads(Path(manifest_path).read_text())
+    by_id = {o["model_id"]: o for o in manifest["objects"]}
+    root = folder / "objects"
+    root.mkdir(parents=True)
+    objects = []
+    for model_id in ids:
+        record = by_id[model_id]
+        for new_id in (model_id, model_id + TWICE_OFFSET):
+            (root / str(new_id)).symlink_to((Path(data_root) / record["path"]).resolve(), target_is_directory=True)
+            objects.append({**record, "model_id": new_id, "path": str(new_id)})
+    twice = folder / "manifest.json"
+    twice.write_text(json.dumps({**manifest, "data_root": str(root), "objects": objects, "failures": []}))
+    return root, twice
+
+
 def cpu_per_image(
     data_root: Path,
     manifest_path: Path,
@@ -229,8 +254,12 @@ def cpu_per_image(
     objects: int | None = None,
 ) -> dict:
     """CPU ms per image as a user pays it: `opdsynth render --workers N` over the manifest's objects (the first
-    `objects`) in a fresh process, `trials` times (median kept), CPU of the whole process tree; then the profile
-    of one worker (`profile_worker`, in a fresh process of this script) over the same objects."""
+    `objects`) in a fresh process, `trials` times (median kept), CPU of the whole process tree; then the same
+    objects twice over (`twice_root`), `trials` times. A run's CPU is a part paid once (the CLI's and each
+    worker's start-up, the first frames) and a part per image; the two runs' medians give both: per further
+    image (the difference over the difference in images) and once per run (the rest of the first run). The
+    paper's 151,375 images cost one run's once-part plus 151,375 further images: that, per image, is the
+    verdict's number. Then the profile of one worker (`profile_worker`, in a fresh process of this script)."""
     from render_measures import render_cli
 
     from opdsynth.assets.manifest import load_manifest
@@ -244,10 +273,20 @@ def cpu_per_image(
         "--random-states",
         str(shape["random_states"]),
     )
-    runs = [
-        render_cli(data_root, manifest_path, out, workers, flags, ",".join(map(str, ids))) for _ in range(trials)
-    ]
-    median = sorted(runs, key=lambda r: r["cpu_ms_per_image"])[(len(runs) - 1) // 2]
+
+    def median(runs: list[dict]) -> dict:
+        return sorted(runs, key=lambda r: r["cpu_ms_per_image"])[(len(runs) - 1) // 2]
+
+    objects_str = ",".join(map(str, ids))
+    runs = [render_cli(data_root, manifest_path, out, workers, flags, objects_str) for _ in range(trials)]
+    with tempfile.TemporaryDirectory(prefix="twice-", dir=out.parent) as tmp:
+        root2, manifest2 = twice_root(data_root, manifest_path, ids, Path(tmp))
+        twice_runs = [render_cli(root2, manifest2, out, workers, flags) for _ in range(trials)]
+    once, twice = median(runs), median(twice_runs)
+    added_images = twice["images"] - once["images"]
+    per_image_ms = 1000 * (twice["cpu_s"] - once["cpu_s"]) / added_images
+    per_run_s = once["cpu_s"] - per_image_ms / 1000 * once["images"]
+    paper_ms = per_image_ms + 1000 * per_run_s / PAPER_IMAGES
     profile_json = out.with_name("cpu_profile.json")
     cmd = [
         sys.executable,
@@ -269,18 +308,22 @@ def cpu_per_image(
         profile = json.loads(profile_json.read_text())
     finally:
         profile_json.unlink(missing_ok=True)
-    cpu_ms = median["cpu_ms_per_image"]
     paper = shape == PAPER_SHAPE and objects is None
     return {
         "objects": len(ids),
         "shape": shape,
         "paper_settings": paper,
         "runs": runs,
-        "median": median,
-        "cpu_ms_per_image": cpu_ms,
+        "median": once,
+        "cpu_ms_per_image": once["cpu_ms_per_image"],  # this run's, start-up included
+        "twice_runs": twice_runs,
+        "twice_median": twice,
+        "per_further_image_cpu_ms": per_image_ms,
+        "per_run_cpu_s": per_run_s,
+        "paper_cpu_ms_per_image": paper_ms,
         "target_cpu_ms_per_image": TARGET_CPU_MS_PER_IMAGE,
-        "target_met": cpu_ms <= TARGET_CPU_MS_PER_IMAGE,
-        "paper_images_minutes_on_2_cores": PAPER_IMAGES * cpu_ms / 1000 / 2 / 60,
+        "target_met": paper_ms <= TARGET_CPU_MS_PER_IMAGE,
+        "paper_images_minutes_on_2_cores": PAPER_IMAGES * paper_ms / 1000 / 2 / 60,
         "profile": profile,
     }
 

@@ -279,6 +279,12 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
     run = cpu["median"]
     assert run["images"] == cpu["profile"]["images"] > 0  # the CLI run and the profiled worker rendered alike
     assert cpu["cpu_ms_per_image"] == 1000 * run["cpu_s"] / run["images"]
+    twice = cpu["twice_median"]  # each object again under another id: twice the images, the once-part paid once
+    assert twice["images"] == 2 * run["images"] and len(cpu["twice_runs"]) == len(cpu["runs"])
+    per_image = 1000 * (twice["cpu_s"] - run["cpu_s"]) / run["images"]
+    assert cpu["per_further_image_cpu_ms"] == pytest.approx(per_image)
+    assert cpu["per_run_cpu_s"] == pytest.approx(run["cpu_s"] - per_image * run["images"] / 1000)
+    assert cpu["paper_cpu_ms_per_image"] == pytest.approx(per_image + 1000 * cpu["per_run_cpu_s"] / 151_375)
     steps = cpu["profile"]["steps_cpu_ms_per_image"]
     assert steps["rasterise"] > 0 and steps["png_rgb"] > 0 and steps["png_depth"] > 0
     assert (
