@@ -225,10 +225,11 @@ TWICE_OFFSET = (
 
 
 def twice_root(data_root: Path, manifest_path: Path, ids: list[int], folder: Path) -> tuple[Path, Path]:
-    """A data root and a manifest holding each of `ids` twice: under its id and under id + TWICE_OFFSET, each a
-    link to the object's folder. The copy is another object to the renderer (its own id, so its own cameras,
-    states and backgrounds; its own paths, so SAPIEN's mesh cache does not know it): rendering both costs
-    what twice as many objects of the same kind cost."""
+    """A data root and a manifest holding each of `ids` twice: under its id (a link to the object's folder) and
+    under id + TWICE_OFFSET (a copy of its files). The copy is another object to the renderer: its own id, so its
+    own cameras, states and backgrounds, and its own files, so no cache that knows a file by its resolved path
+    (SAPIEN's meshes and textures) serves it: rendering both costs what twice as many objects of the same kind
+    cost."""
     manifest = json.loads(Path(manifest_path).read_text())
     by_id = {o["model_id"]: o for o in manifest["objects"]}
     root = folder / "objects"
@@ -236,8 +237,10 @@ def twice_root(data_root: Path, manifest_path: Path, ids: list[int], folder: Pat
     objects = []
     for model_id in ids:
         record = by_id[model_id]
+        source = (Path(data_root) / record["path"]).resolve()
+        (root / str(model_id)).symlink_to(source, target_is_directory=True)
+        shutil.copytree(source, root / str(model_id + TWICE_OFFSET), symlinks=False)
         for new_id in (model_id, model_id + TWICE_OFFSET):
-            (root / str(new_id)).symlink_to((Path(data_root) / record["path"]).resolve(), target_is_directory=True)
             objects.append({**record, "model_id": new_id, "path": str(new_id)})
     twice = folder / "manifest.json"
     twice.write_text(json.dumps({**manifest, "data_root": str(root), "objects": objects, "failures": []}))
