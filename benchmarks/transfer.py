@@ -135,16 +135,27 @@ def link_real_objects(roots: list[Path], ids: set[int] | None, out: Path) -> Pat
     return out
 
 
-def render_set(name: str, root: Path, out: Path, s: Settings, views: int, states: int, bgs: int) -> Path:
+def relabel(name: str, root: Path, out: Path) -> Path:
+    """`out/manifest_<name>.json` of the objects under `root` (their object-level split); reused when there."""
     manifest = out / f"manifest_{name}.json"
     if not manifest.is_file() and opdsynth("relabel-parts", "--data-root", root, "--out", manifest) != 0:
         raise RuntimeError(f"relabel-parts failed for {root}")
-    data = out / f"data_{name}"
-    rc = opdsynth(
-        "render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data,
+    return manifest
+
+
+def render_set(name: str, root: Path, out: Path, s: Settings, views: int, states: int, bgs: int) -> Path:
+    return render_data(
+        name, root, relabel(name, root, out), out,
         "--size", s.size, "--views", views, "--random-states", states, "--backgrounds-per-image", bgs,
         "--randomize", s.randomize if name == "own" else "none",
     )  # fmt: skip
+
+
+def render_data(name: str, root: Path, manifest: Path, out: Path, *flags: Any) -> Path:
+    """`opdsynth render` of every object of `manifest` into `out/data_<name>` with `flags` (objects or scenes);
+    prints what rendered and what failed."""
+    data = out / f"data_{name}"
+    rc = opdsynth("render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data, *flags)
     report = data / "report.json"
     if not report.is_file():
         raise RuntimeError(f"render of {name} wrote no report (exit code {rc})")
@@ -164,8 +175,11 @@ def _link(src: Path, dst: Path) -> None:
         dst.symlink_to(src.resolve())
 
 
-def compose(sources: list[Path], out: Path, splits=("train", "valid", "test")) -> Path:
-    """One dataset of several: their splits side by side (image files linked, ids renumbered)."""
+def compose(
+    sources: list[Path], out: Path, splits=("train", "valid", "test"), keep: dict[str, set[str]] | None = None
+) -> Path:
+    """One dataset of several: their splits side by side (image files linked, ids renumbered); `keep` maps a
+    split to the file names it keeps (a split it does not name keeps all)."""
     (out / "annotations").mkdir(parents=True, exist_ok=True)
     (out / "depth").mkdir(exist_ok=True)
     attrs: dict[str, Any] = {}
@@ -185,6 +199,8 @@ def compose(sources: list[Path], out: Path, splits=("train", "valid", "test")) -
             for a in coco["annotations"]:
                 by_image.setdefault(a["image_id"], []).append(a)
             for image in coco["images"]:
+                if keep is not None and split in keep and image["file_name"] not in keep[split]:
+                    continue
                 _link(src / split / image["file_name"], out / split / image["file_name"])
                 if "depth_file_name" in image:
                     _link(src / "depth" / image["depth_file_name"], out / "depth" / image["depth_file_name"])
@@ -336,9 +352,12 @@ def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.1f}"
 
 
-def table(results: dict[str, Any]) -> str:
+def table(
+    results: dict[str, Any], methods: tuple[str, ...] | None = None, evaluated_on: str = "test split"
+) -> str:
+    """Markdown: a row per training set, evaluation and method (`methods`: only those; None: all)."""
     lines = [
-        "| trained on (steps) | evaluated on (test split) | method | "
+        f"| trained on (steps) | evaluated on ({evaluated_on}) | method | "
         + " | ".join(HEADERS)
         + " | axis err (deg) |",
         "|---|---|---|" + "---:|" * (len(HEADERS) + 1),
@@ -346,6 +365,8 @@ def table(results: dict[str, Any]) -> str:
     for name in results.get("train_sets", TRAIN_SETS):
         for eval_name, ev in results["evaluations"].get(name, {}).items():
             for method, row in ev.get("rows", {}).items():
+                if methods is not None and method not in methods:
+                    continue
                 err = row["errors"]["axis_deg_mean"]
                 of = f" of {ev['of_images']}" if ev["of_images"] != ev["images"] else ""
                 lines.append(
@@ -403,6 +424,38 @@ def _test_image(data: Path) -> tuple[Path, Path] | None:
     return None
 
 
+REAL_ROOTS = (
+    REPO.parent / "shared" / "partnet_mobility_samples",
+    REPO.parent / "shared" / "partnet_mobility_more",
+)
+SETTING_TYPES = {
+    "int": int,
+    "float": float,
+    "str": str,
+    "float | None": float,
+    "int | None": int,
+    "tuple[int, ...]": lambda v: tuple(int(t) for t in v.split(",")),
+}
+
+
+def add_settings_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
+    """An option --field-name per field of the dataclass `cls` (default None: the preset's)."""
+    for f in dataclasses.fields(cls):
+        parser.add_argument(
+            "--" + f.name.replace("_", "-"), type=float if f.type == "float" else None, default=None
+        )
+
+
+def settings_overrides(args: argparse.Namespace, cls: type) -> dict[str, Any]:
+    """The fields of `cls` given on the command line, converted to their types."""
+    overrides = {}
+    for f in dataclasses.fields(cls):
+        value = getattr(args, f.name)
+        if value is not None:
+            overrides[f.name] = SETTING_TYPES[f.type](value)
+    return overrides
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=REPO / "out" / "transfer")
@@ -427,27 +480,13 @@ def main() -> int:
     parser.add_argument(
         "--curve-only", action="store_true", help="only redraw the learning curve from the runs under --out"
     )
-    for f in dataclasses.fields(Settings):
-        parser.add_argument(
-            "--" + f.name.replace("_", "-"), type=float if f.type == "float" else None, default=None
-        )
+    add_settings_arguments(parser, Settings)
     args = parser.parse_args()
     train_sets = tuple(n for n in TRAIN_SETS if n in args.train_sets.split(","))
     unknown = set(args.train_sets.split(",")) - set(TRAIN_SETS)
     if unknown or not train_sets:
         parser.error(f"--train-sets {args.train_sets!r}: choose from {', '.join(TRAIN_SETS)}")
-    overrides = {}
-    for f in dataclasses.fields(Settings):
-        value = getattr(args, f.name)
-        if value is not None:
-            kind = {
-                "int": int,
-                "float": float,
-                "str": str,
-                "float | None": float,
-                "tuple[int, ...]": lambda v: tuple(int(t) for t in v.split(",")),
-            }[f.type]
-            overrides[f.name] = kind(value)
+    overrides = settings_overrides(args, Settings)
     s = dataclasses.replace(PRESETS[args.preset], **overrides)
     out = args.out.resolve()
     curve = out / f"learning_curve.{args.curve_format}"
@@ -461,10 +500,7 @@ def main() -> int:
 
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    roots = args.real_root or [
-        REPO.parent / "shared" / "partnet_mobility_samples",
-        REPO.parent / "shared" / "partnet_mobility_more",
-    ]
+    roots = args.real_root or list(REAL_ROOTS)
     ids = {int(t) for t in args.real_objects.split(",")} if args.real_objects else None
     say(
         f"settings ({args.preset}{', overridden: ' + ', '.join(overrides) if overrides else ''}): {dataclasses.asdict(s)}"

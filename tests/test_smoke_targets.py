@@ -39,6 +39,7 @@ SMOKED = {
     "benchmarks/bench_merge.py": "tiny run (make bench)",
     "benchmarks/overfit.py": "tiny run (make overfit)",
     "benchmarks/transfer.py": "--help and a tiny --data-only run",
+    "benchmarks/transfer_scenes.py": "tiny run (tests/test_transfer_scenes.py)",
     "benchmarks/recipe_trial.py": "tiny run",
     "benchmarks/bench_scenes.py": "tiny run",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",

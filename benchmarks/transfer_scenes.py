@@ -1,0 +1,345 @@
+"""Do scenes teach what single objects do not? Train OpdRcnn-O (RGBD) on rooms of opdsynth's own objects, on single
+own objects (the same number of training images and steps) and on the same rooms with `--randomize full`;
+evaluate each on rooms of the 30 real objects of ../shared (rendered plain), on the same rooms with a look no
+training set used, and on the single real objects. Not a test.
+
+    python benchmarks/transfer_scenes.py               # reduced CPU settings (transfer.py's cpu preset, fixed steps)
+
+The training recipe is `benchmarks/transfer.py`'s `cpu` preset (ResNet-18 from scratch, AdamW 3e-4, two stages)
+with a fixed number of steps for every arm and no time limit; its functions render, compose, train and evaluate.
+Steps, each reused when its output is complete (rerun after a crash, or `--fresh` to redo all):
+ 1. objects: `--own-count` objects of opdsynth's own (`opdsynth make-objects`) and links to the real ones;
+ 2. `opdsynth relabel-parts` of each set; the own objects keep their object-level split (the scenes of a train
+    object are train scenes), the real objects are all put in the test split: no arm trains on a real object,
+    so every real room and every real object is a test image;
+ 3. renders: own scenes plain and with `--randomize full` (the same seed: the same rooms, cameras and labels),
+    single own objects plain, real scenes plain, single real objects plain;
+ 4. the unseen look: every real-scene RGB image redrawn with `apply_camera_effects` at `UNSEEN_CAMERA`'s ranges
+    (each wider than `CameraEffects()`, the ranges of `--randomize full`) from another seed, after a global hue
+    rotation of up to +-`HUE_DEG`; labels and depth are the plain images';
+ 5. the arms' training splits cut to the same number of images (a seeded subset of the larger ones; valid
+    splits whole), then `opdsynth.learn.train.train` on each;
+ 6. each model on each evaluation set, with MostFreq and RandMot on its detections; `transfer_scenes.md` (the
+    tables), `results.json` and `learning_curve.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import transfer  # noqa: E402  (the transfer benchmark's settings and steps)
+
+ARMS = ("own_scenes", "own_objects", "own_scenes_full")
+EVAL_SETS = ("real_scenes", "real_scenes_unseen_look", "real_objects")
+HUE_DEG = 20.0  # the unseen look's hue rotation: uniform in +-HUE_DEG per image
+LOOK_SEED_OFFSET = 7919  # the unseen look's seed is --seed + this (renders draw from --seed)
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    size: int = 128
+    own_count: int = 300
+    # scenes (rooms): own objects for training, the real ones for evaluation
+    own_scenes: int = 150
+    real_scenes: int = 120
+    scene_views: int = 2
+    scene_states: int = 3
+    distractors: int = 4
+    # single objects
+    own_object_views: int = 2
+    own_object_states: int = 1
+    own_object_backgrounds: int = 1
+    real_object_views: int = 2
+    real_object_states: int = 1
+    real_object_backgrounds: int = 1
+    # training: transfer.py's cpu preset with these steps for every arm and no time limit
+    steps: int = 1500
+    eval_images: int | None = None  # a seeded subset of each evaluation set; None: all
+
+
+def unseen_camera():
+    """Camera-effect ranges no training set used: each range contains and extends `CameraEffects()`'s."""
+    from opdsynth.render.camera_effects import CameraEffects
+
+    return CameraEffects(
+        exposure_ev_range=(-2.2, 1.8),
+        white_balance_range=(-0.3, 0.3),
+        tint_range=(-0.12, 0.12),
+        gamma_range=(0.65, 1.55),
+        contrast_range=(0.7, 1.35),
+        vignette_probability=0.8,
+        vignette_range=(0.05, 0.5),
+        noise_probability=0.7,
+        noise_sigma_range=(0.6, 5.0),
+        blur_probability=0.7,
+        blur_px_range=(0.4, 1.8),
+        jpeg_probability=0.8,
+        jpeg_quality_range=(25.0, 92.0),
+    )
+
+
+def say(text: str) -> None:
+    print(text, flush=True)
+
+
+# ------------------------------------------------------------------------------------------------ data
+def all_test(manifest: Path, out: Path) -> Path:
+    """A copy of `manifest` with every object in the test split."""
+    m = json.loads(manifest.read_text())
+    for o in m["objects"]:
+        if o.get("split") is not None:
+            o["split"] = "test"
+    out.write_text(json.dumps(m))
+    return out
+
+
+def scene_flags(s: StudySettings, scenes: int, randomize: str, seed: int) -> list[Any]:
+    return [
+        "--scenes", scenes, "--views", s.scene_views, "--scene-states", s.scene_states, "--distractors",
+        s.distractors, "--randomize", randomize, "--size", s.size, "--seed", seed,
+    ]  # fmt: skip
+
+
+def object_flags(s: StudySettings, views: int, states: int, bgs: int, seed: int) -> list[Any]:
+    return [
+        "--views", views, "--random-states", states, "--backgrounds-per-image", bgs, "--randomize", "none",
+        "--size", s.size, "--seed", seed,
+    ]  # fmt: skip
+
+
+def unseen_look(src: Path, out: Path, seed: int) -> Path:
+    """`src` (its test split) with every RGB image redrawn: a hue rotation, then `unseen_camera()`'s effects, each
+    drawn per image from `seed`, the scene id and the image name. Annotations and depth are `src`'s (linked)."""
+    import cv2
+    import numpy as np
+
+    from opdsynth.render.camera_effects import apply_camera_effects, draw_camera_effects
+    from opdsynth.render.seeds import object_rng
+
+    done = out / "unseen_look.json"
+    cfg = unseen_camera()
+    record = {"seed": seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(cfg)}
+    if done.is_file() and json.loads(done.read_text()) == record:
+        return out
+    if out.exists():
+        shutil.rmtree(out)
+    transfer.compose([src], out, splits=("test",))
+    coco = json.loads((out / "annotations" / "MotionNet_test.json").read_text())
+    for image in coco["images"]:
+        name = image["file_name"]
+        scene_id = int(image.get("opdsynth", {}).get("scene_id") or name.split("-")[0])
+        dst = out / "test" / name
+        rgb = cv2.cvtColor(cv2.imread(str(dst.resolve()), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        hue = float(object_rng(seed, scene_id, f"unseen.hue:{name}").uniform(-HUE_DEG, HUE_DEG))
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)  # hue over 0-255
+        hsv[..., 0] = ((hsv[..., 0].astype(np.int32) + int(round(hue / 360.0 * 256))) % 256).astype(np.uint8)
+        rgb = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB_FULL)
+        rgb = apply_camera_effects(rgb, draw_camera_effects(cfg, seed, scene_id, name))
+        dst.unlink()  # a link to the plain image: never write through it
+        if not cv2.imwrite(str(dst), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+            raise RuntimeError(f"could not write {dst}")
+    done.write_text(json.dumps(record))
+    say(f"unseen look: {len(coco['images'])} images of {src.name} redrawn into {out}")
+    return out
+
+
+def train_images(data: Path) -> list[str]:
+    path = data / "annotations" / "MotionNet_train.json"
+    return sorted(i["file_name"] for i in json.loads(path.read_text())["images"]) if path.is_file() else []
+
+
+def cut_train(src: Path, out: Path, n: int, seed: int) -> Path:
+    """`src` with a seeded `n` of its train images (valid and test whole; files linked)."""
+    import numpy as np
+
+    names = train_images(src)
+    if n > len(names):
+        raise ValueError(f"cut_train: asked for {n} train images of {src}, which has {len(names)}")
+    rng = np.random.default_rng(seed)
+    keep = {names[int(i)] for i in rng.choice(len(names), size=n, replace=False)}
+    return transfer.compose([src], out, keep={"train": keep})
+
+
+def parts_per_image(data: Path, split: str) -> float:
+    path = data / "annotations" / f"MotionNet_{split}.json"
+    coco = json.loads(path.read_text()) if path.is_file() else {"images": []}
+    return len(coco.get("annotations", [])) / max(1, len(coco["images"]))
+
+
+# ------------------------------------------------------------------------------------------------ main
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=transfer.REPO / "out" / "transfer_scenes")
+    parser.add_argument(
+        "--real-root",
+        type=Path,
+        action="append",
+        help="folder of real PartNet-Mobility objects (repeatable; default: ../shared's two folders)",
+    )
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fresh", action="store_true", help="redo every step")
+    parser.add_argument("--data-only", action="store_true", help="stop after rendering and cutting")
+    parser.add_argument(
+        "--train",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a field of transfer.py's Settings over its cpu preset (repeatable), e.g. representation_size=64",
+    )
+    transfer.add_settings_arguments(parser, StudySettings)
+    args = parser.parse_args()
+    s = dataclasses.replace(StudySettings(), **transfer.settings_overrides(args, StudySettings))
+    train_overrides: dict[str, Any] = {}
+    fields = {f.name: f for f in dataclasses.fields(transfer.Settings)}
+    for item in args.train:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            parser.error(f"--train {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(fields)}")
+        train_overrides[key] = transfer.SETTING_TYPES[fields[key].type](value)
+    ts = dataclasses.replace(
+        transfer.PRESETS["cpu"], **{"size": s.size, "steps": s.steps, "train_minutes": None, **train_overrides}
+    )
+    out = args.out.resolve()
+    if args.fresh and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    say(f"study settings: {dataclasses.asdict(s)}")
+    say(f"training settings (transfer.py cpu preset, fixed steps): {dataclasses.asdict(ts)}")
+    say(f"device {args.device}, {os.cpu_count()} CPUs, seed {args.seed}")
+    timings: dict[str, float] = {}
+
+    # 1-3: objects, manifests, renders
+    tic = time.perf_counter()
+    real_root = transfer.link_real_objects(
+        [Path(r) for r in (args.real_root or transfer.REAL_ROOTS)], None, out / "real_objects"
+    )
+    own_root = out / "own_objects"
+    if not (own_root / "generated_truth.json").is_file():
+        if transfer.opdsynth("make-objects", "--count", s.own_count, "--seed", args.seed, "--out", own_root) != 0:
+            raise RuntimeError("make-objects failed")
+    own_manifest = transfer.relabel("own", own_root, out)
+    real_manifest = all_test(transfer.relabel("real", real_root, out), out / "manifest_real_all_test.json")
+    seed = args.seed
+    rendered = {
+        "own_scenes": transfer.render_data(
+            "own_scenes", own_root, own_manifest, out, *scene_flags(s, s.own_scenes, "none", seed)
+        ),
+        "own_scenes_full": transfer.render_data(
+            "own_scenes_full", own_root, own_manifest, out, *scene_flags(s, s.own_scenes, "full", seed)
+        ),
+        "own_objects": transfer.render_data(
+            "own_objects_all",
+            own_root,
+            own_manifest,
+            out,
+            *object_flags(s, s.own_object_views, s.own_object_states, s.own_object_backgrounds, seed),
+        ),  # fmt: skip
+    }
+    evals = {
+        "real_scenes": transfer.render_data(
+            "real_scenes", real_root, real_manifest, out, *scene_flags(s, s.real_scenes, "none", seed)
+        ),
+        "real_objects": transfer.render_data(
+            "real_objects",
+            real_root,
+            real_manifest,
+            out,
+            *object_flags(s, s.real_object_views, s.real_object_states, s.real_object_backgrounds, seed),
+        ),  # fmt: skip
+    }
+    timings["render_s"] = time.perf_counter() - tic
+    tic = time.perf_counter()
+    look_seed = seed + LOOK_SEED_OFFSET
+    evals["real_scenes_unseen_look"] = unseen_look(
+        evals["real_scenes"], out / "data_real_scenes_unseen_look", look_seed
+    )
+    evals = {k: evals[k] for k in EVAL_SETS}
+    timings["unseen_look_s"] = time.perf_counter() - tic
+
+    # 5: the same number of training images for every arm
+    n_train = min(len(train_images(d)) for d in rendered.values())
+    if n_train == 0:
+        raise RuntimeError(
+            f"an arm has no train images: { ({k: len(train_images(d)) for k, d in rendered.items()}) }"
+        )
+    data = {}
+    for arm, src in rendered.items():
+        data[arm] = (
+            src if len(train_images(src)) == n_train else cut_train(src, out / f"data_{arm}_cut", n_train, seed)
+        )
+    counts = {k: transfer.split_counts(v) for k, v in {**data, **evals}.items()}
+    for k, c in counts.items():
+        say(f"{k}: " + ", ".join(f"{sp} {v['images']} images / {v['parts']} parts" for sp, v in c.items()))
+    if args.data_only:
+        return 0
+
+    # 5-6: train, evaluate
+    runs = {arm: out / "runs" / arm for arm in ARMS}
+    for arm in ARMS:
+        timings[f"train_{arm}_s"] = transfer.train_one(
+            arm, transfer.train_config(data[arm], runs[arm], ts, args.device, seed)
+        )
+    evaluations: dict[str, dict[str, Any]] = {}
+    tic = time.perf_counter()
+    for arm in ARMS:
+        evaluations[arm] = {}
+        for name, eval_data in evals.items():
+            say(f"[{arm}] evaluating on {name}")
+            evaluations[arm][name] = transfer.evaluate_model(
+                runs[arm], data[arm], eval_data, args.device, seed, s.eval_images
+            )
+    timings["evaluate_s"] = time.perf_counter() - tic
+
+    results = {
+        "study_settings": dataclasses.asdict(s),
+        "settings": dataclasses.asdict(ts),
+        "device": args.device,
+        "seed": seed,
+        "train_sets": list(ARMS),
+        "train_images": n_train,
+        "unseen_look": {"seed": look_seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(unseen_camera())},
+        "counts": counts,
+        "parts_per_train_image": {arm: parts_per_image(data[arm], "train") for arm in ARMS},
+        "evaluations": evaluations,
+        "timings": timings,
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    models = transfer.table(results, methods=("OpdRcnn-O",), evaluated_on="all splits")
+    full = transfer.table(results, evaluated_on="all splits")
+    look = ", ".join(f"{k} {v}" for k, v in results["unseen_look"]["camera"].items())
+    text = "\n".join([
+        f"Each arm: {n_train} training images, {ts.steps} steps of batch {ts.batch_size} "
+        f"(transfer.py's cpu preset otherwise). Evaluated on every image of each set: no arm saw a real object.",
+        f"Unseen look: hue rotated by U(-{HUE_DEG:g}, {HUE_DEG:g}) degrees, then camera effects from seed "
+        f"{look_seed}: {look}.",
+        "",
+        "The models:",
+        "",
+        models,
+        "",
+        "With MostFreq and RandMot (OPD's baselines on each model's detections):",
+        "",
+        full,
+    ])  # fmt: skip
+    (out / "transfer_scenes.md").write_text(text + "\n")
+    transfer.learning_curve(runs, out / "learning_curve.png")
+    say(text)
+    say(f"timings (s): {json.dumps({k: round(v) for k, v in timings.items()})}")
+    say(f"wrote {out / 'transfer_scenes.md'}, {out / 'results.json'}, {out / 'learning_curve.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

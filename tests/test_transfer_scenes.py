@@ -1,0 +1,75 @@
+"""benchmarks/transfer_scenes.py end to end at tiny settings: twelve own objects in six rooms (plain and --randomize
+full) and alone, the seven samples in three rooms and alone, all at 64 px; three 2-step trainings on the same
+number of images, nine evaluations, the tables and the unseen look's images."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+pytestmark = [pytest.mark.render, pytest.mark.slow]
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.timeout(900)
+def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
+    out = tmp_path / "study"
+    tiny = {
+        "--size": 64, "--own-count": 12, "--own-scenes": 6, "--real-scenes": 3, "--scene-views": 1,
+        "--scene-states": 1, "--distractors": 1, "--own-object-views": 1, "--own-object-states": 1,
+        "--own-object-backgrounds": 0, "--real-object-views": 1, "--real-object-states": 1,
+        "--real-object-backgrounds": 0, "--steps": 2,
+    }  # fmt: skip
+    cmd = [sys.executable, str(REPO / "benchmarks" / "transfer_scenes.py"), "--out", str(out)]
+    cmd += ["--real-root", str(samples_root), "--device", "cpu"]
+    cmd += [str(a) for kv in tiny.items() for a in kv]
+    for kv in ("representation_size=64", "box_batch_size_per_image=16", "select_images=3", "select_every=1",
+               "select_max=2", "warmup_steps=1"):  # fmt: skip
+        cmd += ["--train", kv]
+    run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    results = json.loads((out / "results.json").read_text())
+    arms = ("own_scenes", "own_objects", "own_scenes_full")
+    evals = ("real_scenes", "real_scenes_unseen_look", "real_objects")
+    assert results["train_sets"] == list(arms)
+    assert results["settings"]["steps"] == 2 and results["settings"]["train_minutes"] is None
+    assert results["settings"]["representation_size"] == 64 and results["study_settings"]["size"] == 64
+    # the same number of training images for every arm, and every real image is a test image
+    n = results["train_images"]
+    assert n > 0 and all(results["counts"][a]["train"]["images"] == n for a in arms)
+    for name in evals:
+        c = results["counts"][name]
+        assert c["test"]["images"] > 0 and c["train"]["images"] == c["valid"]["images"] == 0
+    assert results["counts"]["real_scenes"] == results["counts"]["real_scenes_unseen_look"]
+    for arm in arms:
+        assert (out / "runs" / arm / "log.csv").read_text().count("\n") == 3  # header and two steps
+        assert set(results["evaluations"][arm]) == set(evals)
+        for ev in results["evaluations"][arm].values():
+            assert ev["steps_trained"] == 2 and set(ev["rows"]) == {"OpdRcnn-O", "MostFreq", "RandMot"}
+            assert all(0.0 <= (row["PDet"] or 0.0) <= 100.0 for row in ev["rows"].values())
+    # the unseen look: the same files and labels, other pixels (written files, not links to the plain ones)
+    plain, unseen = out / "data_real_scenes", out / "data_real_scenes_unseen_look"
+    names = sorted(p.name for p in (plain / "test").iterdir())
+    assert names == sorted(p.name for p in (unseen / "test").iterdir())
+    assert not any((unseen / "test" / f).is_symlink() for f in names)
+    a = np.asarray(Image.open(plain / "test" / names[0]).convert("RGB"), dtype=np.int16)
+    b = np.asarray(Image.open(unseen / "test" / names[0]).convert("RGB"), dtype=np.int16)
+    assert a.shape == b.shape and np.abs(a - b).mean() > 1.0
+    labels = []
+    for d in (plain, unseen):
+        coco = json.loads((d / "annotations" / "MotionNet_test.json").read_text())
+        files = {i["id"]: i["file_name"] for i in coco["images"]}
+        labels.append(sorted((files[x["image_id"]], x["bbox"], x["motion"]["type"]) for x in coco["annotations"]))
+    assert labels[0] == labels[1] and labels[0]
+    # the tables: 9 model rows, then 27 with the baselines; the unseen look's ranges are stated
+    text = (out / "transfer_scenes.md").read_text()
+    assert text.count("| OpdRcnn-O |") == 18 and text.count("| MostFreq |") == 9
+    assert all(f"| {arm} (2) | {name} (" in text for arm in arms for name in evals)
+    assert "exposure_ev_range (-2.2, 1.8)" in text and "U(-20, 20)" in text
+    assert Image.open(out / "learning_curve.png").size == (1200, 440)
