@@ -154,6 +154,23 @@ def unseen_look(src: Path, out: Path, seed: int) -> Path:
     return out
 
 
+def look_preview(plain: Path, unseen: Path, out: Path, count: int = 6, scale: int = 2) -> Path:
+    """`count` test images spread over `plain`, their plain look above and the unseen look below (PNG)."""
+    from PIL import Image
+
+    names = sorted(p.name for p in (unseen / "test").iterdir())
+    pick = names[:: max(1, len(names) // count)][:count]
+    first = Image.open(plain / "test" / pick[0])
+    w, h = first.width * scale, first.height * scale
+    canvas = Image.new("RGB", (w * len(pick), h * 2), "white")
+    for k, name in enumerate(pick):
+        for row, data in enumerate((plain, unseen)):
+            image = Image.open(data / "test" / name).convert("RGB").resize((w, h), Image.NEAREST)
+            canvas.paste(image, (k * w, row * h))
+    canvas.save(out)
+    return out
+
+
 def train_images(data: Path) -> list[str]:
     path = data / "annotations" / "MotionNet_train.json"
     return sorted(i["file_name"] for i in json.loads(path.read_text())["images"]) if path.is_file() else []
@@ -266,6 +283,7 @@ def main() -> int:
         evals["real_scenes"], out / "data_real_scenes_unseen_look", look_seed
     )
     evals = {k: evals[k] for k in EVAL_SETS}
+    look_preview(evals["real_scenes"], evals["real_scenes_unseen_look"], out / "unseen_look_preview.png")
     timings["unseen_look_s"] = time.perf_counter() - tic
 
     # 5: the same number of training images for every arm

@@ -73,3 +73,4 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     assert all(f"| {arm} (2) | {name} (" in text for arm in arms for name in evals)
     assert "exposure_ev_range (-2.2, 1.8)" in text and "U(-20, 20)" in text
     assert Image.open(out / "learning_curve.png").size == (1200, 440)
+    assert Image.open(out / "unseen_look_preview.png").size[1] == 2 * 2 * 64
