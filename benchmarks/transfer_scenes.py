@@ -129,7 +129,7 @@ def unseen_look(src: Path, out: Path, seed: int) -> Path:
 
     done = out / "unseen_look.json"
     cfg = unseen_camera()
-    record = {"seed": seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(cfg)}
+    record = json.loads(json.dumps({"seed": seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(cfg)}))
     if done.is_file() and json.loads(done.read_text()) == record:
         return out
     if out.exists():
