@@ -188,7 +188,8 @@ def test_cluster_survives_losing_a_node(reference, small_root, ray_cluster, tmp_
             victims = _workers_of(node_raylet)
             head_workers |= _workers_of(head_raylet, "ray::")
             time.sleep(0.1)
-        time.sleep(0.3)  # into the object; a fresh worker takes over a second to start its renderer
+        # killed as soon as it is seen running the task: a small object renders in well under a second now (lean
+        # shader, no collision shapes), and a wait of 0.3 s let it finish first in one CI run
         assert render.poll() is None and _workers_of(node_raylet) == victims, "the kill should land mid-object"
         _kill_node(node_raylet, ray_cluster.node_dir)
         deadline = time.monotonic() + 240
