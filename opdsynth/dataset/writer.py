@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from isal import isal_zlib
 
 from opdsynth.assets.manifest import SPLITS
 from opdsynth.children import live_as_child, start_child, watch_parent
@@ -113,14 +112,15 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
 
 
 def deflate(data: bytes, level: int) -> bytes:
-    """A zlib stream of `data`. Level 0 stores; 1-3 are ISA-L's levels (its 1, the default, compresses these
-    images 5-6x faster than zlib's 1 and a little smaller: docs/scaling.md); 4-9 are zlib's."""
+    """A zlib stream of `data` at zlib's `level` (0 stores). Not ISA-L's deflate, though it is 3-4x faster here
+    (docs/scaling.md): in renderer processes, whose allocator keeps and reuses freed memory
+    (`render.warmup.reuse_freed_memory`), ISA-L gave the same rows other bytes from one process to the next
+    (the same pixels, another deflate stream; two resume tests of the suite caught it), and opdsynth's output is
+    the same bytes on every run. zlib's stream depends on the input and the level only."""
     if not isinstance(level, int) or not 0 <= level <= 9:
         raise ValueError(
             f"PNG compression {level!r}: expected a deflate level 0-9 (0 stores, 1 fastest, 9 smallest)"
         )
-    if 1 <= level <= 3:
-        return isal_zlib.compress(data, level)
     return zlib.compress(data, level)
 
 
