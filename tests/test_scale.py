@@ -109,8 +109,9 @@ def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path)
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 120
     while time.time() < deadline and not any((out / "shards").glob("*.json")):
-        time.sleep(0.05)
-    time.sleep(0.3)  # into the next object
+        time.sleep(0.01)
+    # killed as soon as the first object is written, so into the next one: a small object renders in a fraction of
+    # a second now (lean shader, no collision shapes), and a wait of 0.3 s let the run finish first in CI
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     shards = list((out / "shards").glob("*.json"))
