@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from opdsynth.render import lean_shader
-from opdsynth.render.plan import LightSpec, RenderConfig
+from opdsynth.render.plan import LightSpec, RenderConfig, look_at_T_world_cam
 
 OBJECTS = (7179, 7236, 40147)  # textured; a drawer cabinet; a door and a drawer
 LIGHT = LightSpec(0.45, ((0.3, 0.6, -1.0), (-0.5, -0.2, -1.0)), (0.9, 0.5))
@@ -60,13 +60,8 @@ def test_the_folder_is_written_once_whole_and_found_again(tmp_path):
 
 def _T_world_cam(az_deg: float, el_deg: float, dist: float = 3.0) -> np.ndarray:
     az, el = math.radians(az_deg), math.radians(el_deg)
-    pos = dist * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-    forward = -pos / np.linalg.norm(pos)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = right, np.cross(right, forward), -forward, pos
-    return T
+    eye = dist * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    return look_at_T_world_cam(eye, (0.0, 0.0, 0.0))
 
 
 def _pictures(renderer, camera, T: np.ndarray) -> dict[str, np.ndarray]:

@@ -131,8 +131,10 @@ def sapien_shader_root() -> Path:
 
 
 def cache_root() -> Path:
-    root = os.environ.get("OPDSYNTH_CACHE")
-    return (Path(root) if root else Path.home() / ".cache" / "opdsynth") / "shaders"
+    """`shaders/` beside the environment maps and textures in opdsynth's cache."""
+    from opdsynth.render.envmaps import cache_dir
+
+    return cache_dir().parent / "shaders"
 
 
 def enabled() -> bool:

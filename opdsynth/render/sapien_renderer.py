@@ -78,18 +78,14 @@ def _shader(config: RenderConfig, sapien):
     rasteriser is put back for cameras made after."""
     if config.shader == "default":
         lean = _lean_shader_dir()
-        if lean is None:
+        if lean is None:  # SAPIEN's own, which is what is set between cameras
             yield
             return
         sapien.render.set_camera_shader_dir(str(lean))
-        try:
-            yield
-        finally:
-            sapien.render.set_camera_shader_dir("default")
-        return
-    sapien.render.set_camera_shader_dir(config.shader)
-    sapien.render.set_ray_tracing_samples_per_pixel(config.spp)
-    sapien.render.set_ray_tracing_denoiser("none")
+    else:
+        sapien.render.set_camera_shader_dir(config.shader)
+        sapien.render.set_ray_tracing_samples_per_pixel(config.spp)
+        sapien.render.set_ray_tracing_denoiser("none")
     try:
         yield
     finally:
