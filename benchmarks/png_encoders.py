@@ -3,8 +3,8 @@
 `python benchmarks/png_encoders.py DATASET [--images N]`: N colour images (of every split folder) and N depth
 images of a rendered dataset, decoded, then encoded by each candidate that is importable here: OpenCV (zlib
 level, row filter, zlib strategy), PIL, imagecodecs (libpng, libspng), pyspng, fpng (colour only), and
-opdsynth's own writer (dataset/writer.py, its row filters) with each deflate it could use: zlib, ISA-L (isal,
-opdsynth's), zlib-ng, libdeflate (imagecodecs). Candidates whose package is missing are listed as skipped:
+opdsynth's own writer (dataset/writer.py, its row filters) with each deflate it could use: zlib, zlib-ng
+(opdsynth's), ISA-L (isal), libdeflate (imagecodecs). Candidates whose package is missing are listed as skipped:
 install them in a scratch folder (`pip install --target DIR ...; PYTHONPATH=DIR`) to compare. Made for
 docs/scaling.md ("CPU per image"); single-threaded, so other load on the machine slows every row alike.
 """
@@ -75,8 +75,8 @@ def candidates() -> tuple[dict, list[str]]:
     for level in (0, 2, 3, 6):
         out[f"cv2 level {level}, up"] = (both, _cv2(level, F["up"]))
     for name in ("none", "sub", "up"):
-        out[f"opdsynth writer, ISA-L 1, {name}"] = (both, _own(name))
-    out["opdsynth writer, ISA-L 2, none"] = (both, _own("none", level=2))
+        out[f"opdsynth writer, zlib-ng 1, {name}"] = (both, _own(name))
+    out["opdsynth writer, zlib-ng 2, none"] = (both, _own("none", level=2))
     out["opdsynth writer, zlib 1, none"] = (both, _own("none", lambda b: zlib.compress(b, 1)))
     skipped = []
 
@@ -106,9 +106,9 @@ def candidates() -> tuple[dict, list[str]]:
     optional("imagecodecs", "imagecodecs libspng level 1", both, lambda m: lambda x: m.spng_encode(x, 1))
     optional("pyspng", "pyspng level 1", ("colour",), lambda m: lambda x: m.encode(x, compress_level=1))
     optional("fpng", "fpng", ("colour",), lambda m: lambda x: m.from_ndarray(x))
-    optional(
-        "zlib_ng.zlib_ng",
-        "opdsynth writer, zlib-ng 1, none",
+    optional(  # fast, but in renderer processes not the same bytes every run (dataset/writer.py's deflate)
+        "isal.isal_zlib",
+        "opdsynth writer, ISA-L 1, none",
         both,
         lambda m: _own("none", lambda b: m.compress(b, 1)),
     )

@@ -100,3 +100,42 @@ def test_bad_input_is_refused_with_the_value_and_the_valid_ones(tmp_path):
         write_rgb_png(tmp_path / "x.png", img.astype(np.float32), 1)
     with pytest.raises(ValueError, match=r"expected uint16 millimetres, got int32"):
         write_sensor_depth_png(tmp_path / "s.png", np.zeros((2, 2), np.int32), 1)
+
+
+_SAME_BYTES = """
+import hashlib, sys
+from concurrent.futures import ThreadPoolExecutor
+import numpy as np
+from opdsynth.dataset.writer import encode_png
+if sys.argv[1] == "reused":  # as a renderer process: freed memory kept and handed out again, full of old bytes
+    from opdsynth.render.warmup import reuse_freed_memory
+    reuse_freed_memory()
+    rng = np.random.default_rng(5)
+    junk = [bytearray(rng.bytes(int(n))) for n in rng.integers(1_000, 1_500_000, 40)]
+    del junk
+rng = np.random.default_rng(0)
+imgs = []
+for k in range(24):
+    img = np.full((96, 128, 3), 255, np.uint8)
+    img[10:80, 20:110] = rng.integers(0, 256, (70, 90, 3), dtype=np.uint8) // (1 + k % 7)
+    imgs.append(img)
+with ThreadPoolExecutor(2) as pool:  # two encoder threads, as the pipeline's
+    pngs = list(pool.map(lambda im: encode_png(im, 1) + encode_png(im, 6), imgs))
+print(hashlib.sha256(b"".join(pngs)).hexdigest())
+"""
+
+
+def test_deflate_gives_the_same_bytes_in_a_renderer_process(tmp_path):
+    """The writer's deflate (zlib-ng) is a function of the pixels and the level: the same bytes in a fresh
+    process and in one that reuses freed memory, with two encoder threads (ISA-L's deflate, used before, gave
+    other bytes for the same rows across renderer processes)."""
+    import subprocess
+    import sys
+
+    digests = {
+        mode: subprocess.run(
+            [sys.executable, "-c", _SAME_BYTES, mode], capture_output=True, text=True, timeout=120, check=True
+        ).stdout.strip()
+        for mode in ("fresh", "reused")
+    }
+    assert len(digests["fresh"]) == 64 and digests["fresh"] == digests["reused"], digests

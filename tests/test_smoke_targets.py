@@ -426,6 +426,6 @@ def test_png_encoders_script(tmp_path):
     p = run([sys.executable, "benchmarks/png_encoders.py", data, "--images", "2", "--json", out], 300)
     assert p.returncode == 0, p.output
     rows = json.loads(out.read_text())["rows"]
-    for name in ("opdsynth writer, ISA-L 1, none", "opdsynth writer, ISA-L 1, up", "cv2 level 1, up"):
+    for name in ("opdsynth writer, zlib-ng 1, none", "opdsynth writer, zlib-ng 1, up", "cv2 level 1, up"):
         for kind in ("colour", "depth"):
             assert rows[name][kind]["same_pixels"] and rows[name][kind]["kib"] > 0, (name, kind, rows[name])

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from zlib_ng import zlib_ng
 
 from opdsynth.assets.manifest import SPLITS
 from opdsynth.children import live_as_child, start_child, watch_parent
@@ -112,16 +113,18 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
 
 
 def deflate(data: bytes, level: int) -> bytes:
-    """A zlib stream of `data` at zlib's `level` (0 stores). Not ISA-L's deflate, though it is 3-4x faster here
-    (docs/scaling.md): in renderer processes, whose allocator keeps and reuses freed memory
-    (`render.warmup.reuse_freed_memory`), ISA-L gave the same rows other bytes from one process to the next
-    (the same pixels, another deflate stream; two resume tests of the suite caught it), and opdsynth's output is
-    the same bytes on every run. zlib's stream depends on the input and the level only."""
+    """A zlib stream of `data` at `level` (0 stores), made by zlib-ng (the `zlib-ng` package): 2.5-3x faster than
+    zlib here on rendered images (0.41 against 1.05 ms for a 256 x 256 colour image at level 1, docs/scaling.md),
+    and about a quarter larger at level 1, whose Huffman codes are fixed. Any zlib decodes it. Its stream depends
+    on the input, the level and zlib-ng's version only: zlib-ng clears its hash table and chains and zeroes the
+    window beyond the data before it reads them, as zlib does, so reused memory cannot change a byte (unlike
+    ISA-L's deflate, which in renderer processes, whose allocator keeps and reuses freed memory, gave the same
+    rows other bytes from one process to the next; tests/test_png_writer.py checks zlib-ng across processes)."""
     if not isinstance(level, int) or not 0 <= level <= 9:
         raise ValueError(
             f"PNG compression {level!r}: expected a deflate level 0-9 (0 stores, 1 fastest, 9 smallest)"
         )
-    return zlib.compress(data, level)
+    return zlib_ng.compress(data, level)
 
 
 def encode_png(image: np.ndarray, compression: int, row_filter: str = "up") -> bytes:
