@@ -178,10 +178,17 @@ def _write_png(path: Path, image: np.ndarray, compression: int, row_filter: str)
         raise write_error(path, e) from None
 
 
-def write_rgb_png(path: Path, rgb: np.ndarray, compression: int) -> None:
-    """Colour: no row filter. With ISA-L it is both faster and smaller than 'up' or 'sub' on rendered images
-    (flat backgrounds, composites on photos: docs/scaling.md)."""
-    _write_png(path, rgb, compression, "none")
+def write_rgb_png(path: Path, rgb: np.ndarray, compression: int, row_filter: str = "none") -> None:
+    """Colour, by default with no row filter: on rendered images (flat backgrounds, composites on photos) it is
+    faster and smaller than 'up' or 'sub' (docs/scaling.md). Images through the camera's effects (noise,
+    vignetting, JPEG) take `CAMERA_RGB_ROW_FILTER`."""
+    _write_png(path, rgb, compression, row_filter)
+
+
+# The row filter of colour images after render/camera_effects.py: their smooth gradients (vignetting, a tone
+# curve) and grain leave rows alike but no run of equal bytes, so differences to the row above compress better:
+# with zlib-ng at level 1, 0.60 against 0.73 CPU ms and 60 against 70 KiB per 256 x 256 image (docs/scaling.md)
+CAMERA_RGB_ROW_FILTER = "up"
 
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:

@@ -23,6 +23,7 @@ from opdsynth.assets.manifest import ObjectRecord, PartRecord
 from opdsynth.assets.partnet import load_object
 from opdsynth.dataset.runs import TaskResult, shard_listed_files, shard_record
 from opdsynth.dataset.writer import (
+    CAMERA_RGB_ROW_FILTER,
     DatasetPaths,
     annotation_record,
     atomic_write_json,
@@ -174,13 +175,14 @@ def _write_variants(
     if sensor is not None:
         rng = depth_rng(sensor.seed, sensor.model_id, names[0])
         noise = RenderSensorDepth(frame.depth_m, on_object, sensor.K, sensor.noise, rng)
-    write_rgb_png(paths.image(split, names[0]), with_camera(camera, frame.rgb, names[0]), compression)
+    row_filter = "none" if camera is None else CAMERA_RGB_ROW_FILTER
+    write_rgb_png(paths.image(split, names[0]), with_camera(camera, frame.rgb, names[0]), compression, row_filter)
     _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain_mm)
     far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
     exact = sensor is None or sensor.noise.keep_exact  # else only the sensor depth is written
     for name, bg in zip(names[1:], bgs, strict=True):
         rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far, with_depth=exact)
-        write_rgb_png(paths.image(split, name), with_camera(camera, rgb, name), compression)
+        write_rgb_png(paths.image(split, name), with_camera(camera, rgb, name), compression, row_filter)
         noisy_mm = None
         if noise is not None:
             own = (

@@ -23,6 +23,7 @@ import numpy as np
 from opdsynth.dataset.obj_info import write_scene_obj_info
 from opdsynth.dataset.runs import shard_record
 from opdsynth.dataset.writer import (
+    CAMERA_RGB_ROW_FILTER,
     DatasetPaths,
     annotation_record,
     atomic_write_json,
@@ -165,10 +166,11 @@ def write_scene_image(paths: DatasetPaths, plan: ScenePlan, config: SceneConfig,
     """Write one image and its depth: with `--randomize`, through the camera effects and the sensor depth (the
     exact depth beside it with --keep-exact-depth); the sha256 of the written pixels."""
     rz, level = scene_randomize(config), config.render.png_compression
-    rgb = shot.frame.rgb
+    rgb, row_filter = shot.frame.rgb, "none"
     if rz.camera is not None:
         rgb = with_camera(CameraLook(rz.camera, plan.seed, plan.scene_id), rgb, stem)
-    write_rgb_png(paths.image(plan.split, stem), rgb, level)
+        row_filter = CAMERA_RGB_ROW_FILTER
+    write_rgb_png(paths.image(plan.split, stem), rgb, level, row_filter)
     if rz.depth is None or rz.depth.keep_exact:
         write_depth_png((paths.depth if rz.depth is None else paths.depth_exact)(stem), shot.frame.depth_m, level)
     if rz.depth is not None:
