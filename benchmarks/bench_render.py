@@ -285,6 +285,11 @@ def _breakdown_lines(il: dict) -> list[str]:
     ]
 
 
+# `--randomize full`'s images/s over `none`'s, both measures: 0.85 since full has the camera's effects (issue 23;
+# 0.9 before, for light, materials, environment maps and depth noise)
+FULL_VS_NONE_TARGET = 0.85
+
+
 def _randomize_lines(record: dict) -> list[str]:
     rz, il = record["runs"], record["interleaved"]
     ff, sw = record["environment_first_frame"], record["environment_switch"]
@@ -312,9 +317,10 @@ def _randomize_lines(record: dict) -> list[str]:
         f"{il['full_vs_none_cpu_per_image']:.2f} x the CPU per image"
     )
     e2e = rz["full_vs_none_images_per_s"]["median_of_pair_ratios"]
-    met = "met" if min(e2e, il["full_vs_none_images_per_s"]) >= 0.9 else "NOT met"
+    met = "met" if min(e2e, il["full_vs_none_images_per_s"]) >= FULL_VS_NONE_TARGET else "NOT met"
     rows.append(
-        f"target images/s >= 0.9 x none: {met} ({e2e:.2f} as opdsynth render runs, median of pair ratios; "
+        f"target images/s >= {FULL_VS_NONE_TARGET} x none: {met} ({e2e:.2f} as opdsynth render runs, median of "
+        "pair ratios; "
         f"{il['full_vs_none_images_per_s']:.2f} interleaved)"
     )
     cv = ff["ktx_conversion_once"]

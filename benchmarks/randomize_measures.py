@@ -30,7 +30,7 @@ def randomize_cost(
     loaded machine single runs swing by 2x, so three summaries of `trials` pairs: the median of the ratios
     within each pair (the two runs of a pair are adjacent and see about the same load), the ratio of the
     medians, and the ratio of the best runs (the least disturbed: most images/s, least CPU per image). Target:
-    full >= 0.9 x none in images/s."""
+    full >= 0.85 x none in images/s (bench_render.FULL_VS_NONE_TARGET)."""
     manifest_path = out.parent / "randomize_manifest.json"
     relabel_parts(samples).save(manifest_path)
     shape = ("--views", str(views), "--random-states", str(random_states), "--size", str(size))
@@ -65,7 +65,7 @@ def randomize_cost(
 
 def randomize_variants(which: str) -> dict:
     """`none` and `full`, or (which="breakdown") also each part of `full` alone: light, materials, environment
-    maps, depth noise."""
+    maps, depth noise, the camera's effects."""
     from dataclasses import replace
 
     from opdsynth.render.randomize import preset
@@ -73,7 +73,7 @@ def randomize_variants(which: str) -> dict:
     full = preset("full")
     out = {"none": preset("none"), "full": full}
     if which == "breakdown":
-        off = {"light": None, "materials": None, "environment": None, "depth": None}
+        off = {"light": None, "materials": None, "environment": None, "depth": None, "camera": None}
         for part in off:
             out[part] = replace(full, **{k: v for k, v in off.items() if k != part})
     return out

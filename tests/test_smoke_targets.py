@@ -336,7 +336,7 @@ def test_bench_render_randomize_breakdown_tiny(require_renderer, samples_root, t
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     sums = json.loads((tmp_path / "bench_randomize_breakdown.json").read_text())["sums"]
-    assert sorted(sums) == sorted(("none", "full", "light", "materials", "environment", "depth")), sums
+    assert sorted(sums) == sorted(("none", "full", "light", "materials", "environment", "depth", "camera")), sums
     assert sums["none"]["vs_none_cpu_per_image"] == 1.0 and all(v["images"] > 0 for v in sums.values())
 
 
