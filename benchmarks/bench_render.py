@@ -37,7 +37,13 @@ import tempfile
 from pathlib import Path
 
 from cpu_profile import DEFAULT_DATA, DEFAULT_MANIFEST, PAPER_SHAPE, cpu_per_image, table
-from randomize_measures import environment_first_frame, environment_switch, randomize_cost, randomize_interleaved
+from randomize_measures import (
+    FULL_VS_NONE_TARGET,
+    environment_first_frame,
+    environment_switch,
+    randomize_cost,
+    randomize_interleaved,
+)
 from render_measures import (
     DEFAULT_SAMPLES,
     FIRST_FRAME_SAMPLE,
@@ -283,11 +289,6 @@ def _breakdown_lines(il: dict) -> list[str]:
         f"({v['vs_none_cpu_per_image']:.3f} x none)"
         for name, v in il["sums"].items()
     ]
-
-
-# `--randomize full`'s images/s over `none`'s, both measures: 0.85 since full has the camera's effects (issue 23;
-# 0.9 before, for light, materials, environment maps and depth noise)
-FULL_VS_NONE_TARGET = 0.85
 
 
 def _randomize_lines(record: dict) -> list[str]:

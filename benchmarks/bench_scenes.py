@@ -6,7 +6,10 @@ of the scene set its joint state and render it: the SAPIEN work that no pipeline
 pipeline (`render_scene`: the same renders plus the solo renders for
 `visible_fraction`, annotation, PNG encoding, obj_info and the shard). Target: pipeline images/s >= 0.5 x raw
 images/s. `memory`: `--rss-scenes` tiny scenes through one renderer in one process, its RSS after each; target:
-flat after the first 20 (the growth from scene 20 to the last under 10% of the RSS at scene 20).
+flat after the first 20 (the growth from scene 20 to the last under 10% of the RSS at scene 20). `randomize`:
+`--randomize-scenes` scenes through the pipeline with `--randomize none` and `full` in one renderer, each scene
+with each preset, the order reversed per scene (as bench_render.py's interleaved measure for objects), once
+unmeasured first; full's images/s over none's, target >= 0.85 (randomize_measures.FULL_VS_NONE_TARGET).
 
 The pool of objects is the seven PartNet-Mobility samples by default (`--data-root` for another folder).
 """
@@ -18,6 +21,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,10 +29,14 @@ import numpy as np
 from opdsynth.assets.relabel import relabel_parts
 from opdsynth.render.pipeline import current_rss_mb
 from opdsynth.render.plan import RenderConfig
+from opdsynth.render.randomize import preset
 from opdsynth.scenes.geometry import object_geometry
 from opdsynth.scenes.pipeline import render_scene
 from opdsynth.scenes.plan import FIRST_SCENE_ID, SceneConfig, plan_scene
 from opdsynth.scenes.sapien_scene import SceneRenderer
+
+sys.path.insert(0, str(Path(__file__).parent))
+from randomize_measures import FULL_VS_NONE_TARGET  # noqa: E402
 
 DEFAULT_SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_samples"
 
@@ -91,6 +99,45 @@ def rate(root: Path, config: SceneConfig, scenes: int, seed: int) -> dict:
     }
 
 
+def randomize(root: Path, config: SceneConfig, scenes: int, seed: int) -> dict:
+    """`full` against `none` scene by scene in one renderer: wall and CPU seconds (this process's, its encoder
+    threads included) of `render_scene`, summed per preset."""
+    records, geometry = _pool(root)
+    configs = {n: replace(config, render=replace(config.render, randomize=preset(n))) for n in ("none", "full")}
+    plans = {
+        n: [plan_scene(c, seed, FIRST_SCENE_ID + k, records, geometry) for k in range(scenes)]
+        for n, c in configs.items()
+    }
+    renderer = SceneRenderer(config.render, config.camera_spec)
+    sums = {n: {"images": 0, "seconds": 0.0, "cpu_s": 0.0} for n in configs}
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            for k in range(scenes):  # unmeasured: first loads of meshes, textures, the room's materials
+                for n in configs:
+                    render_scene(renderer, plans[n][k], configs[n], root, Path(out) / "warm" / n)
+            for k in range(scenes):
+                for n in ("none", "full") if k % 2 == 0 else ("full", "none"):
+                    c0, t0 = time.process_time(), time.perf_counter()
+                    result = render_scene(renderer, plans[n][k], configs[n], root, Path(out) / n)
+                    sums[n]["seconds"] += time.perf_counter() - t0
+                    sums[n]["cpu_s"] += time.process_time() - c0
+                    sums[n]["images"] += result.images
+    finally:
+        renderer.close()
+    for v in sums.values():
+        v["images_per_s"] = v["images"] / v["seconds"]
+        v["cpu_ms_per_image"] = 1000 * v["cpu_s"] / v["images"]
+    ratio = sums["full"]["images_per_s"] / sums["none"]["images_per_s"]
+    return {
+        "scenes": scenes,
+        "sums": sums,
+        "full_vs_none_images_per_s": ratio,
+        "full_vs_none_cpu_per_image": sums["full"]["cpu_ms_per_image"] / sums["none"]["cpu_ms_per_image"],
+        "target_ratio": FULL_VS_NONE_TARGET,
+        "ok": ratio >= FULL_VS_NONE_TARGET,
+    }
+
+
 def memory(root: Path, config: SceneConfig, scenes: int, seed: int) -> dict:
     records, geometry = _pool(root)
     renderer = SceneRenderer(config.render, config.camera_spec)
@@ -127,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--camera", default=None, help="default | opdmulti")
+    ap.add_argument("--randomize-scenes", type=int, default=6, help="scenes of --randomize full vs none (0: skip)")
     ap.add_argument("--rss-scenes", type=int, default=200, help="tiny scenes of the memory run (0: skip)")
     ap.add_argument("--rss-size", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
@@ -135,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     config = SceneConfig(render=RenderConfig(size=args.size), views=args.views, camera=args.camera)
     results = {"rate": rate(args.data_root, config, args.scenes, args.seed)}
     print(json.dumps({"rate": results["rate"]}, indent=2), flush=True)
+    if args.randomize_scenes:
+        results["randomize"] = randomize(args.data_root, config, args.randomize_scenes, args.seed)
+        print(json.dumps({"randomize": results["randomize"]}, indent=2), flush=True)
     if args.rss_scenes:
         tiny = SceneConfig(render=RenderConfig(size=args.rss_size), objects=(2, 3), views=1)
         results["memory"] = memory(args.data_root, tiny, args.rss_scenes, args.seed)

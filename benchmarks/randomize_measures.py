@@ -20,6 +20,10 @@ from opdsynth.assets.relabel import relabel_parts
 from opdsynth.render.plan import RenderConfig, plan_object
 from opdsynth.render.sapien_renderer import SapienRenderer
 
+# `--randomize full`'s images/s over `none`'s, for objects (bench_render.py) and scenes (bench_scenes.py): 0.85
+# since full has the camera's effects (issue 23; 0.9 before, for light, materials, environment maps, depth noise)
+FULL_VS_NONE_TARGET = 0.85
+
 
 def randomize_cost(
     samples: Path, out: Path, trials: int, views: int, random_states: int, size: int, workers: int = 2
@@ -30,7 +34,7 @@ def randomize_cost(
     loaded machine single runs swing by 2x, so three summaries of `trials` pairs: the median of the ratios
     within each pair (the two runs of a pair are adjacent and see about the same load), the ratio of the
     medians, and the ratio of the best runs (the least disturbed: most images/s, least CPU per image). Target:
-    full >= 0.85 x none in images/s (bench_render.FULL_VS_NONE_TARGET)."""
+    full >= 0.85 x none in images/s (FULL_VS_NONE_TARGET)."""
     manifest_path = out.parent / "randomize_manifest.json"
     relabel_parts(samples).save(manifest_path)
     shape = ("--views", str(views), "--random-states", str(random_states), "--size", str(size))

@@ -384,6 +384,7 @@ def test_recipe_trial_script(tmp_path):
 def test_bench_scenes_tiny_run(require_renderer, tmp_path):
     out = tmp_path / "bench_scenes.json"
     args = ["--scenes", "1", "--size", "64", "--views", "1", "--rss-scenes", "3", "--rss-size", "32", "--out", out]
+    args += ["--randomize-scenes", "1"]
     p = run([sys.executable, "benchmarks/bench_scenes.py", *args], 280)
     assert p.returncode == 0, (
         p.output
@@ -392,6 +393,9 @@ def test_bench_scenes_tiny_run(require_renderer, tmp_path):
     result = json.loads(out.read_text())
     # one view of the all-closed state and of each drawn state kept (SceneConfig.states, default 3)
     assert 2 <= result["rate"]["images"] <= 4 and result["memory"]["scenes"] == 3, result
+    assert re.search(r"^randomize: target (met|NOT met)$", p.stdout, re.M), p.output
+    rz = result["randomize"]["sums"]  # the same scene with each preset: the same images
+    assert rz["none"]["images"] == rz["full"]["images"] >= 2 and result["randomize"]["target_ratio"] == 0.85, rz
 
 
 def test_same_pixels_script(tmp_path):
