@@ -134,3 +134,73 @@ def test_a_shader_that_cannot_be_made_warns_once_and_uses_sapiens(monkeypatch, t
     with pytest.warns(UserWarning, match="SAPIEN's own shader is used .*matched 0 times"):
         assert sr._lean_shader_dir() is None
     assert sr._lean_shader_dir() is None  # looked for once per process
+
+
+def test_the_segmentation_edits_apply_and_keep_what_decides_coverage():
+    root = lean_shader.sapien_shader_root()
+    files = lean_shader.segmentation_sources(root / "minimal")
+    assert set(files) == {p.name for p in (root / "minimal").iterdir() if p.is_file()}
+    gbuffer, original = files["gbuffer.frag"], (root / "minimal" / "gbuffer.frag").read_text()
+    assert "computeDirectionalLight" not in gbuffer and "computeDirectionalLight" in original
+    for kept in ("discard;", "outPositionSegmentation = ivec4(ivec3(inPosition * 1000), inSegmentation[1]);"):
+        assert kept in gbuffer, kept
+    assert files["gbuffer.vert"] == (root / "minimal" / "gbuffer.vert").read_text()  # the same triangles
+    assert "lightBuffer.projectionMatrix" not in files["shadow.vert"]
+
+
+@pytest.mark.render
+def test_the_segmentation_shader_gives_minimals_ids_in_scenes(require_renderer, samples_root, monkeypatch):
+    """Scenes of real objects (a textured room, shadowed lights, supports): the link-id camera of the solo
+    renders, with the segmentation shader, gives the ids of a camera with SAPIEN's minimal shader, for the whole
+    scene and for each object drawn alone, and the ids of the scene's own (lean default) render."""
+    from opdsynth.assets.relabel import relabel_parts
+    from opdsynth.render import sapien_renderer as sr
+    from opdsynth.scenes.geometry import object_geometry
+    from opdsynth.scenes.plan import FIRST_SCENE_ID, SceneConfig, plan_scene
+    from opdsynth.scenes.sapien_scene import SceneRenderer
+
+    monkeypatch.delenv(lean_shader.ENV_SWITCH, raising=False)
+    monkeypatch.setattr(sr, "_SEGMENTATION", [])
+    records = [r for r in relabel_parts(samples_root, seed=0).objects if r.parts]
+    geometry = {r.model_id: object_geometry(r, samples_root) for r in records}
+    config = SceneConfig(render=RenderConfig(size=128), views=2)
+    renderer = SceneRenderer(config.render, config.camera_spec)
+    renderer.link_ids(np.eye(4))
+    assert sr._SEGMENTATION[0] is not None, "the segmentation shader was not used"
+    spec = config.camera_spec
+    renderer.sapien.render.set_camera_shader_dir("minimal")
+    try:
+        minimal = renderer.scene.add_camera(
+            "minimal", spec.width, spec.height, math.radians(spec.fov_deg), 0.01, 100.0
+        )
+    finally:
+        renderer.sapien.render.set_camera_shader_dir("default")
+
+    def minimal_ids(T):
+        from opdsynth.render.sapien_renderer import entity_pose_from_T_world_cam
+
+        minimal.set_entity_pose(renderer.sapien.Pose(entity_pose_from_T_world_cam(T)))
+        renderer.scene.update_render()
+        minimal.take_picture()
+        eid = minimal.get_picture("PositionSegmentation")[..., 3]
+        return renderer._entity_to_link[np.where(eid < len(renderer._entity_to_link), eid, 0)].astype(np.int32)
+
+    compared, covered = 0, []
+    for k in range(2):
+        plan = plan_scene(config, 0, FIRST_SCENE_ID + k, records, geometry)
+        renderer.build(plan, samples_root)
+        for state in plan.states[:2]:
+            renderer.set_state(state)
+            for view in plan.views_of(state):
+                T = np.array(view.T_world_cam)
+                ids = renderer.link_ids(T)
+                assert np.array_equal(ids, minimal_ids(T)), (k, "whole scene")
+                assert np.array_equal(ids, renderer.render(T).link_ids), (k, "the scene's render")
+                for inst in list(renderer.articulations)[:2]:
+                    with renderer.only([inst]):
+                        alone = renderer.link_ids(T)
+                        assert np.array_equal(alone, minimal_ids(T)), (k, inst)
+                    covered.append((alone > 0).mean())
+                compared += 1
+    renderer.close()
+    assert compared >= 4 and max(covered) > 0.01, (compared, covered)  # objects were in view

@@ -20,6 +20,12 @@ SAPIEN's file: if an installed SAPIEN's shader differs, `lean_shader_dir` raises
 naming the file and edit, and the renderer uses SAPIEN's own shader (same pictures, slower) after one warning.
 `OPDSYNTH_LEAN_SHADER=0` uses SAPIEN's own shader always.
 
+`segmentation_shader_dir()` does the same for SAPIEN's "minimal" shader, which a scene's solo renders use
+(scenes/sapien_scene.py: link ids of an object drawn alone, for `visible_fraction`): only its PositionSegmentation
+target is read, so its G-buffer keeps what decides which pixels a triangle covers (the vertex stage, the alpha
+test) and drops the lighting, the shadow maps draw no triangle, and its composite writes zero. The same ids come
+out (tests/test_lean_shader.py on scenes of real objects), at about a third of the CPU per render.
+
 The folder goes to the cache (`$OPDSYNTH_CACHE` or ~/.cache/opdsynth, then `shaders/<hash>`), named by the
 hash of SAPIEN's files and of these edits; it is written whole (a temporary folder renamed into place) so that
 processes that write it at once never see half of it, and no lock is shared between them.
@@ -39,7 +45,7 @@ ENV_SWITCH = "OPDSYNTH_LEAN_SHADER"  # "0": SAPIEN's default shader
 
 
 class LeanShaderUnavailable(RuntimeError):
-    """SAPIEN's default shader is not the one these edits were made for."""
+    """SAPIEN's shader is not the one these edits were made for."""
 
 
 @dataclass(frozen=True)
@@ -123,6 +129,28 @@ EDITS: tuple[Edit, ...] = (
 )
 LEFT_OUT = ("line.frag", "line.vert", "point.frag", "point.vert")
 
+# SAPIEN's "minimal" shader for cameras whose PositionSegmentation alone is read (link ids)
+SEGMENTATION_EDITS: tuple[Edit, ...] = (
+    Edit(
+        "gbuffer.frag",
+        "the lighting",  # from the material's values on; the alpha test (a discard) above it stays
+        r"  frm\.r = materialBuffer\.fresnel \* 0\.08;\n.*?(?=  outPositionSegmentation = )",
+        "  outColorRaw = vec4(0.0, 0.0, 0.0, albedo.a);\n",
+    ),
+    Edit(
+        "shadow.vert",
+        "the shadow maps' vertices",  # outside the view volume: the pass runs, nothing is drawn
+        r"  gl_Position = lightBuffer\.projectionMatrix \* [^\n]*;",
+        "  gl_Position = vec4(2.0, 2.0, 2.0, 1.0);",
+    ),
+    Edit(
+        "composite0.frag",
+        "the composite",
+        r"void main\(\) \{\n.*\}\s*\Z",
+        "void main() {\n  outColor = vec4(0.0);\n}\n",
+    ),
+)
+
 
 def sapien_shader_root() -> Path:
     import sapien
@@ -141,51 +169,72 @@ def enabled() -> bool:
     return os.environ.get(ENV_SWITCH, "1") != "0"
 
 
-def lean_sources(default_dir: Path) -> dict[str, str]:
-    """The lean shader's files (name -> text) from SAPIEN's default ones; raises LeanShaderUnavailable when an
-    edit does not find, exactly once, the text it replaces."""
-    files = {p.name: p.read_text() for p in sorted(default_dir.iterdir()) if p.is_file()}
-    missing = [n for n in (*LEFT_OUT, *{e.file for e in EDITS}) if n not in files]
+def edited_sources(folder: Path, edits: tuple[Edit, ...], left_out: tuple[str, ...] = ()) -> dict[str, str]:
+    """The files (name -> text) of SAPIEN's shader `folder` with `edits` applied and `left_out` left out; raises
+    LeanShaderUnavailable when an edit does not find, exactly once, the text it replaces."""
+    files = {p.name: p.read_text() for p in sorted(folder.iterdir()) if p.is_file()}
+    missing = [n for n in (*left_out, *{e.file for e in edits}) if n not in files]
     if missing:
-        raise LeanShaderUnavailable(f"{default_dir} has no {', '.join(missing)}")
-    for name in LEFT_OUT:
+        raise LeanShaderUnavailable(f"{folder} has no {', '.join(missing)}")
+    for name in left_out:
         del files[name]
-    for e in EDITS:
+    for e in edits:
         text, count = re.subn(e.old, e.new, files[e.file], flags=re.DOTALL)
         if count != 1:
             raise LeanShaderUnavailable(
-                f"{default_dir / e.file}: the edit for {e.what} matched {count} times, not once "
+                f"{folder / e.file}: the edit for {e.what} matched {count} times, not once "
                 "(a SAPIEN whose shader differs from 3.0.3's)"
             )
         files[e.file] = text
     return files
 
 
+def lean_sources(default_dir: Path) -> dict[str, str]:
+    """The lean shader's files from SAPIEN's default ones."""
+    return edited_sources(default_dir, EDITS, LEFT_OUT)
+
+
+def segmentation_sources(minimal_dir: Path) -> dict[str, str]:
+    """The segmentation shader's files from SAPIEN's minimal ones."""
+    return edited_sources(minimal_dir, SEGMENTATION_EDITS)
+
+
 def lean_shader_dir(root: Path | None = None, cache: Path | None = None) -> Path:
     """The lean shader folder in the cache (written the first time), beside a copy of SAPIEN's `common` folder
     that its files include."""
     root = root or sapien_shader_root()
-    cache = cache or cache_root()
-    files = lean_sources(root / "default")
+    return _cached_shader("lean", lean_sources(root / "default"), root, cache or cache_root())
+
+
+def segmentation_shader_dir(root: Path | None = None, cache: Path | None = None) -> Path:
+    """The segmentation shader folder in the cache, as lean_shader_dir."""
+    root = root or sapien_shader_root()
+    return _cached_shader("segmentation", segmentation_sources(root / "minimal"), root, cache or cache_root())
+
+
+def _cached_shader(name: str, files: dict[str, str], root: Path, cache: Path) -> Path:
+    """`cache/<hash>/<name>` holding `files`, beside `common`: written whole the first time (a temporary folder
+    renamed into place), found after."""
     common = {p.name: p.read_text() for p in sorted((root / "common").iterdir()) if p.is_file()}
-    digest = hashlib.sha256()
+    digest = hashlib.sha256(name.encode() + b"\0")
     for group in (files, common):
-        for name, text in group.items():
-            digest.update(name.encode() + b"\0" + text.encode() + b"\0")
+        for fname, text in group.items():
+            digest.update(fname.encode() + b"\0" + text.encode() + b"\0")
     home = cache / digest.hexdigest()[:16]
-    if not (home / "lean" / "composite0.frag").is_file():
+    done = home / name / "composite0.frag"
+    if not done.is_file():
         cache.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=cache))
         try:
-            for folder, group in (("lean", files), ("common", common)):
+            for folder, group in ((name, files), ("common", common)):
                 (tmp / folder).mkdir()
-                for name, text in group.items():
-                    (tmp / folder / name).write_text(text)
+                for fname, text in group.items():
+                    (tmp / folder / fname).write_text(text)
             try:
                 tmp.rename(home)
             except OSError:  # another process put the same folder there first
-                if not (home / "lean" / "composite0.frag").is_file():
+                if not done.is_file():
                     raise
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-    return home / "lean"
+    return home / name

@@ -51,24 +51,40 @@ SAPIEN_DEFAULT_FORMATS = {"Color": "r32g32b32a32sfloat"}
 
 
 _LEAN: list[Path | None] = []  # this process's lean shader folder, once looked for
+_SEGMENTATION: list[Path | None] = []  # and its segmentation shader folder
 
 
 def _lean_shader_dir() -> Path | None:
     """SAPIEN's default shader without what opdsynth never reads (render/lean_shader.py): the same pictures for
     less CPU. None (SAPIEN's own) when switched off, or after one warning when SAPIEN's shader files differ."""
-    if not _LEAN:
+    from opdsynth.render import lean_shader
+
+    return _derived_shader(_LEAN, lean_shader.lean_shader_dir, "own shader")
+
+
+def segmentation_shader_dir() -> str:
+    """The shader folder of cameras whose link ids alone are read: SAPIEN's "minimal" without its lighting
+    (render/lean_shader.py), or "minimal" itself when switched off or after one warning (the same ids)."""
+    from opdsynth.render import lean_shader
+
+    found = _derived_shader(_SEGMENTATION, lean_shader.segmentation_shader_dir, "minimal shader")
+    return "minimal" if found is None else str(found)
+
+
+def _derived_shader(memo: list, make, instead: str) -> Path | None:
+    if not memo:
         from opdsynth.render import lean_shader
 
         found = None
         if lean_shader.enabled():
             try:
-                found = lean_shader.lean_shader_dir()
+                found = make()
             except (lean_shader.LeanShaderUnavailable, OSError) as e:
                 import warnings
 
-                warnings.warn(f"SAPIEN's own shader is used (the same pictures, slower): {e}", stacklevel=3)
-        _LEAN.append(found)
-    return _LEAN[0]
+                warnings.warn(f"SAPIEN's {instead} is used (the same pictures, slower): {e}", stacklevel=4)
+        memo.append(found)
+    return memo[0]
 
 
 @contextmanager

@@ -28,6 +28,7 @@ from opdsynth.render.sapien_renderer import (
     _picture_format,
     _shader,
     entity_pose_from_T_world_cam,
+    segmentation_shader_dir,
     use_flat_brdf_lut,
 )
 from opdsynth.scenes.camera import CameraSpec
@@ -313,8 +314,9 @@ class SceneRenderer:
 
     def link_ids(self, T_world_cam: np.ndarray) -> np.ndarray:
         """Only the link ids of a render (SceneFrame.link_ids), from a camera of the same size with SAPIEN's
-        "minimal" shader: its vertex stage is the default shader's (the same triangles cover the same pixels, the
-        same ids come out) and it skips the deferred lighting pass, about half the time of a full render."""
+        "minimal" shader less its lighting, shadow maps and composite (render/lean_shader.py): its vertex stage
+        and alpha test are the default shader's (the same triangles cover the same pixels, the same ids come
+        out), and it lights nothing."""
         if self._seg_camera is None:
             self._seg_camera = self._add_segmentation_camera()
         cam = self._seg_camera
@@ -326,7 +328,7 @@ class SceneRenderer:
 
     def _add_segmentation_camera(self):
         spec = self.camera_spec
-        self.sapien.render.set_camera_shader_dir("minimal")
+        self.sapien.render.set_camera_shader_dir(segmentation_shader_dir())
         try:
             cam = self.scene.add_camera(
                 "segmentation", spec.width, spec.height, math.radians(spec.fov_deg), 0.01, 100.0
