@@ -204,3 +204,21 @@ def test_the_segmentation_shader_gives_minimals_ids_in_scenes(require_renderer, 
                 compared += 1
     renderer.close()
     assert compared >= 4 and max(covered) > 0.01, (compared, covered)  # objects were in view
+
+
+def test_switched_off_or_unavailable_the_solo_renders_use_minimal(monkeypatch):
+    from opdsynth.render import sapien_renderer as sr
+
+    monkeypatch.setenv(lean_shader.ENV_SWITCH, "0")
+    monkeypatch.setattr(sr, "_SEGMENTATION", [])
+    assert sr.segmentation_shader_dir() == "minimal"
+
+    def unavailable(*args, **kwargs) -> Path:
+        raise lean_shader.LeanShaderUnavailable("gbuffer.frag: the edit for the lighting matched 0 times")
+
+    monkeypatch.delenv(lean_shader.ENV_SWITCH)
+    monkeypatch.setattr(sr, "_SEGMENTATION", [])
+    monkeypatch.setattr(lean_shader, "segmentation_shader_dir", unavailable)
+    with pytest.warns(UserWarning, match="SAPIEN's minimal shader is used .*the lighting matched 0 times"):
+        assert sr.segmentation_shader_dir() == "minimal"
+    assert sr.segmentation_shader_dir() == "minimal"  # looked for once per process
