@@ -167,23 +167,10 @@ def test_the_segmentation_shader_gives_minimals_ids_in_scenes(require_renderer, 
     renderer = SceneRenderer(config.render, config.camera_spec)
     renderer.link_ids(np.eye(4))
     assert sr._SEGMENTATION[0] is not None, "the segmentation shader was not used"
-    spec = config.camera_spec
-    renderer.sapien.render.set_camera_shader_dir("minimal")
-    try:
-        minimal = renderer.scene.add_camera(
-            "minimal", spec.width, spec.height, math.radians(spec.fov_deg), 0.01, 100.0
-        )
-    finally:
-        renderer.sapien.render.set_camera_shader_dir("default")
+    minimal = renderer.add_id_camera("minimal", "minimal")
 
     def minimal_ids(T):
-        from opdsynth.render.sapien_renderer import entity_pose_from_T_world_cam
-
-        minimal.set_entity_pose(renderer.sapien.Pose(entity_pose_from_T_world_cam(T)))
-        renderer.scene.update_render()
-        minimal.take_picture()
-        eid = minimal.get_picture("PositionSegmentation")[..., 3]
-        return renderer._entity_to_link[np.where(eid < len(renderer._entity_to_link), eid, 0)].astype(np.int32)
+        return renderer.ids_of(minimal, T)
 
     compared, covered = 0, []
     for k in range(2):

@@ -24,7 +24,8 @@ naming the file and edit, and the renderer uses SAPIEN's own shader (same pictur
 (scenes/sapien_scene.py: link ids of an object drawn alone, for `visible_fraction`): only its PositionSegmentation
 target is read, so its G-buffer keeps what decides which pixels a triangle covers (the vertex stage, the alpha
 test) and drops the lighting, the shadow maps draw no triangle, and its composite writes zero. The same ids come
-out (tests/test_lean_shader.py on scenes of real objects), at about a third of the CPU per render.
+out (tests/test_lean_shader.py on scenes of real objects), at about a quarter of the CPU per render (13.6
+against 51.9 ms for a whole scene's ids on lavapipe).
 
 The folder goes to the cache (`$OPDSYNTH_CACHE` or ~/.cache/opdsynth, then `shaders/<hash>`), named by the
 hash of SAPIEN's files and of these edits; it is written whole (a temporary folder renamed into place) so that

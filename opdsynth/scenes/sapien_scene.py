@@ -318,24 +318,26 @@ class SceneRenderer:
         and alpha test are the default shader's (the same triangles cover the same pixels, the same ids come
         out), and it lights nothing."""
         if self._seg_camera is None:
-            self._seg_camera = self._add_segmentation_camera()
-        cam = self._seg_camera
+            self._seg_camera = self.add_id_camera("segmentation", segmentation_shader_dir())
+        return self.ids_of(self._seg_camera, T_world_cam)
+
+    def ids_of(self, cam, T_world_cam: np.ndarray) -> np.ndarray:
+        """The link ids (SceneFrame.link_ids) that camera `cam` of `add_id_camera` sees from `T_world_cam`."""
         cam.set_entity_pose(self.sapien.Pose(entity_pose_from_T_world_cam(T_world_cam)))
         self.scene.update_render()
         cam.take_picture()
         eid = cam.get_picture("PositionSegmentation")[..., 3]  # (x, y, z in mm, the entity's id)
         return self._entity_to_link[np.where(eid < len(self._entity_to_link), eid, 0)].astype(np.int32)
 
-    def _add_segmentation_camera(self):
+    def add_id_camera(self, name: str, shader_dir: str):
+        """A camera of the scene camera's size and field of view with SAPIEN shader `shader_dir` (a folder or
+        one of SAPIEN's names), for `ids_of`; cameras made after get SAPIEN's default again."""
         spec = self.camera_spec
-        self.sapien.render.set_camera_shader_dir(segmentation_shader_dir())
+        self.sapien.render.set_camera_shader_dir(shader_dir)
         try:
-            cam = self.scene.add_camera(
-                "segmentation", spec.width, spec.height, math.radians(spec.fov_deg), 0.01, 100.0
-            )
+            return self.scene.add_camera(name, spec.width, spec.height, math.radians(spec.fov_deg), 0.01, 100.0)
         finally:
             self.sapien.render.set_camera_shader_dir("default")
-        return cam
 
     def image_rect(self, instance: int, T_world_cam: np.ndarray) -> tuple[int, int, int, int]:
         """(col0, row0, col1, row1), exclusive ends: a rectangle that holds every pixel object `instance` can cover
