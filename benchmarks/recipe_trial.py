@@ -1,11 +1,13 @@
 """One training recipe of the transfer benchmark, tried on one rendered set: train with the `cpu` preset's
-settings (or those overridden) and score the model on that set's test split (a seeded subset). Not a test.
+settings (`opdsynth train --preset cpu`, through transfer.py's Settings) or those overridden, then score the model
+on the test split of each `--eval` set, with MostFreq and RandMot on its detections. Not a test.
 
-    python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/adamw --steps 2400
-    python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/sgd --optimizer sgd --lr 0.01 --steps 2400
-    python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/anchors --anchor-sizes 8,16,32,64,96
+    python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/preset --eval out/transfer/data_real
+    python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/line --set axis_loss=line --seed 1
+    python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/c --set model=opdrcnn-c --set steps=2000
 
-How the `cpu` preset's optimizer and anchors were chosen (README, "Does the data generalize?").
+Each run writes `trial.json` (settings, train seconds, every evaluation) beside its checkpoint; a complete run is
+reused. How the `cpu` preset was chosen: README, "How the CPU recipe was chosen".
 """
 
 from __future__ import annotations
@@ -21,52 +23,52 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import transfer  # noqa: E402  (the benchmark's own settings and steps)
 
 
+def parse_settings(items: list[str], parser: argparse.ArgumentParser) -> dict:
+    """FIELD=VALUE items as Settings fields, converted to their types."""
+    fields = {f.name: f for f in dataclasses.fields(transfer.Settings)}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            parser.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(fields)}")
+        kind = fields[key].type
+        out[key] = None if value == "None" else transfer.SETTING_TYPES[kind](value)
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("data", type=Path, help="a rendered dataset (e.g. out/transfer/data_own)")
+    parser.add_argument("data", type=Path, help="a rendered dataset to train on (e.g. out/transfer/data_own)")
     parser.add_argument("run", type=Path, help="run directory (reused when complete)")
-    parser.add_argument("--steps", type=int, default=2400)
-    parser.add_argument("--stages", type=int, default=2)
-    parser.add_argument("--optimizer", default=None, help="default: the cpu preset's")
-    parser.add_argument("--lr", type=float, default=None, help="default: the cpu preset's")
-    parser.add_argument("--warmup-steps", type=int, default=None, help="default: the cpu preset's")
-    parser.add_argument("--anchor-sizes", default=None, help="5 comma-separated px (default: OPD's)")
-    parser.add_argument("--test-images", type=int, default=200)
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="a field of transfer.py's Settings over the cpu preset (repeatable)")  # fmt: skip
+    parser.add_argument("--eval", type=Path, action="append", default=None,
+                        help="datasets whose test split scores the model (default: the training set)")  # fmt: skip
+    parser.add_argument("--test-images", type=int, default=200, help="a seeded subset of each test split")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    s = dataclasses.replace(
-        transfer.PRESETS["cpu"],
-        steps=args.steps,
-        stages=args.stages,
-        train_minutes=None,
-        **{
-            k: v
-            for k, v in (
-                ("optimizer", args.optimizer),
-                ("lr", args.lr),
-                ("warmup_steps", args.warmup_steps),
-            )
-            if v is not None
-        },
-    )
+    s = dataclasses.replace(transfer.PRESETS["cpu"], train_minutes=None, **parse_settings(args.set, parser))
     config = transfer.train_config(args.data, args.run, s, args.device, args.seed)
-    if args.anchor_sizes:
-        config = dataclasses.replace(config, anchor_sizes=tuple(int(t) for t in args.anchor_sizes.split(",")))
-    transfer.say(f"settings: {dataclasses.asdict(s)}; anchors {config.anchor_sizes}")
+    transfer.say(f"settings: {dataclasses.asdict(s)}; seed {args.seed}")
     seconds = transfer.train_one(args.run.name, config)
-    result = transfer.evaluate_model(args.run, args.data, args.data, args.device, args.seed, args.test_images)
-    result["train_seconds"] = seconds
-    result["anchor_sizes"] = list(config.anchor_sizes)
-    result["settings"] = dataclasses.asdict(s)
-    (args.run / "trial.json").write_text(json.dumps(result, indent=2))
-    row = result["rows"]["OpdRcnn-O"]
-    transfer.say(
-        f"{args.run.name}: test split ({result['images']} of {result['of_images']} images) "
-        + ", ".join(f"{m} {row[m] or 0:.1f}" for m in transfer.METRICS)
-        + f"; MostFreq PDet {result['rows']['MostFreq']['PDet'] or 0:.1f}, RandMot PDet "
-        f"{result['rows']['RandMot']['PDet'] or 0:.1f}"
-    )
+    result = {"settings": dataclasses.asdict(s), "seed": args.seed, "train_seconds": seconds, "evaluations": {}}
+    for data in args.eval or [args.data]:
+        ev = transfer.evaluate_model(args.run, args.data, data, args.device, args.seed, args.test_images)
+        result["evaluations"][str(data)] = ev
+        name = transfer.model_row_name(s.model)
+        row, mf = ev["rows"][name], ev["rows"]["MostFreq"]
+        transfer.say(
+            f"{args.run.name} on {data.name} test ({ev['images']} of {ev['of_images']} images): "
+            + ", ".join(f"{m} {row[m] or 0:.1f}" for m in transfer.METRICS)
+            + f"; MostFreq +MA {mf['PDet+MA'] or 0:.1f}, axis err {transfer._fmt(row['errors']['axis_deg_mean'])}"
+        )
+    if seconds:
+        (args.run / "trial.json").write_text(json.dumps(result, indent=2))
+    else:  # reused: keep the train seconds of the run that trained
+        old = json.loads((args.run / "trial.json").read_text()) if (args.run / "trial.json").is_file() else {}
+        result["train_seconds"] = old.get("train_seconds", 0.0)
+        (args.run / "trial.json").write_text(json.dumps(result, indent=2))
     return 0
 
 

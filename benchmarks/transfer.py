@@ -37,6 +37,10 @@ REPO = Path(__file__).resolve().parents[1]
 METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO")
 HEADERS = ("PDet", "+M", "+MA", "+MAO", "MDet", "+MA", "+MAO")
 TRAIN_SETS = ("real", "own", "both")
+sys.path.insert(0, str(REPO))
+from opdsynth.learn.presets import TRAIN_PRESETS  # noqa: E402  (torch-free)
+
+_CPU = TRAIN_PRESETS["cpu"]
 
 
 @dataclass(frozen=True)
@@ -53,23 +57,27 @@ class Settings:
     randomize: str = (
         "none"  # opdsynth render --randomize of the own set (the real set stays plain): none|light|full
     )
-    # training
-    backbone: str = "resnet18"
-    optimizer: str = "adamw"
-    stages: int = 2
-    steps: int = 2400
-    batch_size: int = 2
-    lr: float = 0.0003
-    warmup_steps: int = 100
-    grad_clip: float | None = 10.0
-    representation_size: int = 256
-    box_batch_size_per_image: int = 64
-    mask_head_channels: tuple[int, ...] = (64, 64)
-    fpn_channels: int = 64
-    select_images: int = 100
-    select_max: int = 8
-    select_every: int = 300
-    train_minutes: float | None = 15.0  # per training set: stop there (the table says how many steps ran)
+    # training: `opdsynth train --preset cpu`'s values (opdsynth/learn/presets.py), the one source of both
+    model: str = "opdrcnn-o"
+    backbone: str = _CPU["backbone"]
+    pretrained: str = _CPU["pretrained"]
+    trainable_layers: int | None = _CPU["trainable_layers"]
+    axis_loss: str = _CPU.get("axis_loss", "signed")
+    optimizer: str = _CPU["optimizer"]
+    stages: int = _CPU["stages"]
+    steps: int = _CPU["steps"]
+    batch_size: int = _CPU["batch_size"]
+    lr: float = _CPU["lr"]
+    warmup_steps: int = _CPU["warmup_steps"]
+    grad_clip: float | None = _CPU["grad_clip"]
+    representation_size: int = _CPU["representation_size"]
+    box_batch_size_per_image: int = _CPU["box_batch_size_per_image"]
+    mask_head_channels: tuple[int, ...] = _CPU["mask_head_channels"]
+    fpn_channels: int = _CPU["fpn_channels"]
+    select_images: int = _CPU["select_images"]
+    select_max: int = _CPU["select_max"]
+    select_every: int = _CPU["select_every"]
+    train_minutes: float | None = 30.0  # per training set: stop there (the table says how many steps ran)
     own_test_images: int | None = None  # a seeded subset of the own objects' test split; None: all
 
 
@@ -90,6 +98,8 @@ PRESETS = {
         own_random_states=3,
         own_backgrounds=4,
         backbone="resnet50",
+        pretrained="none",
+        trainable_layers=None,
         optimizer="sgd",
         stages=2,
         steps=20000,
@@ -234,9 +244,12 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
     return TrainConfig(
         data_dir=data,
         out_dir=run,
-        model="opdrcnn-o",
+        model=s.model,
         input="rgbd",
         backbone=s.backbone,
+        pretrained=s.pretrained,
+        trainable_layers=s.trainable_layers,
+        axis_loss=s.axis_loss,
         steps=s.steps,
         stages=s.stages,
         batch_size=s.batch_size,
@@ -335,7 +348,7 @@ def evaluate_model(
     train_gt = GroundTruth.from_dir(train_data, "train")
     config = EvalConfig(coco_metrics=False)
     rows = {
-        "OpdRcnn-O": evaluate_predictions(gt, preds, config),
+        model_row_name(model.config.model): evaluate_predictions(gt, preds, config),
         "MostFreq": evaluate_predictions(gt, run_baseline("mostfreq", preds, gt, train_gt), config),
         "RandMot": evaluate_predictions(gt, run_baseline("randmot", preds, gt, None, seed), config),
     }
@@ -346,6 +359,11 @@ def evaluate_model(
         "predict_seconds": seconds,
         "rows": {k: {m: v[m] for m in METRICS} | {"errors": v["errors"]} for k, v in rows.items()},
     }
+
+
+def model_row_name(model: str) -> str:
+    """The results row of the trained model: OpdRcnn-C or OpdRcnn-O (beside the MostFreq and RandMot rows)."""
+    return {"opdrcnn-c": "OpdRcnn-C", "opdrcnn-o": "OpdRcnn-O"}[model]
 
 
 def _fmt(x: float | None) -> str:

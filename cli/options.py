@@ -4,7 +4,8 @@ The field's type and default come from the config dataclass (nested dataclasses 
 so a config field is written in two places only: the dataclass and its row. From the table:
 
 - `command(options, config_class)(run)` gives the Typer command: one parameter per row (typer's
-  `rich_help_panel` groups them in `--help`), and calls `run(values)` with the parsed values by option name;
+  `rich_help_panel` groups them in `--help`), and calls `run(values)` with the parsed values by option name
+  (and under `GIVEN` the names of the options typed on the command line);
 - `build_config(config_class, options, values, **fixed)` builds the config from those values (a row's `convert`
   turns a CLI value into the field's, e.g. minutes into seconds; None keeps the config's own default);
 - `unread_flags(options, values, read)` names the flags that were set (differ from their default) but that the
@@ -27,6 +28,7 @@ from typing import Any
 import typer
 
 REQUIRED = ...  # a row whose option must be given
+GIVEN = "__given__"  # key of the parsed values: the option names typed on the command line
 _FROM_CONFIG = object()  # type or default: the config field's
 
 
@@ -115,13 +117,16 @@ def command(
         raise ValueError(f"options declared twice: {sorted({n for n in names if names.count(n) > 1})}")
     parameters = [_parameter(o, config_class) for o in options]
 
+    context = inspect.Parameter("_context", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context)
+
     def decorate(run: Callable[[dict[str, Any]], Any]) -> Callable[..., Any]:
         @functools.wraps(run)
-        def typer_command(**values: Any) -> Any:
-            return run(values)
+        def typer_command(_context: typer.Context, **values: Any) -> Any:
+            given = {n for n in names if getattr(_context.get_parameter_source(n), "name", None) == "COMMANDLINE"}
+            return run({**values, GIVEN: given})
 
-        typer_command.__signature__ = inspect.Signature(parameters)  # type: ignore[attr-defined]
-        typer_command.__annotations__ = {p.name: p.annotation for p in parameters}
+        typer_command.__signature__ = inspect.Signature([context, *parameters])  # type: ignore[attr-defined]
+        typer_command.__annotations__ = {p.name: p.annotation for p in [context, *parameters]}
         typer_command.__doc__ = doc or run.__doc__
         del typer_command.__wrapped__  # typer reads the signature above, not run's
         return typer_command
@@ -193,6 +198,13 @@ def refuse_unread(
     flags = unread_flags(options, values, read, config_class)
     if flags:
         raise ValueError(f"{', '.join(flags)}: not read {why}")
+
+
+def given_fields(options: Iterable[Opt], values: Mapping[str, Any]) -> set[str]:
+    """The config fields of the rows whose option was typed on this command line (`values[GIVEN]`), not left
+    at its default: a preset keeps those."""
+    given = values.get(GIVEN, set())
+    return {o.config_field for o in options if o.config_field is not None and o.name in given}
 
 
 def int_list(flag: str) -> Callable[[str], tuple[int, ...]]:

@@ -172,4 +172,8 @@ def run_doctor(render: bool = True) -> DoctorReport:
             f"available ({torch.cuda.get_device_name(0)})" if torch.cuda.is_available() else "not available (CPU)"
         )
     checks.append(Check("cuda", True, cuda))
+    from opdsynth.learn.model.weights import INSTALL_COMMAND, status
+
+    ok, detail = status()
+    checks.append(Check("imagenet weights (mobilenet_v2, --preset cpu)", ok, detail, INSTALL_COMMAND))
     return DoctorReport(tuple(checks), tuple(devices))

@@ -21,7 +21,7 @@ ALLOWED = {
     "batch": {"assets", "dataset", "render", "scenes", "doctor"},
     "learn": {"dataset"},
     "inspect": {"assets", "dataset", "render", "scenes"},
-    "doctor": {"render"},
+    "doctor": {"render", "learn"},  # learn: the pretrained weight file's check (torch-free)
     "children": set(),  # child-process helpers, below every stage
     "__init__": set(),
 }

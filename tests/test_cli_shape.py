@@ -48,4 +48,5 @@ def test_render_options_are_declared_once_and_each_kind_names_what_it_alone_read
     assert len(set(names)) == len(names) and len(set(flags)) == len(flags)
     assert set(OBJECTS_READ) <= set(names) and set(SCENES_READ) <= set(names)
     assert not set(OBJECTS_READ) & set(SCENES_READ)
-    assert list(inspect.signature(render_cmd).parameters) == names  # the command is the table
+    # the command is the table (and the click context, from which it tells the options typed on the command line)
+    assert list(inspect.signature(render_cmd).parameters) == ["_context", *names]

@@ -47,6 +47,7 @@ from opdsynth.learn.model.opdrcnn import (
     OpdRcnn,
     OpdRcnnConfig,
     build_opdrcnn,
+    input_stats,
     load_pretrained,
     pretrained_path,
     resolve_device,
@@ -143,6 +144,8 @@ def _check(config: TrainConfig) -> None:
         if getattr(config, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
     resolve_device(config.device)
+    if config.resume is None:
+        pretrained_path(config.pretrained, config.backbone)  # a missing or wrong weight file: before any work
 
 
 def lr_factor(step: int, stage_steps: int, config: TrainConfig) -> float:
@@ -257,17 +260,19 @@ def _to_device(images: list, targets: list, device: torch.device) -> tuple[list,
 
 def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
     pretrained = config.pretrained != "none"
+    mean, std = input_stats(config.input, tuple(mean), tuple(std), config.pretrained)
     return OpdRcnnConfig(
         model=config.model,
         input=config.input,
         backbone=config.backbone,
-        channel_mean=tuple(mean),
-        channel_std=tuple(std),
+        channel_mean=mean,
+        channel_std=std,
         motion_weights=tuple(config.motion_weights),
         extrinsic_weight=config.extrinsic_weight,
+        axis_loss=config.axis_loss,
         state_head=config.state_head,
         frozen_bn=pretrained,
-        trainable_layers=config.trainable_layers or (3 if pretrained else 5),
+        trainable_layers=(3 if pretrained else 5) if config.trainable_layers is None else config.trainable_layers,
         representation_size=config.representation_size,
         box_batch_size_per_image=config.box_batch_size_per_image,
         mask_head_channels=tuple(config.mask_head_channels),

@@ -124,6 +124,7 @@ class MotionRoIHeads(RoIHeads):
         motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0),
         extrinsic_weight: float = 15.0,
         state_weight: float = 1.0,
+        axis_loss: str = "signed",
         **kwargs,
     ) -> None:
         super().__init__(*args, **kwargs)
@@ -137,6 +138,7 @@ class MotionRoIHeads(RoIHeads):
         self.motion_weights = tuple(motion_weights)
         self.extrinsic_weight = extrinsic_weight
         self.state_weight = state_weight
+        self.axis_loss = axis_loss
         self._samples: tuple | None = None
         self._box_features_of_samples: torch.Tensor | None = None
         self.box_head.register_forward_hook(self._keep_box_features)
@@ -216,6 +218,7 @@ class MotionRoIHeads(RoIHeads):
                 out.get("state_logits"),
                 torch.cat(gt_state) if with_state else None,
                 self.state_weight,
+                self.axis_loss,
             )
         )
         return losses

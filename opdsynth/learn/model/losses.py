@@ -12,6 +12,10 @@ import torch.nn.functional as F
 
 ROTATION = 0
 SMOOTH_L1_BETA = 1.0
+# "signed": OPD's smooth L1 to the unit GT axis. "line": the smaller of the losses to +axis and -axis, as the
+# metric's sign-agnostic axis angle: a door hinged left (+z) and one hinged right (-z) look alike, and the signed
+# loss pulls their shared prediction towards the mean of the two, an axis at 90 degrees from both.
+AXIS_LOSSES = ("signed", "line")
 
 
 def motion_loss(
@@ -26,11 +30,13 @@ def motion_loss(
     state_logits: torch.Tensor | None = None,
     gt_state: torch.Tensor | None = None,
     state_weight: float = 1.0,
+    axis_loss: str = "signed",
 ) -> dict[str, torch.Tensor]:
     """Weighted motion losses of P foreground proposals.
 
     type_logits (P, 2) against gt_type (P,) in {0 rotation, 1 translation}: cross entropy.
-    axis_pred (P, 3), L2-normalised, against the unit gt_axis (P, 3): smooth L1.
+    axis_pred (P, 3), L2-normalised, against the unit gt_axis (P, 3): smooth L1 (`axis_loss` "line": to the
+    nearer of gt_axis and -gt_axis).
     origin_pred (P, 3) against gt_origin (P, 3), rotation GT only: smooth L1.
     state_logits (P, 2) against gt_state (P,) in {0 open, 1 closed, -1 unknown}: cross entropy.
     `num_sampled` is the normaliser (proposals sampled in the motion-valid images); 0 is taken as 1.
@@ -53,8 +59,14 @@ def motion_loss(
     norm = float(max(int(num_sampled), 1))
     w_type, w_axis, w_origin = weights
     loss_type = F.cross_entropy(type_logits, gt_type, reduction="sum") / norm
+    if axis_loss not in AXIS_LOSSES:
+        raise ValueError(f"unknown axis_loss {axis_loss!r}; valid: {', '.join(AXIS_LOSSES)}")
     axis_unit = F.normalize(axis_pred, dim=1, eps=1e-12)
-    loss_axis = F.smooth_l1_loss(axis_unit, gt_axis, reduction="sum", beta=SMOOTH_L1_BETA) / norm
+    per_axis = F.smooth_l1_loss(axis_unit, gt_axis, reduction="none", beta=SMOOTH_L1_BETA).sum(dim=1)
+    if axis_loss == "line":
+        flipped = F.smooth_l1_loss(axis_unit, -gt_axis, reduction="none", beta=SMOOTH_L1_BETA).sum(dim=1)
+        per_axis = torch.minimum(per_axis, flipped)
+    loss_axis = per_axis.sum() / norm
     rotation = gt_type == ROTATION
     loss_origin = (
         F.smooth_l1_loss(origin_pred[rotation], gt_origin[rotation], reduction="sum", beta=SMOOTH_L1_BETA) / norm

@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 from torch import nn
-from torchvision.models import resnet
+from torchvision.models import mobilenet_v2, resnet
 from torchvision.models.detection import MaskRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.backbone_utils import BackboneWithFPN
@@ -26,9 +26,20 @@ from torchvision.ops.misc import FrozenBatchNorm2d
 
 from opdsynth.dataset.reader import INPUT_CHANNELS, check_input
 from opdsynth.learn.model.heads import ExtrinsicHead, MotionHead, MotionRoIHeads
+from opdsynth.learn.model.losses import AXIS_LOSSES
+from opdsynth.learn.model.weights import CHECKED_IMAGENET, checked_path
 
 MODELS = ("opdrcnn-c", "opdrcnn-o")
-BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101")
+RESNETS = ("resnet18", "resnet34", "resnet50", "resnet101")
+BACKBONES = (*RESNETS, "mobilenet_v2")
+# MobileNetV2's `features` blocks that end each stride (2, 4, 8, 16, 32) and their widths: the FPN reads the
+# outputs of blocks 3, 6, 13 and 17 (strides 4-32; the 1x1 block 18 to 1280 channels is left out, as
+# torchvision's detection backbones of MobileNet do). `trainable_layers` k trains the last k stride groups.
+MOBILENET_V2_STAGE_ENDS = (1, 3, 6, 13, 17)
+MOBILENET_V2_FPN_WIDTHS = (24, 32, 96, 320)
+# The statistics torchvision's ImageNet weights were trained with, in 0..255 RGB units (the model's input units).
+IMAGENET_MEAN = (123.675, 116.28, 103.53)
+IMAGENET_STD = (58.395, 57.12, 57.375)
 # OPDSynth's per-channel statistics in RGBD order (configs/motionnet.yaml); the trainer replaces them with
 # statistics of the training split.
 OPDSYNTH_MEAN = (140.20, 130.66, 121.67, 3082.05)
@@ -49,6 +60,7 @@ class OpdRcnnConfig:
     num_classes: int = 3
     motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0)  # type, axis, origin
     extrinsic_weight: float = 15.0
+    axis_loss: str = "signed"  # signed (OPD's) | line (sign-agnostic, as the metric): losses.AXIS_LOSSES
     state_head: bool = False
     state_weight: float = 1.0
     frozen_bn: bool = False  # FrozenBatchNorm2d in the backbone (use with pretrained weights)
@@ -75,6 +87,8 @@ class OpdRcnnConfig:
             raise ValueError(f"unknown model {self.model!r}; valid models: {', '.join(MODELS)}")
         if self.backbone not in BACKBONES:
             raise ValueError(f"unknown backbone {self.backbone!r}; valid backbones: {', '.join(BACKBONES)}")
+        if self.axis_loss not in AXIS_LOSSES:
+            raise ValueError(f"unknown axis_loss {self.axis_loss!r}; valid: {', '.join(AXIS_LOSSES)}")
         n = check_input(self.input)
         for name in ("channel_mean", "channel_std"):
             value = getattr(self, name)
@@ -119,12 +133,15 @@ class NoResizeTransform(GeneralizedRCNNTransform):
 
 
 def build_backbone(config: OpdRcnnConfig) -> nn.Module:
-    """ResNet-FPN (torchvision's `resnet_fpn_backbone`, same parameter names, with `fpn_channels`) with its
-    first convolution adapted to the input's channel count."""
-    norm = FrozenBatchNorm2d if config.frozen_bn else nn.BatchNorm2d
-    body = getattr(resnet, config.backbone)(weights=None, norm_layer=norm)
+    """The backbone with an FPN of `fpn_channels` over its stride 4-32 outputs, its first convolution adapted to
+    the input's channel count: ResNet (torchvision's `resnet_fpn_backbone`, same parameter names) or MobileNetV2
+    (its `features` blocks, parameter names `body.<block>....`)."""
     if not 0 <= config.trainable_layers <= 5:
         raise ValueError(f"trainable_layers must be in 0..5, got {config.trainable_layers}")
+    norm = FrozenBatchNorm2d if config.frozen_bn else nn.BatchNorm2d
+    if config.backbone == "mobilenet_v2":
+        return _mobilenet_v2_fpn(config, norm)
+    body = getattr(resnet, config.backbone)(weights=None, norm_layer=norm)
     trained = ["layer4", "layer3", "layer2", "layer1", "conv1"][: config.trainable_layers]
     if config.trainable_layers == 5:
         trained.append("bn1")
@@ -144,6 +161,28 @@ def build_backbone(config: OpdRcnnConfig) -> nn.Module:
         nn.init.kaiming_normal_(conv.weight, mode="fan_out", nonlinearity="relu")
         backbone.body.conv1 = conv
     return backbone
+
+
+def _mobilenet_v2_fpn(config: OpdRcnnConfig, norm: type[nn.Module]) -> nn.Module:
+    features = mobilenet_v2(weights=None, norm_layer=norm).features
+    if config.in_channels != 3:
+        old = features[0][0]
+        conv = nn.Conv2d(config.in_channels, old.out_channels, 3, 2, 1, bias=False)
+        nn.init.kaiming_normal_(conv.weight, mode="fan_out")
+        features[0][0] = conv
+    # frozen: every block before the first trained stride group
+    ends = MOBILENET_V2_STAGE_ENDS
+    first_trained = 0 if config.trainable_layers == 5 else ends[len(ends) - config.trainable_layers - 1] + 1
+    for index, block in enumerate(features):
+        if index < first_trained:
+            block.requires_grad_(False)
+    return BackboneWithFPN(
+        features,
+        {str(end): str(k) for k, end in enumerate(ends[1:])},
+        list(MOBILENET_V2_FPN_WIDTHS),
+        config.fpn_channels,
+        extra_blocks=LastLevelMaxPool(),
+    )
 
 
 class OpdRcnn(MaskRCNN):
@@ -195,6 +234,7 @@ class OpdRcnn(MaskRCNN):
             motion_weights=config.motion_weights,
             extrinsic_weight=config.extrinsic_weight,
             state_weight=config.state_weight,
+            axis_loss=config.axis_loss,
         )
 
 
@@ -221,9 +261,13 @@ def _cache_file(url: str) -> Path:
     return Path(torch.hub.get_dir()) / "checkpoints" / os.path.basename(url)
 
 
+PRETRAINED = ("none", "coco", "imagenet")  # or a PATH
+
+
 def pretrained_path(spec: str, backbone: str) -> Path | None:
     """Where `--pretrained` points: None for 'none'; 'coco' (Mask R-CNN R50-FPN) and 'imagenet' (the
-    backbone) name files of the local torchvision cache; anything else is a path. Raises if absent."""
+    backbone) name files of the local torchvision cache; anything else is a path. Raises if absent. MobileNetV2's
+    ImageNet file is checked by its full sha256 (`weights.py`); a missing or other file raises `WeightsError`."""
     from torchvision.models import (
         ResNet18_Weights,
         ResNet34_Weights,
@@ -239,6 +283,8 @@ def pretrained_path(spec: str, backbone: str) -> Path | None:
             raise ValueError(f"--pretrained coco exists for backbone resnet50 only, not {backbone!r}")
         path = _cache_file(MaskRCNN_ResNet50_FPN_Weights.COCO_V1.url)
     elif spec == "imagenet":
+        if backbone in CHECKED_IMAGENET:
+            return checked_path(CHECKED_IMAGENET[backbone])
         enum = {
             "resnet18": ResNet18_Weights,
             "resnet34": ResNet34_Weights,
@@ -256,25 +302,53 @@ def pretrained_path(spec: str, backbone: str) -> Path | None:
     return path
 
 
+def imagenet_normalised(spec: str) -> bool:
+    """Whether `--pretrained spec` names torchvision weights trained on ImageNet-normalised RGB (coco, imagenet):
+    their RGB channels then take ImageNet's mean and std, not the training split's."""
+    return spec in ("coco", "imagenet")
+
+
+def input_stats(input: str, mean: tuple[float, ...], std: tuple[float, ...], pretrained: str):
+    """The channel mean and std the model normalises with: the training split's, with the RGB channels
+    replaced by ImageNet's for torchvision's pretrained weights (depth keeps the split's)."""
+    if not imagenet_normalised(pretrained) or input == "depth":
+        return tuple(mean), tuple(std)
+    return (*IMAGENET_MEAN, *mean[3:]), (*IMAGENET_STD, *std[3:])
+
+
 def _adapt_conv1(weight: torch.Tensor, in_channels: int) -> torch.Tensor:
-    """RGB conv1 weights for 1 (their mean) or 4 channels (RGB plus their mean for depth)."""
+    """RGB first-convolution weights for 1 (their mean) or 4 channels (RGB plus their mean for depth)."""
     mean = weight.mean(dim=1, keepdim=True)
     return mean if in_channels == 1 else torch.cat([weight, mean], dim=1)
 
 
+FIRST_CONV = {"resnet": "backbone.body.conv1.weight", "mobilenet_v2": "backbone.body.0.0.weight"}
+
+
+def _as_detector_keys(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A torchvision classification state dict's keys as the detector's (`backbone.body....`); others as given."""
+    if any(k.startswith("backbone.") for k in state):
+        return state
+    if any(k.startswith("layer1.") for k in state):  # ResNet
+        return {f"backbone.body.{k}": v for k, v in state.items() if not k.startswith("fc.")}
+    if any(k.startswith("features.") for k in state):  # MobileNetV2: features.N... (block 18 is not used)
+        return {f"backbone.body.{k[len('features.') :]}": v for k, v in state.items() if k.startswith("features.")}
+    return state
+
+
 def load_pretrained(model: OpdRcnn, path: Path) -> dict[str, list[str]]:
     """Load matching tensors of a state dict file: a full detector, a torchvision classification backbone
-    (`conv1.*`, `layer1.*`...) or an opdsynth checkpoint. Tensors of other shapes (class predictors) stay
-    as initialised; conv1 is adapted to 1 or 4 input channels. Returns the loaded and skipped keys."""
+    (ResNet's `conv1.*`, `layer1.*`...; MobileNetV2's `features.*`) or an opdsynth checkpoint. Tensors of other
+    shapes (class predictors) stay as initialised; the first convolution is adapted to 1 or 4 input channels.
+    Returns the loaded and skipped keys."""
     state = torch.load(path, map_location="cpu", weights_only=True)
     if isinstance(state, dict) and isinstance(state.get("model"), dict):
         state = state["model"]
     if not isinstance(state, dict) or not state:
         raise ValueError(f"{path} holds no state dict")
-    if any(k.startswith("layer1.") for k in state) and not any(k.startswith("backbone.") for k in state):
-        state = {f"backbone.body.{k}": v for k, v in state.items() if not k.startswith("fc.")}
+    state = _as_detector_keys(state)
     own = model.state_dict()
-    conv1 = "backbone.body.conv1.weight"
+    conv1 = FIRST_CONV["mobilenet_v2" if model.config.backbone == "mobilenet_v2" else "resnet"]
     if conv1 in state and state[conv1].shape[1] == 3 and own[conv1].shape[1] != 3:
         state = dict(state, **{conv1: _adapt_conv1(state[conv1], own[conv1].shape[1])})
     loadable = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}

@@ -1,0 +1,67 @@
+"""The training recipes a user picks with `opdsynth train --preset cpu|paper` (and `benchmarks/transfer.py`
+trains with): each a set of `TrainConfig` fields over the dataclass's defaults. Explicit options override them.
+
+- `cpu`: a 2-core machine in under 30 minutes. ImageNet MobileNetV2 (the checked wheel file, `weights.py`)
+  with frozen batch norm and its stride 8-32 stages trained, a 64-channel FPN, a narrow box and mask head,
+  AdamW. How each value was chosen: README, "How the CPU recipe was chosen" (benchmarks/recipe_trial.py).
+- `paper`: OPD's schedule and model (ResNet-50, Mask R-CNN's widths, SGD at 0.01, batch 8, 20,000 steps in
+  two stages): a GPU's recipe. Its pretrained weights are the user's (`--pretrained PATH|coco`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from opdsynth.learn.configs import TrainConfig
+
+TRAIN_PRESETS: dict[str, dict[str, Any]] = {
+    "cpu": {
+        "backbone": "mobilenet_v2",
+        "pretrained": "imagenet",
+        "trainable_layers": 3,
+        "optimizer": "adamw",
+        "lr": 3e-4,
+        "warmup_steps": 100,
+        "grad_clip": 10.0,
+        "steps": 4000,
+        "stages": 2,
+        "batch_size": 2,
+        "representation_size": 256,
+        "box_batch_size_per_image": 64,
+        "mask_head_channels": (64, 64),
+        "fpn_channels": 64,
+        "select_images": 100,
+        "select_max": 8,
+        "select_every": 300,
+    },
+    "paper": {
+        "backbone": "resnet50",
+        "optimizer": "sgd",
+        "lr": 0.01,
+        "warmup_steps": 500,
+        "steps": 20000,
+        "stages": 2,
+        "batch_size": 8,
+        "representation_size": 1024,
+        "box_batch_size_per_image": 256,
+        "mask_head_channels": (256, 256, 256, 256),
+        "fpn_channels": 256,
+        "select_images": 200,
+        "select_max": 10,
+        "select_every": 500,
+    },
+}
+PRESETS = tuple(TRAIN_PRESETS)
+
+
+def preset_fields(name: str) -> dict[str, Any]:
+    """The fields preset `name` sets; a ValueError names the valid presets."""
+    if name not in TRAIN_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
+    return dict(TRAIN_PRESETS[name])
+
+
+def apply_preset(config: TrainConfig, name: str, keep: set[str] = frozenset()) -> TrainConfig:
+    """`config` with preset `name`'s fields, except those in `keep` (the options a user gave)."""
+    return dataclasses.replace(config, **{k: v for k, v in preset_fields(name).items() if k not in keep})
