@@ -14,6 +14,7 @@ BENCH_RENDER_ARGS ?=
 BENCH_RANDOMIZE_ARGS ?=
 BENCH_CPU_ARGS ?=
 BENCH_TRAIN_ARGS ?=
+BENCH_BACKBONES_ARGS ?=
 BENCH_MERGE_ARGS ?=
 BENCH_TRAIN_STEPS_ARGS ?=
 
@@ -64,6 +65,7 @@ bench: setup
 	$(BIN)/python benchmarks/bench_render.py --cpu-only $(BENCH_CPU_ARGS)
 	$(BIN)/python benchmarks/bench_scenes.py $(BENCH_SCENES_ARGS)
 	$(BIN)/python benchmarks/bench_train.py $(BENCH_TRAIN_ARGS)
+	$(BIN)/python benchmarks/bench_train.py --backbones mobilenet_v2,resnet18 --size 128 --steps 20 $(BENCH_BACKBONES_ARGS)
 	$(BIN)/python benchmarks/bench_merge.py $(BENCH_MERGE_ARGS)
 
 # Overfit check of the trainer on a tiny rendered set (slow: about 7 minutes on 2 CPU cores).

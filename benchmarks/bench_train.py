@@ -4,6 +4,11 @@ batch, image size and detection hyper-parameters, measured in the same run (inte
 
     python benchmarks/bench_train.py --backbone resnet50 --size 256 --batch-size 2 --steps 10 --device cuda
     python benchmarks/bench_train.py --demo out/demo     # `opdsynth train --steps 20` piped to a file, timed
+    python benchmarks/bench_train.py --backbones mobilenet_v2,resnet18 --size 128 --steps 20   # make bench
+
+`--backbones` times the `cpu` preset's OpdRcnn-O (RGBD) with each backbone instead, interleaved: a pretrained
+backbone as the preset trains it (frozen batch norm, `trainable_layers` of the preset), one from scratch as
+`--pretrained none` trains it (batch norm, every stage); the weights are random, the cost is the same.
 """
 
 from __future__ import annotations
@@ -128,6 +133,49 @@ def demo_steps(data: Path, steps: int, limit_s: float, out: Path) -> int:
     return 0 if rc == 0 and wall <= limit_s and progress else 1
 
 
+def preset_model_config(backbone: str) -> OpdRcnnConfig:
+    """OpdRcnn-O RGBD with the `cpu` preset's widths; frozen BN and the preset's trained stages for its own
+    (pretrained) backbone, every stage with batch norm for another (from scratch)."""
+    from opdsynth.learn.presets import TRAIN_PRESETS
+
+    p = TRAIN_PRESETS["cpu"]
+    own = backbone == p["backbone"]
+    return OpdRcnnConfig(
+        model="opdrcnn-o",
+        input="rgbd",
+        backbone=backbone,
+        frozen_bn=own,
+        trainable_layers=p["trainable_layers"] if own else 5,
+        representation_size=p["representation_size"],
+        box_batch_size_per_image=p["box_batch_size_per_image"],
+        mask_head_channels=tuple(p["mask_head_channels"]),
+        fpn_channels=p["fpn_channels"],
+    )
+
+
+def compare_backbones(names: list[str], args) -> None:
+    """Median seconds per AdamW step of each backbone's preset model on the same synthetic batches, interleaved."""
+    torch.manual_seed(0)
+    models = {n: build_opdrcnn(preset_model_config(n)).to(args.device).train() for n in names}
+    optimizers = {n: torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=1e-5) for n, m in models.items()}  # fmt: skip
+    generator = torch.Generator().manual_seed(0)
+    batches = [synthetic_batch(args.batch_size, args.size, 4, generator) for _ in range(4)]
+    times: dict[str, list[float]] = {n: [] for n in names}
+    for i in range(args.warmup + args.steps):
+        for n, m in models.items():
+            imgs, tgts = batches[i % len(batches)]
+            s = step_seconds(m, [x.to(args.device) for x in imgs], tgts, optimizers[n], args.device)
+            if i >= args.warmup:
+                times[n].append(s)
+    print(
+        f"the cpu preset's OpdRcnn-O (RGBD), device {args.device}, {torch.get_num_threads()} threads, "
+        f"{args.size}px, batch {args.batch_size}, {args.steps} steps (median, interleaved)"
+    )
+    for n in names:
+        trained = sum(p.numel() for p in models[n].parameters() if p.requires_grad)
+        print(f"  {n:14s} {statistics.median(times[n]):.4f} s/step  ({trained / 1e6:.1f} M trained parameters)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--demo", type=Path, default=None, help="time `opdsynth train --steps` on this dataset")
@@ -136,6 +184,7 @@ def main() -> None:
     parser.add_argument("--demo-out", type=Path, default=Path("out") / "bench_train_steps", help="run directory")
     parser.add_argument("--predict-repeats", type=int, default=5)
     parser.add_argument("--backbone", default="resnet50")
+    parser.add_argument("--backbones", default=None, help="comma-separated: the cpu preset's model with each")
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--steps", type=int, default=10, help="timed steps per model")
@@ -145,6 +194,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.demo is not None:
         sys.exit(demo_steps(args.demo, args.demo_steps, args.demo_limit_s, args.demo_out))
+    if args.backbones is not None:
+        return compare_backbones(args.backbones.split(","), args)
 
     torch.manual_seed(0)
     config = OpdRcnnConfig(model="opdrcnn-o", input="rgbd", backbone=args.backbone)

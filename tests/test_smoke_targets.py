@@ -259,10 +259,13 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
         f"BENCH_SCENES_ARGS=--scenes 1 --size 64 --views 1 --rss-scenes 3 --rss-size 32 --data-root {samples_root}",
         "BENCH_TRAIN_ARGS=--backbone resnet18 --size 64 --batch-size 1 --steps 1 --warmup 0 --predict-repeats 1"
         " --device cpu",
+        "BENCH_BACKBONES_ARGS=--size 64 --batch-size 1 --steps 1 --warmup 0 --device cpu",
         f"BENCH_MERGE_ARGS=--scale 0.003 --repeat 1 --out {merge_json}",
         timeout=880,
     )
     assert p.returncode == 0, p.output
+    assert re.search(r"^  mobilenet_v2 +\d+\.\d+ s/step", p.stdout, re.M), p.output
+    assert re.search(r"^  resnet18 +\d+\.\d+ s/step", p.stdout, re.M), p.output
     seven = json.loads((tmp_path / "bench_seven_samples.json").read_text())
     assert seven["mode"] == "seven_samples" and len(seven["trials"]) == 1, seven
     t = seven["median"]
@@ -371,12 +374,19 @@ def test_recipe_trial_script(tmp_path):
     data = write_fixture_dataset(tmp_path / "data", size=64, views=2, models={"train": (101,), "test": (301,)})
     run_dir = tmp_path / "trial"
     p = run(
-        [sys.executable, "benchmarks/recipe_trial.py", data, run_dir, "--steps", "2", "--test-images", "2"], 580
-    )
+        [sys.executable, "benchmarks/recipe_trial.py", data, run_dir, "--set", "steps=2", "--set", "fpn_channels=16",
+         "--set", "axis_loss=line", "--test-images", "2"], 580,
+    )  # fmt: skip
     assert p.returncode == 0, p.output
-    assert re.search(r"^trial: test split \(2 of \d+ images\) PDet \d+\.\d", p.stdout, re.M), p.output
+    assert re.search(r"^trial on data test \(2 of \d+ images\): PDet \d+\.\d.*MostFreq \+MA", p.stdout, re.M), (
+        p.output
+    )
     trial = json.loads((run_dir / "trial.json").read_text())
-    assert trial["images"] == 2 and trial["settings"]["steps"] == 2
+    (evaluation,) = trial["evaluations"].values()
+    assert (
+        evaluation["images"] == 2 and trial["settings"]["steps"] == 2 and trial["settings"]["axis_loss"] == "line"
+    )
+    assert trial["settings"]["backbone"] == "mobilenet_v2" and trial["train_seconds"] > 0
 
 
 @pytest.mark.render
