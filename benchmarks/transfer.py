@@ -63,6 +63,7 @@ class Settings:
     pretrained: str = _CPU["pretrained"]
     trainable_layers: int | None = _CPU["trainable_layers"]
     axis_loss: str = _CPU.get("axis_loss", "signed")
+    mirror_extrinsic: bool = _CPU.get("mirror_extrinsic", False)
     optimizer: str = _CPU["optimizer"]
     stages: int = _CPU["stages"]
     steps: int = _CPU["steps"]
@@ -250,6 +251,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         pretrained=s.pretrained,
         trainable_layers=s.trainable_layers,
         axis_loss=s.axis_loss,
+        mirror_extrinsic=s.mirror_extrinsic,
         steps=s.steps,
         stages=s.stages,
         batch_size=s.batch_size,
@@ -453,6 +455,7 @@ SETTING_TYPES = {
     "float | None": float,
     "int | None": int,
     "tuple[int, ...]": lambda v: tuple(int(t) for t in v.split(",")),
+    "bool": lambda v: {"true": True, "false": False}[v.lower()],
 }
 
 

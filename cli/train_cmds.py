@@ -74,6 +74,8 @@ TRAIN = (
     Opt("warmup_steps", "linear warm-up steps (capped to the stage's steps)", SCHEDULE),
     Opt("grad_clip", "clip the gradient norm (off by default, as OPD)", SCHEDULE),
     Opt("augment", "random flip, brightness and contrast", SCHEDULE),
+    Opt("mirror_extrinsic", "OpdRcnn-O: a flipped image keeps its motion targets, its extrinsic mirrored too "
+        "(default: it has none, as OPD)", SCHEDULE),
     Opt("checkpoint_every", "steps between checkpoints", SCHEDULE),
     Opt("max_minutes", "stop after this many minutes (checkpoint and, with --valid-curve, a last validation)",
         SCHEDULE, field="max_seconds", type=float | None, default=None, convert=lambda m: 60.0 * m),

@@ -225,3 +225,24 @@ def test_training_reuses_the_box_head_features_of_the_sampled_proposals(data_dir
     images, targets = _batch(data_dir, "rgb")
     losses = net(images, targets)
     assert len(calls) == 1 and losses["loss_motion_axis"].item() > 0
+
+
+def test_flip_with_mirrored_extrinsic_keeps_a_rigid_camera_and_mirrors_world_motion(data_dir):
+    from opdsynth.learn.data import OBJECT_MIRROR
+    from opdsynth.learn.model.frames import matrix_from_vector12, transform_motion
+
+    ds = OpdDataset(data_dir, "train", "rgbd")
+    _, target = ds[0]
+    _, ft = hflip_sample(torch.zeros(4, 64, 64), target, mirror_motion=True, mirror_extrinsic=True)
+    assert bool(ft["motion_valid"])
+    before, after = matrix_from_vector12(target["extrinsic"]), matrix_from_vector12(ft["extrinsic"])
+    r = after[:3, :3].double()
+    assert torch.allclose(r.T @ r, torch.eye(3, dtype=torch.float64), atol=1e-5)
+    assert torch.det(r).item() == pytest.approx(1.0, abs=1e-5)  # a rotation: two reflections
+    m_obj = torch.tensor(OBJECT_MIRROR)
+    assert torch.allclose(after[:3, 3], before[:3, 3] * m_obj)  # the camera centre, mirrored left-right
+    axis_w, origin_w = transform_motion(target["motion_axis"], target["motion_origin"], before)
+    axis_f, origin_f = transform_motion(ft["motion_axis"], ft["motion_origin"], after)
+    assert torch.allclose(axis_f, axis_w * m_obj, atol=1e-5) and torch.allclose(
+        origin_f, origin_w * m_obj, atol=1e-5
+    )

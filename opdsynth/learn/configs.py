@@ -44,6 +44,9 @@ class TrainConfig:
     valid_curve: bool = False  # also evaluate in stage 2 / a one-stage run (a learning curve; same cap)
     select_window: int = 20  # moving window of the training detection loss (no valid split)
     augment: bool = True
+    # OpdRcnn-O: a flipped image keeps its motion targets, its extrinsic mirrored in the object frame too
+    # (data.hflip_sample); False: it carries none, as in OPD (half the motion targets at flip probability 0.5)
+    mirror_extrinsic: bool = False
     num_workers: int | None = None  # data loader processes; None: automatic (default_num_workers)
     stats_max_images: int = 500
     trainable_layers: int | None = None  # None: 3 with pretrained weights, else 5

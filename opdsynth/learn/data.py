@@ -39,15 +39,26 @@ class Augmentation:
     flip_probability: float = 0.5
     brightness: tuple[float, float] = (0.5, 1.5)
     contrast: tuple[float, float] = (0.5, 1.5)
-    mirror_motion: bool = True  # False: a flipped image carries no motion target (OpdRcnn-O)
+    mirror_motion: bool = True  # False: a flipped image carries no motion target (OpdRcnn-O, as OPD)
+    # With mirror_motion, also mirror the extrinsic (OpdRcnn-O): the flipped view is then a rigid camera on the
+    # object mirrored left-right, and its world-frame motion is the mirror image of the original's.
+    mirror_extrinsic: bool = False
+
+
+# The left-right reflection of the object frame (x front-back, y left-right, z up: drawers slide along x,
+# doors turn about z, lids about y) that a left-right flip of the image pairs with.
+OBJECT_MIRROR = (1.0, -1.0, 1.0)
 
 
 def hflip_sample(
-    image: torch.Tensor, target: dict[str, torch.Tensor], mirror_motion: bool
+    image: torch.Tensor, target: dict[str, torch.Tensor], mirror_motion: bool, mirror_extrinsic: bool = False
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Flip an image left-right. In the OpenGL camera frame (cx = W/2) the flip maps x -> -x, so a
-    mirrored axis is (-ax, ay, az) and a mirrored origin (-ox, oy, oz). Without `mirror_motion` the
-    sample is marked motion-invalid instead (the extrinsic of a mirrored view is not a rigid motion)."""
+    """Flip an image left-right. In the camera frame (OpenGL or OpenCV, cx = W/2) the flip maps x -> -x, so a
+    mirrored axis is (-ax, ay, az) and a mirrored origin (-ox, oy, oz). The extrinsic T_world_cam of the
+    mirrored view is no rigid motion; with `mirror_extrinsic` it becomes M_obj · T · M_cam (M_cam = diag(-1, 1,
+    1), M_obj the object frame's left-right mirror `OBJECT_MIRROR`), a rotation again (two reflections), so the
+    world-frame motion of the flipped sample is M_obj times the original's. Without `mirror_motion` the sample
+    is marked motion-invalid instead."""
     width = image.shape[-1]
     target = dict(target)
     boxes = target["boxes"].clone()
@@ -58,9 +69,19 @@ def hflip_sample(
         sign = torch.tensor([-1.0, 1.0, 1.0], dtype=target["motion_axis"].dtype)
         target["motion_axis"] = target["motion_axis"] * sign
         target["motion_origin"] = target["motion_origin"] * sign
+        if mirror_extrinsic:
+            target["extrinsic"] = mirrored_extrinsic(target["extrinsic"])
     else:
         target["motion_valid"] = torch.tensor(False)
     return image.flip(-1), target
+
+
+def mirrored_extrinsic(vec12: torch.Tensor) -> torch.Tensor:
+    """OPD's 12-vector [R[:,0], R[:,1], R[:,2], t] of M_obj · T_world_cam · M_cam (see `hflip_sample`)."""
+    m_obj = torch.tensor(OBJECT_MIRROR, dtype=vec12.dtype)
+    columns = vec12.reshape(4, 3) * m_obj  # each column of R and t, mirrored in the object frame
+    columns[0] = -columns[0]  # R · M_cam: the camera's x column flips
+    return columns.reshape(12)
 
 
 def jitter_rgb(image: torch.Tensor, brightness: float, contrast: float) -> torch.Tensor:
@@ -108,7 +129,7 @@ class OpdDataset(torch.utils.data.Dataset):
         aug = self.augmentation
         if aug is not None:
             if torch.rand(()) < aug.flip_probability:
-                image, target = hflip_sample(image, target, aug.mirror_motion)
+                image, target = hflip_sample(image, target, aug.mirror_motion, aug.mirror_extrinsic)
             b = float(torch.empty(()).uniform_(*aug.brightness))
             c = float(torch.empty(()).uniform_(*aug.contrast))
             image = jitter_rgb(image, b, c)

@@ -441,7 +441,9 @@ def _build_model(
 
 
 def _train_dataset(config: TrainConfig) -> OpdDataset:
-    aug = Augmentation(mirror_motion=config.model == "opdrcnn-c") if config.augment else None
+    world = config.model == "opdrcnn-o"
+    mirror = not world or config.mirror_extrinsic
+    aug = Augmentation(mirror_motion=mirror, mirror_extrinsic=world and mirror) if config.augment else None
     dataset = OpdDataset(config.data_dir, "train", config.input, aug)
     if len(dataset) == 0:
         raise ValueError(f"the train split of {config.data_dir} has no images")
