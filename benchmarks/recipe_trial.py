@@ -5,6 +5,12 @@ on the test split of each `--eval` set, with MostFreq and RandMot on its detecti
     python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/preset --eval out/transfer/data_real
     python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/line --set axis_loss=line --seed 1
     python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/c --set model=opdrcnn-c --set steps=2000
+    python benchmarks/recipe_trial.py out/transfer/data_own out/recipes/mirror --set mirror_extrinsic=true \
+        --branch-from out/recipes/line_at2000     # stage 2 only, from a copy of another trial's stage-1 end
+
+`--branch-from DIR` copies DIR (a run folder whose checkpoint is at the end of stage 1, e.g. a copy taken when
+another trial reached it: the detection-only stage does not depend on the motion settings) into the run and
+resumes it there with this trial's settings; the model's own settings (model, axis loss, widths) are the copy's.
 
 Each run writes `trial.json` (settings, train seconds, every evaluation) beside its checkpoint; a complete run is
 reused. How the `cpu` preset was chosen: README, "How the CPU recipe was chosen".
@@ -45,11 +51,18 @@ def main() -> int:
     parser.add_argument("--eval", type=Path, action="append", default=None,
                         help="datasets whose test split scores the model (default: the training set)")  # fmt: skip
     parser.add_argument("--test-images", type=int, default=200, help="a seeded subset of each test split")
+    parser.add_argument("--branch-from", type=Path, default=None, help="resume a copy of this run folder")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     s = dataclasses.replace(transfer.PRESETS["cpu"], train_minutes=None, **parse_settings(args.set, parser))
     config = transfer.train_config(args.data, args.run, s, args.device, args.seed)
+    if args.branch_from is not None:
+        if not args.run.exists():
+            import shutil
+
+            shutil.copytree(args.branch_from, args.run)
+        config = dataclasses.replace(config, resume=args.run / "checkpoint.pt")
     transfer.say(f"settings: {dataclasses.asdict(s)}; seed {args.seed}")
     seconds = transfer.train_one(args.run.name, config)
     result = {"settings": dataclasses.asdict(s), "seed": args.seed, "train_seconds": seconds, "evaluations": {}}

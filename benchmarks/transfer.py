@@ -61,7 +61,7 @@ class Settings:
     model: str = "opdrcnn-o"
     backbone: str = _CPU["backbone"]
     pretrained: str = _CPU["pretrained"]
-    trainable_layers: int | None = _CPU["trainable_layers"]
+    trainable_layers: int | None = _CPU.get("trainable_layers")  # None: 3 with pretrained weights, else 5
     axis_loss: str = _CPU.get("axis_loss", "signed")
     mirror_extrinsic: bool = _CPU.get("mirror_extrinsic", False)
     optimizer: str = _CPU["optimizer"]
@@ -372,27 +372,56 @@ def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.1f}"
 
 
+def run_name(name: str, seed: int) -> str:
+    """A training set's run folder under runs/: the set's name for seed 0 (as before seeds), `NAME_seedK` else."""
+    return name if seed == 0 else f"{name}_seed{seed}"
+
+
+def _spread(values: list[float | None]) -> str:
+    """'mean' of one value; 'mean ± sd (min-max)' of several (sample sd); '-' when none is a number."""
+    xs = [v for v in values if v is not None]
+    if not xs:
+        return "-"
+    mean = sum(xs) / len(xs)
+    if len(xs) == 1:
+        return f"{mean:.1f}"
+    sd = (sum((x - mean) ** 2 for x in xs) / (len(xs) - 1)) ** 0.5
+    return f"{mean:.1f} ± {sd:.1f} ({min(xs):.1f}-{max(xs):.1f})"
+
+
+def per_seed(results: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """{seed: {train set: {eval set: evaluation}}}: results of `--seeds` (`by_seed`) or of one seed."""
+    if "by_seed" in results:
+        return {int(k): v for k, v in results["by_seed"].items()}
+    return {int(results.get("seed", 0)): results["evaluations"]}
+
+
 def table(
     results: dict[str, Any], methods: tuple[str, ...] | None = None, evaluated_on: str = "test split"
 ) -> str:
-    """Markdown: a row per training set, evaluation and method (`methods`: only those; None: all)."""
+    """Markdown: a row per training set, evaluation and method (`methods`: only those; None: all); over several
+    seeds each cell is the mean ± sample sd (min-max) and steps the seeds' steps."""
+    seeds = per_seed(results)
+    n = len(seeds)
     lines = [
-        f"| trained on (steps) | evaluated on ({evaluated_on}) | method | "
-        + " | ".join(HEADERS)
-        + " | axis err (deg) |",
+        f"| trained on (steps{', ' + str(n) + ' seeds' if n > 1 else ''}) | evaluated on ({evaluated_on}) | "
+        "method | " + " | ".join(HEADERS) + " | axis err (deg) |",
         "|---|---|---|" + "---:|" * (len(HEADERS) + 1),
     ]
+    first = next(iter(seeds.values()))
     for name in results.get("train_sets", TRAIN_SETS):
-        for eval_name, ev in results["evaluations"].get(name, {}).items():
-            for method, row in ev.get("rows", {}).items():
+        for eval_name, ev in first.get(name, {}).items():
+            for method in ev.get("rows", {}):
                 if methods is not None and method not in methods:
                     continue
-                err = row["errors"]["axis_deg_mean"]
+                evs = [seeds[k][name][eval_name] for k in seeds if eval_name in seeds[k].get(name, {})]
+                rows = [e["rows"][method] for e in evs]
+                steps = "/".join(sorted({str(e["steps_trained"]) for e in evs}))
                 of = f" of {ev['of_images']}" if ev["of_images"] != ev["images"] else ""
                 lines.append(
-                    f"| {name} ({ev['steps_trained']}) | {eval_name} ({ev['images']}{of} images) | {method} | "
-                    + " | ".join(_fmt(row[m]) for m in METRICS)
-                    + f" | {_fmt(err)} |"
+                    f"| {name} ({steps}) | {eval_name} ({ev['images']}{of} images) | {method} | "
+                    + " | ".join(_spread([r[m] for r in rows]) for m in METRICS)
+                    + f" | {_spread([r['errors']['axis_deg_mean'] for r in rows])} |"
                 )
     return "\n".join(lines)
 
@@ -425,8 +454,9 @@ def learning_curve(runs: dict[str, Path], out: Path, smooth: int = 25) -> Path:
         pdet[name] = [(int(r["step"]), float(r["PDet"] or 0)) for r in _read_csv(run / "valid.csv")]
     with figure(1200, 440) as fig:
         loss_ax, pdet_ax = fig.subplots(1, 2)
-        line_chart(loss_ax, losses, f"training loss (all terms, mean of {smooth} steps)", "step", "loss", COLOURS)
-        line_chart(pdet_ax, pdet, "valid PDet (its own valid split, seeded subset)", "step", "PDet (%)", COLOURS)
+        colours = {n: COLOURS[n.split("_seed")[0]] for n in runs if n.split("_seed")[0] in COLOURS}
+        line_chart(loss_ax, losses, f"training loss (all terms, mean of {smooth} steps)", "step", "loss", colours)
+        line_chart(pdet_ax, pdet, "valid PDet (its own valid split, seeded subset)", "step", "PDet (%)", colours)
         pdet_ax.set_ylim(bottom=0)
         return save_figure(fig, out)
 
@@ -489,7 +519,10 @@ def main() -> int:
     )
     parser.add_argument("--real-objects", default=None, help="comma-separated ids (default: all)")
     parser.add_argument("--device", default="auto")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="the objects' and renders' seed")
+    parser.add_argument(
+        "--seeds", default="0", help="comma-separated training seeds, each a run per training set (default: 0)"
+    )
     parser.add_argument("--fresh", action="store_true", help="redo every step")
     parser.add_argument("--data-only", action="store_true", help="stop after rendering and composing")
     parser.add_argument(
@@ -514,7 +547,7 @@ def main() -> int:
     if args.curve_only:
         if not (out / "runs").is_dir():
             raise SystemExit(f"--curve-only: no runs under {out / 'runs'}; run the benchmark first")
-        say(f"wrote {learning_curve({n: out / 'runs' / n for n in TRAIN_SETS}, curve)}")
+        say(f"wrote {learning_curve({p.name: p for p in sorted((out / 'runs').iterdir()) if p.is_dir()}, curve)}")
         return 0
     if args.fresh and out.exists():
         import shutil
@@ -552,41 +585,39 @@ def main() -> int:
 
     if args.data_only:
         return 0
-    runs = {name: out / "runs" / name for name in train_sets}
-    for name in train_sets:
-        timings[f"train_{name}_s"] = train_one(
-            name, train_config(data[name], runs[name], s, args.device, args.seed)
-        )
+    seeds = [int(t) for t in args.seeds.split(",")]
+    runs = {(name, k): out / "runs" / run_name(name, k) for name in train_sets for k in seeds}
+    for (name, k), run in runs.items():
+        timings[f"train_{run.name}_s"] = train_one(run.name, train_config(data[name], run, s, args.device, k))
 
-    evaluations: dict[str, dict[str, Any]] = {}
+    by_seed: dict[int, dict[str, dict[str, Any]]] = {k: {} for k in seeds}
     tic = time.perf_counter()
-    for name in train_sets:
-        evaluations[name] = {}
+    for (name, k), run in runs.items():
+        by_seed[k][name] = {}
         for eval_name in ("real", "own"):
-            say(f"[{name}] evaluating on the {eval_name} test split")
-            evaluations[name][eval_name] = evaluate_model(
-                runs[name],
-                data[name],
-                data[eval_name],
-                args.device,
-                args.seed,
-                s.own_test_images if eval_name == "own" else None,
+            say(f"[{run.name}] evaluating on the {eval_name} test split")
+            by_seed[k][name][eval_name] = evaluate_model(
+                run, data[name], data[eval_name], args.device, k, s.own_test_images if eval_name == "own" else None
             )
     timings["evaluate_s"] = time.perf_counter() - tic
+    evaluations = by_seed[seeds[0]]
 
     results = {
         "preset": args.preset,
         "settings": dataclasses.asdict(s),
         "device": args.device,
         "train_sets": list(train_sets),
+        "seed": seeds[0],
+        "seeds": seeds,
         "counts": counts,
-        "evaluations": evaluations,
+        "evaluations": evaluations,  # the first seed's (as before seeds)
+        "by_seed": {str(k): v for k, v in by_seed.items()},
         "timings": timings,
     }
     text = table(results)
     (out / "results.json").write_text(json.dumps(results, indent=2))
     (out / "transfer.md").write_text(text + "\n")
-    learning_curve(runs, curve)
+    learning_curve({run.name: run for run in runs.values()}, curve)
     sample = _test_image(data["real"])
     if sample is not None:
         for name in train_sets:
@@ -596,7 +627,7 @@ def main() -> int:
                 "--depth",
                 sample[1],
                 "--checkpoint",
-                runs[name],
+                runs[(name, seeds[0])],
                 "--out",
                 out / f"predict_{name}.png",
                 "--score-threshold",

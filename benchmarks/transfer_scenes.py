@@ -40,7 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import transfer  # noqa: E402  (the transfer benchmark's settings and steps)
 
-ARMS = ("own_scenes", "own_objects", "own_scenes_full")
+ARMS = ("own_scenes", "own_objects", "own_scenes_full", "objects_then_scenes")
+# OPDMulti's recipe: start from the single-object weights (own_objects of the same seed), fine-tune on the rooms
+FINE_TUNED = {"objects_then_scenes": ("own_scenes", "own_objects")}  # arm: (its training data, its start)
 EVAL_SETS = ("real_scenes", "real_scenes_unseen_look", "real_objects")
 HUE_DEG = 20.0  # the unseen look's hue rotation: uniform in +-HUE_DEG per image
 LOOK_SEED_OFFSET = 7919  # the unseen look's seed is --seed + this (renders draw from --seed)
@@ -205,7 +207,13 @@ def main() -> int:
         help="folder of real PartNet-Mobility objects (repeatable; default: ../shared's two folders)",
     )
     parser.add_argument("--device", default="auto")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="the objects' and renders' seed")
+    parser.add_argument("--seeds", default="0", help="comma-separated training seeds, a run per arm each")
+    parser.add_argument(
+        "--arms",
+        default=",".join(ARMS),
+        help=f"which arms to train and evaluate (default: all of {', '.join(ARMS)})",
+    )
     parser.add_argument("--fresh", action="store_true", help="redo every step")
     parser.add_argument("--data-only", action="store_true", help="stop after rendering and cutting")
     parser.add_argument(
@@ -217,6 +225,13 @@ def main() -> int:
     )
     transfer.add_settings_arguments(parser, StudySettings)
     args = parser.parse_args()
+    arms = tuple(a for a in ARMS if a in args.arms.split(","))
+    if set(args.arms.split(",")) - set(ARMS) or not arms:
+        parser.error(f"--arms {args.arms!r}: choose from {', '.join(ARMS)}")
+    for arm in arms:
+        if arm in FINE_TUNED and FINE_TUNED[arm][1] not in arms:
+            parser.error(f"--arms: {arm} starts from {FINE_TUNED[arm][1]}, which must be trained too")
+    seeds = [int(t) for t in args.seeds.split(",")]
     s = dataclasses.replace(StudySettings(), **transfer.settings_overrides(args, StudySettings))
     train_overrides: dict[str, Any] = {}
     fields = {f.name: f for f in dataclasses.fields(transfer.Settings)}
@@ -303,34 +318,40 @@ def main() -> int:
     if args.data_only:
         return 0
 
-    # 5-6: train, evaluate
-    runs = {arm: out / "runs" / arm for arm in ARMS}
-    for arm in ARMS:
-        timings[f"train_{arm}_s"] = transfer.train_one(
-            arm, transfer.train_config(data[arm], runs[arm], ts, args.device, seed)
-        )
-    evaluations: dict[str, dict[str, Any]] = {}
+    # 5-6: train, evaluate (per seed; a fine-tuned arm after the arm it starts from)
+    runs = {(arm, k): out / "runs" / transfer.run_name(arm, k) for k in seeds for arm in arms}
+    for (arm, k), run in runs.items():
+        train_data, start = FINE_TUNED.get(arm, (arm, None))
+        config = transfer.train_config(data[train_data], run, ts, args.device, k)
+        if start is not None:
+            config = dataclasses.replace(config, pretrained=str(runs[(start, k)] / "checkpoint.pt"))
+        timings[f"train_{run.name}_s"] = transfer.train_one(run.name, config)
+    by_seed: dict[int, dict[str, dict[str, Any]]] = {k: {} for k in seeds}
     tic = time.perf_counter()
-    for arm in ARMS:
-        evaluations[arm] = {}
+    for (arm, k), run in runs.items():
+        by_seed[k][arm] = {}
+        train_data = FINE_TUNED.get(arm, (arm, None))[0]
         for name, eval_data in evals.items():
-            say(f"[{arm}] evaluating on {name}")
-            evaluations[arm][name] = transfer.evaluate_model(
-                runs[arm], data[arm], eval_data, args.device, seed, s.eval_images
+            say(f"[{run.name}] evaluating on {name}")
+            by_seed[k][arm][name] = transfer.evaluate_model(
+                run, data[train_data], eval_data, args.device, k, s.eval_images
             )
     timings["evaluate_s"] = time.perf_counter() - tic
+    evaluations = by_seed[seeds[0]]
 
     results = {
         "study_settings": dataclasses.asdict(s),
         "settings": dataclasses.asdict(ts),
         "device": args.device,
         "seed": seed,
-        "train_sets": list(ARMS),
+        "seeds": seeds,
+        "train_sets": list(arms),
         "train_images": n_train,
         "unseen_look": {"seed": look_seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(unseen_camera())},
         "counts": counts,
-        "parts_per_train_image": {arm: parts_per_image(data[arm], "train") for arm in ARMS},
-        "evaluations": evaluations,
+        "parts_per_train_image": {arm: parts_per_image(data[arm], "train") for arm in data},
+        "evaluations": evaluations,  # the first seed's
+        "by_seed": {str(k): v for k, v in by_seed.items()},
         "timings": timings,
     }
     (out / "results.json").write_text(json.dumps(results, indent=2))
@@ -339,7 +360,8 @@ def main() -> int:
     look = ", ".join(f"{k} {v}" for k, v in results["unseen_look"]["camera"].items())
     text = "\n".join([
         f"Each arm: {n_train} training images, {ts.steps} steps of batch {ts.batch_size} "
-        f"(transfer.py's cpu preset otherwise). Evaluated on every image of each set: no arm saw a real object.",
+        f"(transfer.py's cpu preset otherwise); objects_then_scenes starts from own_objects' weights (OPDMulti's "
+        f"recipe). Seeds {', '.join(map(str, seeds))}. Evaluated on every image of each set: no arm saw a real object.",
         f"Unseen look: hue rotated by U(-{HUE_DEG:g}, {HUE_DEG:g}) degrees, then camera effects from seed "
         f"{look_seed}: {look}.",
         "",
@@ -352,7 +374,7 @@ def main() -> int:
         full,
     ])  # fmt: skip
     (out / "transfer_scenes.md").write_text(text + "\n")
-    transfer.learning_curve(runs, out / "learning_curve.png")
+    transfer.learning_curve({run.name: run for run in runs.values()}, out / "learning_curve.png")
     say(text)
     say(f"timings (s): {json.dumps({k: round(v) for k, v in timings.items()})}")
     say(f"wrote {out / 'transfer_scenes.md'}, {out / 'results.json'}, {out / 'learning_curve.png'}")

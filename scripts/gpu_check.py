@@ -251,6 +251,7 @@ def step_train_amp(a, env: dict, limit: float) -> dict:
 def step_transfer(a, env: dict, limit: float) -> dict:
     out = a.work / "transfer"
     common = ["--out", out, "--fresh", "--device", a.device, "--real-root", a.samples, "--randomize", a.randomize]
+    common += ["--pretrained", "none"]  # the bundle carries no ImageNet file (its size limit)
     more = a.samples.parent / "partnet_mobility_more"
     if not a.tiny and more.is_dir():
         common += ["--real-root", more]

@@ -144,8 +144,9 @@ def test_preset_cpu_trains_a_step_with_the_pretrained_backbone_and_options_overr
     ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
     config = ckpt["config"]
     assert config["steps"] == 2 and config["fpn_channels"] == 16  # typed on the command line: kept
-    for key in ("backbone", "pretrained", "optimizer", "lr", "trainable_layers", "representation_size"):
+    for key in ("backbone", "pretrained", "optimizer", "lr", "representation_size"):
         assert config[key] == TRAIN_PRESETS["cpu"][key], key  # from the preset
+    assert ckpt["model_config"]["trainable_layers"] == 3  # the default with pretrained weights
     assert ckpt["model_config"]["backbone"] == "mobilenet_v2" and ckpt["model_config"]["frozen_bn"] is True
     assert tuple(ckpt["channel_mean"][:3]) == IMAGENET_MEAN
     # the step trained from the file's weights: frozen blocks still hold them exactly

@@ -1,5 +1,6 @@
 """benchmarks/transfer.py end to end at tiny settings: the seven samples and seven own objects rendered at
-64 px, three 2-step trainings, the table, the learning curve and `opdsynth predict` of a real test image."""
+64 px, three 2-step trainings for each of two seeds (the cpu preset: ImageNet MobileNetV2), the table with its
+spread over the seeds, the learning curve and `opdsynth predict` of a real test image."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
         "--select-every": 1, "--select-max": 2,
     }  # fmt: skip
     cmd = [sys.executable, str(REPO / "benchmarks" / "transfer.py"), "--out", str(out)]
-    cmd += ["--real-root", str(samples_root), "--device", "cpu"]
+    cmd += ["--real-root", str(samples_root), "--device", "cpu", "--seeds", "0,1", "--fpn-channels", "16"]
     cmd += [str(a) for kv in tiny.items() for a in kv]
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
@@ -33,8 +34,11 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     # "both" holds exactly the train images of the two sets
     train = {k: results["counts"][k]["train"]["images"] for k in ("real", "own", "both")}
     assert train["both"] == train["real"] + train["own"] > 0
+    assert results["seeds"] == [0, 1] and set(results["by_seed"]) == {"0", "1"}
+    assert results["settings"]["backbone"] == "mobilenet_v2" and results["settings"]["pretrained"] == "imagenet"
     for name in ("real", "own", "both"):
-        assert (out / "runs" / name / "log.csv").read_text().count("\n") == 3  # header and two steps
+        for run_dir in (name, f"{name}_seed1"):
+            assert (out / "runs" / run_dir / "log.csv").read_text().count("\n") == 3  # header and two steps
         for eval_name in ("real", "own"):
             ev = results["evaluations"][name][eval_name]
             if ev["images"] == 0:
@@ -44,8 +48,15 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
             # MostFreq keeps the model's detections and categories: the same PDet
             assert ev["rows"]["MostFreq"]["PDet"] == pytest.approx(ev["rows"]["OpdRcnn-O"]["PDet"])
     table = (out / "transfer.md").read_text()
-    assert table.count("| OpdRcnn-O |") >= 3 and "PDet" in table
+    assert table.count("| OpdRcnn-O |") >= 3 and "PDet" in table and "2 seeds" in table
+    # each cell: mean ± sample sd (min-max) of the two seeds' values
+    row = results["by_seed"]
+    pdets = [row[k]["own"]["own"]["rows"]["OpdRcnn-O"]["PDet"] for k in ("0", "1")]
+    assert None not in pdets  # the own test split has parts: PDet is a number
+    mean = sum(pdets) / 2
+    assert f"{mean:.1f} ± {abs(pdets[0] - pdets[1]) / 2**0.5:.1f} ({min(pdets):.1f}-{max(pdets):.1f})" in table
     curve = Image.open(out / "learning_curve.png")
     assert curve.size == (1200, 440) and curve.info["Software"].startswith("Matplotlib")
     assert all(Image.open(out / f"predict_{n}.png").size[0] >= 256 for n in ("real", "own", "both"))
     assert "| real (2) | real" in run.stdout
+    assert (out / "runs" / "own_seed1" / "checkpoint.pt").is_file()

@@ -1,6 +1,7 @@
 """benchmarks/transfer_scenes.py end to end at tiny settings: twelve own objects in six rooms (plain and --randomize
-full) and alone, the seven samples in three rooms and alone, all at 64 px; three 2-step trainings on the same
-number of images, nine evaluations, the tables and the unseen look's images."""
+full) and alone, the seven samples in three rooms and alone, all at 64 px; four 2-step trainings on the same
+number of images (OPDMulti's arm fine-tuned from the single-object run's weights), twelve evaluations, the tables
+and the unseen look's images."""
 
 from __future__ import annotations
 
@@ -35,14 +36,27 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
-    arms = ("own_scenes", "own_objects", "own_scenes_full")
+    arms = ("own_scenes", "own_objects", "own_scenes_full", "objects_then_scenes")
     evals = ("real_scenes", "real_scenes_unseen_look", "real_objects")
     assert results["train_sets"] == list(arms)
     assert results["settings"]["steps"] == 2 and results["settings"]["train_minutes"] is None
     assert results["settings"]["representation_size"] == 64 and results["study_settings"]["size"] == 64
     # the same number of training images for every arm, and every real image is a test image
     n = results["train_images"]
-    assert n > 0 and all(results["counts"][a]["train"]["images"] == n for a in arms)
+    assert n > 0 and all(results["counts"][a]["train"]["images"] == n for a in arms[:3])
+    import torch
+
+    start = torch.load(out / "runs" / "own_objects" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    tuned = torch.load(
+        out / "runs" / "objects_then_scenes" / "checkpoint.pt", map_location="cpu", weights_only=True
+    )
+    assert tuned["config"]["pretrained"] == str(out / "runs" / "own_objects" / "checkpoint.pt")
+    assert (
+        tuned["config"]["data_dir"] == str(out / "data_own_scenes") or "own_scenes" in tuned["config"]["data_dir"]
+    )
+    assert tuned["channel_mean"] == start["channel_mean"]  # the normalisation it started from
+    frozen = "backbone.body.0.0.weight"  # frozen stem: still the start's weights
+    assert torch.equal(tuned["model"][frozen], start["model"][frozen])
     for name in evals:
         c = results["counts"][name]
         assert c["test"]["images"] > 0 and c["train"]["images"] == c["valid"]["images"] == 0
@@ -67,9 +81,9 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
         files = {i["id"]: i["file_name"] for i in coco["images"]}
         labels.append(sorted((files[x["image_id"]], x["bbox"], x["motion"]["type"]) for x in coco["annotations"]))
     assert labels[0] == labels[1] and labels[0]
-    # the tables: 9 model rows, then 27 with the baselines; the unseen look's ranges are stated
+    # the tables: 12 model rows, then 36 with the baselines; the unseen look's ranges are stated
     text = (out / "transfer_scenes.md").read_text()
-    assert text.count("| OpdRcnn-O |") == 18 and text.count("| MostFreq |") == 9
+    assert text.count("| OpdRcnn-O |") == 24 and text.count("| MostFreq |") == 12
     assert all(f"| {arm} (2) | {name} (" in text for arm in arms for name in evals)
     assert "exposure_ev_range (-2.2, 1.8)" in text and "U(-20, 20)" in text
     assert Image.open(out / "learning_curve.png").size == (1200, 440)

@@ -47,6 +47,7 @@ from opdsynth.learn.model.opdrcnn import (
     OpdRcnn,
     OpdRcnnConfig,
     build_opdrcnn,
+    checkpoint_stats,
     input_stats,
     load_pretrained,
     pretrained_path,
@@ -427,6 +428,11 @@ def _build_model(
     """The resumed model (and its RNG state), or a new one on the training split's channel statistics."""
     if resumed is not None:
         model_config = OpdRcnnConfig.from_dict(resumed["model_config"])
+    elif (stats := checkpoint_stats(config.pretrained, config.input)) is not None:
+        emit(TrainStatus(f"starting from {config.pretrained}: its channel statistics"))
+        model_config = dataclasses.replace(
+            _model_config(config, *stats), channel_mean=stats[0], channel_std=stats[1]
+        )
     else:
         emit(TrainStatus(f"channel statistics of up to {config.stats_max_images} training images"))
         mean, std = compute_channel_stats(config.data_dir, "train", config.input, config.stats_max_images)

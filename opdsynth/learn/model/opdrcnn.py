@@ -316,6 +316,21 @@ def input_stats(input: str, mean: tuple[float, ...], std: tuple[float, ...], pre
     return (*IMAGENET_MEAN, *mean[3:]), (*IMAGENET_STD, *std[3:])
 
 
+def checkpoint_stats(spec: str, input: str) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    """The channel mean and std of an opdsynth checkpoint named by `--pretrained PATH` of the same input (a model
+    fine-tuned from it keeps the normalisation it learnt with, as OPDMulti from OPDSynth weights); None for any
+    other spec or file."""
+    if spec in PRETRAINED or not Path(spec).is_file():
+        return None
+    ckpt = torch.load(spec, map_location="cpu", weights_only=True)
+    if not (isinstance(ckpt, dict) and isinstance(ckpt.get("model_config"), dict)):
+        return None
+    config = OpdRcnnConfig.from_dict(ckpt["model_config"])
+    if config.input != input:
+        raise ValueError(f"--pretrained {spec}: a checkpoint of input {config.input!r}, not {input!r}")
+    return config.mean, config.std
+
+
 def _adapt_conv1(weight: torch.Tensor, in_channels: int) -> torch.Tensor:
     """RGB first-convolution weights for 1 (their mean) or 4 channels (RGB plus their mean for depth)."""
     mean = weight.mean(dim=1, keepdim=True)
