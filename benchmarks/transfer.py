@@ -64,6 +64,8 @@ class Settings:
     trainable_layers: int | None = _CPU.get("trainable_layers")  # None: 3 with pretrained weights, else 5
     axis_loss: str = _CPU.get("axis_loss", "signed")
     mirror_extrinsic: bool = _CPU.get("mirror_extrinsic", False)
+    extrinsic_beta: float = _CPU.get("extrinsic_beta", 1.0)
+    extrinsic_in_stage1: bool = _CPU.get("extrinsic_in_stage1", False)
     optimizer: str = _CPU["optimizer"]
     stages: int = _CPU["stages"]
     steps: int = _CPU["steps"]
@@ -252,6 +254,8 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         trainable_layers=s.trainable_layers,
         axis_loss=s.axis_loss,
         mirror_extrinsic=s.mirror_extrinsic,
+        extrinsic_beta=s.extrinsic_beta,
+        extrinsic_in_stage1=s.extrinsic_in_stage1,
         steps=s.steps,
         stages=s.stages,
         batch_size=s.batch_size,

@@ -203,3 +203,45 @@ def test_train_help_says_which_preset_suits_which_machine():
     text = " ".join(result.output.split())
     assert "cpu (a 2-core machine" in text and "for a GPU" in text and "mobilenet_v2" in text
     assert json.dumps(TRAIN_PRESETS["cpu"])  # the preset is plain data (written into runs and docs)
+
+
+def test_extrinsic_beta_pulls_small_errors_linearly():
+    from opdsynth.learn.model.losses import extrinsic_loss
+
+    gt = torch.zeros(1, 12)
+    pred = torch.full((1, 12), 0.1)
+    valid = torch.tensor([True])
+    opd = extrinsic_loss(pred, gt, valid, weight=1.0)["loss_motion_extrinsic"].item()
+    small = extrinsic_loss(pred, gt, valid, weight=1.0, beta=0.01)["loss_motion_extrinsic"].item()
+    assert opd == pytest.approx(0.5 * 0.1**2) and small == pytest.approx(0.1 - 0.005)
+
+
+def test_extrinsic_in_stage1_trains_the_extrinsic_head_with_detection(data_dir, tmp_path):
+    from opdsynth.learn.train import TrainConfig, _motion_term, train
+
+    on = TrainConfig(data_dir=data_dir, out_dir=tmp_path, extrinsic_in_stage1=True)
+    off = TrainConfig(data_dir=data_dir, out_dir=tmp_path)
+    assert not _motion_term("loss_motion_extrinsic", on) and _motion_term("loss_motion_extrinsic", off)
+    assert _motion_term("loss_motion_axis", on) and not _motion_term("loss_classifier", on)
+    # two detection-only steps: the extrinsic head moves only with the flag
+    heads = {}
+    for name, flag in (("on", True), ("off", False)):
+        config = TrainConfig(
+            data_dir=data_dir, out_dir=tmp_path / name, model="opdrcnn-o", input="rgbd", backbone="resnet18",
+            steps=4, stages=2, select_max=1, num_workers=0, extrinsic_in_stage1=flag, extrinsic_beta=0.05,
+            **SMALL, optimizer="adamw", lr=1e-3, warmup_steps=1,
+        )  # fmt: skip
+        torch.manual_seed(0)
+        train(config)
+        best = torch.load(tmp_path / name / "stage1_best.pt", map_location="cpu", weights_only=True)
+        heads[name] = best["roi_heads.extrinsic_head.predictor.0.weight"]
+        ckpt = torch.load(tmp_path / name / "checkpoint.pt", map_location="cpu", weights_only=True)
+        assert ckpt["model_config"]["extrinsic_beta"] == 0.05
+    assert not torch.equal(heads["on"], heads["off"])
+    rows = list(csv.DictReader((tmp_path / "on" / "log.csv").open()))
+    stage1 = [r for r in rows if r["stage"] == "1"]
+    extr = [float(r["loss_motion_extrinsic"]) for r in stage1]
+    det = [sum(float(r[k]) for k in r if k in ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")) for r in stage1]  # fmt: skip
+    # stage 1's total is detection plus extrinsic with the flag
+    assert stage1 and all(abs(float(r["loss"]) - d - e) < 1e-3 for r, d, e in zip(stage1, det, extr, strict=True))
+    assert all(e > 0 for e in extr)

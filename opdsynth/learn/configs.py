@@ -30,6 +30,8 @@ class TrainConfig:
     stages: int = 2  # the paper: detection only, then all losses from the best detection weights; 1: all at once
     motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0)
     extrinsic_weight: float = 15.0
+    extrinsic_beta: float = 1.0  # OpdRcnn-O: smooth L1 beta of the extrinsic loss (OPD's 1; small: nearly L1)
+    extrinsic_in_stage1: bool = False  # OpdRcnn-O: train the (image-level) extrinsic head in stage 1 too
     axis_loss: str = "signed"  # signed (OPD's smooth L1 to the GT axis) | line (to the nearer of +axis and -axis)
     state_head: bool = False
     device: str = "auto"  # auto: CUDA when available

@@ -270,6 +270,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         channel_std=std,
         motion_weights=tuple(config.motion_weights),
         extrinsic_weight=config.extrinsic_weight,
+        extrinsic_beta=config.extrinsic_beta,
         axis_loss=config.axis_loss,
         state_head=config.state_head,
         frozen_bn=pretrained,
@@ -502,7 +503,7 @@ def _step(run: _Run, optimizer, scheduler, step: int, detection_only: bool) -> t
     images, targets = _to_device(*next(run.batches), run.device)
     data_seconds = time.perf_counter() - tic
     loss_dict = _losses(run, images, targets, step)
-    total = sum(v for k, v in loss_dict.items() if not (detection_only and k.startswith("loss_motion_")))
+    total = sum(v for k, v in loss_dict.items() if not (detection_only and _motion_term(k, run.config)))
     lr = optimizer.param_groups[0]["lr"]
     optimizer.zero_grad(set_to_none=True)
     run.scaler.scale(total).backward()
@@ -514,6 +515,14 @@ def _step(run: _Run, optimizer, scheduler, step: int, detection_only: bool) -> t
     scheduler.step()
     run.losses = {"loss": total.item(), **{k: v.item() for k, v in sorted(loss_dict.items())}}
     return lr, time.perf_counter() - tic, data_seconds
+
+
+def _motion_term(key: str, config: TrainConfig) -> bool:
+    """Whether a loss term is one that stage 1 (detection only) leaves out: the motion terms, and the extrinsic
+    unless `extrinsic_in_stage1` (an image-level head that needs no detection)."""
+    if key == "loss_motion_extrinsic" and config.extrinsic_in_stage1:
+        return False
+    return key.startswith("loss_motion_")
 
 
 def _losses(run: _Run, images: list, targets: list, step: int) -> dict[str, torch.Tensor]:

@@ -123,6 +123,7 @@ class MotionRoIHeads(RoIHeads):
         motion_frame: str = "camera",
         motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0),
         extrinsic_weight: float = 15.0,
+        extrinsic_beta: float = 1.0,
         state_weight: float = 1.0,
         axis_loss: str = "signed",
         **kwargs,
@@ -137,6 +138,7 @@ class MotionRoIHeads(RoIHeads):
         self.motion_frame = motion_frame
         self.motion_weights = tuple(motion_weights)
         self.extrinsic_weight = extrinsic_weight
+        self.extrinsic_beta = extrinsic_beta
         self.state_weight = state_weight
         self.axis_loss = axis_loss
         self._samples: tuple | None = None
@@ -176,7 +178,7 @@ class MotionRoIHeads(RoIHeads):
         if self.extrinsic_head is not None:
             pred = self.extrinsic_head(features["0"])
             gt = torch.stack([t["extrinsic"] for t in targets]).to(pred.dtype)
-            losses.update(extrinsic_loss(pred, gt, valid, self.extrinsic_weight))
+            losses.update(extrinsic_loss(pred, gt, valid, self.extrinsic_weight, self.extrinsic_beta))
 
         boxes, rows, gt_type, gt_axis, gt_origin, gt_state = [], [], [], [], [], []
         num_sampled = offset = 0

@@ -87,9 +87,11 @@ def motion_loss(
 
 
 def extrinsic_loss(
-    pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, weight: float = 15.0
+    pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, weight: float = 15.0, beta: float = SMOOTH_L1_BETA
 ) -> dict[str, torch.Tensor]:
-    """Smooth L1 (mean) between predicted and GT extrinsic 12-vectors (B, 12) of the valid images."""
+    """Smooth L1 (mean) between predicted and GT extrinsic 12-vectors (B, 12) of the valid images. OPD's beta is
+    1: a rotation entry off by 0.1 (about 6 degrees) then costs 0.005, a quadratic pull too weak to reach the
+    axis metric's 10 degrees; a small beta keeps the pull linear down to it."""
     if pred.shape != gt.shape or pred.shape[-1] != 12:
         raise ValueError(
             f"pred and gt must both have shape (B, 12), got {tuple(pred.shape)} and {tuple(gt.shape)}"
@@ -98,7 +100,7 @@ def extrinsic_loss(
     valid = valid.to(torch.bool) & torch.isfinite(gt).all(dim=1)
     if not bool(valid.any()):
         return {"loss_motion_extrinsic": pred.sum() * 0.0 + 0.0}  # + 0.0 turns a -0.0 into 0.0
-    loss = F.smooth_l1_loss(pred[valid], gt[valid], reduction="mean", beta=SMOOTH_L1_BETA)
+    loss = F.smooth_l1_loss(pred[valid], gt[valid], reduction="mean", beta=beta)
     return {"loss_motion_extrinsic": weight * loss}
 
 

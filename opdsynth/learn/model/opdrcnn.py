@@ -60,6 +60,7 @@ class OpdRcnnConfig:
     num_classes: int = 3
     motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0)  # type, axis, origin
     extrinsic_weight: float = 15.0
+    extrinsic_beta: float = 1.0  # smooth L1 beta of the extrinsic loss (OPD's 1)
     axis_loss: str = "signed"  # signed (OPD's) | line (sign-agnostic, as the metric): losses.AXIS_LOSSES
     state_head: bool = False
     state_weight: float = 1.0
@@ -233,6 +234,7 @@ class OpdRcnn(MaskRCNN):
             motion_frame="world" if world else "camera",
             motion_weights=config.motion_weights,
             extrinsic_weight=config.extrinsic_weight,
+            extrinsic_beta=config.extrinsic_beta,
             state_weight=config.state_weight,
             axis_loss=config.axis_loss,
         )
