@@ -20,6 +20,8 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
     "cpu": {
         "backbone": "mobilenet_v2",
         "pretrained": "imagenet",
+        "axis_loss": "line",
+        "mirror_extrinsic": True,
         "optimizer": "adamw",
         "lr": 3e-4,
         "warmup_steps": 100,
