@@ -75,6 +75,11 @@ def main() -> int:
             f"{args.run.name} on {data.name} test ({ev['images']} of {ev['of_images']} images): "
             + ", ".join(f"{m} {row[m] or 0:.1f}" for m in transfer.METRICS)
             + f"; MostFreq +MA {mf['PDet+MA'] or 0:.1f}, axis err {transfer._fmt(row['errors']['axis_deg_mean'])}"
+            + (
+                f", extrinsic rotation err median {ev['extrinsic']['rotation_deg_median']:.1f} deg"
+                if ev.get("extrinsic")
+                else ""
+            )
         )
     if seconds:
         (args.run / "trial.json").write_text(json.dumps(result, indent=2))

@@ -353,6 +353,7 @@ def evaluate_model(
     seconds = time.perf_counter() - tic
     train_gt = GroundTruth.from_dir(train_data, "train")
     config = EvalConfig(coco_metrics=False)
+    extrinsic = extrinsic_errors(preds, gt)
     rows = {
         model_row_name(model.config.model): evaluate_predictions(gt, preds, config),
         "MostFreq": evaluate_predictions(gt, run_baseline("mostfreq", preds, gt, train_gt), config),
@@ -364,6 +365,35 @@ def evaluate_model(
         "steps_trained": int(ckpt["step"]),
         "predict_seconds": seconds,
         "rows": {k: {m: v[m] for m in METRICS} | {"errors": v["errors"]} for k, v in rows.items()},
+        "extrinsic": extrinsic,
+    }
+
+
+def extrinsic_errors(predictions: list[dict[str, Any]], gt) -> dict[str, Any] | None:
+    """OpdRcnn-O's predicted camera pose against the GT, over the images with a detection (each detection carries
+    its image's `extrinsic`): the rotation angle (of the nearest rotation to the predicted 3x3 block) in degrees and
+    the camera-centre distance in metres; None for a model without the extrinsic head."""
+    import numpy as np
+
+    from opdsynth.dataset.reader import extrinsic_matrix
+
+    per_image = {p["image_id"]: p["extrinsic"] for p in predictions if p.get("extrinsic") is not None}
+    if not per_image:
+        return None
+    rotation, centre = [], []
+    for image_id, e in per_image.items():
+        pred = np.reshape(np.asarray(e, dtype=np.float64), (4, 4)).T
+        true = extrinsic_matrix(gt.coco.imgs[image_id])
+        u, _, vt = np.linalg.svd(pred[:3, :3])
+        cos = (np.trace((u @ vt).T @ true[:3, :3]) - 1.0) / 2.0
+        rotation.append(float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))))
+        centre.append(float(np.linalg.norm(pred[:3, 3] - true[:3, 3])))
+    r = np.asarray(rotation)
+    return {
+        "images": len(r),
+        "rotation_deg_median": float(np.median(r)),
+        "rotation_within_10deg": float(np.mean(r < 10.0)),
+        "centre_m_median": float(np.median(centre)),
     }
 
 

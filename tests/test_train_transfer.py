@@ -45,6 +45,10 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
                 continue
             assert set(ev["rows"]) == {"OpdRcnn-O", "MostFreq", "RandMot"}
             assert all(0.0 <= (row["PDet"] or 0.0) <= 100.0 for row in ev["rows"].values())
+            if ev["extrinsic"] is not None:  # OpdRcnn-O's camera pose, over the images with a detection
+                e = ev["extrinsic"]
+                assert 0 < e["images"] <= ev["images"] and 0.0 <= e["rotation_deg_median"] <= 180.0
+                assert 0.0 <= e["rotation_within_10deg"] <= 1.0 and e["centre_m_median"] >= 0.0
             # MostFreq keeps the model's detections and categories: the same PDet
             assert ev["rows"]["MostFreq"]["PDet"] == pytest.approx(ev["rows"]["OpdRcnn-O"]["PDet"])
     table = (out / "transfer.md").read_text()
