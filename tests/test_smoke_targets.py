@@ -41,6 +41,7 @@ SMOKED = {
     "benchmarks/transfer.py": "--help and a tiny --data-only run",
     "benchmarks/transfer_scenes.py": "tiny run (tests/test_transfer_scenes.py)",
     "benchmarks/recipe_trial.py": "tiny run",
+    "benchmarks/trials_table.py": "run on the tiny recipe trial's trial.json",
     "benchmarks/bench_scenes.py": "tiny run",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
     "benchmarks/same_pixels.py": "run on the fixture dataset and a changed copy",
@@ -387,6 +388,9 @@ def test_recipe_trial_script(tmp_path):
         evaluation["images"] == 2 and trial["settings"]["steps"] == 2 and trial["settings"]["axis_loss"] == "line"
     )
     assert trial["settings"]["backbone"] == "mobilenet_v2" and trial["train_seconds"] > 0
+    p = run([sys.executable, "benchmarks/trials_table.py", run_dir / "trial.json"], 120)
+    assert p.returncode == 0, p.output
+    assert re.search(r"^\| trial \| data \| 2 \| 2 \| \d+\.\d \| [\d.-]+ / [\d.-]+ \|", p.stdout, re.M), p.output
 
 
 @pytest.mark.render
