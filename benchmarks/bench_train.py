@@ -145,7 +145,7 @@ def preset_model_config(backbone: str) -> OpdRcnnConfig:
         input="rgbd",
         backbone=backbone,
         frozen_bn=own,
-        trainable_layers=p["trainable_layers"] if own else 5,
+        trainable_layers=p.get("trainable_layers", 3) if own else 5,  # train.py: 3 with pretrained weights
         representation_size=p["representation_size"],
         box_batch_size_per_image=p["box_batch_size_per_image"],
         mask_head_channels=tuple(p["mask_head_channels"]),
