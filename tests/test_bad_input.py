@@ -158,7 +158,8 @@ def test_bad_input_is_one_line_and_exit_2(case, places):
 
 def test_every_command_has_a_bad_input_case_and_its_help_survives_the_wrapper():
     commands = {info.name for info in app.registered_commands}
-    covered = {args[0] for args, _ in CASES.values()} | {"doctor"}  # doctor reads no user input
+    # doctor reads no user input; install-weights reads $TORCH_HOME only (its bad case: tests/test_pretrained_mobilenet.py)
+    covered = {args[0] for args, _ in CASES.values()} | {"doctor", "install-weights"}
     assert commands == covered
     for name in commands:  # the error handler wraps each command: its options must still be there
         r = run_cli(name, "--help")

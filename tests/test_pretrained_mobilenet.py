@@ -99,6 +99,17 @@ def test_install_weights_copies_and_checks(tmp_path, monkeypatch):
     assert weights.install()[1] is True and weights.sha256_of(W.cache_path()) == W.sha256
 
 
+def test_install_weights_into_an_unmakeable_cache_is_one_error_line(tmp_path, monkeypatch):
+    installed_file()
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("TORCH_HOME", str(blocker / "torch"))
+    result = CliRunner().invoke(app, ["install-weights"])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert lines[0].startswith("error:") and str(blocker) in " ".join(result.output.split())
+
+
 @pytest.mark.parametrize("input", ["rgb", "depth", "rgbd"])
 def test_imagenet_weights_load_into_every_input(input):
     model = build_opdrcnn(OpdRcnnConfig(model="opdrcnn-o", input=input, backbone="mobilenet_v2", frozen_bn=True, trainable_layers=3, **SMALL))  # fmt: skip
