@@ -114,6 +114,7 @@ class _TimedCv2:
 
 @contextmanager
 def _patched(clock: StepClock, renderer):
+    from opdsynth.batch import staging
     from opdsynth.dataset import writer
     from opdsynth.render import annotate, pipeline
 
@@ -125,11 +126,11 @@ def _patched(clock: StepClock, renderer):
         (writer, "depth_to_mm", "depth_mm"),
         (writer, "_write_png", "file_write"),
         (pipeline, "_add_records", "records"),
-        (pipeline, "atomic_write_json", "shard_json"),
+        (staging, "atomic_write_json", "shard_json"),  # the shard and the commit's journal
         (pipeline, "plan_object", "object"),
         (pipeline, "_checked_urdf", "object"),
         (pipeline, "_write_variants", "other"),
-        (pipeline, "_commit", "other"),
+        (staging, "commit", "other"),
     ]
     saved = [(mod, name, getattr(mod, name)) for mod, name, _ in patches]
     for mod, name, key in patches:
@@ -161,9 +162,10 @@ def profile_worker(data_root: Path, manifest_path: Path, out: Path, limit: int |
     per image of each step, the start-up of this process and of its renderer, and the written PNGs' sizes."""
     cpu_at_entry = _cpu_s(resource.RUSAGE_SELF)  # interpreter and imports (the module's own)
     from opdsynth.assets.manifest import load_manifest
+    from opdsynth.batch.tasks import render_committed
     from opdsynth.dataset.writer import merge_shards
     from opdsynth.render.backgrounds import load_backgrounds
-    from opdsynth.render.pipeline import ObjectTask, config_hash, render_object
+    from opdsynth.render.pipeline import ObjectRenderer, ObjectTask, config_hash
     from opdsynth.render.plan import RenderConfig
     from opdsynth.render.sapien_renderer import SapienRenderer
 
@@ -184,7 +186,7 @@ def profile_worker(data_root: Path, manifest_path: Path, out: Path, limit: int |
         with _patched(clock, renderer):
             for rec in records:
                 task = ObjectTask(rec, str(data_root / rec.path), cfg, 0, str(out), None, chash)
-                res = render_object(renderer, task, backgrounds)
+                res = render_committed(task, ObjectRenderer(renderer, backgrounds))
                 images, renders = images + res.images, renders + res.renders
             with clock.step("merge"):
                 merge_shards(out, workers=1)

@@ -91,8 +91,9 @@ def randomize_interleaved(
     load of a shared machine, which swings runs of whole datasets by 2x, hits all alike within seconds. CPU
     seconds of this process (its encoder threads included) and wall seconds, summed per mode over `trials`
     passes of the seven samples."""
+    from opdsynth.batch.tasks import render_committed
     from opdsynth.render.backgrounds import load_backgrounds
-    from opdsynth.render.pipeline import ObjectTask, render_object
+    from opdsynth.render.pipeline import ObjectRenderer, ObjectTask
 
     manifest = relabel_parts(samples)
     cfgs = {
@@ -101,11 +102,12 @@ def randomize_interleaved(
     }
     backgrounds = load_backgrounds(None, size)
     renderer = SapienRenderer(cfgs["none"])
+    objects = ObjectRenderer(renderer, backgrounds)
     sums = {n: {"cpu_s": 0.0, "seconds": 0.0, "images": 0} for n in cfgs}
     for rec in manifest.objects:  # untimed: this process's first scene, mesh reads and environment maps
         for cfg in cfgs.values():
             task = ObjectTask(rec, str(samples / rec.path), cfg, 0, str(out / "warm"), None, "warm")
-            render_object(renderer, task, backgrounds)
+            render_committed(task, objects)
     k = 0
     for _ in range(trials):
         for rec in manifest.objects:
@@ -114,7 +116,7 @@ def randomize_interleaved(
                 shutil.rmtree(out / name, ignore_errors=True)
                 task = ObjectTask(rec, str(samples / rec.path), cfgs[name], 0, str(out / name), None, name)
                 c0, t0 = time.process_time(), time.perf_counter()
-                res = render_object(renderer, task, backgrounds)
+                res = render_committed(task, objects)
                 sums[name]["cpu_s"] += time.process_time() - c0
                 sums[name]["seconds"] += time.perf_counter() - t0
                 sums[name]["images"] += res.images

@@ -1,4 +1,5 @@
-"""One sha256 of a dataset folder: every file's path and bytes, report*.json left out (they hold timings).
+"""One sha256 of a dataset folder: every file's path and bytes, report*.json left out (they hold timings), and the
+run's bookkeeping (`.tmp/`, `.locks/`: the last holder's pid and host).
 
     python scripts/tree_hash.py OUT [--ignore-content-hash]
 
@@ -18,7 +19,7 @@ def tree_hash(root: Path, ignore_content_hash: bool = False) -> tuple[str, int]:
     h, n = hashlib.sha256(), 0
     for p in sorted(root.rglob("*")):
         rel = p.relative_to(root)
-        if not p.is_file() or p.name.startswith("report") or rel.parts[0] == ".tmp":
+        if not p.is_file() or p.name.startswith("report") or rel.parts[0] in (".tmp", ".locks"):
             continue
         data = p.read_bytes()
         if ignore_content_hash and rel.parts[0] == "shards":

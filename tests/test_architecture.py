@@ -23,11 +23,12 @@ ALLOWED = {
     "inspect": {"assets", "dataset", "render", "scenes"},
     "doctor": {"render", "learn"},  # learn: the pretrained weight file's check (torch-free)
     "children": set(),  # child-process helpers, below every stage
+    "faults": set(),  # the fault-injection hook of the tests, below every stage
     "__init__": set(),
 }
 
 
-BASE = {"__init__", "children"}  # importable by every stage: the version, child-process helpers
+BASE = {"__init__", "children", "faults"}  # importable by every stage: the version, child-process helpers, faults
 
 
 def _module_name(path: Path) -> str:

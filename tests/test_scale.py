@@ -25,11 +25,11 @@ SMALL_ARGS = ["--views", "2", "--random-states", "1", "--backgrounds-per-image",
 
 
 def tree_digest(root: Path) -> dict[str, str]:
-    """sha256 of every dataset file (not the run report, which holds timings)."""
+    """sha256 of every dataset file (not the run report, which holds timings, nor the run's lock and staging)."""
     out = {}
     for p in sorted(root.rglob("*")):
         rel = p.relative_to(root).as_posix()
-        if p.is_file() and not rel.startswith(("report", ".tmp")):
+        if p.is_file() and not rel.startswith(("report", ".tmp", ".locks")):
             out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
     return out
 

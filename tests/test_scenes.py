@@ -44,8 +44,17 @@ def scenes(require_renderer, real_root, tmp_path_factory):
             break
     out = tmp_path_factory.mktemp("scenes")
     renderer = SceneRenderer(CONFIG.render)
-    results = [render_scene(renderer, plan, CONFIG, real_root, out) for plan in plans]
+    from opdsynth.batch.staging import commit, stage_folder
+    from opdsynth.dataset.obj_info import scene_obj_info_path
+    from opdsynth.dataset.runs import shard_listed_files
     from opdsynth.dataset.writer import merge_shards
+
+    results = []
+    for plan in plans:  # staged, then committed: as the batch layer does
+        stage = stage_folder(out, plan.scene_id)
+        results.append(render_scene(renderer, plan, CONFIG, real_root, stage))
+        owned = [*shard_listed_files(out, results[-1].shard), scene_obj_info_path(out, plan.scene_id)]
+        commit(out, plan.scene_id, stage, results[-1].shard, owned)
 
     merge_shards(out)
     yield {"out": out, "plans": plans, "results": results, "renderer": renderer, "root": real_root}

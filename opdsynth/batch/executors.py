@@ -12,52 +12,19 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import pickle
-import socket
-import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Iterator, Sequence
-from dataclasses import replace
 from multiprocessing.connection import wait
 
-from opdsynth.batch.tasks import (
-    Task,
-    close_process_renderer,
-    failed,
-    process_renderer,
-    remove_leftovers,
-    render_here,
-)
+from opdsynth.batch.staging import remove_leftovers
+from opdsynth.batch.tasks import Task, close_process_renderer, failed, process_renderer, run_task
 from opdsynth.children import live_as_child, start_child, watch_parent
 from opdsynth.dataset.runs import TaskResult
 
 STARTUP_S = 300.0  # a renderer process not started (SAPIEN, Vulkan, a first frame) in this long is stuck
 _FAILED_STARTS = 10  # this many deaths in a row before any "ready" (at least two a worker): stop replacing
-
-
-def run_task(task: Task) -> TaskResult:
-    """Render one task here, with where and when it ran; any error becomes a failed result."""
-    start = time.time()
-    result = render_here(task)
-    lp = os.environ.get("LP_NUM_THREADS", "")
-    return replace(
-        result,
-        pid=os.getpid(),
-        node=_node_name(),
-        start_unix_s=start,
-        end_unix_s=time.time(),
-        lavapipe_threads=int(lp) if lp.isdigit() else 0,
-    )
-
-
-def _node_name() -> str:
-    """The host, and inside a Ray task the Ray node id: where an object was rendered (report.json)."""
-    host = socket.gethostname()
-    ray = sys.modules.get("ray")  # never imported here just to ask
-    if ray is not None and ray.is_initialized():
-        return f"{host}/{ray.get_runtime_context().get_node_id()}"
-    return host
 
 
 def run_inprocess(tasks: Sequence[Task]) -> Iterator[TaskResult]:
@@ -152,7 +119,7 @@ class _Worker:
         self.conn.close()
         self.dead = True
         if self.task is not None:
-            remove_leftovers(self.task, self.proc.pid)
+            remove_leftovers(self.task.out_root, self.task.task_id, self.proc.pid)
 
 
 class WorkerPool:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import shutil
 import signal
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -20,10 +19,12 @@ from opdsynth.assets.coverage import CoverageRow, coverage_json, drop_reason
 from opdsynth.assets.manifest import Manifest, load_manifest
 from opdsynth.batch.config import DEMO_COUNT, EXECUTORS, RunConfig, ScenesJob  # noqa: F401 - re-exported
 from opdsynth.batch.jobs import Job, object_job, object_warm_spec, scene_job, scene_warm_spec
+from opdsynth.batch.lock import hold_output
+from opdsynth.batch.staging import clean_tmp
 from opdsynth.batch.tasks import Task, remove_task_files, task_status
 from opdsynth.dataset.obj_info import merge_obj_info
 from opdsynth.dataset.runs import TaskResult, report_path
-from opdsynth.dataset.writer import DatasetPaths, MergeCounts, atomic_write_json, merge_shards
+from opdsynth.dataset.writer import MergeCounts, atomic_write_json, merge_shards
 
 
 def _demo_manifest(cfg: RunConfig) -> tuple[Manifest, Path]:
@@ -218,12 +219,27 @@ def run_dataset(
     already resolved, used instead of cfg's data root, manifest and --objects."""
     t0 = time.perf_counter()
     out = Path(cfg.out).resolve()
-    paths = DatasetPaths(out)
+    with hold_output(out, cfg.shard):  # before any work: a second run into `out` is refused here
+        job, results, counts, versions_found = _run_held(cfg, out, on_plan, on_result, resolved)
+        results.sort(key=lambda r: r.task_id)
+        coverage = job.coverage(results)
+        seconds = time.perf_counter() - t0
+        path = report_path(out, cfg.shard)
+        report = RunReport(job.kind, results, job.left_out, counts, seconds, path, coverage)
+        _write_report(cfg, job, report, versions_found)
+    return report
+
+
+def _run_held(cfg: RunConfig, out: Path, on_plan, on_result, resolved):
+    """run_dataset's work while it holds `out`: the job, every result, the merge's counts, the versions."""
     pool = _prestarted_pool(cfg)
     side = ThreadPoolExecutor(max_workers=1)  # the version probe (subprocesses) runs beside the rendering
     probed = side.submit(versions)
     try:
         job = _job(cfg, out, resolved)
+        # what earlier attempts left: all of it for a whole run, its own tasks' for a slice (others run beside it)
+        mine = None if cfg.shard is None else {t.task_id for t in job.tasks}
+        clean_tmp(out, mine)
         todo, skipped = _to_render(cfg, job)
         results = [*job.known, *skipped]
         if on_plan:
@@ -234,7 +250,7 @@ def run_dataset(
                 on_result(result)
         if pool is not None:
             pool.release()  # the workers exit while the shards are merged
-        shutil.rmtree(paths.tmp_dir, ignore_errors=True)
+        clean_tmp(out, mine)  # what killed attempts left (a lost Ray node's task, a dead worker's)
         counts = merge_shards(out) if cfg.merge else MergeCounts({}, {})
         if cfg.merge:
             merge_obj_info(out)  # scenes: obj_info.json from obj_info/ (nothing for objects)
@@ -242,12 +258,7 @@ def run_dataset(
         if pool is not None:
             pool.close()
         side.shutdown(wait=False)
-    results.sort(key=lambda r: r.task_id)
-    coverage = job.coverage(results)
-    seconds = time.perf_counter() - t0
-    report = RunReport(job.kind, results, job.left_out, counts, seconds, report_path(out, cfg.shard), coverage)
-    _write_report(cfg, job, report, probed.result())
-    return report
+    return job, results, counts, probed.result()
 
 
 def _failure(r: TaskResult) -> dict:

@@ -7,7 +7,8 @@ A task has
 - `config_hash`: the content hash of its shard, over exactly what changes its bytes;
 - `renderer_spec`: a hashable record whose `make()` builds the renderer it needs; a process keeps one renderer
   and reuses it for every task of the same spec (`process_renderer`);
-- `render(renderer) -> TaskResult`: renders it in this process and writes its files, its shard last;
+- `render(renderer, stage) -> TaskOutput`: renders it in this process, writes its files into the staging folder
+  `stage` (a dataset-shaped tree) and returns its result and its shard; `run_task` commits them (staging.py);
 - `owned_files(shard) -> list[Path]`: every file its shard stands for (besides the shard itself);
 - `planned_images(backgrounds) -> int`: an upper bound of the images it writes (progress).
 """
@@ -15,12 +16,19 @@ A task has
 from __future__ import annotations
 
 import os
+import resource
 import shutil
+import socket
+import sys
+import time
 import traceback
+from dataclasses import replace
 from pathlib import Path
 from typing import ClassVar, Protocol
 
-from opdsynth.dataset.runs import TaskResult, read_shard_or_none
+from opdsynth import faults
+from opdsynth.batch.staging import commit, stage_folder
+from opdsynth.dataset.runs import TaskOutput, TaskResult, read_shard_or_none
 from opdsynth.dataset.writer import DatasetPaths
 
 
@@ -38,7 +46,7 @@ class Task(Protocol):
     @property
     def renderer_spec(self): ...
 
-    def render(self, renderer) -> TaskResult: ...
+    def render(self, renderer, stage: Path) -> TaskOutput: ...
 
     def owned_files(self, shard: dict) -> list[Path]: ...
 
@@ -64,16 +72,6 @@ def remove_task_files(task: Task) -> None:
     DatasetPaths(Path(task.out_root)).shard(task.task_id).unlink(missing_ok=True)
 
 
-def remove_leftovers(task: Task, pid: int) -> None:
-    """What a process stopped mid-task leaves: its private folder and the temporary of the shard's atomic write
-    (atomic_write_text's name). Files already moved into place are rewritten with the same bytes by the next
-    attempt; the shard, the task's completion mark, is never half written."""
-    paths = DatasetPaths(Path(task.out_root))
-    shutil.rmtree(paths.tmp_dir / f"{task.task_id}.{pid}", ignore_errors=True)
-    shard = paths.shard(task.task_id)
-    shard.with_name(f".{shard.name}.{pid}.tmp").unlink(missing_ok=True)
-
-
 def failed(task: Task, error: str, **fields) -> TaskResult:
     return TaskResult(task.kind, task.task_id, task.category, False, error=error, **fields)
 
@@ -97,30 +95,50 @@ def close_process_renderer() -> None:
         renderer.close()
 
 
-def render_here(task: Task) -> TaskResult:
-    """Render one task in this process; any error becomes a failed result so the batch goes on."""
-    import time
-
-    t0 = time.perf_counter()
-    _inject_fault(task.task_id)
+def run_task(task: Task) -> TaskResult:
+    """Render one task in this process into its staging folder and commit it; the result says where and when it
+    ran (the one place a result gets its times, process, host and memory). Any error becomes a failed result, so
+    the batch goes on; nothing of a failed task stays in the dataset."""
+    start, t0 = time.time(), time.perf_counter()
+    faults.task_begins(task.task_id)
     try:
-        return task.render(process_renderer(task.renderer_spec))
+        result = render_committed(task, process_renderer(task.renderer_spec))
     except Exception as e:  # noqa: BLE001 - one broken task must not stop the batch; the reason is reported
         detail = f"{type(e).__name__}: {e}"
         if not isinstance(e, (ValueError, KeyError, OSError)):
             detail += " | " + traceback.format_exc(limit=3).replace("\n", " ")
-        return failed(task, detail, seconds=time.perf_counter() - t0)
+        result = failed(task, detail)
+    lp = os.environ.get("LP_NUM_THREADS", "")
+    return replace(
+        result,
+        seconds=time.perf_counter() - t0,
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        pid=os.getpid(),
+        node=_node_name(),
+        start_unix_s=start,
+        end_unix_s=time.time(),
+        lavapipe_threads=int(lp) if lp.isdigit() else 0,
+    )
 
 
-def _inject_fault(task_id: int) -> None:
-    """Testing hook: OPDSYNTH_FAULT_INJECT="crash:<id>,hang:<id>" makes a worker die or hang on that task."""
-    import time
+def render_committed(task: Task, renderer) -> TaskResult:
+    """Render `task` with `renderer` into its staging folder, then commit its files and shard (staging.py); the
+    staging folder goes whatever happens."""
+    stage = stage_folder(task.out_root, task.task_id)
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        out = task.render(renderer, stage)
+        if out.shard is not None:
+            commit(task.out_root, task.task_id, stage, out.shard, task.owned_files(out.shard))
+        return out.result
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
-    spec = os.environ.get("OPDSYNTH_FAULT_INJECT", "")
-    for item in filter(None, spec.split(",")):
-        kind, _, target = item.partition(":")
-        if target == str(task_id):
-            if kind == "crash":
-                os._exit(134)  # what a native crash of the renderer looks like from outside
-            if kind == "hang":
-                time.sleep(3600)
+
+def _node_name() -> str:
+    """The host, and inside a Ray task the Ray node id: where a task was rendered (report.json)."""
+    host = socket.gethostname()
+    ray = sys.modules.get("ray")  # never imported here just to ask
+    if ray is not None and ray.is_initialized():
+        return f"{host}/{ray.get_runtime_context().get_node_id()}"
+    return host

@@ -3,7 +3,8 @@
 The inspection tools, `validate`, the scene re-render check, the evaluator and the torch datasets of
 `opdsynth/learn/data.py` all read the split files through this module (numpy, Pillow and pycocotools only):
 
-- paths: `annotation_path`, `image_path`, `depth_path`, `model_attr_path` (the layout is `writer.DatasetPaths`);
+- paths: `annotation_path`, `image_path`, `depth_path`, `image_files` (every file of an image record),
+  `model_attr_path` (the layout is `writer.DatasetPaths`);
 - a split: `load_coco` (pycocotools), `load_split` (plain records, for the tools), `load_model_attributes`;
 - an image record: `model_id_of`, `flavour_of`, `intrinsic_matrix` (K), `fov_deg_of`, `extrinsic_matrix`
   (T_world_cam as stored), `T_world_cam_gl`, `R_gl_cam`, `read_channels` (the pixels, in the model's units);
@@ -56,6 +57,22 @@ def image_path(data_dir: Path, split: str, file_name: str) -> Path:
 
 def depth_path(data_dir: Path, depth_file_name: str) -> Path:
     return Path(data_dir) / "depth" / depth_file_name
+
+
+def exact_depth_name(image: dict[str, Any]) -> str | None:
+    """The file name in depth_exact/ of an image whose depth/ file has sensor noise and whose exact depth was
+    kept (--keep-exact-depth); None otherwise."""
+    noise = ((image.get("opdsynth") or {}).get("randomization") or {}).get("depth_noise") or {}
+    return noise.get("exact_file_name") or None
+
+
+def image_files(data_dir: Path, split: str, image: dict[str, Any]) -> list[Path]:
+    """Every file an image record stands for: the colour image, its depth and its exact depth when one was kept."""
+    files = [image_path(data_dir, split, image["file_name"]), depth_path(data_dir, image["depth_file_name"])]
+    exact = exact_depth_name(image)
+    if exact:
+        files.append(Path(data_dir) / "depth_exact" / exact)
+    return files
 
 
 def model_attr_path(data_dir: Path) -> Path:

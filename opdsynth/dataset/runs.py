@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from opdsynth.dataset.reader import image_files
 from opdsynth.dataset.writer import SHARD_VERSION, DatasetPaths, read_shard
 
 TASK_KINDS = ("object", "scene")
@@ -37,6 +38,15 @@ class TaskResult:
     lavapipe_threads: int = 0  # LP_NUM_THREADS in that process; 0 = unset (lavapipe takes one per core)
     reason: str | None = None  # coverage reason of a failure when known at the source (else from `error`)
     notes: tuple[str, ...] = ()  # what planning had to give up (scenes: a blocked opening, a skipped object)
+
+
+@dataclass(frozen=True)
+class TaskOutput:
+    """What a task's render gives the batch layer: its result and the shard that lists the files it staged (None:
+    nothing to commit, e.g. an object with no part in view); batch/staging.py commits them."""
+
+    result: TaskResult
+    shard: dict | None = None
 
 
 def shard_record(
@@ -71,15 +81,7 @@ def shard_record(
 
 def shard_listed_files(root: Path | str, shard: dict) -> list[Path]:
     """The files a shard lists besides itself: each image, its depth, and its exact depth when one was kept."""
-    paths = DatasetPaths(Path(root))
-    out = []
-    for img in shard.get("images", []):
-        out.append(paths.image(shard["split"], img["file_name"][:-4]))
-        out.append(paths.root / "depth" / img["depth_file_name"])
-        noise = ((img.get("opdsynth") or {}).get("randomization") or {}).get("depth_noise") or {}
-        if noise.get("exact_file_name"):
-            out.append(paths.root / "depth_exact" / noise["exact_file_name"])
-    return out
+    return [p for img in shard.get("images", []) for p in image_files(Path(root), shard["split"], img)]
 
 
 def read_shard_or_none(root: Path | str, task_id: int) -> dict | None:

@@ -8,6 +8,7 @@ onto the object frame and the object's diagonal, and no PartNet-Mobility model i
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -26,6 +27,7 @@ from opdsynth.dataset.reader import (
     extrinsic16,
     extrinsic_matrix,
     flavour_of,
+    image_files,
     instance_of,
     model_id_of,
     object_key_of,
@@ -69,6 +71,7 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
     problems: list[str] = []
     models_by_split: dict[str, set[int]] = {}
     total_images = total_anns = 0
+    listed: set[Path] = set()  # every image and depth file an annotation file lists
     obj_info: dict | None = None  # read at the first split with scene images
     attrs = {}
     if paths.urdf_attr.is_file():
@@ -93,6 +96,8 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
         models = set()
         for img in images:
             name = img.get("file_name", "")
+            with contextlib.suppress(KeyError, TypeError):
+                listed.update(image_files(paths.root, split, img))
             try:
                 model = model_id_of(img)
             except (ValueError, KeyError):
@@ -172,6 +177,8 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             shared = models_by_split.get(a, set()) & models_by_split.get(b, set())
             if shared:
                 problems.append(f"splits {a} and {b} share objects {sorted(shared)}")
+    if check_files and all(paths.annotations(split).is_file() for split in SPLITS):  # else: not merged yet
+        problems += unlisted_files(paths.root, listed)
     if paths.report.is_file():
         report = json.loads(paths.report.read_text())
         if report.get("images") != total_images:
@@ -181,6 +188,22 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
         if report.get("annotations") not in (None, total_anns):
             problems.append(f"report.json counts {report.get('annotations')} annotations, the files {total_anns}")
     return not problems, problems
+
+
+IMAGE_FOLDERS = (*SPLITS, "depth", "depth_exact")  # where a dataset's image and depth files live
+
+
+def unlisted_files(root: Path, listed: set[Path]) -> list[str]:
+    """A problem for each file in the image and depth folders that no annotation file lists (what a run killed
+    mid-task used to leave; a commit (batch/staging.py) never does)."""
+    problems = []
+    for folder in IMAGE_FOLDERS:
+        if not (root / folder).is_dir():
+            continue
+        for p in sorted((root / folder).iterdir()):
+            if p not in listed:
+                problems.append(f"{p}: no annotation file lists it (a stray file: delete it)")
+    return problems
 
 
 # ---- scenes ------------------------------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """The per-object worker: plan, load, articulate, render, annotate, composite, write. One call per step.
 
-`render_object` renders one object into a private temporary folder and moves it into place only when it is
-complete; its shard JSON, written last, marks the object done under a config hash.
+`render_object` renders one object into the staging folder the batch layer gives it and returns its shard; the
+batch layer (batch/staging.py) moves the files into place and writes the shard, which marks the object done
+under its content hash.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
@@ -18,15 +18,15 @@ from typing import ClassVar
 
 import numpy as np
 
+from opdsynth import faults
 from opdsynth.assets.coverage import NO_PART, NOT_VISIBLE_ERROR
 from opdsynth.assets.manifest import ObjectRecord, PartRecord
 from opdsynth.assets.partnet import load_object
-from opdsynth.dataset.runs import TaskResult, shard_listed_files, shard_record
+from opdsynth.dataset.runs import TaskOutput, TaskResult, shard_listed_files, shard_record
 from opdsynth.dataset.writer import (
     CAMERA_RGB_ROW_FILTER,
     DatasetPaths,
     annotation_record,
-    atomic_write_json,
     image_record,
     write_depth_png,
     write_rgb_png,
@@ -100,8 +100,8 @@ class ObjectTask:
     def renderer_spec(self) -> ObjectRendererSpec:
         return ObjectRendererSpec(self.config, self.backgrounds_dir)
 
-    def render(self, renderer: ObjectRenderer) -> TaskResult:
-        return render_object(renderer.sapien, self, renderer.backgrounds)
+    def render(self, renderer: ObjectRenderer, stage: Path) -> TaskOutput:
+        return render_object(renderer.sapien, self, renderer.backgrounds, stage)
 
     def owned_files(self, shard: dict) -> list[Path]:
         return shard_listed_files(self.out_root, shard)
@@ -139,14 +139,6 @@ def object_hash(chash: str, record: ObjectRecord) -> str:
     return h.hexdigest()[:16]
 
 
-def _move_into_place(tmp: Path, root: Path) -> None:
-    for src in sorted(tmp.rglob("*")):
-        if src.is_file():
-            dst = root / src.relative_to(tmp)
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(src, dst)
-
-
 @dataclass(frozen=True)
 class _SensorDepth:
     """Depth noise for the written depth of one object's images: one seeded draw per render."""
@@ -177,12 +169,14 @@ def _write_variants(
         noise = RenderSensorDepth(frame.depth_m, on_object, sensor.K, sensor.noise, rng)
     row_filter = "none" if camera is None else CAMERA_RGB_ROW_FILTER
     write_rgb_png(paths.image(split, names[0]), with_camera(camera, frame.rgb, names[0]), compression, row_filter)
+    faults.image_written()
     _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain_mm)
     far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
     exact = sensor is None or sensor.noise.keep_exact  # else only the sensor depth is written
     for name, bg in zip(names[1:], bgs, strict=True):
         rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far, with_depth=exact)
         write_rgb_png(paths.image(split, name), with_camera(camera, rgb, name), compression, row_filter)
+        faults.image_written()
         noisy_mm = None
         if noise is not None:
             own = (
@@ -219,38 +213,47 @@ class _Rendered:
     encode_s: float = 0.0
 
 
-def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> TaskResult:
-    """Plan, check, render every state and view, write into a private folder, move it into place, write the shard."""
-    t_start = time.perf_counter()
+def render_object(renderer, task: ObjectTask, backgrounds: list[Background], stage: Path) -> TaskOutput:
+    """Plan, check, render every state and view, write the images into `stage`; the result and the shard."""
     obj, cfg = task.record, task.config
     if not obj.parts:
-        return TaskResult("object", obj.model_id, obj.category, False, error=NO_PART)
+        return TaskOutput(TaskResult("object", obj.model_id, obj.category, False, error=NO_PART))
     plan = plan_object(cfg, task.seed, obj, len(backgrounds))
     urdf = _checked_urdf(task)
-    tmp = DatasetPaths(Path(task.out_root)).tmp_dir / f"{obj.model_id}.{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
     encoder = _Encoder(cfg.encode_threads)
     renderer.load(urdf, plan.light)
     try:
         check_limits(renderer.qlimits(), obj)
-        out = _render_plan(renderer, task, plan, backgrounds, encoder, DatasetPaths(tmp))
+        out = _render_plan(renderer, task, plan, backgrounds, encoder, DatasetPaths(stage))
     finally:
         renderer.unload()
         encoder.close()
     if not out.images:
-        shutil.rmtree(tmp, ignore_errors=True)
-        return TaskResult(
-            "object",
-            obj.model_id,
-            obj.category,
-            False,
-            renders=out.renders,
-            reason="not visible",
-            error=f"{NOT_VISIBLE_ERROR} in any of its {out.renders} renders (fewer than "
-            f"{max(cfg.min_part_pixels, 1)} pixels, --min-part-pixels)",
+        return TaskOutput(
+            TaskResult(
+                "object",
+                obj.model_id,
+                obj.category,
+                False,
+                renders=out.renders,
+                reason="not visible",
+                error=f"{NOT_VISIBLE_ERROR} in any of its {out.renders} renders (fewer than "
+                f"{max(cfg.min_part_pixels, 1)} pixels, --min-part-pixels)",
+            )
         )
-    _commit(task, out, tmp)
-    return TaskResult(
+    attrs = (obj.diagonal, obj.bbox_min_obj, obj.bbox_max_obj)
+    shard = shard_record(
+        obj.model_id,
+        obj.category,
+        obj.split,
+        task.config_hash,
+        task.seed,
+        out.images,
+        out.annotations,
+        attrs,
+        out.renders,
+    )
+    result = TaskResult(
         "object",
         obj.model_id,
         obj.category,
@@ -258,12 +261,10 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background]) -> 
         len(out.images),
         len(out.annotations),
         out.renders,
-        None,
-        time.perf_counter() - t_start,
-        out.render_s,
-        out.encode_s,
-        peak_rss_mb=peak_rss_mb(),
+        render_s=out.render_s,
+        encode_s=out.encode_s,
     )
+    return TaskOutput(result, shard)
 
 
 def _checked_urdf(task: ObjectTask) -> Path:
@@ -505,33 +506,6 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
         )
         for ann in anns:
             out.annotations.append(annotation_record(len(out.annotations) + 1, image_id, ann, cfg.size))
-
-
-def _commit(task: ObjectTask, out: _Rendered, tmp: Path) -> None:
-    """Move the finished files into place, then write the shard: its presence marks the object complete."""
-    obj = task.record
-    attrs = (obj.diagonal, obj.bbox_min_obj, obj.bbox_max_obj)
-    shard = shard_record(
-        obj.model_id,
-        obj.category,
-        obj.split,
-        task.config_hash,
-        task.seed,
-        out.images,
-        out.annotations,
-        attrs,
-        out.renders,
-    )
-    root = Path(task.out_root)
-    _move_into_place(tmp, root)
-    shutil.rmtree(tmp, ignore_errors=True)
-    atomic_write_json(DatasetPaths(root).shard(obj.model_id), shard)
-
-
-def peak_rss_mb() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def current_rss_mb() -> float:

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from opdsynth import faults
 from opdsynth.dataset.obj_info import write_scene_obj_info
 from opdsynth.dataset.runs import shard_record
 from opdsynth.dataset.writer import (
     CAMERA_RGB_ROW_FILTER,
     DatasetPaths,
     annotation_record,
-    atomic_write_json,
     image_record,
     write_depth_png,
     write_rgb_png,
@@ -69,6 +69,7 @@ class SceneResult:
     notes: tuple[str, ...] = ()
     states: tuple[SceneState, ...] = ()  # the states rendered (after redraws), each with what it was seen from
     draws: dict | None = None  # the counts of scene_draws: states redrawn, left out, images dropped
+    shard: dict | None = None  # its shard, for the batch layer to write once the files are in place
 
 
 def scene_record(plan: ScenePlan, scene_state: SceneState, draws: dict | None = None, room_look=None) -> dict:
@@ -171,6 +172,7 @@ def write_scene_image(paths: DatasetPaths, plan: ScenePlan, config: SceneConfig,
         rgb = with_camera(CameraLook(rz.camera, plan.seed, plan.scene_id), rgb, stem)
         row_filter = CAMERA_RGB_ROW_FILTER
     write_rgb_png(paths.image(plan.split, stem), rgb, level, row_filter)
+    faults.image_written()
     if rz.depth is None or rz.depth.keep_exact:
         write_depth_png((paths.depth if rz.depth is None else paths.depth_exact)(stem), shot.frame.depth_m, level)
     if rz.depth is not None:
@@ -189,13 +191,14 @@ def scene_randomization_record(plan: ScenePlan, config: SceneConfig, shot: Shot,
 
 
 def render_scene(
-    renderer: SceneRenderer, plan: ScenePlan, config: SceneConfig, data_root, out_root, config_hash: str = ""
+    renderer: SceneRenderer, plan: ScenePlan, config: SceneConfig, data_root, stage, config_hash: str = ""
 ) -> SceneResult:
     """Render the all-closed state and each drawn state of `plan` (redrawn when no image of it shows one of its
-    openings); write images, depth, the scene's obj_info entries and, last, its shard `shards/<scene_id>.json`
-    (under `config_hash`: a rerun skips the scene)."""
+    openings); write images, depth and the scene's obj_info entries into `stage` (a dataset-shaped folder) and
+    return its shard (under `config_hash`: a rerun skips the scene), which the batch layer writes once the files
+    are in place (batch/staging.py)."""
     t0 = time.perf_counter()
-    paths = DatasetPaths(Path(out_root))
+    paths = DatasetPaths(Path(stage))
     cam = config.camera_spec
     writer = flavour_writer(config.flavour)
     renderer.build(plan, data_root)
@@ -259,8 +262,7 @@ def render_scene(
         plan.scene_id, SCENE_LABEL, plan.split, config_hash, plan.seed, images, annotations, attrs, len(shots),
         flavour=config.flavour, notes=list(plan.notes), **draws,
     )  # fmt: skip
-    write_scene_obj_info(out_root, plan.scene_id, infos)  # before the shard, which marks the scene complete
-    atomic_write_json(paths.shard(plan.scene_id), shard)
+    write_scene_obj_info(stage, plan.scene_id, infos)
     return SceneResult(
         plan.scene_id,
         plan.split,
@@ -271,4 +273,5 @@ def render_scene(
         plan.notes,
         tuple(states),
         draws,
+        shard,
     )

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -16,8 +15,7 @@ from typing import ClassVar
 
 from opdsynth.assets.manifest import ObjectRecord
 from opdsynth.dataset.obj_info import scene_obj_info_path
-from opdsynth.dataset.runs import TaskResult, shard_listed_files
-from opdsynth.render.pipeline import peak_rss_mb
+from opdsynth.dataset.runs import TaskOutput, TaskResult, shard_listed_files
 from opdsynth.render.plan import RenderConfig
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.geometry import ObjectGeometry
@@ -90,11 +88,11 @@ class SceneTask:
     def renderer_spec(self) -> SceneRendererSpec:
         return SceneRendererSpec.of(self.config)
 
-    def render(self, renderer) -> TaskResult:
+    def render(self, renderer, stage: Path) -> TaskOutput:
         if self.plan is None:
             raise ValueError(f"scene {self.scene_id}: render() before planned()")
-        r = render_scene(renderer, self.plan, self.config, self.data_root, self.out_root, self.config_hash)
-        return TaskResult(
+        r = render_scene(renderer, self.plan, self.config, self.data_root, stage, self.config_hash)
+        result = TaskResult(
             "scene",
             r.scene_id,
             SCENE_LABEL,
@@ -102,11 +100,9 @@ class SceneTask:
             images=r.images,
             annotations=r.annotations,
             renders=r.images,
-            seconds=r.seconds,
-            peak_rss_mb=peak_rss_mb(),
-            end_unix_s=time.time(),
             notes=tuple(r.notes),
         )
+        return TaskOutput(result, r.shard)
 
     def owned_files(self, shard: dict) -> list[Path]:
         return [*shard_listed_files(self.out_root, shard), scene_obj_info_path(self.out_root, self.task_id)]
