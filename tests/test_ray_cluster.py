@@ -1,6 +1,9 @@
 """A real two-node Ray cluster on this machine (`ray start --head`, `ray start --address`, as the README shows):
 render with `--executor ray --ray-address`, SIGKILL the second node (its raylet and every process under it) while
 it renders, and the job still finishes, its lost task retried on the head node, with the same bytes as a local run.
+The second node's workers hang once they have written an image (OPDSYNTH_FAULT_INJECT in that node's environment,
+which its workers inherit; the head's workers have none), and say so in a mark file: the kill lands mid-object
+without racing the render.
 
 The raylet alone is not enough to lose a task: a worker whose raylet died finishes the object it holds and its
 result still reaches the driver (seen here: 2 s after the kill); a machine that goes away takes its workers too."""
@@ -135,6 +138,7 @@ class Cluster:
     env: dict
     head_dir: Path
     node_dir: Path
+    mark: Path  # where the second node's workers say that they hang mid-object
 
 
 @pytest.fixture
@@ -152,16 +156,22 @@ def ray_cluster():
     head += ["--dashboard-agent-listen-port", str(head_agent), "--ray-client-server-port", str(client)]
     node = [ray_bin, "start", "--address", f"127.0.0.1:{gcs}", "--temp-dir", str(root / "w"), *common]
     node += ["--dashboard-agent-listen-port", str(node_agent)]
+    node_env = {**env, "OPDSYNTH_FAULT_INJECT": "hang-after-images:*:1", "OPDSYNTH_FAULT_MARK": str(root / "mark")}
     starters: list[int] = []
     try:
-        for cmd in (head, node):
+        for cmd, cmd_env in ((head, env), (node, node_env)):
             p = subprocess.Popen(
-                cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+                cmd,
+                env=cmd_env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                start_new_session=True,
             )
             starters.append(p.pid)
             out, _ = p.communicate(timeout=180)
             assert p.returncode == 0, f"{' '.join(cmd)}\n{out}"
-        yield Cluster(f"127.0.0.1:{gcs}", env, root / "h", root / "w")
+        yield Cluster(f"127.0.0.1:{gcs}", env, root / "h", root / "w", root / "mark")
     finally:
         _kill_cluster(root, starters)
         shutil.rmtree(root, ignore_errors=True)
@@ -178,19 +188,18 @@ def test_cluster_survives_losing_a_node(reference, small_root, ray_cluster, tmp_
             cmd, env=ray_cluster.env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True
         )
     try:
-        # wait until the second node renders an object (a fresh worker: seconds of lavapipe start-up ahead)
+        # wait until a worker of the second node hangs mid-object (its mark file; a fresh worker: seconds of
+        # lavapipe start-up ahead)
         deadline = time.monotonic() + 150
-        victims: set[int] = set()
         head_workers: set[int] = set()
-        while not victims:
+        while not (ray_cluster.mark.is_dir() and any(ray_cluster.mark.iterdir())):
             assert render.poll() is None, f"the render ended before the second node got a task:\n{log.read_text()}"
             assert time.monotonic() < deadline, f"no task reached the second node:\n{log.read_text()}"
-            victims = _workers_of(node_raylet)
             head_workers |= _workers_of(head_raylet, "ray::")
             time.sleep(0.1)
-        # killed as soon as it is seen running the task: a small object renders in well under a second now (lean
-        # shader, no collision shapes), and a wait of 0.3 s let it finish first in one CI run
-        assert render.poll() is None and _workers_of(node_raylet) == victims, "the kill should land mid-object"
+        victims = {int(p.name.rsplit(".", 1)[1]) for p in ray_cluster.mark.iterdir()}
+        assert victims <= _workers_of(node_raylet), (victims, _workers_of(node_raylet))
+        assert render.poll() is None
         _kill_node(node_raylet, ray_cluster.node_dir)
         deadline = time.monotonic() + 240
         while render.poll() is None:

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -90,6 +89,19 @@ def test_objects_start_longest_first(samples_root):
 
 
 def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path):
+    """The render (one process, --workers 0) SIGKILLs itself once the last object in line has written two images
+    (the fault-injection hook, no race with a poll): the objects before it are complete, it left nothing in the
+    dataset, and the rerun completes to the reference's bytes."""
+    from opdsynth.assets.relabel import relabel_parts
+    from opdsynth.batch.jobs import longest_first
+    from opdsynth.render.pipeline import ObjectTask
+
+    order = [
+        t.task_id
+        for t in longest_first(
+            [ObjectTask(r, "", SMALL, 0, "", None, "") for r in relabel_parts(small_root).objects]
+        )
+    ]
     out = tmp_path / "killed"
     cmd = [
         sys.executable,
@@ -106,22 +118,19 @@ def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path)
         "0",
         *SMALL_ARGS,
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not any((out / "shards").glob("*.json")):
-        time.sleep(0.01)
-    # killed as soon as the first object is written, so into the next one: a small object renders in a fraction of
-    # a second now (lean shader, no collision shapes), and a wait of 0.3 s let the run finish first in CI
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    shards = list((out / "shards").glob("*.json"))
-    assert 1 <= len(shards) < 3, "the kill should land midway"
-    for s in shards:
+    env = {**os.environ, "OPDSYNTH_FAULT_INJECT": f"crash-after-images:{order[-1]}:2"}
+    killed = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    shards = sorted(int(s.stem) for s in (out / "shards").glob("*.json"))
+    assert shards == sorted(order[:-1])
+    for s in (out / "shards").glob("*.json"):
         json.loads(s.read_text())  # no corrupt JSON
+    assert not list(out.glob(f"*/{order[-1]}-*")) and len(list((out / ".tmp").rglob("*.png"))) >= 2
     rerun = subprocess.run(cmd, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr
     assert "already complete" in rerun.stderr
     assert tree_digest(out) == tree_digest(reference)
+    assert not (out / ".tmp").exists()
 
 
 def test_rerun_skips_complete_and_rerenders_other_config(reference, small_root, tmp_path):
