@@ -63,6 +63,7 @@ def test_a_deleted_image_makes_its_object_incomplete_and_a_rerun_renders_it_agai
     assert image.read_bytes() == original  # the same bytes again
 
 
+@pytest.mark.slow  # a scene run and five reruns
 def test_scene_rerun_renders_nothing_unless_a_setting_that_changes_its_bytes_changes(
     require_renderer, root, tmp_path
 ):

@@ -94,6 +94,7 @@ def bundle(tmp_path_factory, samples_root) -> tuple[Path, dict, float]:
     return out, json.loads((out / "manifest.json").read_text()), time.perf_counter() - t0
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(660)
 def test_gpu_bundle_holds_what_the_gpu_machine_lacks_and_no_torch(bundle):
     out, manifest, build_s = bundle

@@ -31,7 +31,7 @@ from opdsynth.batch.runner import RunConfig, run_dataset
 from opdsynth.dataset.writer import merge_shards
 from opdsynth.render.plan import RenderConfig
 
-pytestmark = pytest.mark.render
+pytestmark = [pytest.mark.render, pytest.mark.slow]  # a seeded stress run: minutes
 TINY = RenderConfig(views=1, random_states=1, backgrounds_per_image=1, size=64)
 OBJECTS = (20279, 7236, 47645)
 SEED = 15

@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 from test_scale import SMALL_ARGS, reference, small_root, tree_digest  # noqa: F401 - fixtures used by name
 
-pytestmark = pytest.mark.render
+pytestmark = [pytest.mark.render, pytest.mark.slow]  # a real two-node cluster: minutes to start
 STORE_BYTES = 100_000_000  # the tasks pass only small records: no need for Ray's default 30 % of memory per node
 
 

@@ -49,6 +49,7 @@ def reference(require_renderer, small_root, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # a pool run and a Ray run of the reference
 def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
     ref = tree_digest(reference)
     assert any(k.startswith("annotations/") for k in ref) and len(ref) > 50

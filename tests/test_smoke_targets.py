@@ -112,6 +112,7 @@ def test_make_setup_and_test_dry_runs():
     assert p.returncode == 0, p.output
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_make_lint():
     p = make("lint", timeout=280)
@@ -133,6 +134,7 @@ def demo(tmp_path_factory, require_renderer) -> Path:
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(360)
 def test_make_demo(demo):
     report = json.loads((demo / "report.json").read_text())
@@ -143,6 +145,7 @@ def test_make_demo(demo):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(360)
 def test_bench_looks_tiny(require_renderer, samples_root, tmp_path):
     out = tmp_path / "looks.json"
@@ -169,6 +172,7 @@ def test_bench_looks_tiny(require_renderer, samples_root, tmp_path):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(360)
 def test_scene_quality_counts_the_demo_scenes(demo):
     scenes = demo.with_name("demo_scenes")  # DEMO_SCENES_OUT
@@ -183,6 +187,7 @@ def test_scene_quality_counts_the_demo_scenes(demo):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(360)
 def test_tree_hash_script_sees_every_byte_but_reports(demo, tmp_path):
     import shutil
@@ -208,6 +213,7 @@ def test_tree_hash_script_sees_every_byte_but_reports(demo, tmp_path):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(360)
 def test_check_motion_proofs_script(demo):
     p = run([sys.executable, "scripts/check_motion_proofs.py", demo], 300)
@@ -219,6 +225,7 @@ def test_check_motion_proofs_script(demo):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_make_bench_train_steps(demo, tmp_path):
     run_dir = tmp_path / "steps"
@@ -230,6 +237,7 @@ def test_make_bench_train_steps(demo, tmp_path):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_make_overfit(require_renderer, samples_root, tmp_path):
     out = tmp_path / "overfit"
@@ -242,6 +250,7 @@ def test_make_overfit(require_renderer, samples_root, tmp_path):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_make_bench(require_renderer, samples_root, tmp_path):
     """The benchmarks of `make bench`, each with its smallest settings: the render benchmark's headline (the seven
@@ -352,6 +361,7 @@ def test_make_bench_transfer_dry_run_and_help():
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_transfer_data_only_with_its_own_tiny_settings(require_renderer, samples_root, tmp_path):
     """Steps 1-3 of the transfer benchmark (objects, relabel and render, the composed sets) on three real and three
@@ -368,6 +378,7 @@ def test_transfer_data_only_with_its_own_tiny_settings(require_renderer, samples
         assert train["images"] and train["annotations"], name
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_recipe_trial_script(tmp_path):
     """One recipe on the tests' fixture dataset: two training steps, two test images."""
@@ -390,6 +401,7 @@ def test_recipe_trial_script(tmp_path):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_bench_scenes_tiny_run(require_renderer, tmp_path):
     out = tmp_path / "bench_scenes.json"
