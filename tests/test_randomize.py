@@ -252,14 +252,15 @@ def test_labels_never_move_under_full_randomisation(require_renderer, samples_ro
 
 @pytest.mark.render
 def test_render_order_changes_no_byte(require_renderer, samples_root, tmp_path, monkeypatch):
-    """Renders run grouped by environment map (pipeline.render_order); every look is set in full before each
+    """Renders run grouped by environment map (render/looks.render_order); every look is set in full before each
     render, so any order gives the same files, byte for byte, and the records stay in plan order."""
     import opdsynth.render.pipeline as pipeline
+    from opdsynth.render.looks import Looks
 
     root = tmp_path / "root"
     root.mkdir()
     (root / "7179").symlink_to(samples_root / "7179", target_is_directory=True)  # textured, many parts
-    looks = [pipeline._Looks(environment=e) for e in ("b", None, "a", "b", None)]
+    looks = [Looks(environment=e) for e in ("b", None, "a", "b", None)]
     assert pipeline.render_order(looks) == [1, 4, 2, 0, 3]  # no map first, then by name, plan order within
     assert pipeline.render_order(looks, first="b") == [0, 3, 1, 4, 2]  # the map set now first
     _render(tmp_path / "grouped", root, "full")

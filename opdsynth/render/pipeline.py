@@ -12,38 +12,24 @@ import json
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 
-from opdsynth import faults
 from opdsynth.assets.coverage import NO_PART, NOT_VISIBLE_ERROR
-from opdsynth.assets.manifest import ObjectRecord, PartRecord
+from opdsynth.assets.manifest import ObjectRecord
 from opdsynth.assets.partnet import load_object
 from opdsynth.dataset.runs import TaskOutput, TaskResult, shard_listed_files, shard_record
-from opdsynth.dataset.writer import (
-    CAMERA_RGB_ROW_FILTER,
-    DatasetPaths,
-    annotation_record,
-    image_record,
-    write_depth_png,
-    write_rgb_png,
-    write_sensor_depth_png,
-)
+from opdsynth.dataset.writer import DatasetPaths, annotation_record, image_record
 from opdsynth.render.annotate import annotate_part, build_motion
 from opdsynth.render.backgrounds import Background, composite, depth_shift_m, load_backgrounds
-from opdsynth.render.camera_effects import CameraLook, draw_camera_effects, with_camera
-from opdsynth.render.depth_noise import DepthNoise, RenderSensorDepth, background_sensor_depth
+from opdsynth.render.depth_noise import background_sensor_depth
+from opdsynth.render.image_layers import ImageLayers, image_randomization, write_image
+from opdsynth.render.joints import check_limits
+from opdsynth.render.looks import current_environment, draw_looks, render_order, set_looks
 from opdsynth.render.plan import RenderConfig, intrinsic_K, plan_object, planned_renders
-from opdsynth.render.randomize import (
-    depth_rng,
-    draw_environment,
-    draw_light,
-    draw_materials,
-    randomization_record,
-)
 
 
 @dataclass(frozen=True)
@@ -139,63 +125,27 @@ def object_hash(chash: str, record: ObjectRecord) -> str:
     return h.hexdigest()[:16]
 
 
-@dataclass(frozen=True)
-class _SensorDepth:
-    """Depth noise for the written depth of one object's images: one seeded draw per render."""
-
-    noise: DepthNoise
-    K: np.ndarray
-    seed: int
-    model_id: int
-
-
 def _write_variants(
-    paths: DatasetPaths,
-    split: str,
-    names: list[str],
-    frame,
-    bgs: list[Background],
-    compression: int,
-    sensor: _SensorDepth | None = None,
-    camera: CameraLook | None = None,
+    paths: DatasetPaths, split: str, names: list[str], frame, bgs: list[Background], layers: ImageLayers
 ) -> None:
-    """The plain image and its background composites, with their depth maps. Compositing reads the exact depth;
-    sensor noise, if any, is computed once for the render's object and once per background (render/depth_noise.py)
-    and put together for each variant."""
+    """The plain image and its background composites, each through the one image writer (image_layers.py).
+    Compositing reads the exact depth; sensor noise, if any, is computed once for the render's object and once per
+    background (render/depth_noise.py) and put together for each variant."""
     on_object = frame.link_ids > 0
-    noise = None
-    if sensor is not None:
-        rng = depth_rng(sensor.seed, sensor.model_id, names[0])
-        noise = RenderSensorDepth(frame.depth_m, on_object, sensor.K, sensor.noise, rng)
-    row_filter = "none" if camera is None else CAMERA_RGB_ROW_FILTER
-    write_rgb_png(paths.image(split, names[0]), with_camera(camera, frame.rgb, names[0]), compression, row_filter)
-    faults.image_written()
-    _write_depth(paths, names[0], frame.depth_m, compression, sensor, None if noise is None else noise.plain_mm)
+    noise = layers.sensor_depth(frame.depth_m, on_object, names[0])
+    write_image(
+        paths, split, names[0], frame.rgb, frame.depth_m, layers, None if noise is None else noise.plain_mm
+    )
     far = float(frame.depth_m[on_object].max()) if bgs and on_object.any() else None  # once for all composites
-    exact = sensor is None or sensor.noise.keep_exact  # else only the sensor depth is written
+    exact = layers.keeps_exact_depth  # else only the sensor depth is written
     for name, bg in zip(names[1:], bgs, strict=True):
         rgb, depth_m = composite(frame.rgb, frame.depth_m, on_object, bg, object_far_m=far, with_depth=exact)
-        write_rgb_png(paths.image(split, name), with_camera(camera, rgb, name), compression, row_filter)
-        faults.image_written()
         noisy_mm = None
         if noise is not None:
-            own = (
-                None
-                if bg.depth_m is None
-                else background_sensor_depth(bg.depth_m, sensor.K, sensor.noise, sensor.seed, bg.name)
-            )
-            shift_m = depth_shift_m(frame.depth_m, on_object, bg, object_far_m=far)
-            noisy_mm = noise.composite_mm(shift_m, own)
-        _write_depth(paths, name, depth_m, compression, sensor, noisy_mm)
-
-
-def _write_depth(paths: DatasetPaths, name: str, depth_m, compression: int, sensor, noisy_mm) -> None:
-    if sensor is None:
-        write_depth_png(paths.depth(name), depth_m, compression)
-        return
-    if sensor.noise.keep_exact:
-        write_depth_png(paths.depth_exact(name), depth_m, compression)
-    write_sensor_depth_png(paths.depth(name), noisy_mm, compression)
+            depth = layers.randomize.depth
+            own = None if bg.depth_m is None else background_sensor_depth(bg.depth_m, layers.K, depth, layers.seed, bg.name)  # fmt: skip
+            noisy_mm = noise.composite_mm(depth_shift_m(frame.depth_m, on_object, bg, object_far_m=far), own)
+        write_image(paths, split, name, rgb, depth_m, layers, noisy_mm)
 
 
 class MeshTooLarge(ValueError):
@@ -280,33 +230,6 @@ def _checked_urdf(task: ObjectTask) -> Path:
     return Path(task.object_dir) / "mobility.urdf"
 
 
-def scaled_part(part: PartRecord, scale: float) -> PartRecord:
-    """The part's record at an object's scale: prismatic limits and values scale (as SAPIEN loads them)."""
-    if part.joint_type != "prismatic" or scale == 1.0:
-        return part
-    return replace(
-        part,
-        lower=part.lower * scale,
-        upper=part.upper * scale,
-        closed_value=part.closed_value * scale,
-        open_value=part.open_value * scale,
-    )
-
-
-def check_limits(loaded: dict, obj: ObjectRecord, scale: float = 1.0) -> None:
-    """The joint limits SAPIEN loaded (`loaded`: joint -> (lower, upper)) are the manifest's, at `scale`; a
-    manifest made from other data raises, naming the object, the joint and both ranges."""
-    where = f"object {obj.model_id}" + ("" if scale == 1.0 else f" at scale {scale:.4f}")
-    for p in obj.parts:
-        sp = scaled_part(p, scale)
-        lo, hi = loaded.get(p.joint, (None, None))
-        if lo is None or abs(lo - sp.lower) > 1e-4 or abs(hi - sp.upper) > 1e-4:
-            raise ValueError(
-                f"{where}, {p.joint}: SAPIEN loads limits ({lo}, {hi}), the manifest says "
-                f"({sp.lower}, {sp.upper}): re-run relabel-parts on this data"
-            )
-
-
 class _Encoder:
     """PNG encoding releases the GIL: overlap it with rendering on a few threads (0 = inline)."""
 
@@ -342,17 +265,12 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
     link_index = {name: i + 1 for i, name in enumerate(renderer.link_names)}
     part_link_ids = {p.part_id: np.array([link_index[n] for n in p.links]) for p in obj.parts}
     rz = cfg.randomize
-    sensor = (
-        None
-        if rz.depth is None
-        else _SensorDepth(rz.depth, intrinsic_K(cfg.size, cfg.fov_deg), task.seed, obj.model_id)
-    )
-    camera = None if rz.camera is None else CameraLook(rz.camera, task.seed, obj.model_id)
+    layers = ImageLayers(rz, task.seed, obj.model_id, intrinsic_K(cfg.size, cfg.fov_deg), cfg.png_compression)
     n_lights, model_id = len(plan.light.directions), obj.model_id
     looks = [draw_looks(rz, renderer, task.seed, model_id, item.stem(model_id), n_lights) for item in plan.items]
     out, kept = _Rendered([], []), [None] * len(plan.items)
     current_state, poses = None, {}
-    for i in render_order(looks, _current_environment(renderer, rz)):
+    for i in render_order(looks, current_environment(renderer, rz)):
         item = plan.items[i]
         qpos = dict(item.state.qpos)
         if item.state != current_state:
@@ -370,71 +288,17 @@ def _render_plan(renderer, task: ObjectTask, plan, backgrounds, encoder: _Encode
         if anns:  # no openable part visible: the view is dropped
             names = _image_names(item, obj.model_id)
             bgs = [backgrounds[b] for b in item.backgrounds]
-            encoder.submit(tmp_paths, obj.split, names, frame, bgs, cfg.png_compression, sensor, camera)
+            encoder.submit(tmp_paths, obj.split, names, frame, bgs, layers)
             kept[i] = (names, qpos, T_world_cam, anns)
         out.encode_s += time.perf_counter() - t0
     for item, k, look in zip(plan.items, kept, looks, strict=True):
         if k is not None:
             names, qpos, T_world_cam, anns = k
-            _add_records(out, task, item, names, backgrounds, qpos, held, T_world_cam, anns, look)
+            _add_records(out, task, item, names, backgrounds, qpos, held, T_world_cam, anns, look, layers)
     t0 = time.perf_counter()
     encoder.finish()
     out.encode_s += time.perf_counter() - t0
     return out
-
-
-@dataclass(frozen=True)
-class _Looks:
-    """One render's drawn looks (render/randomize.py); None for what is not randomised."""
-
-    light: object = None
-    materials: tuple | None = None
-    environment: str | None = None  # the map's name; None: no map
-
-
-def render_order(looks: list[_Looks], first: str | None = None) -> list[int]:
-    """The plan's items grouped by environment map, the map `first` (the one set now) first, in plan order
-    within a map (so also by articulation state): on lavapipe a change of map costs about a third of a render
-    (docs/realism.md, Cost), so an object pays at most one per map it draws."""
-    return sorted(range(len(looks)), key=lambda i: (looks[i].environment != first, looks[i].environment or "", i))
-
-
-def _current_environment(renderer, rz) -> str | None:
-    """The name of the environment map the renderer has set now (None: none, or randomisation without maps)."""
-    if rz.environment is None:
-        return None
-    maps = renderer.environment_maps(rz.environment.folder)
-    return next((n for n, m in maps.items() if str(m.ktx) == renderer.environment_ktx), None)
-
-
-def draw_looks(rz, renderer, seed: int, task_id: int, stem: str, lights: int) -> _Looks:
-    """One render's light, materials and environment map, drawn (pure: from the seed, the task's id (a model or
-    a scene) and the render's stem) for `renderer`'s links and maps; objects and scenes alike."""
-    if not rz.enabled:
-        return _Looks()
-    env = light = materials = None
-    if rz.environment is not None:
-        maps = renderer.environment_maps(rz.environment.folder)
-        env = draw_environment(rz.environment, seed, task_id, stem, sorted(maps))
-    if rz.light is not None:
-        light = draw_light(rz.light, seed, task_id, stem, lights)
-    if rz.materials is not None:
-        materials = draw_materials(rz.materials, seed, task_id, stem, renderer.link_names)
-    return _Looks(light, materials, env)
-
-
-def set_looks(renderer, rz, looks: _Looks) -> None:
-    """Set a render's drawn looks in full. Nothing is set without randomisation: today's pictures, byte for
-    byte."""
-    if rz.environment is not None:
-        maps = renderer.environment_maps(rz.environment.folder)
-        renderer.set_environment_map(None if looks.environment is None else maps[looks.environment])
-    else:
-        renderer.set_environment_map(None)  # free when none is set
-    if looks.light is not None:
-        renderer.set_light_draw(looks.light)
-    if looks.materials is not None:
-        renderer.set_material_draws(looks.materials)
 
 
 def _annotate_frame(obj, cfg, frame, part_link_ids, poses, initial, qpos, T_world_cam) -> list:
@@ -467,7 +331,9 @@ def _image_names(item, model_id: int) -> list[str]:
     return [stem] + [f"{stem}+bg{k}" for k in range(len(item.backgrounds))]
 
 
-def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_world_cam, anns, looks) -> None:
+def _add_records(
+    out: _Rendered, task, item, names, backgrounds, qpos, held, T_world_cam, anns, looks, layers
+) -> None:
     obj, cfg = task.record, task.config
     rz = cfg.randomize
     K = intrinsic_K(cfg.size, cfg.fov_deg)
@@ -484,11 +350,7 @@ def _add_records(out: _Rendered, task, item, names, backgrounds, qpos, held, T_w
             "held_qpos": held,
         }
         if rz.enabled:
-            exact = f"{name}_d.png" if rz.depth is not None and rz.depth.keep_exact else None
-            camera = None if rz.camera is None else draw_camera_effects(rz.camera, task.seed, obj.model_id, name)
-            extra["randomization"] = randomization_record(
-                rz, looks.light, looks.materials, exact, names[0], looks.environment, camera
-            )
+            extra["randomization"] = image_randomization(layers, looks, name, names[0])
         out.images.append(
             image_record(
                 image_id,

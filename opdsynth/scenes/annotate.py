@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from opdsynth.render.annotate import annotate_part, build_motion
-from opdsynth.render.pipeline import scaled_part
+from opdsynth.render.joints import scaled_part
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.flavours import object_key
 from opdsynth.scenes.plan import (

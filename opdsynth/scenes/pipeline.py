@@ -20,22 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from opdsynth import faults
 from opdsynth.dataset.obj_info import write_scene_obj_info
 from opdsynth.dataset.runs import shard_record
-from opdsynth.dataset.writer import (
-    CAMERA_RGB_ROW_FILTER,
-    DatasetPaths,
-    annotation_record,
-    image_record,
-    write_depth_png,
-    write_rgb_png,
-    write_sensor_depth_png,
-)
-from opdsynth.render.camera_effects import CameraLook, draw_camera_effects, with_camera
-from opdsynth.render.depth_noise import RenderSensorDepth
-from opdsynth.render.pipeline import check_limits
-from opdsynth.render.randomize import depth_rng, randomization_record
+from opdsynth.dataset.writer import DatasetPaths, annotation_record, image_record
+from opdsynth.render.image_layers import ImageLayers, image_randomization, write_image
+from opdsynth.render.joints import check_limits
 from opdsynth.scenes.annotate import intrinsic_K_of
 from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, object_key
 from opdsynth.scenes.plan import (
@@ -163,31 +152,15 @@ def object_infos(plan: ScenePlan, frame_id: str, T_room_cam, instances, flavour:
     return out
 
 
-def write_scene_image(paths: DatasetPaths, plan: ScenePlan, config: SceneConfig, shot: Shot, stem: str, K) -> str:
-    """Write one image and its depth: with `--randomize`, through the camera effects and the sensor depth (the
-    exact depth beside it with --keep-exact-depth); the sha256 of the written pixels."""
-    rz, level = scene_randomize(config), config.render.png_compression
-    rgb, row_filter = shot.frame.rgb, "none"
-    if rz.camera is not None:
-        rgb = with_camera(CameraLook(rz.camera, plan.seed, plan.scene_id), rgb, stem)
-        row_filter = CAMERA_RGB_ROW_FILTER
-    write_rgb_png(paths.image(plan.split, stem), rgb, level, row_filter)
-    faults.image_written()
-    if rz.depth is None or rz.depth.keep_exact:
-        write_depth_png((paths.depth if rz.depth is None else paths.depth_exact)(stem), shot.frame.depth_m, level)
-    if rz.depth is not None:
-        rng = depth_rng(plan.seed, plan.scene_id, stem)
-        noisy = RenderSensorDepth(shot.frame.depth_m, shot.frame.depth_m > 0, K, rz.depth, rng)
-        write_sensor_depth_png(paths.depth(stem), noisy.plain_mm, level)
+def write_scene_image(paths: DatasetPaths, plan: ScenePlan, shot: Shot, stem: str, layers: ImageLayers) -> str:
+    """Write one image and its depth through the one image writer (render/image_layers.py); the sha256 of the
+    written pixels."""
+    depth_m = shot.frame.depth_m
+    noise = layers.sensor_depth(depth_m, depth_m > 0, stem)
+    rgb = write_image(
+        paths, plan.split, stem, shot.frame.rgb, depth_m, layers, None if noise is None else noise.plain_mm
+    )
     return rgb_sha256(rgb)
-
-
-def scene_randomization_record(plan: ScenePlan, config: SceneConfig, shot: Shot, stem: str) -> dict:
-    """What was drawn for one scene image (`opdsynth.randomization`), as for objects."""
-    rz, looks = scene_randomize(config), shot.looks
-    exact = f"{stem}_d.png" if rz.depth is not None and rz.depth.keep_exact else None
-    camera = None if rz.camera is None else draw_camera_effects(rz.camera, plan.seed, plan.scene_id, stem)
-    return randomization_record(rz, looks.light, looks.materials, exact, stem, None, camera)
 
 
 def render_scene(
@@ -206,6 +179,7 @@ def render_scene(
         check_limits(renderer.qlimits(obj.instance), obj.record, obj.scale)
     joints = [(o.instance, p.joint) for o in plan.objects for p in o.record.parts]
     K = intrinsic_K_of(cam)
+    layers = ImageLayers(scene_randomize(config), plan.seed, plan.scene_id, K, config.render.png_compression)
     diagonal = min((o.diagonal_m for o in plan.objects), default=1.0)
     initial, shots = shoot_state(renderer, plan, config, plan.states[0], joints, None)
     states, dropped = [plan.states[0]], 0
@@ -223,7 +197,7 @@ def render_scene(
             continue
         seen.add(content)
         stem = f"{plan.scene_id}-{shot.frame_id}"
-        written.append((shot, stem, write_scene_image(paths, plan, config, shot, stem, K)))
+        written.append((shot, stem, write_scene_image(paths, plan, shot, stem, layers)))
     draws = scene_draws(config, states, dropped, duplicates)
     images, annotations, infos = [], [], {}
     for shot, stem, digest in written:
@@ -240,7 +214,7 @@ def render_scene(
             "scene": scene_record(plan, shot.state, draws, renderer.room_look),
         }
         if shot.looks is not None:
-            extra["randomization"] = scene_randomization_record(plan, config, shot, stem)
+            extra["randomization"] = image_randomization(layers, shot.looks, stem, stem)
         image_id = len(images) + 1
         record = scene_image_record(image_id, stem, plan, config, K, T, view, diagonal, extra)
         images.append(writer.image(record, T, K))

@@ -217,7 +217,7 @@ class SceneRenderer:
             )
         return out
 
-    # ---- randomised looks (render/randomize.py; render.pipeline.draw_looks, set_looks) ---------------------
+    # ---- randomised looks (render/randomize.py; render/looks.py) ---------------------
     @property
     def link_names(self) -> list[str]:
         """The key of each object link for material draws: `<instance>:<link name>`."""

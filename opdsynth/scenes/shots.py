@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from opdsynth.render.pipeline import draw_looks, set_looks
+from opdsynth.render.looks import draw_looks, set_looks
 from opdsynth.scenes.annotate import annotate_view
 from opdsynth.scenes.flavours import frame_name
 from opdsynth.scenes.geometry import object_geometry
@@ -35,7 +35,7 @@ class Shot:
     T_room_cam: np.ndarray
     frame: SceneFrame
     annotations: list  # annotate_view's (fields, PartAnnotation)
-    looks: object = None  # render.pipeline.draw_looks's draw for this render (None: not randomised)
+    looks: object = None  # render.looks.draw_looks's draw for this render (None: not randomised)
 
 
 def rgb_sha256(rgb: np.ndarray) -> str:
