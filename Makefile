@@ -18,7 +18,7 @@ BENCH_BACKBONES_ARGS ?=
 BENCH_MERGE_ARGS ?=
 BENCH_TRAIN_STEPS_ARGS ?=
 
-.PHONY: setup system demo test test-fast lint format bench overfit clean
+.PHONY: setup system demo test test-fast lint format bench overfit clean docs
 
 setup: system $(STAMP) weights
 
@@ -33,10 +33,11 @@ system:
 	bash scripts/setup_system.sh
 
 # Reinstalled only when the pinned requirements or the package metadata change.
-$(STAMP): requirements.lock pyproject.toml
+$(STAMP): requirements.lock requirements-docs.lock pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip "setuptools>=77" wheel
 	$(BIN)/pip install -q -r requirements.lock
+	$(BIN)/pip install -q -r requirements-docs.lock
 	$(BIN)/pip install -q --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
@@ -44,6 +45,11 @@ demo: setup
 	$(BIN)/opdsynth render --objects demo --out $(DEMO_OUT) $(DEMO_ARGS)
 	$(BIN)/opdsynth render --manifest $(DEMO_OUT)/assets/manifest.json --objects all --scenes 3 --views 2 \
 		--out $(DEMO_SCENES_OUT) $(DEMO_SCENE_ARGS)
+
+# The user guide (mkdocs.yml): docs/ and the pages scripts/docs_hooks.py generates, warnings as errors.
+DOCS_OUT ?= build/site
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir $(abspath $(DOCS_OUT))
 
 test: setup
 	$(BIN)/python -m pytest -q -ra

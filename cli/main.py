@@ -6,6 +6,7 @@ import typer
 
 from . import assets_cmds, inspect_cmds, render_cmds, train_cmds
 from .errors import handle_all
+from .output import say, stdout
 
 app = typer.Typer(
     name="opdsynth",
@@ -13,6 +14,24 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
+
+
+def _version(show: bool) -> None:
+    if show:
+        from opdsynth import __version__
+
+        say(stdout, f"opdsynth {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version (report.json's) and exit."
+    ),
+) -> None:
+    """Synthetic data of openable parts (OPDSynth-style) and a bundled OpdRcnn trainer."""
+
 
 for module in (assets_cmds, render_cmds, train_cmds, inspect_cmds):
     module.register(app)

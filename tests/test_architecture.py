@@ -143,12 +143,13 @@ def test_the_format_and_the_inspection_tools_load_no_torch():
     assert _torch_loaded_after(["opdsynth.learn.data"])  # the probe can see torch: the check above can fail
 
 
-def test_every_path_the_readme_names_exists():
-    """The pipeline table's packages and the files in brackets beside each, and every repo path in backticks."""
+def test_every_path_the_docs_name_exists():
+    """The stage table's packages (docs/architecture.md) and the files in brackets beside each, and every repo path
+    in backticks in the README and the guide's pages."""
     import re
 
-    text = (REPO / "README.md").read_text()
-    table = text[text.index("## The pipeline") : text.index("The output format")]
+    text = (REPO / "docs" / "architecture.md").read_text()
+    table = text[text.index("## The stages") : text.index("## The task protocol")]
     rows = [line for line in table.splitlines() if line.startswith("| ") and "`opdsynth/" in line]
     assert len(rows) >= 6, rows
     missing = []
@@ -159,9 +160,10 @@ def test_every_path_the_readme_names_exists():
             path = REPO / name if name.startswith("opdsynth/") else REPO / top / name
             if not path.exists():
                 missing.append(str(path.relative_to(REPO)))
-    for name in re.findall(
-        r"`((?:opdsynth|benchmarks|tests|scripts|docs|cli|assets_manifest|backgrounds)/[^`*<{ ]*)`", text
-    ):
-        if not (REPO / name).exists():
-            missing.append(name)
+    for doc in [REPO / "README.md", REPO / "CHANGELOG.md", *sorted((REPO / "docs").rglob("*.md"))]:
+        for name in re.findall(
+            r"`((?:opdsynth|benchmarks|tests|scripts|docs|cli|assets_manifest|backgrounds)/[^`*<{ ]*)`", doc.read_text()
+        ):
+            if not (REPO / name).exists():
+                missing.append(f"{doc.relative_to(REPO)}: {name}")
     assert not missing, missing

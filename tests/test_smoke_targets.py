@@ -1,5 +1,8 @@
-"""Every `make` target and script that the README and docs name runs here, with tiny settings where a run can be
-tiny and as a dry run (or `--help`) where it cannot, so that none of them rots unnoticed.
+"""Every `make` target and script that the README and the guide (docs/, every page) name runs here, with tiny
+settings where a run can be tiny and as a dry run (or `--help`) where it cannot, so that none of them rots
+unnoticed. Every `opdsynth` command in their code blocks parses with the CLI as it is (its command and options
+exist, its values convert), each command is in OPDSYNTH_RUN with the test that runs it tiny, and the README's main
+job runs here as written, with tiny settings added.
 
 The make targets run with `-o setup`: their own recipe only, not the (network) install of `make setup`, which has
 a dry run of its own. The tiny settings are the Makefile's variables (DEMO_ARGS, OVERFIT_*, BENCH_*_ARGS).
@@ -20,7 +23,7 @@ import pytest
 from fixtures_dataset import write_fixture_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+DOCS = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
 TINY_DEMO = "--demo-count 2 --size 128 --views 1 --random-states 1 --backgrounds-per-image 0 --workers 0"
 TINY_DEMO_SCENES = "--size 128 --views 1 --workers 0"
 
@@ -30,6 +33,8 @@ SMOKED = {
     "make test": "dry run (it is this suite)",
     "make lint": "run",
     "make demo": "tiny run",
+    "make docs": "run (tests/test_docs.py)",
+    "scripts/docs_hooks.py": "run by make docs (tests/test_docs.py)",
     "make overfit": "tiny run",
     "make bench": "tiny run",
     "make bench-train-steps": "tiny run",
