@@ -162,7 +162,8 @@ def test_every_path_the_docs_name_exists():
                 missing.append(str(path.relative_to(REPO)))
     for doc in [REPO / "README.md", REPO / "CHANGELOG.md", *sorted((REPO / "docs").rglob("*.md"))]:
         for name in re.findall(
-            r"`((?:opdsynth|benchmarks|tests|scripts|docs|cli|assets_manifest|backgrounds)/[^`*<{ ]*)`", doc.read_text()
+            r"`((?:opdsynth|benchmarks|tests|scripts|docs|cli|assets_manifest|backgrounds)/[^`*<{ ]*)`",
+            doc.read_text(),
         ):
             if not (REPO / name).exists():
                 missing.append(f"{doc.relative_to(REPO)}: {name}")
