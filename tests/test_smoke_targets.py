@@ -448,3 +448,160 @@ def test_png_encoders_script(tmp_path):
     for name in ("opdsynth writer, zlib-ng 1, none", "opdsynth writer, zlib-ng 1, up", "cv2 level 1, up"):
         for kind in ("colour", "depth"):
             assert rows[name][kind]["same_pixels"] and rows[name][kind]["kib"] > 0, (name, kind, rows[name])
+
+
+# ---- the `opdsynth` commands of the README and the guide ---------------------------------------------------------
+
+# Commands of the docs' code blocks that cannot run on one machine in a test, and the test that runs them instead.
+RUN_ELSEWHERE = {
+    "--ray-address": "tests/test_ray_cluster.py::test_cluster_survives_losing_a_node (a two-node cluster here)",
+}
+# Placeholders of the docs' commands -> what the tiny runs read: the seven samples stand for a PartNet-Mobility folder
+# (`{data}`); the other paths are relative, inside the run's own folder.
+PLACEHOLDERS = {
+    "~/data/partnet-mobility": "{data}",
+    "/shared/pm": "{data}",
+    "REAL30": "{data}",
+    "/shared/out": "out/shared",
+    "${SLURM_ARRAY_TASK_ID}": "0",
+}
+# appended to each command (the last of a repeated option wins): the smallest run that still does the job
+TINY = {
+    "render": ["--size", "64", "--views", "1", "--workers", "0"],
+    "render_objects": ["--random-states", "0", "--backgrounds-per-image", "0"],
+    "render_scenes": ["--scenes", "1", "--scene-states", "1", "--distractors", "1"],
+    "train": [
+        "--steps",
+        "2",
+        "--batch-size",
+        "1",
+        "--select-images",
+        "2",
+        "--num-workers",
+        "0",
+        "--device",
+        "cpu",
+    ],
+    "predict": ["--device", "cpu"],
+    "predict_split": ["--num-workers", "0", "--batch-size", "1"],
+}
+
+
+def docs_commands() -> dict[str, list[list[str]]]:
+    """Every `opdsynth ...` line in the code blocks of the README and the guide, by page, in order (continuation
+    lines joined, comments and a trailing `&` dropped), as argument lists without `opdsynth`."""
+    import shlex
+
+    pages = {}
+    for doc in DOCS:
+        commands, in_code, pending = [], False, ""
+        for line in doc.read_text().splitlines():
+            if line.startswith("```"):
+                in_code = not in_code
+                continue
+            if not in_code:
+                continue
+            line = pending + line
+            if line.rstrip().endswith("\\"):
+                pending = line.rstrip()[:-1] + " "
+                continue
+            pending = ""
+            if not line.startswith("opdsynth "):
+                continue
+            args = shlex.split(line, comments=True)
+            if args and args[-1] == "&":
+                args = args[:-1]
+            if args and args[0] == "opdsynth":
+                commands.append(args[1:])
+        if commands:
+            pages[str(doc.relative_to(REPO))] = commands
+    return pages
+
+
+def test_every_opdsynth_command_in_the_docs_parses():
+    """Each command exists and takes the options and values the docs give it (click parses it as the shell would
+    pass it), without running it."""
+    import typer
+
+    from opdsynth_cli.main import app
+
+    root = typer.main.get_command(app)
+    pages = docs_commands()
+    assert {"README.md", "docs/how-to/partnet-mobility.md", "docs/how-to/training.md"} <= set(pages), pages
+    bad = []
+    for page, commands in pages.items():
+        for args in commands:
+            if args == ["--version"]:
+                continue
+            try:
+                command = root.commands[args[0]]
+                command.make_context(args[0], args[1:])
+            except Exception as e:  # noqa: BLE001 - each bad command is listed with its reason
+                bad.append(f"{page}: opdsynth {' '.join(args)}: {type(e).__name__}: {e}")
+    assert not bad, "\n".join(bad)
+
+
+def _tiny(args: list[str], data: Path, here: Path) -> list[str] | None:
+    """The command with its placeholders replaced and tiny settings added; None when another test runs it."""
+    if any(flag in args for flag in RUN_ELSEWHERE):
+        return None
+    out = []
+    for a in args:
+        for text, value in PLACEHOLDERS.items():
+            a = a.replace(text, value.format(data=data))
+        out.append(a)
+    if any("<image>" in a for a in out):  # the first test image of the dataset that the command names
+        pattern = next(a for a in out if "<image>" in a and "/test/" in a)
+        stem = sorted((here / pattern.split("<image>")[0]).glob("*.png"))[0].stem
+        out = [a.replace("<image>", stem) for a in out]
+    command = out[0]
+    if command == "render":
+        out += TINY["render"] + TINY["render_scenes" if "--scenes" in out else "render_objects"]
+    elif command in ("train", "predict"):
+        out += TINY[command] + (TINY["predict_split"] if command == "predict" and "--data" in out else [])
+    return out
+
+
+@pytest.fixture(scope="module")
+def docs_demo(tmp_path_factory, require_renderer) -> Path:
+    """`out/demo` for the pages that start from `make demo`'s render: the 11 objects, tiny."""
+    out = tmp_path_factory.mktemp("docs_demo") / "demo"
+    tiny = [
+        "--size",
+        "64",
+        "--views",
+        "1",
+        "--random-states",
+        "0",
+        "--backgrounds-per-image",
+        "0",
+        "--workers",
+        "0",
+    ]
+    p = run([Path(sys.executable).parent / "opdsynth", "render", "--objects", "demo", "--out", out, *tiny], 300)
+    assert p.returncode == 0, p.output
+    return out
+
+
+@pytest.mark.render
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("page", sorted(docs_commands()))
+def test_every_opdsynth_command_in_the_docs_runs_tiny(page, docs_demo, samples_root, tmp_path):
+    """The page's commands in order, in a folder of their own (its relative paths land there; `out/demo` is the
+    demo's tiny render), each with tiny settings added; each must exit 0."""
+    here = tmp_path / "here"
+    (here / "out").mkdir(parents=True)
+    (here / "out" / "demo").symlink_to(docs_demo)
+    opdsynth = Path(sys.executable).parent / "opdsynth"
+    ran = 0
+    for args in docs_commands()[page]:
+        tiny = _tiny(args, samples_root, here)
+        if tiny is None:
+            continue
+        p = subprocess.run(
+            [str(opdsynth), *tiny], cwd=here, capture_output=True, text=True, timeout=600,
+            env={**os.environ, "COLUMNS": "200"},
+        )  # fmt: skip
+        assert p.returncode == 0, f"opdsynth {' '.join(tiny)}\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}"
+        ran += 1
+    assert ran, page
