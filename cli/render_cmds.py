@@ -57,6 +57,8 @@ def render_cmd(v: dict) -> None:
         refuse_unread(RENDER_OPTIONS, v, set(ALL) - set(SCENES_READ), "by an object run (no --scenes)")
     cfg = _run_config(v)
     output_folder("--out", v["out"])
+    if v["scenes"] or v["randomize"] == "full":
+        _build_look_cache()
     progress = RunProgress("scenes" if v["scenes"] else "objects")
     try:
         with sigterm_raises(), progress.reporter:
@@ -70,6 +72,34 @@ def render_cmd(v: dict) -> None:
         say(console, f"h5: {', '.join(str(p) for p in export_h5(cfg.out))}")
     if report.failed:
         raise typer.Exit(1)
+
+
+def _build_look_cache() -> None:
+    """Scenes and `--randomize full` read textures, environment maps and shader folders that are made once and
+    kept (render/look_cache.py): the first run makes them all, in a process of its own on every core, and says
+    so."""
+    import os
+    import subprocess
+    import sys
+
+    from opdsynth.render import look_cache
+
+    if look_cache.ready():
+        return
+    reporter = Reporter("look cache", "item", every=20, out=console)
+    with reporter:
+        reporter.message(f"building the look cache once: {look_cache.what()}")
+        cmd = [sys.executable, "-m", "opdsynth.render.look_cache", "--workers", str(len(os.sched_getaffinity(0)))]
+        with subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) as p:
+            for line in p.stdout:
+                count, _, name = line.strip().partition(" ")
+                done, _, total = count.partition("/")
+                if done.isdigit() and total.isdigit():
+                    reporter.update(int(done), int(total), where=name)
+        if p.returncode != 0:  # the run goes on: each renderer makes what it needs itself, as without the cache
+            reporter.message(
+                f"the look cache was not built (exit {p.returncode}); the renderers make it as they go"
+            )
 
 
 class RunProgress:
