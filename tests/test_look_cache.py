@@ -17,7 +17,18 @@ OPDSYNTH = Path(sys.executable).parent / "opdsynth"
 
 
 def _render(cache: Path, samples_root: Path, out: Path) -> subprocess.CompletedProcess:
-    cmd = [OPDSYNTH, "render", "--data-root", samples_root, "--objects", "7179,20279", "--scenes", "1", "--views", "1"]
+    cmd = [
+        OPDSYNTH,
+        "render",
+        "--data-root",
+        samples_root,
+        "--objects",
+        "7179,20279",
+        "--scenes",
+        "1",
+        "--views",
+        "1",
+    ]
     cmd += ["--scene-states", "1", "--size", "64", "--workers", "0", "--out", out]
     env = {**os.environ, "OPDSYNTH_CACHE": str(cache), "COLUMNS": "200"}
     return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=580, env=env)
