@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.opdsynth-installed
 DEMO_OUT ?= out/demo
 DEMO_SCENES_OUT ?= $(DEMO_OUT)_scenes
-# Extra arguments for a tiny run (tests/test_smoke_targets.py runs every target the README names that way):
+# Extra arguments for a tiny run (tests/test_smoke_targets.py runs every target the README and the guide name that way):
 # DEMO_ARGS to the object render of demo, DEMO_SCENE_ARGS to its scene render (a scene run refuses the object
 # options); BENCH_*_ARGS to the benchmark scripts (the last of a repeated flag wins).
 DEMO_ARGS ?=

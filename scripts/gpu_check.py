@@ -1,6 +1,6 @@
 """The GPU check: what opdsynth does on a GPU machine, in one command of at most 10 minutes, one JSON out.
 
-    bash scripts/gpu_check.sh                                # on the GPU machine (make gpu-check), see README
+    bash scripts/gpu_check.sh                                # on the GPU machine (make gpu-check), see docs/how-to/training.md, "On a GPU"
     python scripts/gpu_check.py --device cpu --tiny --out /tmp/gpu_check.json   # the dry run of the suite
 
 Steps, each in its own process with its own time limit inside the overall budget (`--budget-s`), each recorded
