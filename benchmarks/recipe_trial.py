@@ -13,7 +13,7 @@ another trial reached it: the detection-only stage does not depend on the motion
 resumes it there with this trial's settings; the model's own settings (model, axis loss, widths) are the copy's.
 
 Each run writes `trial.json` (settings, train seconds, every evaluation) beside its checkpoint; a complete run is
-reused. How the `cpu` preset was chosen: README, "How the CPU recipe was chosen".
+reused. How the `cpu` preset was chosen: docs/benchmarks/learning_cpu.md.
 """
 
 from __future__ import annotations

@@ -85,10 +85,9 @@ class Settings:
 
 
 PRESETS = {
-    # a 2-core CPU in under an hour: ResNet-18 from scratch with narrow FPN and mask head, 128 px, two stages of
-    # AdamW at lr 3e-4, at most 15 minutes of training per set. Tried on the own objects with
-    # benchmarks/recipe_trial.py: SGD at lr 0.01 stayed at PDet < 1% after 600-1,600 steps; AdamW at 1e-3 swung
-    # between runs; halved anchors did worse (README, "Does the data generalize?").
+    # a 2-core CPU: `opdsynth train --preset cpu`'s training (ImageNet MobileNetV2, narrow FPN and heads, AdamW
+    # 3e-4, 4,000 steps in two stages), 128 px renders, at most 30 minutes of training per set. Its trials:
+    # docs/benchmarks/learning_cpu.md; the ResNet-18 recipe before it: docs/benchmarks/index.md.
     "cpu": Settings(),
     # the paper's model and renders (ResNet-50, 256 px, two stages, 5 views x 3 random states x 4
     # backgrounds); meant for a GPU (--device cuda)

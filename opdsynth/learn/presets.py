@@ -4,7 +4,7 @@ trains with): each a set of `TrainConfig` fields over the dataclass's defaults. 
 - `cpu`: a 2-core machine in under 30 minutes. ImageNet MobileNetV2 (the checked wheel file, `weights.py`)
   with frozen batch norm and its stride 8-32 stages trained (`trainable_layers` left to its default: 3 with
   pretrained weights, all 5 with `--pretrained none`), a 64-channel FPN, a narrow box and mask head,
-  AdamW. How each value was chosen: README, "How the CPU recipe was chosen" (benchmarks/recipe_trial.py).
+  AdamW. How each value was chosen: docs/benchmarks/learning_cpu.md (benchmarks/recipe_trial.py).
 - `paper`: OPD's schedule and model (ResNet-50, Mask R-CNN's widths, SGD at 0.01, batch 8, 20,000 steps in
   two stages): a GPU's recipe. Its pretrained weights are the user's (`--pretrained PATH|coco`).
 """
