@@ -134,23 +134,22 @@ def demo_steps(data: Path, steps: int, limit_s: float, out: Path) -> int:
 
 
 def preset_model_config(backbone: str) -> OpdRcnnConfig:
-    """OpdRcnn-O RGBD with the `cpu` preset's widths; frozen BN and the preset's trained stages for its own
-    (pretrained) backbone, every stage with batch norm for another (from scratch)."""
-    from opdsynth.learn.presets import TRAIN_PRESETS
+    """OpdRcnn-O RGBD as `opdsynth train --preset cpu` builds it (train.py's own mapping): the preset's pretrained
+    backbone with frozen BN and its trained stages, another backbone from scratch (`--pretrained none`: batch norm,
+    every stage). OPDSynth's default channel statistics: the cost does not depend on them."""
+    import dataclasses
 
-    p = TRAIN_PRESETS["cpu"]
-    own = backbone == p["backbone"]
-    return OpdRcnnConfig(
-        model="opdrcnn-o",
-        input="rgbd",
-        backbone=backbone,
-        frozen_bn=own,
-        trainable_layers=p.get("trainable_layers", 3) if own else 5,  # train.py: 3 with pretrained weights
-        representation_size=p["representation_size"],
-        box_batch_size_per_image=p["box_batch_size_per_image"],
-        mask_head_channels=tuple(p["mask_head_channels"]),
-        fpn_channels=p["fpn_channels"],
+    from opdsynth.learn.configs import TrainConfig
+    from opdsynth.learn.model.opdrcnn import OPDSYNTH_MEAN, OPDSYNTH_STD
+    from opdsynth.learn.presets import apply_preset
+    from opdsynth.learn.train import _model_config
+
+    config = apply_preset(
+        TrainConfig(data_dir=Path("."), out_dir=Path("."), model="opdrcnn-o", input="rgbd"), "cpu"
     )
+    if backbone != config.backbone:
+        config = dataclasses.replace(config, backbone=backbone, pretrained="none")
+    return _model_config(config, OPDSYNTH_MEAN, OPDSYNTH_STD)
 
 
 def compare_backbones(names: list[str], args) -> None:

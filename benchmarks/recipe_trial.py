@@ -81,12 +81,10 @@ def main() -> int:
                 else ""
             )
         )
-    if seconds:
-        (args.run / "trial.json").write_text(json.dumps(result, indent=2))
-    else:  # reused: keep the train seconds of the run that trained
-        old = json.loads((args.run / "trial.json").read_text()) if (args.run / "trial.json").is_file() else {}
-        result["train_seconds"] = old.get("train_seconds", 0.0)
-        (args.run / "trial.json").write_text(json.dumps(result, indent=2))
+    trial = args.run / "trial.json"
+    if not seconds and trial.is_file():  # reused: keep the train seconds of the run that trained
+        result["train_seconds"] = json.loads(trial.read_text()).get("train_seconds", 0.0)
+    trial.write_text(json.dumps(result, indent=2))
     return 0
 
 

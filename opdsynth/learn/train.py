@@ -145,8 +145,6 @@ def _check(config: TrainConfig) -> None:
         if getattr(config, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
     resolve_device(config.device)
-    if config.resume is None:
-        pretrained_path(config.pretrained, config.backbone)  # a missing or wrong weight file: before any work
 
 
 def lr_factor(step: int, stage_steps: int, config: TrainConfig) -> float:
@@ -426,14 +424,14 @@ def _resume(config: TrainConfig) -> tuple[Path | None, dict[str, Any] | None]:
 def _build_model(
     config: TrainConfig, resumed: dict[str, Any] | None, emit: Callable[[TrainEvent], None]
 ) -> tuple[OpdRcnn, OpdRcnnConfig]:
-    """The resumed model (and its RNG state), or a new one on the training split's channel statistics."""
+    """The resumed model (and its RNG state), or a new one on the training split's channel statistics. The
+    pretrained file is found (and a checked one's sha256 verified) once, before the statistics are gathered."""
+    path = None if resumed is not None else pretrained_path(config.pretrained, config.backbone)
     if resumed is not None:
         model_config = OpdRcnnConfig.from_dict(resumed["model_config"])
     elif (stats := checkpoint_stats(config.pretrained, config.input)) is not None:
         emit(TrainStatus(f"starting from {config.pretrained}: its channel statistics"))
-        model_config = dataclasses.replace(
-            _model_config(config, *stats), channel_mean=stats[0], channel_std=stats[1]
-        )
+        model_config = _model_config(config, *stats)  # a PATH: input_stats keeps them
     else:
         emit(TrainStatus(f"channel statistics of up to {config.stats_max_images} training images"))
         mean, std = compute_channel_stats(config.data_dir, "train", config.input, config.stats_max_images)
@@ -442,7 +440,7 @@ def _build_model(
     if resumed is not None:
         model.load_state_dict(resumed["model"])
         torch.set_rng_state(resumed["rng_state"])
-    elif (path := pretrained_path(config.pretrained, config.backbone)) is not None:
+    elif path is not None:
         load_pretrained(model, path)
     return model, model_config
 
