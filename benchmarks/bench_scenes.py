@@ -32,7 +32,8 @@ from opdsynth.render.plan import RenderConfig
 from opdsynth.render.randomize import preset
 from opdsynth.scenes.geometry import object_geometry
 from opdsynth.scenes.pipeline import render_scene
-from opdsynth.scenes.plan import FIRST_SCENE_ID, SceneConfig, plan_scene
+from opdsynth.scenes.plan import plan_scene
+from opdsynth.scenes.records import FIRST_SCENE_ID, SceneConfig
 from opdsynth.scenes.sapien_scene import SceneRenderer
 
 sys.path.insert(0, str(Path(__file__).parent))

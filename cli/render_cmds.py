@@ -33,7 +33,7 @@ def _run_config(v: dict):
     from opdsynth.batch.runner import RunConfig, ScenesJob
     from opdsynth.render.plan import RenderConfig
     from opdsynth.render.randomize import randomize_config
-    from opdsynth.scenes.plan import SceneConfig
+    from opdsynth.scenes.records import SceneConfig
 
     shard = _parse_shard(v["shard"])
     run = {"shard": shard, "merge": shard is None}

@@ -107,7 +107,7 @@ def test_a_flag_the_chosen_kind_does_not_read_is_refused_before_any_work(root, t
 
 def test_a_scene_config_refuses_render_settings_a_scene_does_not_read():
     from opdsynth.render.plan import RenderConfig
-    from opdsynth.scenes.plan import SceneConfig
+    from opdsynth.scenes.records import SceneConfig
 
     SceneConfig(render=RenderConfig(size=96, encode_threads=0))  # read, or changes no byte
     with pytest.raises(ValueError, match=r"random_states = 1 would be ignored"):

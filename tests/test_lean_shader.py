@@ -156,7 +156,8 @@ def test_the_segmentation_shader_gives_minimals_ids_in_scenes(require_renderer, 
     from opdsynth.assets.relabel import relabel_parts
     from opdsynth.render import sapien_renderer as sr
     from opdsynth.scenes.geometry import object_geometry
-    from opdsynth.scenes.plan import FIRST_SCENE_ID, SceneConfig, plan_scene
+    from opdsynth.scenes.plan import plan_scene
+    from opdsynth.scenes.records import FIRST_SCENE_ID, SceneConfig
     from opdsynth.scenes.sapien_scene import SceneRenderer
 
     monkeypatch.delenv(lean_shader.ENV_SWITCH, raising=False)

@@ -18,7 +18,8 @@ from motion_proof import K_of, T_world_cam_of, backproject, decode, landing, loa
 from opdsynth.assets.partnet import load_object
 from opdsynth.render.plan import RenderConfig
 from opdsynth.scenes.geometry import box_room, object_geometry
-from opdsynth.scenes.plan import SceneConfig, plan_scene
+from opdsynth.scenes.plan import plan_scene
+from opdsynth.scenes.records import SceneConfig
 
 pytestmark = [pytest.mark.render, pytest.mark.timeout(300)]
 CONFIG = SceneConfig(render=RenderConfig(size=128), objects=(2, 3), views=2)

@@ -13,7 +13,7 @@ from fixtures_objects import write_tiny_object
 from typer.testing import CliRunner
 
 from opdsynth.render.plan import RenderConfig
-from opdsynth.scenes.plan import SceneConfig
+from opdsynth.scenes.records import SceneConfig
 
 pytestmark = [pytest.mark.render, pytest.mark.timeout(300)]
 TINY = ["--size", "64", "--views", "1", "--workers", "0"]

@@ -22,7 +22,7 @@ from motion_proof import decode, load_all
 from opdsynth.render.plan import RenderConfig
 from opdsynth.scenes.camera import OPDMULTI_CAMERA
 from opdsynth.scenes.flavours import D_CV_GL
-from opdsynth.scenes.plan import SceneConfig
+from opdsynth.scenes.records import SceneConfig
 
 pytestmark = [pytest.mark.render, pytest.mark.timeout(600)]
 SEED = 1

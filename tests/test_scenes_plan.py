@@ -11,9 +11,10 @@ import pytest
 
 from opdsynth.assets.procedural.distractors import DISTRACTOR_KINDS, make_distractor, pieces_box
 from opdsynth.scenes.geometry import PartBoxes, box_room, boxes_overlap, object_geometry, size_prior_m
-from opdsynth.scenes.placement import opening_boxes
-from opdsynth.scenes.plan import SceneConfig, clamp_openness, draw_open_state, plan_scene, room_obstacles
-from opdsynth.scenes.states import differs, opened
+from opdsynth.scenes.placement import opening_boxes, room_obstacles
+from opdsynth.scenes.plan import draw_open_state, plan_scene
+from opdsynth.scenes.records import SceneConfig
+from opdsynth.scenes.states import clamp_openness, differs, opened
 
 SCENE_IDS = range(1_000_000, 1_000_040)
 

@@ -12,7 +12,7 @@ from PIL import Image
 
 from opdsynth.render.plan import RenderConfig
 from opdsynth.render.randomize import randomize_config
-from opdsynth.scenes.plan import SceneConfig
+from opdsynth.scenes.records import SceneConfig
 
 pytestmark = [pytest.mark.render, pytest.mark.timeout(900)]
 IDS = (7179, 45780, 20279)

@@ -63,8 +63,7 @@ def test_textured_links_are_drawn_last_so_other_draws_stay():
 
 def _room():
     from opdsynth.scenes.placement import draw_room
-    from opdsynth.scenes.plan import SceneConfig
-    from opdsynth.scenes.records import scene_rng
+    from opdsynth.scenes.records import SceneConfig, scene_rng
 
     return draw_room(SceneConfig(), scene_rng(0, 1_000_000, "room"))
 
@@ -115,7 +114,8 @@ def test_room_geometry_never_maps_to_a_link_and_is_textured(require_renderer, sa
     from opdsynth.assets.relabel import relabel_parts
     from opdsynth.render.plan import RenderConfig
     from opdsynth.scenes.geometry import object_geometry
-    from opdsynth.scenes.plan import SceneConfig, plan_scene
+    from opdsynth.scenes.plan import plan_scene
+    from opdsynth.scenes.records import SceneConfig
     from opdsynth.scenes.sapien_scene import SceneRenderer
 
     root = tmp_path / "root"

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,13 +32,10 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 
 from opdsynth.assets.manifest import PART_LABELS, SPLITS
+from opdsynth.dataset.records import CATEGORY_NAMES, intrinsic_K
 from opdsynth.dataset.writer import DatasetPaths
 
-CATEGORY_NAMES = {1: "drawer", 2: "door", 3: "lid"}
-MOTION_TYPES = {"rotation": 0, "translation": 1}
-MOTION_TYPE_NAMES = {v: k for k, v in MOTION_TYPES.items()}
 INPUT_CHANNELS = {"rgb": 3, "depth": 1, "rgbd": 4}
-FLAVOURS = ("opd", "opdmulti")
 DEFAULT_FOV_DEG = 50.0  # vertical, of a record without a stored K and of a bare image
 T_GL_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera (y down, looks along +z) <-> OpenGL camera
 
@@ -221,16 +217,15 @@ def intrinsic_matrix(
     image: dict[str, Any] | None, height: int, width: int, fov_deg: float = DEFAULT_FOV_DEG
 ) -> np.ndarray:
     """K (3x3, OpenCV pixel convention) of an image of height x width: its record's stored matrix (column-major;
-    flat in the opdmulti flavour), else built from the record's vertical fov, or `fov_deg` for a bare image (None):
-    f = H / (2 tan(fov/2)), principal point at the centre."""
+    flat in the opdmulti flavour), else built from the record's vertical fov, or `fov_deg` for a bare image (None),
+    by records.intrinsic_K."""
     if image is not None:
         intrinsic = image.get("camera", {}).get("intrinsic", {})
         stored = intrinsic if isinstance(intrinsic, list) else intrinsic.get("matrix")
         if stored is not None:
             return np.reshape(np.asarray(stored, dtype=np.float64), (3, 3)).T
         fov_deg = fov_deg_of(image)
-    f = height / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
-    return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+    return intrinsic_K(height, width, fov_deg)
 
 
 def project_points_cam(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:

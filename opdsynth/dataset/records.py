@@ -1,4 +1,5 @@
-"""The records of one annotation, as the renderer hands them to the writer: the dataset format in code.
+"""The records of one annotation, as the renderer hands them to the writer, and the format's vocabularies and
+camera: the dataset format in code.
 
 Frames in names: `_obj` object frame, `_cam` OpenGL camera frame, `_anocs` the object frame normalised by the
 all-closed bounding box to [-0.5, 0.5] per axis. Angles in radians, lengths in metres, pixels as stated.
@@ -6,10 +7,24 @@ all-closed bounding box to [-0.5, 0.5] per axis. Angles in radians, lengths in m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-CATEGORY_IDS = {"drawer": 1, "door": 2, "lid": 3}
-MOTION_TYPES = {"revolute": "rotation", "prismatic": "translation"}
+import numpy as np
+
+CATEGORY_IDS = {"drawer": 1, "door": 2, "lid": 3}  # `category_id` of each part label
+CATEGORY_NAMES = {v: k for k, v in CATEGORY_IDS.items()}
+MOTION_TYPE_OF_JOINT = {"revolute": "rotation", "prismatic": "translation"}  # URDF joint type -> `motion.type`
+MOTION_TYPE_IDS = {"rotation": 0, "translation": 1}  # `motion.type` -> the model's (OPD's) motion class
+MOTION_TYPE_NAMES = {v: k for k, v in MOTION_TYPE_IDS.items()}
+FLAVOURS = ("opd", "opdmulti")  # whose loader the files are written for: OPD's or OPDMulti's (scenes/flavours.py)
+
+
+def intrinsic_K(height_px: int, width_px: int, fov_deg: float) -> np.ndarray:
+    """K (3x3, OpenCV pixel convention) of the format's pinhole camera: square pixels, vertical field of view
+    `fov_deg`, f = H / (2 tan(fov/2)), principal point at the image centre. Every K opdsynth writes is this."""
+    f = height_px / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
+    return np.array([[f, 0.0, width_px / 2.0], [0.0, f, height_px / 2.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,6 @@ from pycocotools import mask as mask_utils
 from opdsynth.assets.manifest import SPLITS
 from opdsynth.dataset.obj_info import load_obj_info
 from opdsynth.dataset.reader import (
-    CATEGORY_NAMES,
-    MOTION_TYPES,
     decode_mask,
     depth_path,
     extrinsic16,
@@ -34,9 +32,9 @@ from opdsynth.dataset.reader import (
     scene_of,
     segmentation_rle,
 )
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS
 from opdsynth.dataset.writer import DatasetPaths
 
-CATEGORY_IDS = tuple(CATEGORY_NAMES)
 MOTION_TOL = 1e-5  # metres / unit-vector components: camera-frame motion against the object frame's, mapped
 # the camera-frame motion keys of each flavour (opd: OpenGL camera, OPD's names; opdmulti: OpenCV, OPDMulti's)
 CAMERA_MOTION_KEYS = {
@@ -141,8 +139,8 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             if img is None:
                 problems.append(f"{where}: image_id {a.get('image_id')} does not exist")
                 continue
-            if a.get("category_id") not in CATEGORY_IDS:
-                problems.append(f"{where}: category_id {a.get('category_id')} not in {CATEGORY_IDS}")
+            if a.get("category_id") not in CATEGORY_NAMES:
+                problems.append(f"{where}: category_id {a.get('category_id')} not in {tuple(CATEGORY_NAMES)}")
             seg = a.get("segmentation")
             try:
                 if isinstance(seg, list):
@@ -154,8 +152,8 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             except (ValueError, TypeError, KeyError) as e:
                 problems.append(f"{where}: segmentation does not decode ({e})")
             m = a.get("motion", {})
-            if m.get("type") not in MOTION_TYPES:
-                problems.append(f"{where}: motion.type {m.get('type')!r} not in {tuple(MOTION_TYPES)}")
+            if m.get("type") not in MOTION_TYPE_IDS:
+                problems.append(f"{where}: motion.type {m.get('type')!r} not in {tuple(MOTION_TYPE_IDS)}")
             for key in (*CAMERA_MOTION_KEYS[flavour_of(img)], "axis_obj", "origin_obj"):
                 if not _finite3(m.get(key)):
                     problems.append(f"{where}: motion.{key} is not 3 finite numbers")

@@ -18,7 +18,6 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from opdsynth.dataset.reader import (
-    CATEGORY_NAMES,
     R_gl_cam,
     SplitData,
     decode_mask,
@@ -29,6 +28,7 @@ from opdsynth.dataset.reader import (
     model_id_of,
     motion_cam,
 )
+from opdsynth.dataset.records import CATEGORY_NAMES
 from opdsynth.inspect.charts import LABEL_COLOURS
 
 GT_AXIS_COLOUR = (255, 220, 0)

@@ -22,7 +22,7 @@ from opdsynth.inspect.charts import FORMATS as CHART_FORMATS
 from opdsynth.inspect.charts import LABEL_COLOURS
 from opdsynth.inspect.scene_stats import SceneCounter, scenes_chart, scenes_markdown
 
-MOTION_TYPES = ("translation", "rotation")  # the order of the motion columns
+MOTION_COLUMNS = ("translation", "rotation")  # the order of the motion columns
 COMPOSITION_ORDER = ("door", "drawer", "lid")  # the paper's icon order
 TOP_COMPOSITIONS = 15
 LEGEND_COLUMNS = 4
@@ -117,7 +117,7 @@ def dataset_stats(root: Path) -> DatasetStats:
         part_types[split] = {
             "parts": {k: len(parts[k]) for k in PART_LABELS},
             "part_images": {k: part_images[k] for k in PART_LABELS},
-            "motion_images": {k: motion_images[k] for k in MOTION_TYPES},
+            "motion_images": {k: motion_images[k] for k in MOTION_COLUMNS},
             "annotations": {k: annotations[k] for k in PART_LABELS},
         }
         split_totals[split] = {
@@ -131,7 +131,7 @@ def dataset_stats(root: Path) -> DatasetStats:
         for group, keys in (
             ("parts", PART_LABELS),
             ("part_images", PART_LABELS),
-            ("motion_images", MOTION_TYPES),
+            ("motion_images", MOTION_COLUMNS),
             ("annotations", PART_LABELS),
         )
     }
@@ -209,7 +209,7 @@ def stats_markdown(stats: DatasetStats) -> str:
         "split",
         *(f"parts {k}" for k in PART_LABELS),
         *(f"part images {k}" for k in PART_LABELS),
-        *(f"motion images {k}" for k in MOTION_TYPES),
+        *(f"motion images {k}" for k in MOTION_COLUMNS),
     ]
     rows = []
     for s in cols:
@@ -219,7 +219,7 @@ def stats_markdown(stats: DatasetStats) -> str:
                 f"**{s}**" if s == "total" else s,
                 *(p["parts"][k] for k in PART_LABELS),
                 *(p["part_images"][k] for k in PART_LABELS),
-                *(p["motion_images"][k] for k in MOTION_TYPES),
+                *(p["motion_images"][k] for k in MOTION_COLUMNS),
             ]
         )
     lines += _table(header, rows)

@@ -17,7 +17,6 @@ import numpy as np
 import torch
 
 from opdsynth.dataset.reader import (
-    MOTION_TYPES,
     annotation_path,
     check_input,
     decode_mask,
@@ -29,6 +28,7 @@ from opdsynth.dataset.reader import (
     motion_cam,
     read_channels,
 )
+from opdsynth.dataset.records import MOTION_TYPE_IDS
 
 
 @dataclass(frozen=True)
@@ -150,12 +150,12 @@ def build_target(info: dict[str, Any], anns: list[dict[str, Any]]) -> dict[str, 
     types, axes, origins, closed = [], [], [], []
     for a in anns:
         motion = a.get("motion")
-        if motion is None or motion.get("type") not in MOTION_TYPES:
+        if motion is None or motion.get("type") not in MOTION_TYPE_IDS:
             raise ValueError(
                 f"annotation {a.get('id')} of image {info['file_name']}: motion.type must be one of "
-                f"{list(MOTION_TYPES)}, got {None if motion is None else motion.get('type')!r}"
+                f"{list(MOTION_TYPE_IDS)}, got {None if motion is None else motion.get('type')!r}"
             )
-        types.append(MOTION_TYPES[motion["type"]])
+        types.append(MOTION_TYPE_IDS[motion["type"]])
         axis, origin = motion_cam(motion)  # OPD's current_* or OPDMulti's axis/origin
         axes.append(axis)
         origins.append(origin)

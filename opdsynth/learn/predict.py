@@ -21,14 +21,8 @@ import torch
 from PIL import Image, ImageDraw
 from pycocotools import mask as mask_utils
 
-from opdsynth.dataset.reader import (
-    CATEGORY_NAMES,
-    MOTION_TYPE_NAMES,
-    decode_mask,
-    intrinsic_matrix,
-    project_points_cam,
-    read_channels,
-)
+from opdsynth.dataset.reader import decode_mask, intrinsic_matrix, project_points_cam, read_channels
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_NAMES
 from opdsynth.learn.configs import PredictConfig, PredictImageConfig
 from opdsynth.learn.data import ImagesOf, OpdDataset, default_num_workers
 from opdsynth.learn.model.frames import matrix_from_vector12

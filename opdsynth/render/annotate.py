@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from opdsynth.dataset.records import CATEGORY_IDS, MOTION_TYPES, MotionRecord, PartAnnotation
+from opdsynth.dataset.records import CATEGORY_IDS, MOTION_TYPE_OF_JOINT, MotionRecord, PartAnnotation
 
 
 def _t3(v) -> tuple[float, float, float]:
@@ -121,7 +121,7 @@ def build_motion(
     return MotionRecord(
         part_id=part.part_id,
         label=label,
-        type=MOTION_TYPES[part.joint_type],
+        type=MOTION_TYPE_OF_JOINT[part.joint_type],
         axis_cam=_t3(direction_cam(T_world_cam, axis_obj)),
         origin_cam=_t3(point_cam(T_world_cam, origin_obj)),
         initial_axis_cam=_t3(direction_cam(T_world_cam, initial_axis_obj)),

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from opdsynth.assets.manifest import ObjectRecord
+from opdsynth.dataset import records
 from opdsynth.render.randomize import RandomizeConfig
 from opdsynth.render.seeds import object_rng
 
@@ -133,8 +134,8 @@ def look_at_T_world_cam(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 
 def intrinsic_K(size: int, fov_deg: float) -> np.ndarray:
-    f = size / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
-    return np.array([[f, 0.0, size / 2.0], [0.0, f, size / 2.0], [0.0, 0.0, 1.0]])
+    """K of the square render camera (records.intrinsic_K)."""
+    return records.intrinsic_K(size, size, fov_deg)
 
 
 def sample_view(rng: np.random.Generator, index: int, center_obj, max_side_m: float) -> ViewSpec:

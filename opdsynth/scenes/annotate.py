@@ -8,20 +8,9 @@ import numpy as np
 
 from opdsynth.render.annotate import annotate_part, build_motion
 from opdsynth.render.joints import scaled_part
-from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.flavours import object_key
-from opdsynth.scenes.plan import (
-    PlacedObject,
-    SceneConfig,
-    ScenePlan,
-    SceneState,
-)
+from opdsynth.scenes.records import PlacedObject, SceneConfig, ScenePlan, SceneState
 from opdsynth.scenes.sapien_scene import SceneFrame, SceneRenderer
-
-
-def intrinsic_K_of(camera: CameraSpec) -> np.ndarray:
-    f = camera.focal_px
-    return np.array([[f, 0.0, camera.width / 2.0], [0.0, f, camera.height / 2.0], [0.0, 0.0, 1.0]])
 
 
 def _obj_frame(obj: PlacedObject, pose) -> tuple[np.ndarray, np.ndarray]:

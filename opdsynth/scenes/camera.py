@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from opdsynth.dataset.records import intrinsic_K
+
 
 @dataclass(frozen=True)
 class CameraSpec:
@@ -16,7 +18,7 @@ class CameraSpec:
 
     @property
     def focal_px(self) -> float:
-        return self.height / (2.0 * math.tan(math.radians(self.fov_deg) / 2.0))
+        return float(intrinsic_K(self.height, self.width, self.fov_deg)[0, 0])
 
 
 # OPDMulti's frames are 256 x 192 with fx = fy = 213.77 (its data/README.md): 48.4 by 61.7 degrees

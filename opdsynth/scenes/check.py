@@ -27,7 +27,8 @@ from opdsynth.dataset.reader import (
 )
 from opdsynth.render.plan import LightSpec
 from opdsynth.scenes.camera import CameraSpec
-from opdsynth.scenes.plan import (
+from opdsynth.scenes.placement import floor_box
+from opdsynth.scenes.records import (
     Distractor,
     ObjectState,
     PlacedObject,
@@ -36,7 +37,6 @@ from opdsynth.scenes.plan import (
     SceneState,
     SupportBox,
     Wall,
-    floor_box,
 )
 
 GREY = (0.7, 0.7, 0.7)

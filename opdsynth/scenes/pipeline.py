@@ -21,17 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from opdsynth.dataset.obj_info import write_scene_obj_info
+from opdsynth.dataset.records import intrinsic_K
 from opdsynth.dataset.runs import shard_record
 from opdsynth.dataset.writer import DatasetPaths, annotation_record, image_record
 from opdsynth.render.image_layers import ImageLayers, image_randomization, write_image
 from opdsynth.render.joints import check_limits
-from opdsynth.scenes.annotate import intrinsic_K_of
 from opdsynth.scenes.flavours import ObjectInfo, T_obj_cam, flavour_writer, object_key
-from opdsynth.scenes.plan import (
-    SceneConfig,
-    ScenePlan,
-    SceneState,
-)
+from opdsynth.scenes.records import SceneConfig, ScenePlan, SceneState
 from opdsynth.scenes.room_look import room_look_record
 from opdsynth.scenes.sapien_scene import SceneRenderer
 from opdsynth.scenes.shots import (
@@ -178,7 +174,7 @@ def render_scene(
     for obj in plan.objects:
         check_limits(renderer.qlimits(obj.instance), obj.record, obj.scale)
     joints = [(o.instance, p.joint) for o in plan.objects for p in o.record.parts]
-    K = intrinsic_K_of(cam)
+    K = intrinsic_K(cam.height, cam.width, cam.fov_deg)
     layers = ImageLayers(scene_randomize(config), plan.seed, plan.scene_id, K, config.render.png_compression)
     diagonal = min((o.diagonal_m for o in plan.objects), default=1.0)
     initial, shots = shoot_state(renderer, plan, config, plan.states[0], joints, None)

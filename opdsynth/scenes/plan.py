@@ -25,22 +25,13 @@ from opdsynth.render.plan import LightSpec, look_at_T_world_cam
 from opdsynth.scenes.geometry import ObjectGeometry, boxes_overlap, inflate
 from opdsynth.scenes.placement import (
     draw_room,
-    floor_box,
     pick_objects,
     place_distractors,
     place_objects,
-    room_obstacles,
 )
 from opdsynth.scenes.records import (
-    FIRST_SCENE_ID,
-    FLAVOURS,
-    MIN_PART_FRAC,
-    STATE_KINDS,
     VIEW_INTENTS,
-    WALL_THICKNESS_M,
     Distractor,
-    ObjectState,
-    PartState,
     PlacedObject,
     RoomSpec,
     SceneConfig,
@@ -48,19 +39,10 @@ from opdsynth.scenes.records import (
     SceneState,
     SceneView,
     SupportBox,
-    Wall,
     _matrix,
     scene_rng,
 )
-from opdsynth.scenes.states import acceptable, clamp_openness, closed_state, draw_state, opened, scaled_value
-
-__all__ = [  # what callers import from here: the records and placement as well as the planning
-    "FIRST_SCENE_ID", "FLAVOURS", "MIN_PART_FRAC", "STATE_KINDS", "VIEW_INTENTS", "WALL_THICKNESS_M",
-    "Distractor", "ObjectState", "PartState", "PlacedObject", "RoomSpec", "SceneConfig", "ScenePlan", "SceneState",
-    "SceneView", "SupportBox", "Wall", "clamp_openness", "draw_light", "draw_open_state", "draw_room",
-    "draw_state", "draw_view", "floor_box", "pick_objects", "place_distractors", "place_objects", "plan_scene",
-    "room_obstacles", "scaled_value", "scene_rng",
-]  # fmt: skip
+from opdsynth.scenes.states import acceptable, closed_state, draw_state, opened
 
 # ---- cameras ------------------------------------------------------------------------------------------------
 

@@ -15,12 +15,12 @@ import numpy as np
 
 from opdsynth.assets.manifest import ObjectRecord
 from opdsynth.assets.procedural.distractors import BoxPiece
+from opdsynth.dataset.records import FLAVOURS
 from opdsynth.render.plan import LightSpec, RenderConfig
 from opdsynth.render.seeds import object_rng
 from opdsynth.scenes.camera import CAMERAS, OPDMULTI_CAMERA, CameraSpec
 
 STATE_KINDS = ("closed", "one open", "several open")
-FLAVOURS = ("opd", "opdmulti")  # what the files are written for: OPD's loader, or OPDMulti's (scenes/flavours.py)
 MIN_PART_FRAC = {"opd": 0.005, "opdmulti": 0.05}  # default share of the image a part needs, per flavour
 VIEW_INTENTS = ("objects", "empty")
 DISTRACTOR_PLACES = ("wall", "interior")  # back to a wall like the objects, or free-standing in the room

@@ -33,7 +33,7 @@ from opdsynth.render.sapien_renderer import (
 )
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.geometry import box_room
-from opdsynth.scenes.plan import ScenePlan, SceneState
+from opdsynth.scenes.records import ScenePlan, SceneState
 from opdsynth.scenes.room_look import RoomLook, Surface, draw_room_look
 from opdsynth.scenes.states import held_values
 

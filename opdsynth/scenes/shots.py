@@ -14,13 +14,8 @@ from opdsynth.render.looks import draw_looks, set_looks
 from opdsynth.scenes.annotate import annotate_view
 from opdsynth.scenes.flavours import frame_name
 from opdsynth.scenes.geometry import object_geometry
-from opdsynth.scenes.plan import (
-    SceneConfig,
-    ScenePlan,
-    SceneState,
-    SceneView,
-    draw_open_state,
-)
+from opdsynth.scenes.plan import draw_open_state
+from opdsynth.scenes.records import SceneConfig, ScenePlan, SceneState, SceneView
 from opdsynth.scenes.sapien_scene import SceneFrame, SceneRenderer
 from opdsynth.scenes.states import acceptable, opened
 

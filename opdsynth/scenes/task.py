@@ -20,8 +20,8 @@ from opdsynth.render.plan import RenderConfig
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.geometry import ObjectGeometry
 from opdsynth.scenes.pipeline import SCENE_LABEL, render_scene
-from opdsynth.scenes.plan import ScenePlan, plan_scene
-from opdsynth.scenes.records import SCENE_RENDER_READS, SceneConfig
+from opdsynth.scenes.plan import plan_scene
+from opdsynth.scenes.records import SCENE_RENDER_READS, SceneConfig, ScenePlan
 
 
 def pool_hash(records: Sequence[ObjectRecord], geometry: dict[int, ObjectGeometry]) -> str:

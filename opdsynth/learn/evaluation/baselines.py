@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPES, extrinsic_matrix, motion_cam
+from opdsynth.dataset.reader import extrinsic_matrix, motion_cam
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS
 from opdsynth.learn.evaluation.ground_truth import GroundTruth
 
 BASELINES = ("randmot", "mostfreq")
@@ -147,7 +148,7 @@ def mostfreq(detections: list[dict[str, Any]], gt: GroundTruth, stats: MotionSta
 
 def randmot(detections: list[dict[str, Any]], gt: GroundTruth, rng: np.random.Generator) -> list[dict[str, Any]]:
     categories = sorted(CATEGORY_NAMES)
-    types = sorted(MOTION_TYPES)
+    types = sorted(MOTION_TYPE_IDS)
     out = []
     for det in detections:
         out.append(

@@ -26,7 +26,8 @@ import numpy as np
 from pycocotools import mask as mask_utils
 from pycocotools.cocoeval import COCOeval
 
-from opdsynth.dataset.reader import CATEGORY_NAMES, MOTION_TYPE_NAMES, MOTION_TYPES, motion_cam, segmentation_rle
+from opdsynth.dataset.reader import motion_cam, segmentation_rle
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS, MOTION_TYPE_NAMES
 from opdsynth.learn.configs import EvalConfig
 from opdsynth.learn.evaluation.ground_truth import GroundTruth, check_predictions
 from opdsynth.learn.evaluation.metrics import (
@@ -39,7 +40,7 @@ from opdsynth.learn.evaluation.metrics import (
 
 PART_METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO")
 MOTION_METRICS = ("MDet", "MDet+MA", "MDet+MAO")
-TRANSLATION = MOTION_TYPES["translation"]
+TRANSLATION = MOTION_TYPE_IDS["translation"]
 
 
 @dataclass
@@ -96,12 +97,12 @@ def match_predictions(
                 rows["group"].append(g)
                 rows["score"].append(float(d["score"]))
                 rows["matched"].append(m >= 0)
-                rows["pred_type"].append(MOTION_TYPES[d["motion"]["type"]])
+                rows["pred_type"].append(MOTION_TYPE_IDS[d["motion"]["type"]])
                 rows["pred_axis"].append(d["motion"]["axis"])
                 rows["pred_origin"].append(d["motion"]["origin"])
                 a = g_anns[m]["motion"] if m >= 0 else None
                 axis, origin = motion_cam(a) if a else ([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
-                rows["gt_type"].append(MOTION_TYPES[a["type"]] if a else -1)
+                rows["gt_type"].append(MOTION_TYPE_IDS[a["type"]] if a else -1)
                 rows["gt_axis"].append(axis)
                 rows["gt_origin"].append(origin)
                 rows["diag"].append(gt.part_diagonal(g_anns[m]) if a else 1.0)
@@ -128,7 +129,7 @@ def match_predictions(
         origin_ok=origin_ok,
         axis_err=axis_err,
         origin_err=origin_err,
-        gt_rotation=matched & (gt_type == MOTION_TYPES["rotation"]),
+        gt_rotation=matched & (gt_type == MOTION_TYPE_IDS["rotation"]),
         num_gt=dict(num_gt),
     )
 
@@ -180,7 +181,11 @@ def evaluate_predictions(
         CATEGORY_NAMES,
     )
     motion = match_predictions(
-        gt, preds, lambda a: MOTION_TYPES[a["motion"]["type"]], lambda d: MOTION_TYPES[d["motion"]["type"]], config
+        gt,
+        preds,
+        lambda a: MOTION_TYPE_IDS[a["motion"]["type"]],
+        lambda d: MOTION_TYPE_IDS[d["motion"]["type"]],
+        config,
     )
     motion_aps = _aps(
         motion,

@@ -15,7 +15,6 @@ from pycocotools.coco import COCO
 
 from opdsynth.dataset.obj_info import load_obj_info
 from opdsynth.dataset.reader import (
-    MOTION_TYPES,
     annotation_path,
     coco_from_dict,
     load_coco,
@@ -23,6 +22,7 @@ from opdsynth.dataset.reader import (
     model_id_of,
     object_key_of,
 )
+from opdsynth.dataset.records import MOTION_TYPE_IDS
 
 
 class GroundTruth:
@@ -111,9 +111,9 @@ def check_predictions(predictions: Iterable[dict[str, Any]], gt: GroundTruth) ->
         if p["image_id"] not in known:
             raise ValueError(f"prediction {i}: image_id {p['image_id']} is not an image of the ground truth")
         m = p["motion"]
-        if m.get("type") not in MOTION_TYPES:
+        if m.get("type") not in MOTION_TYPE_IDS:
             raise ValueError(
-                f"prediction {i}: motion.type must be one of {list(MOTION_TYPES)}, got {m.get('type')!r}"
+                f"prediction {i}: motion.type must be one of {list(MOTION_TYPE_IDS)}, got {m.get('type')!r}"
             )
         if np.shape(m.get("axis")) != (3,) or np.shape(m.get("origin")) != (3,):
             raise ValueError(f"prediction {i}: motion.axis and motion.origin need 3 numbers each")
