@@ -7,14 +7,13 @@ N x H x W x 3, `{split}_filenames` (basenames), `depth_images` float32 N x H x W
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from opdsynth.assets.manifest import SPLITS
-from opdsynth.dataset.reader import depth_path
+from opdsynth.dataset.reader import depth_path, read_annotations
 from opdsynth.dataset.writer import DatasetPaths
 
 
@@ -51,7 +50,7 @@ def export_h5(root: Path) -> list[Path]:
     written = []
     depth_names, depth_files = [], []
     for split in SPLITS:
-        coco = json.loads(paths.annotations(split).read_text())
+        coco = read_annotations(paths.annotations(split))
         names = [img["file_name"] for img in coco["images"]]
         if not names:
             continue

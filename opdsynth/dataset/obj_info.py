@@ -2,7 +2,8 @@
 
 A scene writes its entries to `obj_info/<scene_id>.json` before its shard (the shard, written last, marks the scene
 complete); `merge_obj_info` streams the entries of every scene that has a shard into `obj_info.json`, in shard
-order, without holding them all. Datasets of single objects have no `obj_info/` and get no file.
+order, without holding them all. Datasets of single objects have no `obj_info/` and get no file. The reader
+(reader.load_obj_info) reads it back.
 """
 
 from __future__ import annotations
@@ -47,14 +48,3 @@ def merge_obj_info(root: Path | str) -> int | None:
                 count += 1
         f.write("}\n")
     return count
-
-
-def load_obj_info(root: Path | str) -> dict[str, dict[str, Any]] | None:
-    """obj_info.json of a dataset, or None when it has none (a dataset of single objects)."""
-    path = obj_info_path(root)
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path} is corrupt ({e}); run `opdsynth merge {Path(root)}` to rebuild it") from None

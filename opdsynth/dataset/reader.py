@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,9 @@ from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 
 from opdsynth.assets.manifest import PART_LABELS, SPLITS
-from opdsynth.dataset.records import CATEGORY_NAMES, intrinsic_K
+from opdsynth.dataset.obj_info import obj_info_path
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS, intrinsic_K
+from opdsynth.dataset.scene_block import SceneBlock, parse_scene_block
 from opdsynth.dataset.writer import DatasetPaths
 
 INPUT_CHANNELS = {"rgb": 3, "depth": 1, "rgbd": 4}
@@ -99,7 +102,7 @@ def read_annotations(path: Path) -> dict[str, Any]:
             f"annotation file not found: {path}; {path.parent.parent} has {have or 'no annotation files'}"
         ) from None
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not JSON: {e}") from None
+        raise ValueError(f"annotation file {path}: corrupt JSON ({e})") from None
 
 
 def load_coco(path: Path) -> COCO:
@@ -141,11 +144,34 @@ def load_split(root: Path, split: str) -> SplitData:
     return SplitData(root, split, images, {k: tuple(v) for k, v in by_image.items()})
 
 
+def _read_json(path: Path, what: str, hint: str = "") -> Any:
+    """The JSON of one file of the dataset; a missing file raises FileNotFoundError and a corrupt one ValueError,
+    both naming the file (`hint`: how to get or rebuild it)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{what} not found: {path}{hint}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{what} {path}: corrupt JSON ({e}){hint}") from None
+
+
 def load_model_attributes(data_dir: Path) -> dict[str, dict[str, Any]]:
-    path = model_attr_path(data_dir)
+    """urdf-attr.json: model id (as a string) -> the model's attributes (its all-closed `diameter`, ...)."""
+    return _read_json(model_attr_path(data_dir), "model attributes", " (urdf-attr.json, needed for diagonals)")
+
+
+def load_obj_info(data_dir: Path) -> dict[str, dict[str, Any]] | None:
+    """obj_info.json of a dataset (`object_key` -> object_pose, diagonal, bounds), or None when it has none (a
+    dataset of single objects)."""
+    path = obj_info_path(data_dir)
     if not path.is_file():
-        raise FileNotFoundError(f"model attributes not found: {path} (urdf-attr.json, needed for diagonals)")
-    return json.loads(path.read_text())
+        return None
+    return _read_json(path, "object info", f"; run `opdsynth merge {Path(data_dir)}` to rebuild it")
+
+
+def load_report(data_dir: Path) -> dict[str, Any]:
+    """report.json, the run's report (the batch layer writes it; docs/dataset_format.md "report.json")."""
+    return _read_json(DatasetPaths(Path(data_dir)).report, "run report")
 
 
 # ---- an image record ---------------------------------------------------------------------------------------------
@@ -295,9 +321,11 @@ def label_of(annotation: dict[str, Any]) -> str:
 # ---- scene fields ------------------------------------------------------------------------------------------------
 
 
-def scene_of(image: dict[str, Any]) -> dict[str, Any] | None:
-    """`opdsynth.scene` of a scene image (room, supports, objects); None for an image of one object."""
-    return (image.get("opdsynth") or {}).get("scene")
+def scene_of(image: dict[str, Any]) -> SceneBlock | None:
+    """The typed `opdsynth.scene` block of a scene image (room, supports, distractors, objects:
+    dataset/scene_block.py); None for an image of one object. A bad block raises naming the image and the field."""
+    scene = (image.get("opdsynth") or {}).get("scene")
+    return None if scene is None else parse_scene_block(scene, f"image {image.get('file_name')!r}")
 
 
 def scene_id_of(image: dict[str, Any]) -> int | None:
@@ -310,7 +338,7 @@ def scene_objects(image: dict[str, Any]) -> dict[int, tuple[int, str]] | None:
     scene = scene_of(image)
     if scene is None:
         return None
-    return {int(o["instance"]): (int(o["model_id"]), o["category"]) for o in scene["objects"]}
+    return {o.instance: (o.model_id, o.category) for o in scene.objects}
 
 
 def instance_of(annotation: dict[str, Any]) -> int | None:
@@ -326,3 +354,48 @@ def object_key_of(annotation: dict[str, Any]) -> str | None:
 def visible_fraction_of(annotation: dict[str, Any]) -> float | None:
     """Visible pixels over the pixels of the part with its object alone; None outside scenes."""
     return float(annotation["visible_fraction"]) if "visible_fraction" in annotation else None
+
+
+# ---- predictions -------------------------------------------------------------------------------------------------
+
+PREDICTION_KEYS = ("image_id", "category_id", "score", "segmentation", "motion")
+
+
+def check_prediction(record: Any, where: str) -> dict[str, Any]:
+    """One prediction record (what `opdsynth predict` writes: docs/dataset_format.md "Predictions"), returned as
+    it is; raises a ValueError that starts with `where` and names the bad field."""
+    if not isinstance(record, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(record).__name__}")
+    missing = [k for k in PREDICTION_KEYS if k not in record]
+    if missing:
+        raise ValueError(f"{where} lacks {missing}")
+    image_id = record["image_id"]
+    if isinstance(image_id, bool) or not isinstance(image_id, int):
+        raise ValueError(f"{where}: image_id {image_id!r} is not an integer")
+    if record["category_id"] not in CATEGORY_NAMES:
+        raise ValueError(f"{where}: category_id {record['category_id']!r} not in {tuple(CATEGORY_NAMES)}")
+    score = record["score"]
+    if isinstance(score, bool) or not isinstance(score, (int, float)) or not math.isfinite(score):
+        raise ValueError(f"{where}: score {score!r} is not a finite number")
+    m = record["motion"]
+    if not isinstance(m, dict):
+        raise ValueError(f"{where}: motion is {type(m).__name__}, expected a JSON object")
+    if m.get("type") not in MOTION_TYPE_IDS:
+        raise ValueError(f"{where}: motion.type must be one of {list(MOTION_TYPE_IDS)}, got {m.get('type')!r}")
+    if np.shape(m.get("axis")) != (3,) or np.shape(m.get("origin")) != (3,):
+        raise ValueError(f"{where}: motion.axis and motion.origin need 3 numbers each")
+    return record
+
+
+def load_predictions(path: Path) -> list[dict[str, Any]]:
+    """A prediction file: a JSON list of prediction records, each checked (check_prediction); the errors name the
+    file, the record and the field."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"prediction file {path}: is a folder")
+    records = _read_json(path, "prediction file")
+    if not isinstance(records, list):
+        raise ValueError(
+            f"prediction file {path}: expected a JSON list of prediction records, got {type(records).__name__}"
+        )
+    return [check_prediction(r, f"prediction file {path}: prediction {i}") for i, r in enumerate(records)]

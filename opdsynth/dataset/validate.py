@@ -9,7 +9,6 @@ onto the object frame and the object's diagonal, and no PartNet-Mobility model i
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 from pathlib import Path
 
@@ -18,7 +17,6 @@ from PIL import Image
 from pycocotools import mask as mask_utils
 
 from opdsynth.assets.manifest import SPLITS
-from opdsynth.dataset.obj_info import load_obj_info
 from opdsynth.dataset.reader import (
     decode_mask,
     depth_path,
@@ -27,12 +25,17 @@ from opdsynth.dataset.reader import (
     flavour_of,
     image_files,
     instance_of,
+    load_model_attributes,
+    load_obj_info,
+    load_report,
     model_id_of,
     object_key_of,
+    read_annotations,
     scene_of,
     segmentation_rle,
 )
 from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS
+from opdsynth.dataset.scene_block import SceneBlock
 from opdsynth.dataset.writer import DatasetPaths
 
 MOTION_TOL = 1e-5  # metres / unit-vector components: camera-frame motion against the object frame's, mapped
@@ -72,9 +75,9 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
     listed: set[Path] = set()  # every image and depth file an annotation file lists
     obj_info: dict | None = None  # read at the first split with scene images
     attrs = {}
-    if paths.urdf_attr.is_file():
-        attrs = json.loads(paths.urdf_attr.read_text())
-    else:
+    try:
+        attrs = load_model_attributes(paths.root)
+    except FileNotFoundError:
         problems.append(f"{paths.urdf_attr}: missing")
     for split in SPLITS:
         ann_path = paths.annotations(split)
@@ -82,9 +85,9 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
             problems.append(f"{ann_path}: missing")
             continue
         try:
-            coco = json.loads(ann_path.read_text())
-        except json.JSONDecodeError as e:
-            problems.append(f"{ann_path}: corrupt JSON ({e})")
+            coco = read_annotations(ann_path)
+        except ValueError as e:
+            problems.append(str(e))
             continue
         images = coco.get("images", [])
         ids = [img.get("id") for img in images]
@@ -159,13 +162,13 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
                     problems.append(f"{where}: motion.{key} is not 3 finite numbers")
                 elif "axis" in key and abs(float(np.linalg.norm(m[key])) - 1.0) > 1e-4:
                     problems.append(f"{where}: motion.{key} is not a unit vector")
-        scene_images = [img for img in images if scene_of(img) is not None]
+        scene_images = _scene_images(ann_path, images, problems)
         if scene_images:
             if obj_info is None:
                 obj_info = load_obj_info(paths.root) or {}
                 if not obj_info:
                     problems.append(f"{paths.root / 'obj_info.json'}: missing (scene data)")
-            models = {o["model_id"] for img in scene_images for o in img["opdsynth"]["scene"]["objects"]}
+            models = {o.model_id for _, scene in scene_images for o in scene.objects}
             check_scenes(ann_path, scene_images, coco.get("annotations", []), obj_info, problems)
         models_by_split[split] = models
         total_images += len(images)
@@ -178,7 +181,7 @@ def validate_dataset(root: Path, check_files: bool = True) -> tuple[bool, list[s
     if check_files and all(paths.annotations(split).is_file() for split in SPLITS):  # else: not merged yet
         problems += unlisted_files(paths.root, listed)
     if paths.report.is_file():
-        report = json.loads(paths.report.read_text())
+        report = load_report(paths.root)
         if report.get("images") != total_images:
             problems.append(
                 f"report.json counts {report.get('images')} images, the annotation files {total_images}"
@@ -211,15 +214,34 @@ def _close(a, b) -> bool:
     return bool(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))) <= MOTION_TOL)
 
 
+def _scene_images(ann_path: Path, images: list[dict], problems: list[str]) -> list[tuple[dict, SceneBlock]]:
+    """The scene images of a split with their scene blocks; a block that does not read is a problem."""
+    out = []
+    for img in images:
+        try:
+            scene = scene_of(img)
+        except ValueError as e:
+            problems.append(f"{ann_path}: {e}")
+            continue
+        if scene is not None:
+            out.append((img, scene))
+    return out
+
+
 def check_scenes(
-    ann_path: Path, images: list[dict], annotations: list[dict], obj_info: dict, problems: list
+    ann_path: Path,
+    images: list[tuple[dict, SceneBlock]],
+    annotations: list[dict],
+    obj_info: dict,
+    problems: list,
 ) -> None:
-    """The checks of scene images (see the module's docstring); appends to `problems`."""
+    """The checks of scene images, each with its scene block (see the module's docstring); appends to
+    `problems`."""
     by_image: dict[int, list[dict]] = {}
     for a in annotations:
         by_image.setdefault(a.get("image_id"), []).append(a)
-    for img in images:
-        objects = {o["instance"]: o for o in scene_of(img)["objects"]}
+    for img, scene in images:
+        objects = {o.instance: o for o in scene.objects}
         flavour = flavour_of(img)
         T_room_cam = extrinsic_matrix(img)  # its motion's camera
         union = None
@@ -235,7 +257,7 @@ def check_scenes(
             if not (a.get("area") == n == m.get("pixel_count")):
                 problems.append(f"{where}: area {a.get('area')}, pixel_count {m.get('pixel_count')}, mask {n} px")
             obj = objects.get(instance_of(a))
-            if obj is None or obj["model_id"] != a.get("model_id"):
+            if obj is None or obj.model_id != a.get("model_id"):
                 problems.append(
                     f"{where}: instance {a.get('instance_id')} / model {a.get('model_id')} not in the scene"
                 )
@@ -243,7 +265,7 @@ def check_scenes(
             axis_key, origin_key = CAMERA_MOTION_KEYS[flavour][:2]
             if not (_finite3(m.get(axis_key)) and _finite3(m.get(origin_key))):
                 continue  # reported by the format checks
-            T_cam_obj = np.linalg.inv(T_room_cam) @ np.reshape(obj["pose_room"], (4, 4)).T
+            T_cam_obj = np.linalg.inv(T_room_cam) @ obj.T_room_obj()
             R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
             if not (_close(R @ m["axis_obj"], m[axis_key]) and _close(R @ m["origin_obj"] + t, m[origin_key])):
                 problems.append(
@@ -256,8 +278,8 @@ def check_scenes(
             T = np.reshape(np.asarray(info["object_pose"], float), (4, 4)).T  # as OPDMulti's mapper applies it
             if not (_close(T[:3, :3] @ m[axis_key], m["axis_obj"]) and _close(T[:3, :3] @ m[origin_key] + T[:3, 3], m["origin_obj"])):  # fmt: skip
                 problems.append(f"{where}: obj_info object_pose does not map the motion onto the object frame")
-            if abs(float(info["diagonal"]) - float(obj["diagonal"])) > 1e-9:
-                problems.append(f"{where}: obj_info diagonal {info['diagonal']}, the scene says {obj['diagonal']}")
+            if abs(float(info["diagonal"]) - obj.diagonal_m) > 1e-9:
+                problems.append(f"{where}: obj_info diagonal {info['diagonal']}, the scene says {obj.diagonal_m}")
         if union is not None and union.max() > 1:
             problems.append(
                 f"{ann_path}: image {img.get('file_name')}: masks overlap ({int((union > 1).sum())} px)"

@@ -7,7 +7,6 @@ arrow is green within 5 degrees of the matched truth, orange within 10, red beyo
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -24,6 +23,7 @@ from opdsynth.dataset.reader import (
     depth_path,
     intrinsic_matrix,
     label_of,
+    load_predictions,
     load_split,
     model_id_of,
     motion_cam,
@@ -209,21 +209,11 @@ def gt_parts(data: SplitData, image: dict) -> list[DrawnPart]:
     return out
 
 
-def load_predictions(path: Path) -> dict[int, list[dict]]:
-    """A JSON list of prediction records, grouped by image_id."""
-    path = Path(path)
-    try:
-        records = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"predictions {path}: cannot read: {e}") from None
-    if not isinstance(records, list):
-        raise ValueError(f"predictions {path}: expected a JSON list of records, got {type(records).__name__}")
+def predictions_by_image(path: Path) -> dict[int, list[dict]]:
+    """The records of a prediction file (reader.load_predictions), grouped by image_id."""
     out: dict[int, list[dict]] = defaultdict(list)
-    for i, r in enumerate(records):
-        missing = [k for k in ("image_id", "category_id", "score", "segmentation", "motion") if k not in r]
-        if missing:
-            raise ValueError(f"predictions {path}: record {i} lacks {missing}")
-        out[int(r["image_id"])].append(r)
+    for r in load_predictions(path):
+        out[r["image_id"]].append(r)
     return dict(out)
 
 
@@ -404,7 +394,7 @@ def make_preview(cfg: PreviewConfig) -> tuple[Image.Image, PreviewResult]:
     if cfg.tile < 64:
         raise ValueError(f"tile {cfg.tile}: must be >= 64 pixels")
     data = load_split(cfg.root, cfg.split)
-    preds = load_predictions(cfg.predictions) if cfg.predictions else None
+    preds = predictions_by_image(cfg.predictions) if cfg.predictions else None
     chosen = select_images(data, cfg.n, cfg.seed)
     if not chosen:
         raise ValueError(f"{cfg.root}: split {cfg.split!r} has no image with an annotation")

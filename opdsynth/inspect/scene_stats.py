@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from opdsynth.dataset.reader import instance_of, scene_objects, visible_fraction_of
+from opdsynth.dataset.reader import instance_of, scene_of, visible_fraction_of
 
 VISIBLE_BINS = 10  # visible_fraction histogram over [0, 1]
 OPENNESS_BINS = 10  # openness histogram of the open parts over (0, 1]
@@ -33,16 +33,16 @@ class SceneCounter:
         self.rgb: Counter = Counter()  # rgb_sha256 -> images
 
     def add(self, image: dict, annotations: list[dict]) -> None:
-        objects = scene_objects(image)
-        assert objects is not None, image["id"]
-        self.in_scene[len(objects)] += 1
+        scene = scene_of(image)
+        assert scene is not None, image["id"]
+        self.in_scene[len(scene.objects)] += 1
         self.with_parts[len({instance_of(a) for a in annotations})] += 1
         self.visible += [v for a in annotations if (v := visible_fraction_of(a)) is not None]
         self.openness += [
             0.0 if a["motion"].get("isClosed") else float(a["motion"]["openness"]) for a in annotations
         ]
         meta = image["opdsynth"]
-        self.draws.setdefault(int(meta["scene"]["scene_id"]), meta["scene"].get("draws") or {})
+        self.draws.setdefault(scene.scene_id, dict(scene.draws))
         if "rgb_sha256" in meta:
             self.rgb[meta["rgb_sha256"]] += 1
 

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from opdsynth.dataset.reader import load_predictions
 from opdsynth.learn.configs import EvaluateConfig
 from opdsynth.learn.evaluation.baselines import BASELINES, gt_detections, run_baseline
 from opdsynth.learn.evaluation.evaluator import evaluate_predictions
@@ -36,16 +37,8 @@ def run_evaluation(config: EvaluateConfig, progress: Callable[[int, int], None] 
         )
         source = f"checkpoint {config.checkpoint}"
     elif config.predictions is not None:
-        path = Path(config.predictions)
-        if not path.is_file():
-            raise FileNotFoundError(f"prediction file not found: {path}")
-        try:
-            preds = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"prediction file {path}: not valid JSON ({e})") from None
-        if not isinstance(preds, list):
-            raise ValueError(f"{path} must hold a JSON list of prediction records")
-        source = f"predictions {path}"
+        preds = load_predictions(config.predictions)
+        source = f"predictions {Path(config.predictions)}"
     elif config.baseline is not None:
         preds = gt_detections(gt)
         source = "ground-truth detections"

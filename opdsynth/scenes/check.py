@@ -8,14 +8,12 @@ files against the renderer whatever produced them.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from opdsynth.assets.manifest import SPLITS, ObjectRecord
-from opdsynth.assets.procedural.distractors import BoxPiece
 from opdsynth.dataset.reader import (
     T_world_cam_gl,
     decode_mask,
@@ -25,6 +23,7 @@ from opdsynth.dataset.reader import (
     object_key_of,
     scene_of,
 )
+from opdsynth.dataset.scene_block import SceneBlock, SceneDistractor
 from opdsynth.render.plan import LightSpec
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.placement import floor_box
@@ -42,51 +41,40 @@ from opdsynth.scenes.records import (
 GREY = (0.7, 0.7, 0.7)
 
 
-def _box(b) -> tuple:
-    return (tuple(float(v) for v in b[0]), tuple(float(v) for v in b[1]))
-
-
-def plan_of_record(scene: dict, records: Mapping[int, ObjectRecord]) -> ScenePlan:
+def plan_of_record(scene: SceneBlock, records: Mapping[int, ObjectRecord]) -> ScenePlan:
     """A ScenePlan that builds the scene an image's `opdsynth.scene` describes (state 0 = its joint values)."""
-    room = scene["room"]
-    walls = tuple(Wall(w["name"], tuple(w["normal"]), _box(w["box"]), GREY) for w in room["walls"])
-    size = tuple(room["size_m"])
+    room = scene.room
+    walls = tuple(Wall(w.name, w.normal_room, w.box_room, GREY) for w in room.walls)
     height = max(w.box_room[1][2] for w in walls)
-    spec = RoomSpec(room["layout"], size, height, walls, floor_box(room["layout"], size), GREY)
-    supports = tuple(SupportBox(s["name"], _box(s["box"]), GREY) for s in scene["supports"])
+    spec = RoomSpec(room.layout, room.size_m, height, walls, floor_box(room.layout, room.size_m), GREY)
+    supports = tuple(SupportBox(s.name, s.box_room, GREY) for s in scene.supports)
     objects, states = [], []
-    for o in scene["objects"]:
-        if o["model_id"] not in records:
-            raise KeyError(f"scene {scene['scene_id']}: object {o['model_id']} is not in the manifest")
-        T = np.reshape(o["pose_room"], (4, 4)).T
+    for o in scene.objects:
+        if o.model_id not in records:
+            raise KeyError(f"scene {scene.scene_id}: object {o.model_id} is not in the manifest")
         objects.append(
             PlacedObject(
-                o["instance"], records[o["model_id"]], o["scale"], 0.0, tuple(map(tuple, T)), o["wall"],
-                o["support"], _box(o["box_room"]), 0.0, o["diagonal"],
+                o.instance, records[o.model_id], o.scale, 0.0, tuple(map(tuple, o.T_room_obj())), o.wall,
+                o.support, o.box_room, 0.0, o.diagonal_m,
             )
         )  # fmt: skip
-        states.append(ObjectState(o["instance"], o["state_kind"], (), tuple(o["qpos"].items())))
+        states.append(ObjectState(o.instance, o.state_kind, (), o.qpos))
     light = LightSpec(0.5, ((0.0, 0.0, -1.0),), (1.0,))
     state = SceneState(0, tuple(states))
-    distractors = tuple(_distractor(d, records, scene["scene_id"]) for d in scene.get("distractors", ()))
+    distractors = tuple(_distractor(d, records, scene.scene_id) for d in scene.distractors)
     return ScenePlan(
-        scene["scene_id"], 0, scene["split"], spec, supports, tuple(objects), (state,), (), light,
+        scene.scene_id, 0, scene.split, spec, supports, tuple(objects), (state,), (), light,
         distractors=distractors,
     )  # fmt: skip
 
 
-def _distractor(d: dict, records: Mapping[int, ObjectRecord], scene_id: int) -> Distractor:
+def _distractor(d: SceneDistractor, records: Mapping[int, ObjectRecord], scene_id: int) -> Distractor:
     """A distractor as its scene record describes it (they hide parts, so the re-render needs them)."""
-    if d["model_id"] is not None and d["model_id"] not in records:
-        raise KeyError(f"scene {scene_id}: distractor {d['model_id']} is not in the manifest")
-    record = None if d["model_id"] is None else records[d["model_id"]]
-    pieces = tuple(BoxPiece(p["name"], tuple(p["lo_obj"]), tuple(p["hi_obj"]), tuple(p["color_rgb"])) for p in d["pieces"])  # fmt: skip
-    T = tuple(map(tuple, np.reshape(d["pose_room"], (4, 4)).T))
-    return Distractor(d["index"], d["kind"], record, pieces, d["scale"], 0.0, T, d["place"], d["wall"], _box(d["box_room"]))  # fmt: skip
-
-
-def _placed(o: dict) -> list:
-    return [o["instance"], o["model_id"], o["scale"], o["pose_room"]]
+    if d.model_id is not None and d.model_id not in records:
+        raise KeyError(f"scene {scene_id}: distractor {d.model_id} is not in the manifest")
+    record = None if d.model_id is None else records[d.model_id]
+    T = tuple(map(tuple, d.T_room_obj()))
+    return Distractor(d.index, d.kind, record, d.pieces, d.scale, 0.0, T, d.place, d.wall, d.box_room)
 
 
 def _camera_of(img: dict) -> CameraSpec:
@@ -120,7 +108,8 @@ def check_scene_renders(
                     renderers[cam] = SceneRenderer(RenderConfig(size=cam.height, fov_deg=cam.fov_deg), cam)
                 renderer = renderers[cam]
                 plan = plan_of_record(scene, records)
-                layout = (id(renderer), json.dumps([scene["room"], scene["supports"], [_placed(o) for o in scene["objects"]]]))  # fmt: skip
+                placed = tuple((o.instance, o.model_id, o.scale, o.pose_room) for o in scene.objects)
+                layout = (id(renderer), scene.room, scene.supports, placed)
                 if built != layout:  # the same scene in another state or view is not built again
                     renderer.build(plan, data_root)
                     built = layout

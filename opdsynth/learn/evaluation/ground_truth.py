@@ -10,19 +10,18 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from pycocotools.coco import COCO
 
-from opdsynth.dataset.obj_info import load_obj_info
 from opdsynth.dataset.reader import (
     annotation_path,
+    check_prediction,
     coco_from_dict,
     load_coco,
     load_model_attributes,
+    load_obj_info,
     model_id_of,
     object_key_of,
 )
-from opdsynth.dataset.records import MOTION_TYPE_IDS
 
 
 class GroundTruth:
@@ -105,16 +104,7 @@ def check_predictions(predictions: Iterable[dict[str, Any]], gt: GroundTruth) ->
     out = list(predictions)
     known = set(gt.image_ids)
     for i, p in enumerate(out):
-        missing = [k for k in ("image_id", "category_id", "score", "segmentation", "motion") if k not in p]
-        if missing:
-            raise ValueError(f"prediction {i} lacks {missing}")
+        check_prediction(p, f"prediction {i}")
         if p["image_id"] not in known:
             raise ValueError(f"prediction {i}: image_id {p['image_id']} is not an image of the ground truth")
-        m = p["motion"]
-        if m.get("type") not in MOTION_TYPE_IDS:
-            raise ValueError(
-                f"prediction {i}: motion.type must be one of {list(MOTION_TYPE_IDS)}, got {m.get('type')!r}"
-            )
-        if np.shape(m.get("axis")) != (3,) or np.shape(m.get("origin")) != (3,):
-            raise ValueError(f"prediction {i}: motion.axis and motion.origin need 3 numbers each")
     return out
