@@ -22,6 +22,7 @@ import numpy as np
 
 from opdsynth.assets.relabel import relabel_parts
 from opdsynth.batch.runner import RunConfig, run_dataset
+from opdsynth.dataset.reader import load_report
 from opdsynth.render.pipeline import current_rss_mb
 from opdsynth.render.plan import RenderConfig, plan_object
 from opdsynth.render.sapien_renderer import SapienRenderer
@@ -149,7 +150,7 @@ def render_cli(
         after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the CLI and the workers it waited for
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
-        report = json.loads((out / "report.json").read_text())
+        report = load_report(out)
     finally:
         shutil.rmtree(out, ignore_errors=True)
     cpu = (after.ru_utime + after.ru_stime) - (kids.ru_utime + kids.ru_stime)

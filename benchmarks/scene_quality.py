@@ -35,7 +35,7 @@ def render(args) -> None:
 
 
 def count(out: Path, min_openness: float) -> dict:
-    from opdsynth.dataset.reader import SPLITS, annotation_path
+    from opdsynth.dataset.reader import SPLITS, annotation_path, read_annotations
 
     files = [p for s in SPLITS for p in sorted((out / s).glob("*.png"))]
     digests = Counter(hashlib.sha256(p.read_bytes()).hexdigest() for p in files)
@@ -45,7 +45,7 @@ def count(out: Path, min_openness: float) -> dict:
         path = annotation_path(out, split)
         if not path.is_file():
             continue
-        coco = json.loads(path.read_text())
+        coco = read_annotations(path)
         by_image = {}
         for a in coco["annotations"]:
             by_image.setdefault(a["image_id"], []).append(a)

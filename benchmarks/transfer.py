@@ -38,6 +38,7 @@ METRICS = ("PDet", "PDet+M", "PDet+MA", "PDet+MAO", "MDet", "MDet+MA", "MDet+MAO
 HEADERS = ("PDet", "+M", "+MA", "+MAO", "MDet", "+MA", "+MAO")
 TRAIN_SETS = ("real", "own", "both")
 sys.path.insert(0, str(REPO))
+from opdsynth.dataset.reader import annotation_path, load_model_attributes, load_report, read_annotations  # noqa: E402
 from opdsynth.learn.presets import TRAIN_PRESETS  # noqa: E402  (torch-free)
 
 _CPU = TRAIN_PRESETS["cpu"]
@@ -168,10 +169,10 @@ def render_data(name: str, root: Path, manifest: Path, out: Path, *flags: Any) -
     prints what rendered and what failed."""
     data = out / f"data_{name}"
     rc = opdsynth("render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data, *flags)
-    report = data / "report.json"
-    if not report.is_file():
-        raise RuntimeError(f"render of {name} wrote no report (exit code {rc})")
-    r = json.loads(report.read_text())
+    try:
+        r = load_report(data)
+    except FileNotFoundError:
+        raise RuntimeError(f"render of {name} wrote no report (exit code {rc})") from None
     failed = r.get("failures", [])
     say(
         f"{name}: {r.get('images_per_split')} images; {len(failed)} objects failed"
@@ -196,16 +197,16 @@ def compose(
     (out / "depth").mkdir(exist_ok=True)
     attrs: dict[str, Any] = {}
     for src in sources:
-        attrs.update(json.loads((src / "urdf-attr.json").read_text()))
+        attrs.update(load_model_attributes(src))
     (out / "urdf-attr.json").write_text(json.dumps(attrs))
     for split in splits:
         (out / split).mkdir(exist_ok=True)
         images, top = [], None
         for src in sources:
-            path = src / "annotations" / f"MotionNet_{split}.json"
+            path = annotation_path(src, split)
             if not path.is_file():
                 continue
-            coco = json.loads(path.read_text())
+            coco = read_annotations(path)
             top = top or {k: v for k, v in coco.items() if k not in ("images", "annotations")}
             by_image: dict[int, list] = {}
             for a in coco["annotations"]:
@@ -232,8 +233,8 @@ def compose(
 def split_counts(data: Path) -> dict[str, dict[str, int]]:
     out = {}
     for split in ("train", "valid", "test"):
-        path = data / "annotations" / f"MotionNet_{split}.json"
-        coco = json.loads(path.read_text()) if path.is_file() else {"images": [], "annotations": []}
+        path = annotation_path(data, split)
+        coco = read_annotations(path) if path.is_file() else {"images": [], "annotations": []}
         models = {int(i["file_name"].split("-")[0]) for i in coco["images"]}
         out[split] = {"objects": len(models), "images": len(coco["images"]), "parts": len(coco["annotations"])}
     return out
@@ -496,10 +497,10 @@ def learning_curve(runs: dict[str, Path], out: Path, smooth: int = 25) -> Path:
 
 # ------------------------------------------------------------------------------------------------ main
 def _test_image(data: Path) -> tuple[Path, Path] | None:
-    path = data / "annotations" / "MotionNet_test.json"
+    path = annotation_path(data, "test")
     if not path.is_file():
         return None
-    coco = json.loads(path.read_text())
+    coco = read_annotations(path)
     with_parts = {a["image_id"] for a in coco["annotations"]}
     for image in sorted(coco["images"], key=lambda i: ("+bg" not in i["file_name"], i["file_name"])):
         if image["id"] in with_parts:

@@ -40,6 +40,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import transfer  # noqa: E402  (the transfer benchmark's settings and steps)
 
+from opdsynth.dataset.reader import annotation_path, read_annotations  # noqa: E402
+
 ARMS = ("own_scenes", "own_objects", "own_scenes_full", "objects_then_scenes")
 # OPDMulti's recipe: start from the single-object weights (own_objects of the same seed), fine-tune on the rooms
 FINE_TUNED = {"objects_then_scenes": ("own_scenes", "own_objects")}  # arm: (its training data, its start)
@@ -137,7 +139,7 @@ def unseen_look(src: Path, out: Path, seed: int) -> Path:
     if out.exists():
         shutil.rmtree(out)
     transfer.compose([src], out, splits=("test",))
-    coco = json.loads((out / "annotations" / "MotionNet_test.json").read_text())
+    coco = read_annotations(annotation_path(out, "test"))
     for image in coco["images"]:
         name = image["file_name"]
         scene_id = int(image.get("opdsynth", {}).get("scene_id") or name.split("-")[0])
@@ -174,8 +176,8 @@ def look_preview(plain: Path, unseen: Path, out: Path, count: int = 6, scale: in
 
 
 def train_images(data: Path) -> list[str]:
-    path = data / "annotations" / "MotionNet_train.json"
-    return sorted(i["file_name"] for i in json.loads(path.read_text())["images"]) if path.is_file() else []
+    path = annotation_path(data, "train")
+    return sorted(i["file_name"] for i in read_annotations(path)["images"]) if path.is_file() else []
 
 
 def cut_train(src: Path, out: Path, n: int, seed: int) -> Path:
@@ -191,8 +193,8 @@ def cut_train(src: Path, out: Path, n: int, seed: int) -> Path:
 
 
 def parts_per_image(data: Path, split: str) -> float:
-    path = data / "annotations" / f"MotionNet_{split}.json"
-    coco = json.loads(path.read_text()) if path.is_file() else {"images": []}
+    path = annotation_path(data, split)
+    coco = read_annotations(path) if path.is_file() else {"images": []}
     return len(coco.get("annotations", [])) / max(1, len(coco["images"]))
 
 

@@ -5,11 +5,14 @@ The inspection tools, `validate`, the scene re-render check, the evaluator and t
 
 - paths: `annotation_path`, `image_path`, `depth_path`, `image_files` (every file of an image record),
   `model_attr_path` (the layout is `writer.DatasetPaths`);
-- a split: `load_coco` (pycocotools), `load_split` (plain records, for the tools), `load_model_attributes`;
+- a split: `load_coco` (pycocotools), `load_split` (plain records, for the tools), `read_annotations` (the JSON);
+- the other files: `load_model_attributes` (urdf-attr.json), `load_obj_info`, `load_report` (report.json),
+  `load_predictions` / `check_prediction` (a prediction file, one set of checks for evaluate and preview);
 - an image record: `model_id_of`, `flavour_of`, `intrinsic_matrix` (K), `fov_deg_of`, `extrinsic_matrix`
   (T_world_cam as stored), `T_world_cam_gl`, `R_gl_cam`, `read_channels` (the pixels, in the model's units);
 - an annotation: `segmentation_rle` / `decode_mask` (polygons or RLE, one rule), `motion_cam`, `label_of`;
-- scene fields: `scene_of`, `scene_id_of`, `scene_objects`, `instance_of`, `object_key_of`, `visible_fraction_of`.
+- scene fields: `scene_of` (the typed `opdsynth.scene` block, dataset/scene_block.py), `scene_id_of`, `scene_objects`,
+  `instance_of`, `object_key_of`, `visible_fraction_of`.
 
 The model id of an image is OPD's rule, the integer before the first '-' of its file name, for every image. It is
 what `urdf-attr.json` is keyed by, what OPD's and OPDMulti's loaders read, and it is present in data opdsynth did
