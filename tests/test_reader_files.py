@@ -97,7 +97,7 @@ def _scene_block() -> dict:
     return {
         "scene_id": 1000000,
         "split": "train",
-        "room": {"layout": "corner", "size_m": [4.0, 3.0], "walls": [{"name": "y0", "normal": [0, 1, 0], "box": box}]},
+        "room": {"layout": "corner", "size_m": [4.0, 3.0], "walls": [{"name": "y0", "normal": [0, 1], "box": box}]},
         "supports": [{"name": "support1", "box": box}],
         "draws": {"states_drawn": 1, "state_redraws": 0},
         "objects": [
@@ -120,7 +120,7 @@ def test_the_scene_block_reads_into_typed_records():
         (4.0, 3.0),
         (),
     )
-    assert scene.room.walls[0].normal_room == (0.0, 1.0, 0.0) and scene.supports[0].box_room[1] == (1.0, 1.0, 1.0)
+    assert scene.room.walls[0].normal_room == (0.0, 1.0) and scene.supports[0].box_room[1] == (1.0, 1.0, 1.0)
     assert (obj.model_id, obj.support, obj.diagonal_m, obj.qpos) == (7179, None, 1.5, (("joint_0", 0.25),))
     np.testing.assert_array_equal(obj.T_room_obj()[:3, 3], [1.0, 2.0, 0.0])
     assert dict(scene.draws) == {"states_drawn": 1, "state_redraws": 0}

@@ -25,14 +25,14 @@ Box = tuple[Vec3, Vec3]  # (lo, hi)
 @dataclass(frozen=True)
 class SceneWall:
     name: str
-    normal_room: Vec3  # inward
+    normal_room: tuple[float, float]  # inward, horizontal
     box_room: Box
 
 
 @dataclass(frozen=True)
 class SceneRoom:
     layout: str
-    size_m: tuple[float, ...]
+    size_m: tuple[float, float]  # Lx, Ly
     walls: tuple[SceneWall, ...]
 
 
@@ -179,12 +179,12 @@ def parse_scene_block(scene: Any, where: str) -> SceneBlock:
     """The typed block of one image's `opdsynth.scene` JSON; `where` (the image) starts every error."""
     s = _Fields(scene, f"{where}: opdsynth.scene")
     room = _Fields(s.raw("room"), f"{s.where}.room")
-    walls = tuple(SceneWall(w.text("name"), w.numbers("normal", 3), w.box("box")) for w in room.objects("walls"))
+    walls = tuple(SceneWall(w.text("name"), w.numbers("normal", 2), w.box("box")) for w in room.objects("walls"))
     draws = _Fields(s.mapping("draws", default={}), f"{s.where}.draws")
     return SceneBlock(
         s.integer("scene_id"),
         s.text("split"),
-        SceneRoom(room.text("layout"), room.numbers("size_m"), walls),
+        SceneRoom(room.text("layout"), room.numbers("size_m", 2), walls),
         tuple(SceneSupport(x.text("name"), x.box("box")) for x in s.objects("supports")),
         tuple(_object(o) for o in s.objects("objects")),
         tuple(_distractor(d) for d in s.objects("distractors", default=[])),  # data written before distractors
