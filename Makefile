@@ -32,8 +32,8 @@ weights: $(STAMP)
 system:
 	bash scripts/setup_system.sh
 
-# Reinstalled only when the pinned requirements or the package metadata change.
-$(STAMP): requirements.lock requirements-docs.lock pyproject.toml
+# Reinstalled only when the pinned requirements or the package metadata (its version included) change.
+$(STAMP): requirements.lock requirements-docs.lock pyproject.toml opdsynth/__init__.py
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip "setuptools>=77" wheel
 	$(BIN)/pip install -q -r requirements.lock
@@ -51,11 +51,17 @@ DOCS_OUT ?= build/site
 docs: setup
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir $(abspath $(DOCS_OUT))
 
+# The suite in TEST_WORKERS processes (pytest-xdist; default: the cores, at most 4), a whole module to a worker so
+# that its fixtures are made once (tests/conftest.py hands out the long modules first). TEST_WORKERS=0: one process.
+# TEST_ARGS: more pytest arguments (a file, -k). Their time: benchmarks/bench_suite.py.
+TEST_WORKERS ?= $(shell n=$$(nproc); echo $$(( n < 4 ? n : 4 )))
+TEST_ARGS ?=
+PYTEST := $(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadscope
 test: setup
-	$(BIN)/python -m pytest -q -ra
+	$(PYTEST) $(TEST_ARGS)
 
 test-fast: setup
-	$(BIN)/python -m pytest -q -ra -m "not slow"
+	$(PYTEST) -m "not slow" $(TEST_ARGS)
 
 lint: setup
 	$(BIN)/ruff check opdsynth cli tests benchmarks scripts

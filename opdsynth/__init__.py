@@ -15,4 +15,4 @@ One package a pipeline stage; each imports only the stages below it (tests/test_
 the renderer and the model are imported when asked for.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -60,3 +60,24 @@ def real_root(samples_root, tmp_path_factory) -> Path:
         if folder.is_dir() and folder.name.isdigit():
             (root / folder.name).symlink_to(folder, target_is_directory=True)
     return root
+
+
+def pytest_collection_modifyitems(config, items):
+    """The modules that take minutes first, the rest after, each in its own order: with `-n N --dist loadscope`
+    (make test) a worker takes a whole module, and the last modules handed out are then the short ones, so the
+    workers end together instead of one running a long end-to-end module alone at the end. A module's weight:
+    slow before not, render before not, then the longest timeout its tests declare (a test that needs longer than
+    the default says so with @pytest.mark.timeout). The order changes nothing a test checks."""
+
+    def weight(item) -> tuple[int, int, float]:
+        marks = {m.name: m for m in item.iter_markers()}
+        timeout = marks["timeout"].args[0] if "timeout" in marks and marks["timeout"].args else 0
+        return (0 if "slow" in marks else 1, 0 if "render" in marks else 1, -float(timeout))
+
+    first_seen: dict[str, int] = {}
+    module_weight: dict[str, tuple] = {}
+    for i, item in enumerate(items):
+        module = item.nodeid.split("::")[0]
+        first_seen.setdefault(module, i)
+        module_weight[module] = min(module_weight.get(module, (1, 1, 0.0)), weight(item))
+    items.sort(key=lambda it: (module_weight[m := it.nodeid.split("::")[0]], first_seen[m]))

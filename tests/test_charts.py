@@ -75,6 +75,7 @@ def _fake_runs(out: Path) -> None:
             writer.writerows([s, 1, "curve", 10 * k + s / 10] for s in (25, 50, 100))
 
 
+@pytest.mark.slow
 def test_transfer_learning_curve_through_matplotlib(tmp_path):
     out = tmp_path / "transfer"
     _fake_runs(out)

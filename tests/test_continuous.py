@@ -220,6 +220,7 @@ def real_render(require_renderer, real_root, tmp_path_factory):
     return real_root, out, report
 
 
+@pytest.mark.slow
 def test_every_real_object_with_an_openable_part_renders(real_render):
     root, out, report = real_render
     m = relabel_parts(root)

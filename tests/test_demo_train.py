@@ -18,6 +18,7 @@ def _ok(args):
     return r
 
 
+@pytest.mark.slow
 def test_render_demo_then_train_and_evaluate(require_renderer, tmp_path):
     data = tmp_path / "demo"
     r = _ok(

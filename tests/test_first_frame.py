@@ -17,7 +17,7 @@ import pytest
 
 from opdsynth.render.warmup import PICTURES, first_frame_cost
 
-pytestmark = pytest.mark.render
+pytestmark = [pytest.mark.render, pytest.mark.slow]  # every sample rendered several ways
 SAMPLE = 7179  # textured: Color depends on more than flat material colours
 VIEWS = 3
 

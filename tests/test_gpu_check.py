@@ -167,6 +167,7 @@ def test_gpu_check_dry_run_from_the_bundle_on_the_cpu(bundle, require_renderer, 
     print(f"dry run from the bundle, install included: {time.perf_counter() - t0:.0f} s")
 
 
+@pytest.mark.slow
 def test_gpu_check_names_the_one_package_that_neither_machine_nor_bundle_has(bundle, tmp_path):
     out_dir, _, _ = bundle
     python = fake_gpu_machine(tmp_path / "machine", hide=frozenset({"rich"}))  # the list says it has rich

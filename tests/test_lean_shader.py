@@ -148,6 +148,7 @@ def test_the_segmentation_edits_apply_and_keep_what_decides_coverage():
     assert "lightBuffer.projectionMatrix" not in files["shadow.vert"]
 
 
+@pytest.mark.slow
 @pytest.mark.render
 def test_the_segmentation_shader_gives_minimals_ids_in_scenes(require_renderer, samples_root, monkeypatch):
     """Scenes of real objects (a textured room, shadowed lights, supports): the link-id camera of the solo

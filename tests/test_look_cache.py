@@ -34,6 +34,7 @@ def _render(cache: Path, samples_root: Path, out: Path) -> subprocess.CompletedP
     return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=580, env=env)
 
 
+@pytest.mark.slow
 @pytest.mark.render
 @pytest.mark.timeout(900)
 def test_first_run_builds_the_look_cache_and_says_so(require_renderer, samples_root, tmp_path, monkeypatch):

@@ -18,7 +18,7 @@ from opdsynth.batch.runner import RunConfig, run_dataset
 from opdsynth.dataset.validate import validate_dataset
 from opdsynth.render.plan import RenderConfig
 
-pytestmark = pytest.mark.render
+pytestmark = [pytest.mark.render, pytest.mark.slow]  # pool, Ray, killed and resumed runs of a reference
 SMALL = RenderConfig(views=2, random_states=1, backgrounds_per_image=2)
 SMALL_ARGS = ["--views", "2", "--random-states", "1", "--backgrounds-per-image", "2"]
 

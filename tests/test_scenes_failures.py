@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from opdsynth.render.plan import RenderConfig
 from opdsynth.scenes.records import SceneConfig
 
-pytestmark = [pytest.mark.render, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.render, pytest.mark.slow, pytest.mark.timeout(300)]
 TINY = ["--size", "64", "--views", "1", "--workers", "0"]
 
 

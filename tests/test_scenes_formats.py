@@ -24,7 +24,7 @@ from opdsynth.scenes.camera import OPDMULTI_CAMERA
 from opdsynth.scenes.flavours import D_CV_GL
 from opdsynth.scenes.records import SceneConfig
 
-pytestmark = [pytest.mark.render, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.render, pytest.mark.slow, pytest.mark.timeout(600)]  # rooms rendered for each flavour
 SEED = 1
 SCENES = 3
 CONFIGS = {

@@ -14,7 +14,7 @@ from opdsynth.render.plan import RenderConfig
 from opdsynth.render.randomize import randomize_config
 from opdsynth.scenes.records import SceneConfig
 
-pytestmark = [pytest.mark.render, pytest.mark.timeout(900)]
+pytestmark = [pytest.mark.render, pytest.mark.slow, pytest.mark.timeout(900)]  # rooms in each look
 IDS = (7179, 45780, 20279)
 LOOKS = ("randomization", "rgb_sha256")  # what differs between the two: the looks drawn, the pixels' hash
 

@@ -26,6 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
 TINY_DEMO = "--demo-count 2 --size 128 --views 1 --random-states 1 --backgrounds-per-image 0 --workers 0"
 TINY_DEMO_SCENES = "--size 128 --views 1 --workers 0"
+pytestmark = pytest.mark.slow  # every make target and docs command, run tiny: each starts the CLI or make
 
 # what each named target or script gets here; a new one named in the docs must be added (test below)
 SMOKED = {
@@ -46,6 +47,7 @@ SMOKED = {
     "benchmarks/transfer.py": "--help and a tiny --data-only run",
     "benchmarks/transfer_scenes.py": "tiny run (tests/test_transfer_scenes.py)",
     "benchmarks/recipe_trial.py": "tiny run",
+    "benchmarks/bench_suite.py": "tiny run: make test-fast of one test, in one process",
     "benchmarks/trials_table.py": "run on the tiny recipe trial's trial.json",
     "benchmarks/bench_scenes.py": "tiny run",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
@@ -621,3 +623,17 @@ def test_every_opdsynth_command_in_the_docs_runs_tiny(page, docs_demo, samples_r
         assert p.returncode == 0, f"opdsynth {' '.join(tiny)}\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}"
         ran += 1
     assert ran, page
+
+
+@pytest.mark.timeout(300)
+def test_bench_suite_times_a_target_and_writes_its_row(tmp_path):
+    one = "tests/test_docs.py::test_one_version_everywhere"
+    cmd = [sys.executable, "benchmarks/bench_suite.py", "--targets", "test-fast", "--test-args", one]
+    p = run([*cmd, "--workers", "0", "--out", tmp_path], 280)
+    assert p.returncode == 0, p.output
+    body = json.loads((tmp_path / "suite_times.json").read_text())
+    (row,) = body["rows"]
+    assert row["returncode"] == 0 and row["workers"] == 0 and row["target_s"] == 240, row
+    assert row["pytest_summary"].startswith("1 passed"), row
+    assert 0 < row["wall_s"] and 0 < row["cpu_s"], row  # the CPU of make and the pytest it started
+    assert "| `make test-fast` |" in (tmp_path / "suite_times.md").read_text()

@@ -59,6 +59,7 @@ def scene_root(samples_root, tmp_path_factory) -> Path:
     return root
 
 
+@pytest.mark.slow
 @pytest.mark.render
 @pytest.mark.parametrize("fault", ["crash-after-images:1000001:2", "crash-in-commit:1000001:3"])
 def test_a_killed_scene_leaves_nothing_its_shard_does_not_list(require_renderer, scene_root, tmp_path, fault):

@@ -108,6 +108,7 @@ def test_box_mesh_faces_outward_with_uvs_in_metres():
     assert np.allclose(uv[top], world[:, :2] / 0.5)  # the floor: x and y over the tile size
 
 
+@pytest.mark.slow
 @pytest.mark.render
 def test_room_geometry_never_maps_to_a_link_and_is_textured(require_renderer, samples_root, tmp_path):
     """A built scene: floor, walls, skirting and window have link id 0; the object's pixels map to its links."""

@@ -54,6 +54,7 @@ def _refused(data_dir, out, *options) -> str:
     return result.output
 
 
+@pytest.mark.slow
 def test_train_evaluate_predict(data_dir, tmp_path):
     run = tmp_path / "run"
     common = [
@@ -139,6 +140,7 @@ def test_cli_errors_are_clear(data_dir, tmp_path):
     assert "none.pth" in _refused(data_dir, tmp_path / "r", "--pretrained", tmp_path / "none.pth", "--steps", 2)
 
 
+@pytest.mark.slow
 def test_anchor_sizes_option(data_dir, tmp_path):
     run = tmp_path / "c"
     common = ["train", "--data", str(data_dir), "--out", str(run), "--backbone", "resnet18", "--steps", "1"]
@@ -191,6 +193,7 @@ def test_learning_rate_schedule():
     assert lr_factor(5, 10, config) == pytest.approx(0.001 * 0.5 + 0.5)  # warm-up capped to the steps
 
 
+@pytest.mark.slow
 def test_two_stages_without_a_valid_split_pick_the_lowest_detection_loss(tmp_path):
     data = write_fixture_dataset(tmp_path / "data", size=64, views=2, models={"train": (101,)})
     config = TrainConfig(
@@ -247,6 +250,7 @@ def test_validation_is_capped_spaced_and_ends_stage_one(stages, valid_curve, ste
         assert points[-1][0] == steps
 
 
+@pytest.mark.slow
 def test_validation_evaluates_the_seeded_subset_at_most_select_max_times(tmp_path):
     data = write_fixture_dataset(
         tmp_path / "data", size=64, views=3, models={"train": (101,), "valid": (201, 202)}
@@ -313,6 +317,7 @@ def test_plain_progress_lines_every_n_steps_or_seconds(monkeypatch):
     ]
 
 
+@pytest.mark.slow
 def test_mixed_precision_loader_workers_and_a_learning_curve(data_dir, tmp_path):
     """The CUDA path's autocast (here bfloat16 on the CPU), a worker process, and validation in a
     one-stage run: float32 losses, a log row per step with its data wait, a valid.csv row per point."""
@@ -379,6 +384,7 @@ PINNED_LOSSES = {
 }
 
 
+@pytest.mark.slow
 def test_a_tiny_run_is_deterministic_and_pinned(tmp_path):
     """What train() does, step by step: the stage plan, the schedule, detection-only stage 1, validation
     points and the best, checkpoints; the same config twice gives bit-identical weights and log."""

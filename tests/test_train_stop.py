@@ -86,6 +86,7 @@ def _kept_checkpoint(line: str, run: Path) -> int:
     return int(match[1])
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_a_killed_loader_worker_ends_the_run_with_one_line(data_dir, tmp_path):
     run = tmp_path / "run"
@@ -111,6 +112,7 @@ def test_a_killed_loader_worker_ends_the_run_with_one_line(data_dir, tmp_path):
     _kept_checkpoint(lines[0], run)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_ctrl_c_keeps_the_checkpoint_and_exits_130(data_dir, tmp_path):
     run = tmp_path / "run"

@@ -16,6 +16,7 @@ pytestmark = pytest.mark.render
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path):
     out = tmp_path / "transfer"
     tiny = {
