@@ -40,13 +40,13 @@ def _root(samples: Path, ids: list[str], into: Path) -> Path:
 
 
 def _render(root: Path, out: Path, randomize, views: int, states: int, bgs: int, size: int) -> None:
-    from opdsynth.batch.runner import RunConfig, run_dataset
+    from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
     from opdsynth.render.plan import RenderConfig
 
     cfg = RenderConfig(
         views=views, random_states=states, backgrounds_per_image=bgs, size=size, randomize=randomize
     )
-    report = run_dataset(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=0, seed=0))
+    report = run_dataset(RunConfig(out=out, job=ObjectsJob(cfg), data_root=root, objects="all", workers=0, seed=0))
     if report.failed:
         raise RuntimeError(f"rendering failed: {report.failed}")
 

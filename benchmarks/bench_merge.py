@@ -109,10 +109,10 @@ def synthetic_shard(model_id: int, parts: int, split: str, rng: np.random.Genera
                     annotations.append(annotation_record(len(annotations) + 1, image_id, a, SIZE))
     return {
         "version": SHARD_VERSION,
-        "model_id": model_id,
+        "task_id": model_id,
         "category": "Table",
         "split": split,
-        "config_hash": "0" * 16,
+        "content_hash": "0" * 16,
         "seed": 0,
         "images": images,
         "annotations": annotations,

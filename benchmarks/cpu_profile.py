@@ -165,7 +165,8 @@ def profile_worker(data_root: Path, manifest_path: Path, out: Path, limit: int |
     from opdsynth.batch.tasks import render_committed
     from opdsynth.dataset.writer import merge_shards
     from opdsynth.render.backgrounds import load_backgrounds
-    from opdsynth.render.pipeline import ObjectRenderer, ObjectTask, config_hash
+    from opdsynth.render.hashing import run_hash
+    from opdsynth.render.pipeline import ObjectRenderer, ObjectTask
     from opdsynth.render.plan import RenderConfig
     from opdsynth.render.sapien_renderer import SapienRenderer
 
@@ -177,7 +178,7 @@ def profile_worker(data_root: Path, manifest_path: Path, out: Path, limit: int |
     renderer = SapienRenderer(cfg)
     renderer.warm_up()
     startup_s = _cpu_s(resource.RUSAGE_SELF)
-    chash = config_hash(cfg, 0, backgrounds)
+    chash = run_hash(cfg, 0, backgrounds)
     clock = StepClock()
     shutil.rmtree(out, ignore_errors=True)
     images = renders = 0
@@ -185,7 +186,8 @@ def profile_worker(data_root: Path, manifest_path: Path, out: Path, limit: int |
     try:
         with _patched(clock, renderer):
             for rec in records:
-                task = ObjectTask(rec, str(data_root / rec.path), cfg, 0, str(out), None, chash)
+                composites = min(cfg.backgrounds_per_image, len(backgrounds))
+                task = ObjectTask(rec, str(data_root / rec.path), cfg, 0, str(out), None, chash, composites)
                 res = render_committed(task, ObjectRenderer(renderer, backgrounds))
                 images, renders = images + res.images, renders + res.renders
             with clock.step("merge"):

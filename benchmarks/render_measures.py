@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from opdsynth.assets.relabel import relabel_parts
-from opdsynth.batch.runner import RunConfig, run_dataset
+from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
 from opdsynth.render.pipeline import current_rss_mb
 from opdsynth.render.plan import RenderConfig, plan_object
 from opdsynth.render.sapien_renderer import SapienRenderer
@@ -286,7 +286,9 @@ def pipeline(root: Path, workers: int, out: Path, encode_threads: int = 2, one_c
         os.sched_setaffinity(0, {min(cores)})
     try:
         cpu0, t0 = cpu_s(), time.perf_counter()
-        rep = run_dataset(RunConfig(out=out, render=cfg, data_root=root, objects="all", workers=workers, seed=0))
+        rep = run_dataset(
+            RunConfig(out=out, job=ObjectsJob(cfg), data_root=root, objects="all", workers=workers, seed=0)
+        )
         wall, cpu = time.perf_counter() - t0, cpu_s() - cpu0
     finally:
         os.sched_setaffinity(0, cores)

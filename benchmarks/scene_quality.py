@@ -26,7 +26,7 @@ def render(args) -> None:
 
     scene = SceneConfig(render=RenderConfig(size=args.size), views=args.views, distractors=args.distractors)
     cfg = RunConfig(
-        out=args.out, scenes=ScenesJob(scene, args.scenes), data_root=args.data_root, manifest=args.manifest,
+        out=args.out, job=ScenesJob(scene, args.scenes), data_root=args.data_root, manifest=args.manifest,
         objects="all", seed=args.seed, workers=args.workers,
     )  # fmt: skip
     report = run_dataset(cfg)

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import typer
 from rich.console import Console
 
 from .errors import dataset_folder, output_folder
-from .options import build_config, command, refuse_unread
+from .options import build_config, command, refuse_unread, select
 from .output import Reporter, plain_table, say
-from .render_options import ALL, OBJECTS_READ, RENDER_OPTIONS, SCENES_READ, rows_of
+from .render_options import RENDER_OPTIONS, read_names, rows_of
 
 console = Console(stderr=True)
 
@@ -28,38 +29,40 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
     return i, n
 
 
-def _run_config(v: dict):
-    """The RunConfig of the parsed options: an object run reads RenderConfig, a scene run its SceneConfig."""
-    from opdsynth.batch.runner import RunConfig, ScenesJob
+def _run_config(v: dict, kind: type):
+    """The RunConfig of the parsed options, whose job is a `kind` (ObjectsJob | ScenesJob) of the render settings
+    it reads; --views is the objects' or the scene states' (each kind keeps its own default)."""
+    from opdsynth.batch.config import RunConfig, ScenesJob
     from opdsynth.render.plan import RenderConfig
     from opdsynth.render.randomize import randomize_config
-    from opdsynth.scenes.plan import SceneConfig
 
     shard = _parse_shard(v["shard"])
     run = {"shard": shard, "merge": shard is None}
     looks = randomize_config(v["randomize"], v["randomize_file"], v["keep_exact_depth"], v["envmaps"])
-    if v["scenes"]:  # a scene reads the image size, the mask format and the looks of the render settings
-        picture = RenderConfig(size=v["size"], rle=v["rle"], randomize=looks)
-        scene = build_config(SceneConfig, rows_of(SceneConfig), v, render=picture, views=v["views"])
-        return build_config(RunConfig, rows_of(RunConfig), v, scenes=ScenesJob(scene, v["scenes"]), **run)
-    render = build_config(RenderConfig, rows_of(RenderConfig), v, randomize=looks)
-    return build_config(RunConfig, rows_of(RunConfig), v, render=render, **run)
+    render = build_config(RenderConfig, select(rows_of(RenderConfig), read_names(kind)), v, randomize=looks)
+    views = {} if v["views"] is None else {"views": v["views"]}
+    if kind is ScenesJob:
+        own = {"config__render": render, "count": v["scenes"], **{f"config__{k}": n for k, n in views.items()}}
+    else:
+        own = {"render": replace(render, **views)}
+    job = build_config(kind, rows_of(kind), v, **own)
+    return build_config(RunConfig, rows_of(RunConfig), v, job=job, **run)
 
 
 @command(RENDER_OPTIONS)
 def render_cmd(v: dict) -> None:
     """Render articulated objects (or rooms of them: --scenes N) to an OPD-compatible COCO dataset."""
+    from opdsynth.batch.config import ObjectsJob, ScenesJob
     from opdsynth.batch.runner import Terminated, run_dataset, sigterm_raises
 
-    if v["scenes"]:
-        refuse_unread(RENDER_OPTIONS, v, set(ALL) - set(OBJECTS_READ), f"by a scene run (--scenes {v['scenes']})")
-    else:
-        refuse_unread(RENDER_OPTIONS, v, set(ALL) - set(SCENES_READ), "by an object run (no --scenes)")
-    cfg = _run_config(v)
+    kind = ScenesJob if v["scenes"] else ObjectsJob
+    why = f"by a scene run (--scenes {v['scenes']})" if v["scenes"] else "by an object run (no --scenes)"
+    refuse_unread(RENDER_OPTIONS, v, read_names(kind), why)
+    cfg = _run_config(v, kind)
     output_folder("--out", v["out"])
     if v["scenes"] or v["randomize"] == "full":
         _build_look_cache()
-    progress = RunProgress("scenes" if v["scenes"] else "objects")
+    progress = RunProgress(kind.name)
     try:
         with sigterm_raises(), progress.reporter:
             report = run_dataset(cfg, progress.on_plan, progress.on_result)
@@ -102,24 +105,31 @@ def _build_look_cache() -> None:
             )
 
 
+def plural(kind: str) -> str:
+    """A kind of task (dataset/runs.TASK_KINDS: object, scene) as a count of them is written: objects, scenes."""
+    return f"{kind}s"
+
+
 class RunProgress:
     """A run's progress (cli/output.Reporter: a bar on a terminal, plain lines elsewhere) and one line per
-    finished scene or failed task."""
+    finished scene or failed task. `kind`: its tasks' (object | scene)."""
 
     def __init__(self, kind: str):
         self.kind, self.images, self.done, self.total = kind, 0, 0, None
-        self.reporter = Reporter(kind, kind[:-1], every=10, out=console)
+        self.reporter = Reporter(plural(kind), kind, every=10, out=console)
 
     def on_plan(self, n_tasks: int, n_images: int) -> None:
         self.total = n_tasks
-        self.reporter.message(f"rendering {n_tasks} {self.kind}, up to {n_images} images")
+        self.reporter.message(f"rendering {n_tasks} {plural(self.kind)}, up to {n_images} images")
 
     def on_result(self, r) -> None:
+        from opdsynth.dataset.runs import SCENE
+
         self.done, self.images = self.done + 1, self.images + r.images
-        name = f"{r.kind} {r.task_id}" + ("" if r.kind == "scene" else f" ({r.category})")
+        name = f"{r.kind} {r.task_id}" + ("" if r.kind == SCENE else f" ({r.category})")
         if not r.ok:
             self.reporter.message(f"failed {name}: {r.error}")
-        elif r.kind == "scene":
+        elif r.kind == SCENE:
             self.reporter.message(f"{name}: {r.images} images, {r.annotations} parts, {r.seconds:.1f} s")
         self.reporter.update(self.done, self.total, info=f"{self.images} images")
 
@@ -160,14 +170,16 @@ def _summary(report, out: Path) -> None:
     cats = sorted({r.category for r in done})
     rows = [(c, per[(c, "tasks")], per[(c, "images")], per[(c, "annotations")]) for c in cats]
     rows.append(("total", len(done), sum(r.images for r in done), sum(r.annotations for r in done)))
-    console.print(plain_table(("category", report.kind, "images", "annotations"), rows, title="render summary"))
+    console.print(
+        plain_table(("category", plural(report.kind), "images", "annotations"), rows, title="render summary")
+    )
     for r in report.left_out:
         say(console, (f"left out object {r.task_id}", "yellow"), f" ({r.category}): {r.error}")
     cov = coverage_table(report.coverage)
     console.print(plain_table(cov[0], cov[1:], title="coverage: objects found, kept, dropped by reason"))
     say(
         console,
-        f"{len(done)} {report.kind} rendered, {len(report.skipped)} already complete, {len(report.failed)} failed: "
+        f"{len(done)} {plural(report.kind)} rendered, {len(report.skipped)} already complete, {len(report.failed)} failed: "
         f"images per split {report.counts.images}; {report.seconds:.1f} s; report {report.report_path}",
     )
     for r in report.failed:

@@ -1,14 +1,15 @@
 """`opdsynth render`'s options, declared once: a row each (cli/options.py `Opt`) over the config it sets
-(RunConfig, RenderConfig or SceneConfig, whose field gives its type and default), grouped in --help by what a user
-looks for. OBJECTS_READ and SCENES_READ name the rows that only one kind of run reads: a flag the chosen kind
-does not read is refused before any work."""
+(RunConfig, RenderConfig, or a job kind's own record: ObjectsJob, ScenesJob; its field gives its type and default),
+grouped in --help by what a user looks for. Which rows a kind of run reads follows from the kind (`read_by`: the
+render settings it reads, its own record's, the run's); a flag the chosen kind does not read is refused before any
+work."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from opdsynth.batch.config import RunConfig
+from opdsynth.batch.config import JOB_KINDS, JobKind, ObjectsJob, RunConfig, ScenesJob
 from opdsynth.render.plan import RenderConfig
 from opdsynth.scenes.records import SceneConfig
 
@@ -22,7 +23,8 @@ WHAT, OBJECTS, LOOKS, SCENES, FORMAT, SCALE = (
     "Output format",
     "Scale and resume",
 )
-RUN, RENDER, SCENE = RunConfig, RenderConfig, SceneConfig
+RUN, RENDER, OBJECT_JOB, SCENE_JOB = RunConfig, RenderConfig, ObjectsJob, ScenesJob
+VIEWS = f"Cameras per object (default {RenderConfig().views}) or per scene state (default {SceneConfig().views})."
 
 
 RENDER_OPTIONS = (
@@ -33,10 +35,10 @@ RENDER_OPTIONS = (
     Opt("demo_count", "Objects made for --objects demo.", WHAT, of=RUN),
     Opt("seed", "Seed of every draw; the same seed gives the same bytes.", WHAT, of=RUN),
     Opt("scenes", "Render N rooms of 2-5 of the objects instead of single objects.", WHAT, field=None, type=int, default=0),
-    Opt("views", "Cameras per object (or per scene state).", WHAT, of=RENDER),
+    Opt("views", VIEWS, WHAT, field=None, type=int | None, default=None),
     Opt("random_states", "Random states per part besides fully open.", OBJECTS, of=RENDER),
     Opt("backgrounds_per_image", "Composites of each render.", OBJECTS, of=RENDER),
-    Opt("backgrounds", "Colour (+ _d depth) images; default: bundled.", OBJECTS, of=RUN),
+    Opt("backgrounds", "Colour (+ _d depth) images; default: bundled.", OBJECTS, of=OBJECT_JOB),
     Opt("resample_views", "New cameras for every state.", OBJECTS, field="resample_views_per_state", of=RENDER),
     Opt("min_part_pixels", "Pixels a part needs to be annotated.", OBJECTS, of=RENDER),
     Opt("randomize_fixed_links", "Turn knobs, dials and wheels (continuous joints) to a seeded angle per object instead of 0.", OBJECTS, of=RENDER),
@@ -49,11 +51,11 @@ RENDER_OPTIONS = (
     Opt("envmaps", "Environment maps (.ktx, lat-long) for --randomize full.", LOOKS, field=None, type=Path | None, default=None),
     Opt("shader", "default is the rasteriser; rt ray traces (a GPU feature).", LOOKS, of=RENDER, choices=("default", "rt")),
     Opt("spp", "Ray-tracing samples per pixel (--shader rt).", LOOKS, of=RENDER),
-    Opt("flavour", "Whose loader the files are written for.", SCENES, of=SCENE, choices=("opd", "opdmulti")),
-    Opt("camera", "default: --size square; opdmulti: 256 x 192.", SCENES, of=SCENE, choices=("default", "opdmulti")),
-    Opt("min_part_frac", "Share of the image a part needs (default 0.005; opdmulti 0.05).", SCENES, of=SCENE),
-    Opt("scene_states", "Drawn joint states per scene besides the all-closed one.", SCENES, field="states", of=SCENE),
-    Opt("distractors", "Objects without openable parts per scene (tables, chairs, shelves, boxes); 0: none.", SCENES, of=SCENE),
+    Opt("flavour", "Whose loader the files are written for.", SCENES, field="config.flavour", of=SCENE_JOB, choices=("opd", "opdmulti")),
+    Opt("camera", "default: --size square; opdmulti: 256 x 192.", SCENES, field="config.camera", of=SCENE_JOB, choices=("default", "opdmulti")),
+    Opt("min_part_frac", "Share of the image a part needs (default 0.005; opdmulti 0.05).", SCENES, field="config.min_part_frac", of=SCENE_JOB),
+    Opt("scene_states", "Drawn joint states per scene besides the all-closed one.", SCENES, field="config.states", of=SCENE_JOB),
+    Opt("distractors", "Objects without openable parts per scene (tables, chairs, shelves, boxes); 0: none.", SCENES, field="config.distractors", of=SCENE_JOB),
     Opt("rle", "RLE masks instead of polygons.", FORMAT, of=RENDER),
     Opt("h5", "Also write the OPD h5 layout.", FORMAT, field=None, type=bool, default=False),
     Opt("workers", "Renderer processes; 0 = this process.", SCALE, of=RUN, default=len(os.sched_getaffinity(0))),
@@ -66,12 +68,24 @@ RENDER_OPTIONS = (
     Opt("encode_threads", "PNG encoder threads per worker; 0 = inline.", SCALE, of=RENDER),
 )  # fmt: skip
 
-OBJECTS_READ = (  # options that only an object run reads
-    "random_states", "backgrounds_per_image", "backgrounds", "resample_views", "min_part_pixels",
-    "randomize_fixed_links", "max_mesh_mb", "supersample", "envmaps", "shader", "spp", "encode_threads",
-)  # fmt: skip
-SCENES_READ = ("flavour", "camera", "min_part_frac", "scene_states", "distractors")  # only a scene run reads these
-ALL = tuple(o.name for o in RENDER_OPTIONS)
+# the rows that make RenderConfig.randomize together (render/randomize.randomize_config), by the part each sets
+LOOKS_SET = {"randomize": "randomize", "randomize_file": "randomize", "keep_exact_depth": "randomize",
+             "envmaps": "randomize.environment"}  # fmt: skip
+
+
+def read_by(kind: type[JobKind], opt: Opt) -> bool:
+    """Whether a run of `kind` reads the row `opt`: a render setting when the kind reads it (JobKind.reads), a
+    field of a kind's own record only in that kind's run, any other row (the run's) always."""
+    if opt.of is RENDER:
+        return kind.reads(opt.config_field)
+    if opt.name in LOOKS_SET:
+        return kind.reads(LOOKS_SET[opt.name])
+    return opt.of not in JOB_KINDS or opt.of is kind
+
+
+def read_names(kind: type[JobKind]) -> list[str]:
+    """The options a run of `kind` reads."""
+    return [o.name for o in RENDER_OPTIONS if read_by(kind, o)]
 
 
 def rows_of(config_class: type) -> list[Opt]:

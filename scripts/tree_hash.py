@@ -3,8 +3,9 @@ run's bookkeeping (`.tmp/`, `.locks/`: the last holder's pid and host).
 
     python scripts/tree_hash.py OUT [--ignore-content-hash]
 
-`--ignore-content-hash` blanks each shard's `config_hash` first: the hash that resume compares, which a change
-of what it covers changes while no image, depth map or annotation does. Prints `<hash16> <files> <folder>`.
+`--ignore-content-hash` blanks each shard's `content_hash` first (and `config_hash`, its name in shards of version
+1): the hash that resume compares, which a change of what it covers changes while no image, depth map or
+annotation does. Prints `<hash16> <files> <folder>`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import argparse
 import hashlib
 import json
 from pathlib import Path
+
+CONTENT_HASH_KEYS = ("content_hash", "config_hash")  # the key, and its name in shards of version 1
 
 
 def tree_hash(root: Path, ignore_content_hash: bool = False) -> tuple[str, int]:
@@ -23,7 +26,8 @@ def tree_hash(root: Path, ignore_content_hash: bool = False) -> tuple[str, int]:
             continue
         data = p.read_bytes()
         if ignore_content_hash and rel.parts[0] == "shards":
-            data = json.dumps({**json.loads(data), "config_hash": None}, sort_keys=True).encode()
+            shard = {k: None if k in CONTENT_HASH_KEYS else v for k, v in json.loads(data).items()}
+            data = json.dumps(shard, sort_keys=True).encode()
         h.update(str(rel).encode())
         h.update(hashlib.sha256(data).digest())
         n += 1

@@ -114,7 +114,9 @@ def linked_objects(samples_root: Path, model_ids, root: Path) -> Path:
 
 def clean_render(root: Path, out: Path, render) -> Path:
     """A render in this process, nothing killed: what the tests compare their interrupted runs with."""
-    from opdsynth.batch.runner import RunConfig, run_dataset
+    from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
 
-    assert not run_dataset(RunConfig(out=out, render=render, data_root=root, objects="all", workers=0)).failed
+    assert not run_dataset(
+        RunConfig(out=out, job=ObjectsJob(render), data_root=root, objects="all", workers=0)
+    ).failed
     return out

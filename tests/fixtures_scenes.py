@@ -11,7 +11,7 @@ def render_scenes(config, seed, records, data_root, out, count, workers=0, execu
     from opdsynth.batch.runner import RunConfig, ScenesJob, run_dataset
 
     cfg = RunConfig(
-        out=Path(out), scenes=ScenesJob(config, count), seed=seed, workers=workers, executor=executor,
+        out=Path(out), job=ScenesJob(config, count), seed=seed, workers=workers, executor=executor,
         objects="all", data_root=Path(data_root), force=force,
     )  # fmt: skip
     return run_dataset(cfg, resolved=(Manifest(str(data_root), tuple(records)), Path(data_root)))

@@ -15,7 +15,7 @@ from motion_proof import check_motion_proofs, load_all
 
 from opdsynth.assets.manifest import load_manifest
 from opdsynth.assets.relabel import apply_overrides, load_label_table, relabel_parts
-from opdsynth.batch.runner import RunConfig, run_dataset
+from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
 from opdsynth.render.plan import RenderConfig, plan_held_qpos
 
 SMALL = RenderConfig(size=96, views=3, random_states=1, backgrounds_per_image=0)
@@ -24,7 +24,7 @@ FLIPPED = {"axis": "0 1 0", "lower": "-1.5707963", "upper": "0"}  # the same mot
 
 
 def _render(root: Path, out: Path, render: RenderConfig = SMALL, **kw):
-    return run_dataset(RunConfig(out=out, data_root=root, objects="all", workers=0, render=render, **kw))
+    return run_dataset(RunConfig(out=out, data_root=root, objects="all", workers=0, job=ObjectsJob(render), **kw))
 
 
 # ------------------------------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 from pycocotools import mask as mask_utils
 
-from opdsynth.batch.runner import RunConfig, run_dataset
+from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
 from opdsynth.inspect import preview as pv
 from opdsynth.inspect.stats import dataset_stats, write_stats
 from opdsynth.render.plan import RenderConfig
@@ -32,7 +32,7 @@ def dataset(require_renderer, samples_root, tmp_path_factory):
         (root / str(i)).symlink_to(samples_root / str(i), target_is_directory=True)
     out = tmp_path_factory.mktemp("inspect_render")
     cfg = RenderConfig(views=2, random_states=1, backgrounds_per_image=1)
-    report = run_dataset(RunConfig(out=out, data_root=root, objects="all", workers=0, render=cfg))
+    report = run_dataset(RunConfig(out=out, data_root=root, objects="all", workers=0, job=ObjectsJob(cfg)))
     assert not report.failed, report.failed
     splits = {}
     for s in ("train", "valid", "test"):

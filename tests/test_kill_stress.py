@@ -27,7 +27,7 @@ import pytest
 from fixtures_procs import MARK, age_s, clean_render, kill_child, linked_objects, marked, pool_children, wait_gone
 from test_scale import tree_digest
 
-from opdsynth.batch.runner import RunConfig, run_dataset
+from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
 from opdsynth.dataset.writer import merge_shards
 from opdsynth.render.plan import RenderConfig
 
@@ -100,7 +100,7 @@ def test_seeded_kills_of_renderer_processes_never_hang_and_never_change_a_byte(r
         plan += [(rng.uniform(0.1, 1.5), "young" if k % 2 == 0 else "any") for k in range(1, KILLS_PER_RUN)]
         killer = Killer(plan, random.Random(rng.random()))
         out = tmp_path / f"run{run}"
-        cfg = RunConfig(out=out, render=TINY, data_root=root, objects="all", workers=2, retries=RETRIES)
+        cfg = RunConfig(out=out, job=ObjectsJob(TINY), data_root=root, objects="all", workers=2, retries=RETRIES)
         t0 = time.monotonic()
         killer.start()
         try:

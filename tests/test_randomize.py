@@ -23,7 +23,7 @@ from opdsynth.render.depth_noise import (
     sensor_depth,
 )
 from opdsynth.render.envmaps import KINDS
-from opdsynth.render.pipeline import config_hash
+from opdsynth.render.hashing import run_hash
 from opdsynth.render.plan import RenderConfig, intrinsic_K
 from opdsynth.render.randomize import (
     LightRandomization,
@@ -43,9 +43,9 @@ def test_presets_and_the_hash_of_none_is_todays():
     full = preset("full")
     assert full.light and full.materials and full.depth
     # the default config hashes as it did before randomisation existed: finished datasets stay complete
-    assert config_hash(RenderConfig(), 0, []) == "6ec55f87a431aad7"  # the hash at commit 6f35087
-    assert config_hash(RenderConfig(randomize=full), 0, []) != config_hash(RenderConfig(), 0, [])
-    assert config_hash(RenderConfig(shader="rt"), 0, []) != config_hash(RenderConfig(), 0, [])
+    assert run_hash(RenderConfig(), 0, []) == "6ec55f87a431aad7"  # the hash at commit 6f35087
+    assert run_hash(RenderConfig(randomize=full), 0, []) != run_hash(RenderConfig(), 0, [])
+    assert run_hash(RenderConfig(shader="rt"), 0, []) != run_hash(RenderConfig(), 0, [])
     with pytest.raises(ValueError, match="none, light, full"):
         preset("heavy")
     with pytest.raises(ValueError, match="default, rt"):
@@ -208,10 +208,10 @@ def test_no_depth_beyond_the_sensors_range():
 
 
 def _render(out, root, randomize: str, ids="all", keep_exact_depth=False):
-    from opdsynth.batch.runner import RunConfig, run_dataset
+    from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
 
     rcfg = RenderConfig(**SMALL, randomize=randomize_config(randomize, keep_exact_depth=keep_exact_depth))
-    report = run_dataset(RunConfig(out=out, render=rcfg, data_root=root, objects=ids, workers=0, seed=0))
+    report = run_dataset(RunConfig(out=out, job=ObjectsJob(rcfg), data_root=root, objects=ids, workers=0, seed=0))
     assert not report.failed, report.failed
 
 

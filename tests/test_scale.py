@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from fixtures_objects import write_tiny_object
 
-from opdsynth.batch.runner import RunConfig, run_dataset
+from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
 from opdsynth.dataset.validate import validate_dataset
 from opdsynth.render.plan import RenderConfig
 
@@ -44,7 +44,7 @@ def small_root(samples_root, tmp_path_factory):
 @pytest.fixture(scope="module")
 def reference(require_renderer, small_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("ref")
-    rep = run_dataset(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=0))
+    rep = run_dataset(RunConfig(out=out, job=ObjectsJob(SMALL), data_root=small_root, objects="all", workers=0))
     assert not rep.failed
     return out
 
@@ -54,7 +54,7 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
     ref = tree_digest(reference)
     assert any(k.startswith("annotations/") for k in ref) and len(ref) > 50
     two = tmp_path / "two"
-    run_dataset(RunConfig(out=two, render=SMALL, data_root=small_root, objects="all", workers=2))
+    run_dataset(RunConfig(out=two, job=ObjectsJob(SMALL), data_root=small_root, objects="all", workers=2))
     assert tree_digest(two) == ref
     per_object = json.loads((two / "report.json").read_text())["per_task"]
     assert len({r["pid"] for r in per_object}) == 2 and os.getpid() not in {r["pid"] for r in per_object}
@@ -64,7 +64,9 @@ def test_same_bytes_with_two_workers_and_ray(reference, small_root, tmp_path):
 
     ray_out = tmp_path / "ray"
     rep = run_dataset(
-        RunConfig(out=ray_out, render=SMALL, data_root=small_root, objects="all", workers=2, executor="ray")
+        RunConfig(
+            out=ray_out, job=ObjectsJob(SMALL), data_root=small_root, objects="all", workers=2, executor="ray"
+        )
     )
     assert not rep.failed, rep.failed
     assert tree_digest(ray_out) == ref
@@ -136,11 +138,11 @@ def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path)
 
 def test_rerun_skips_complete_and_rerenders_other_config(reference, small_root, tmp_path):
     out = tmp_path / "again"
-    run_dataset(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=0))
-    rep = run_dataset(RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=0))
+    run_dataset(RunConfig(out=out, job=ObjectsJob(SMALL), data_root=small_root, objects="all", workers=0))
+    rep = run_dataset(RunConfig(out=out, job=ObjectsJob(SMALL), data_root=small_root, objects="all", workers=0))
     assert all(r.skipped for r in rep.results)
     other = RenderConfig(views=1, random_states=1, backgrounds_per_image=1)
-    rep = run_dataset(RunConfig(out=out, render=other, data_root=small_root, objects="all", workers=0))
+    rep = run_dataset(RunConfig(out=out, job=ObjectsJob(other), data_root=small_root, objects="all", workers=0))
     assert not any(r.skipped for r in rep.results) and all(r.ok for r in rep.results)
     names = {p.name for p in (out / "depth").iterdir()}
     assert not any("+bg1" in n for n in names), "files of the old config are removed"
@@ -154,7 +156,9 @@ def test_rerun_rerenders_an_object_whose_manifest_record_changed(reference, smal
     manifest_path = tmp_path / "m.json"
     relabel_parts(small_root).save(manifest_path)
     out = tmp_path / "relabelled"
-    cfg = RunConfig(out=out, render=SMALL, data_root=small_root, manifest=manifest_path, objects="all", workers=0)
+    cfg = RunConfig(
+        out=out, job=ObjectsJob(SMALL), data_root=small_root, manifest=manifest_path, objects="all", workers=0
+    )
     run_dataset(cfg)
     # a reviewer moves the closed state of 20279's drawer: only that object is rendered again
     m = load_manifest(manifest_path)
@@ -172,7 +176,13 @@ def test_shards_then_merge_equal_one_run(reference, small_root, tmp_path):
     for i in range(2):
         run_dataset(
             RunConfig(
-                out=out, render=SMALL, data_root=small_root, objects="all", workers=0, shard=(i, 2), merge=False
+                out=out,
+                job=ObjectsJob(SMALL),
+                data_root=small_root,
+                objects="all",
+                workers=0,
+                shard=(i, 2),
+                merge=False,
             )
         )
     from opdsynth.dataset.writer import merge_shards
@@ -228,7 +238,7 @@ def test_crashed_and_hung_workers(require_renderer, small_root, tmp_path, monkey
     monkeypatch.setenv("OPDSYNTH_FAULT_INJECT", "crash:7236,hang:47645")
     out = tmp_path / "faults"
     rep = run_dataset(
-        RunConfig(out=out, render=SMALL, data_root=small_root, objects="all", workers=2, timeout_s=20)
+        RunConfig(out=out, job=ObjectsJob(SMALL), data_root=small_root, objects="all", workers=2, timeout_s=20)
     )
     by_id = {r.task_id: r for r in rep.results}
     assert by_id[20279].ok
@@ -264,7 +274,9 @@ def test_validate_finds_problems(reference, tmp_path):
 
 def test_too_large_meshes_are_skipped_with_the_reason(require_renderer, small_root, tmp_path):
     cfg = RenderConfig(views=1, random_states=0, backgrounds_per_image=0, max_mesh_mb=0.22)
-    rep = run_dataset(RunConfig(out=tmp_path / "o", render=cfg, data_root=small_root, objects="all", workers=0))
+    rep = run_dataset(
+        RunConfig(out=tmp_path / "o", job=ObjectsJob(cfg), data_root=small_root, objects="all", workers=0)
+    )
     failed = {r.task_id: r.error for r in rep.results if not r.ok}
     assert set(failed) == {20279}, failed
     assert "meshes total 0.24 MB, over the limit of 0.22 MB" in failed[20279]
@@ -279,7 +291,7 @@ def test_supersampled_render_and_h5_export(require_renderer, small_root, tmp_pat
 
     cfg = RenderConfig(views=2, random_states=0, backgrounds_per_image=1, supersample=2)
     out = tmp_path / "ss"
-    rep = run_dataset(RunConfig(out=out, render=cfg, data_root=small_root, objects="20279", workers=0))
+    rep = run_dataset(RunConfig(out=out, job=ObjectsJob(cfg), data_root=small_root, objects="20279", workers=0))
     assert not rep.failed and validate_dataset(out)[0]
     written = export_h5(out)
     split = json.loads((out / "shards" / "20279.json").read_text())["split"]

@@ -237,7 +237,7 @@ def test_rerun_skips_complete_scenes_and_the_hash_follows_the_config(sets, sampl
     before = shard.stat().st_mtime_ns
     results = render_scenes(CONFIGS["opd"], SEED, records, samples_root, root, SCENES).results
     assert [r.skipped for r in results] == [True] * SCENES and shard.stat().st_mtime_ns == before
-    assert json.loads(shard.read_text())["config_hash"] == scene_hash(CONFIGS["opd"], SEED, 1_000_000, json.loads((root / "report.json").read_text())["pool_hash"])  # fmt: skip
+    assert json.loads(shard.read_text())["content_hash"] == scene_hash(CONFIGS["opd"], SEED, 1_000_000, json.loads((root / "report.json").read_text())["pool_hash"])  # fmt: skip
     base = scene_hash(CONFIGS["opd"], SEED, 1_000_000, "pool")
     assert base != scene_hash(CONFIGS["opd"], SEED + 1, 1_000_000, "pool")
     assert base != scene_hash(CONFIGS["opd"], SEED, 1_000_001, "pool")
@@ -366,7 +366,7 @@ def test_a_stale_scene_is_rendered_again_to_the_same_bytes(sets, samples_root, r
     shard = root / "shards" / "1000000.json"
     original = shard.read_bytes()
     record = json.loads(original)
-    shard.write_text(json.dumps({**record, "config_hash": "made-before"}))
+    shard.write_text(json.dumps({**record, "content_hash": "made-before"}))
     stale_image = root / record["split"] / record["images"][0]["file_name"]
     stale_image.write_bytes(b"not a png")
     results = render_scenes(CONFIGS["opd"], SEED, records, samples_root, root, 2).results

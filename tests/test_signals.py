@@ -71,7 +71,7 @@ def _check_shards(out: Path) -> int:
     files = list((out / "shards").iterdir()) if (out / "shards").is_dir() else []
     assert all(re.fullmatch(r"\d+\.json", p.name) for p in files), files
     for p in files:
-        assert json.loads(p.read_text())["model_id"] == int(p.stem)
+        assert json.loads(p.read_text())["task_id"] == int(p.stem)
     return len(files)
 
 

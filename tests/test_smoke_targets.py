@@ -147,7 +147,7 @@ def test_make_demo(demo):
     assert report["tasks"]["rendered"] == 2 and report["images"] > 0
     assert len(list((demo / "train").glob("*.png"))) == report["images_per_split"]["train"]
     scenes = json.loads((demo.with_name("demo_scenes") / "report.json").read_text())  # DEMO_SCENES_OUT
-    assert scenes["kind"] == "scenes" and scenes["tasks"]["rendered"] == 3 and scenes["images"] > 0
+    assert scenes["kind"] == "scene" and scenes["tasks"]["rendered"] == 3 and scenes["images"] > 0
 
 
 @pytest.mark.render
@@ -211,7 +211,7 @@ def test_tree_hash_script_sees_every_byte_but_reports(demo, tmp_path):
     assert digest() == first
     shard = next((copy / "shards").glob("*.json"))
     record = json.loads(shard.read_text())
-    shard.write_text(json.dumps({**record, "config_hash": "another"}))
+    shard.write_text(json.dumps({**record, "content_hash": "another"}))
     assert digest() != first and digest("--ignore-content-hash") == ignoring
     png = next((copy / "train").glob("*.png"))
     png.write_bytes(png.read_bytes() + b"\0")

@@ -47,7 +47,7 @@ def _shard_owned(out: Path) -> set[Path]:
         shard = json.loads(path.read_text())
         owned |= set(shard_listed_files(out, shard))
         if (out / "obj_info").is_dir():
-            owned.add(out / "obj_info" / f"{shard['model_id']}.json")
+            owned.add(out / "obj_info" / f"{shard['task_id']}.json")
     return owned
 
 
@@ -105,7 +105,7 @@ def test_commit_refuses_a_staged_file_that_its_shard_does_not_list(tmp_path):
     (stage / "train").mkdir(parents=True)
     (stage / "train" / "7-0-0.png").write_bytes(b"x")
     (stage / "train" / "8-0-0.png").write_bytes(b"y")
-    shard = {"split": "train", "config_hash": "h", "images": [{"file_name": "7-0-0.png", "depth_file_name": "x"}]}
+    shard = {"split": "train", "content_hash": "h", "images": [{"file_name": "7-0-0.png", "depth_file_name": "x"}]}
     with pytest.raises(RuntimeError, match="8-0-0.png"):
         commit(out, 7, stage, shard, shard_listed_files(out, shard))
     assert not (out / "train").exists() and not (out / "shards").exists()

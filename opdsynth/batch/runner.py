@@ -1,5 +1,6 @@
-"""`opdsynth render` at dataset scale, objects or scenes alike: resolve the objects, make the tasks (jobs.py),
-skip the complete ones, run an executor, merge the shards, write report.json, return one RunReport."""
+"""`opdsynth render` at dataset scale, objects or scenes alike: resolve the objects, make the tasks (the run's job
+kind, config.py and jobs.py), skip the complete ones, run an executor, merge the shards, write report.json, return
+one RunReport."""
 
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ from pathlib import Path
 from opdsynth import __version__
 from opdsynth.assets.coverage import CoverageRow, coverage_json, drop_reason
 from opdsynth.assets.manifest import Manifest, load_manifest
-from opdsynth.batch.config import DEMO_COUNT, EXECUTORS, RunConfig, ScenesJob  # noqa: F401 - re-exported
-from opdsynth.batch.jobs import Job, object_job, object_warm_spec, scene_job, scene_warm_spec
+from opdsynth.batch.config import ObjectsJob, RunConfig, ScenesJob, object_ids  # noqa: F401 - the jobs re-exported
+from opdsynth.batch.jobs import Job
 from opdsynth.batch.lock import hold_output
 from opdsynth.batch.staging import clean_tmp
 from opdsynth.batch.tasks import Task, remove_task_files, task_status
@@ -52,26 +53,14 @@ def resolve_objects(cfg: RunConfig) -> tuple[Manifest, Path]:
         root = Path(cfg.data_root)
     else:
         raise ValueError("give --data-root (and optionally --manifest), or --objects demo")
-    if cfg.objects not in ("demo", "all"):
-        try:
-            ids = [int(t) for t in cfg.objects.replace(",", " ").split()]
-        except ValueError:
-            raise ValueError(f"--objects {cfg.objects!r}: expected 'demo', 'all' or integer model ids") from None
+    ids = object_ids(cfg.objects)
+    if ids is not None:
         known = {o.model_id for o in manifest.objects}
         missing = [i for i in ids if i not in known]
         if missing:
             raise ValueError(f"--objects: {missing} are not in the manifest (it has {sorted(known)})")
         manifest = replace(manifest, objects=tuple(o for o in manifest.objects if o.model_id in ids))
     return manifest, root
-
-
-def shard_slice(model_ids: list[int], shard: tuple[int, int] | None) -> set[int]:
-    """Deterministic slices: objects sorted by id, dealt round-robin to N shards."""
-    ids = sorted(model_ids)
-    if shard is None:
-        return set(ids)
-    i, n = shard
-    return set(ids[i::n])
 
 
 def versions() -> dict:
@@ -113,33 +102,34 @@ def sigterm_raises() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
-def _expected_tasks(cfg: RunConfig) -> int:
-    """A cheap upper bound of the tasks a run renders, known before relabelling (0: unknown)."""
-    if cfg.scenes is not None:
-        n = cfg.scenes.count
-    elif cfg.objects == "demo":
-        n = cfg.demo_count
-    elif cfg.objects != "all":
-        n = len(cfg.objects.replace(",", " ").split())
-    elif cfg.manifest is not None and Path(cfg.manifest).is_file():
+def _expected_objects(cfg: RunConfig) -> int:
+    """A cheap upper bound of the objects a run resolves, known before relabelling (0: unknown)."""
+    if cfg.objects == "demo":
+        return cfg.demo_count
+    ids = object_ids(cfg.objects)
+    if ids is not None:
+        return len(ids)
+    if cfg.manifest is not None and Path(cfg.manifest).is_file():
         try:
-            n = len(json.loads(Path(cfg.manifest).read_text()).get("objects", []))
+            return len(json.loads(Path(cfg.manifest).read_text()).get("objects", []))
         except (OSError, ValueError):
             return 0
-    elif cfg.data_root is not None and Path(cfg.data_root).is_dir():
-        n = sum(1 for p in Path(cfg.data_root).iterdir() if p.is_dir() and p.name.isdigit())
-    else:
-        return 0
-    if cfg.shard is not None:
-        n = len(range(cfg.shard[0], n, cfg.shard[1]))
-    return n
+    if cfg.data_root is not None and Path(cfg.data_root).is_dir():
+        return sum(1 for p in Path(cfg.data_root).iterdir() if p.is_dir() and p.name.isdigit())
+    return 0
+
+
+def _expected_tasks(cfg: RunConfig) -> int:
+    """A cheap upper bound of the tasks a run renders, known before relabelling (0: unknown)."""
+    n = cfg.job.expected_tasks(_expected_objects(cfg))
+    return n if cfg.shard is None else len(range(cfg.shard[0], n, cfg.shard[1]))
 
 
 @dataclass
 class RunReport:
     """What a run did, as the caller gets it (report.json holds the same)."""
 
-    kind: str  # "objects" | "scenes"
+    kind: str  # its tasks' kind (dataset/runs.TASK_KINDS)
     results: list[TaskResult]  # one per selected task, by task id
     left_out: list[TaskResult]  # scenes: objects left out of the pool, with their reason
     counts: MergeCounts  # images and annotations per split (empty without a merge)
@@ -170,8 +160,7 @@ def _prestarted_pool(cfg: RunConfig):
         return None
     from opdsynth.batch.executors import WorkerPool
 
-    spec = object_warm_spec(cfg.render, cfg.backgrounds) if cfg.scenes is None else scene_warm_spec(cfg.scenes)
-    return WorkerPool(n, warm=spec)
+    return WorkerPool(n, warm=cfg.job.warm_spec())
 
 
 def executor_of(cfg: RunConfig, pool=None) -> Callable[[Sequence[Task]], Iterator[TaskResult]]:
@@ -188,9 +177,7 @@ def executor_of(cfg: RunConfig, pool=None) -> Callable[[Sequence[Task]], Iterato
 
 def _job(cfg: RunConfig, out: Path, resolved: tuple[Manifest, Path] | None) -> Job:
     manifest, root = resolve_objects(cfg) if resolved is None else resolved
-    if cfg.scenes is None:
-        return object_job(cfg.render, cfg.seed, manifest, root, out, cfg.backgrounds, cfg.shard)
-    return scene_job(cfg.scenes, cfg.seed, manifest, root, out, cfg.shard)
+    return cfg.job.make(cfg.seed, manifest, root, out, cfg.shard)
 
 
 def _to_render(cfg: RunConfig, job: Job) -> tuple[list[Task], list[TaskResult]]:
@@ -243,7 +230,7 @@ def _run_held(cfg: RunConfig, out: Path, on_plan, on_result, resolved):
         todo, skipped = _to_render(cfg, job)
         results = [*job.known, *skipped]
         if on_plan:
-            on_plan(len(todo), sum(t.planned_images(job.backgrounds) for t in todo))
+            on_plan(len(todo), sum(t.planned_images() for t in todo))
         for result in executor_of(cfg, pool)(todo):
             results.append(result)
             if on_result:
@@ -276,7 +263,8 @@ def _write_report(cfg: RunConfig, job: Job, report: RunReport, versions_found: d
     body = {
         "kind": job.kind,
         "config": {**asdict(cfg), "out": str(Path(cfg.out).resolve())},
-        "config_hash": job.config_hash,
+        "run_hash": job.run_hash,
+        "config_hash": job.run_hash,  # run_hash's name in 0.1: an alias for one release, gone in 0.3
         "pool_hash": job.pool_hash,
         "seed": cfg.seed,
         "versions": versions_found,

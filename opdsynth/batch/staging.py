@@ -54,7 +54,7 @@ def commit(out_root: Path | str, task_id: int, stage: Path, shard: dict, owned: 
             f"not staged {sorted(map(str, listed - staged))[:3]}"
         )
     journal = _journal(stage)
-    atomic_write_json(journal, {"task_id": task_id, "content_hash": shard["config_hash"], "files": files})
+    atomic_write_json(journal, {"task_id": task_id, "content_hash": shard["content_hash"], "files": files})
     try:
         for i, rel in enumerate(files, 1):
             dst = root / rel
@@ -77,7 +77,7 @@ def undo(root: Path, journal: Path) -> None:
         entry = None  # written atomically: no journal, no file moved
     if entry is not None:
         shard = read_shard_or_none(root, entry["task_id"])
-        if shard is None or shard.get("config_hash") != entry["content_hash"]:
+        if shard is None or shard.get("content_hash") != entry["content_hash"]:
             for rel in entry["files"]:
                 (root / rel).unlink(missing_ok=True)
     journal.unlink(missing_ok=True)

@@ -4,13 +4,14 @@ retries, merge and report.json are written once, here in batch/.
 
 A task has
 - `kind` ("object" | "scene"), `task_id` (model id | scene id), `category`, `out_root`;
-- `config_hash`: the content hash of its shard, over exactly what changes its bytes;
+- `content_hash`: the hash of what its shard holds, over exactly what changes its bytes (its shard's
+  `content_hash`: a task whose shard has another is stale);
 - `renderer_spec`: a hashable record whose `make()` builds the renderer it needs; a process keeps one renderer
   and reuses it for every task of the same spec (`process_renderer`);
 - `render(renderer, stage) -> TaskOutput`: renders it in this process, writes its files into the staging folder
   `stage` (a dataset-shaped tree) and returns its result and its shard; `run_task` commits them (staging.py);
 - `owned_files(shard) -> list[Path]`: every file its shard stands for (besides the shard itself);
-- `planned_images(backgrounds) -> int`: an upper bound of the images it writes (progress).
+- `planned_images() -> int`: an upper bound of the images it writes (progress).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from opdsynth.dataset.writer import DatasetPaths
 
 class Task(Protocol):
     kind: ClassVar[str]
-    config_hash: str
+    content_hash: str
     out_root: str
 
     @property
@@ -50,7 +51,7 @@ class Task(Protocol):
 
     def owned_files(self, shard: dict) -> list[Path]: ...
 
-    def planned_images(self, backgrounds: int) -> int: ...
+    def planned_images(self) -> int: ...
 
 
 def task_status(task: Task) -> str:
@@ -59,7 +60,7 @@ def task_status(task: Task) -> str:
     shard = read_shard_or_none(task.out_root, task.task_id)
     if shard is None:
         return "missing"
-    if shard.get("config_hash") != task.config_hash:
+    if shard.get("content_hash") != task.content_hash:
         return "stale"
     return "complete" if all(p.is_file() for p in task.owned_files(shard)) else "incomplete"
 

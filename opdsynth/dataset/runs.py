@@ -11,7 +11,8 @@ from pathlib import Path
 from opdsynth.dataset.reader import image_files
 from opdsynth.dataset.writer import SHARD_VERSION, DatasetPaths, read_shard
 
-TASK_KINDS = ("object", "scene")
+OBJECT, SCENE = "object", "scene"  # the kinds of task and of run, spelled once (report.json's `kind`)
+TASK_KINDS = (OBJECT, SCENE)
 
 
 @dataclass(frozen=True)
@@ -66,10 +67,10 @@ def shard_record(
     diameter, lo, hi = attrs
     return {
         "version": SHARD_VERSION,
-        "model_id": task_id,
+        "task_id": task_id,
         "category": category,
         "split": split,
-        "config_hash": content_hash,
+        "content_hash": content_hash,
         "seed": seed,
         "images": images,
         "annotations": annotations,

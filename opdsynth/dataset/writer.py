@@ -1,6 +1,6 @@
 """Every on-disk path and every JSON record of a rendered dataset (see docs/dataset_format.md).
 
-Per object a shard (`shards/<model>.json`) holds its images and annotations with local ids; `merge_shards`
+Per task (an object or a scene) a shard (`shards/<task id>.json`) holds its images and annotations with local ids; `merge_shards`
 builds the split files from the shards, so a run can be resumed, sharded and merged.
 """
 
@@ -28,7 +28,9 @@ CATEGORIES = [
     {"id": 2, "name": "door", "supercategory": "Container_parts"},
     {"id": 3, "name": "lid", "supercategory": "Container_parts"},
 ]
-SHARD_VERSION = 1
+SHARD_VERSION = 2  # 2: `task_id` and `content_hash`; version 1 named them `model_id` and `config_hash`
+# version 1's names of shard keys, read as their new ones (a dataset made by opdsynth 0.1 resumes as complete)
+SHARD_V1_KEYS = {"model_id": "task_id", "config_hash": "content_hash"}
 
 
 @dataclass(frozen=True)
@@ -302,12 +304,14 @@ def shard_files(paths: DatasetPaths) -> list[Path]:
 
 
 def read_shard(path: Path) -> dict:
+    """A shard, with the keys of version 1 under their version-2 names (SHARD_V1_KEYS)."""
     try:
-        return json.loads(path.read_text())
+        shard = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise ValueError(
             f"shard {path} is corrupt ({e}); delete it and rerun the render to redo that object"
         ) from None
+    return {SHARD_V1_KEYS.get(k, k): v for k, v in shard.items()}
 
 
 def read_shards(paths: DatasetPaths) -> list[dict]:
@@ -381,7 +385,7 @@ def _spill_shards(files: list[Path], spill_dir: Path, part: int) -> tuple[dict[s
     try:
         for path in files:
             shard = read_shard(path)
-            attrs[str(shard["model_id"])] = shard["urdf_attr"]
+            attrs[str(shard["task_id"])] = shard["urdf_attr"]
             split = shard["split"]
             if split not in spills:
                 continue

@@ -2,17 +2,15 @@
 
 `render_object` renders one object into the staging folder the batch layer gives it and returns its shard; the
 batch layer (batch/staging.py) moves the files into place and writes the shard, which marks the object done
-under its content hash.
+under its content hash (hashing.py).
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
@@ -21,7 +19,7 @@ import numpy as np
 from opdsynth.assets.coverage import NO_PART, NOT_VISIBLE_ERROR
 from opdsynth.assets.manifest import ObjectRecord
 from opdsynth.assets.partnet import load_object
-from opdsynth.dataset.runs import TaskOutput, TaskResult, shard_listed_files, shard_record
+from opdsynth.dataset.runs import OBJECT, TaskOutput, TaskResult, shard_listed_files, shard_record
 from opdsynth.dataset.writer import DatasetPaths, annotation_record, image_record
 from opdsynth.render.annotate import annotate_part, build_motion
 from opdsynth.render.backgrounds import Background, composite, depth_shift_m, load_backgrounds
@@ -70,9 +68,10 @@ class ObjectTask:
     seed: int
     out_root: str
     backgrounds_dir: str | None
-    config_hash: str  # the content hash of its shard (object_hash)
+    content_hash: str  # of its shard (render/hashing.object_hash)
+    composites: int  # background composites per render at most: backgrounds_per_image, or fewer backgrounds
 
-    kind: ClassVar[str] = "object"
+    kind: ClassVar[str] = OBJECT
 
     @property
     def task_id(self) -> int:
@@ -92,37 +91,9 @@ class ObjectTask:
     def owned_files(self, shard: dict) -> list[Path]:
         return shard_listed_files(self.out_root, shard)
 
-    def planned_images(self, backgrounds: int) -> int:
+    def planned_images(self) -> int:
         """Images an object renders at most: every planned render, plain and composited."""
-        return planned_renders(self.record, self.config) * (
-            1 + min(self.config.backgrounds_per_image, backgrounds)
-        )
-
-
-NOT_IN_OUTPUT = ("encode_threads", "max_mesh_mb")  # settings that cannot change a written byte
-
-
-def config_hash(config: RenderConfig, seed: int, backgrounds: list[Background], extra: dict | None = None) -> str:
-    h = hashlib.sha256()
-    output_config = {k: v for k, v in asdict(config).items() if k not in NOT_IN_OUTPUT}
-    # settings added after datasets were made, left out at their defaults so that those datasets stay complete
-    if not config.randomize.enabled:
-        del output_config["randomize"]
-    if config.shader == "default":
-        del output_config["shader"], output_config["spp"]
-    h.update(json.dumps({"config": output_config, "seed": seed, "extra": extra or {}}, sort_keys=True).encode())
-    for bg in backgrounds:
-        h.update(bg.name.encode())
-        h.update(hashlib.sha256(bg.rgb.tobytes()).digest())
-    return h.hexdigest()[:16]
-
-
-def object_hash(chash: str, record: ObjectRecord) -> str:
-    """The run's config hash and everything the manifest says of one object (parts, closed states, held joints,
-    split, box): relabelling an object differently (an override, a new closed state) makes its shard stale."""
-    h = hashlib.sha256(chash.encode())
-    h.update(json.dumps(asdict(record), sort_keys=True, default=str).encode())
-    return h.hexdigest()[:16]
+        return planned_renders(self.record, self.config) * (1 + self.composites)
 
 
 def _write_variants(
@@ -167,7 +138,7 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background], sta
     """Plan, check, render every state and view, write the images into `stage`; the result and the shard."""
     obj, cfg = task.record, task.config
     if not obj.parts:
-        return TaskOutput(TaskResult("object", obj.model_id, obj.category, False, error=NO_PART))
+        return TaskOutput(TaskResult(OBJECT, obj.model_id, obj.category, False, error=NO_PART))
     plan = plan_object(cfg, task.seed, obj, len(backgrounds))
     urdf = _checked_urdf(task)
     encoder = _Encoder(cfg.encode_threads)
@@ -181,7 +152,7 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background], sta
     if not out.images:
         return TaskOutput(
             TaskResult(
-                "object",
+                OBJECT,
                 obj.model_id,
                 obj.category,
                 False,
@@ -196,7 +167,7 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background], sta
         obj.model_id,
         obj.category,
         obj.split,
-        task.config_hash,
+        task.content_hash,
         task.seed,
         out.images,
         out.annotations,
@@ -204,7 +175,7 @@ def render_object(renderer, task: ObjectTask, backgrounds: list[Background], sta
         out.renders,
     )
     result = TaskResult(
-        "object",
+        OBJECT,
         obj.model_id,
         obj.category,
         True,

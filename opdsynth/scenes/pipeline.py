@@ -164,11 +164,11 @@ def write_scene_image(paths: DatasetPaths, plan: ScenePlan, shot: Shot, stem: st
 
 
 def render_scene(
-    renderer: SceneRenderer, plan: ScenePlan, config: SceneConfig, data_root, stage, config_hash: str = ""
+    renderer: SceneRenderer, plan: ScenePlan, config: SceneConfig, data_root, stage, content_hash: str = ""
 ) -> SceneResult:
     """Render the all-closed state and each drawn state of `plan` (redrawn when no image of it shows one of its
     openings); write images, depth and the scene's obj_info entries into `stage` (a dataset-shaped folder) and
-    return its shard (under `config_hash`: a rerun skips the scene), which the batch layer writes once the files
+    return its shard (under `content_hash`: a rerun skips the scene), which the batch layer writes once the files
     are in place (batch/staging.py)."""
     t0 = time.perf_counter()
     paths = DatasetPaths(Path(stage))
@@ -233,7 +233,7 @@ def render_scene(
     # loosely than its own size allows (opdsynth's and OPDMulti's take each part's object's, obj_info)
     attrs = (diagonal, lo.tolist(), hi.tolist())
     shard = shard_record(
-        plan.scene_id, SCENE_LABEL, plan.split, config_hash, plan.seed, images, annotations, attrs, len(shots),
+        plan.scene_id, SCENE_LABEL, plan.split, content_hash, plan.seed, images, annotations, attrs, len(shots),
         flavour=config.flavour, notes=list(plan.notes), **draws,
     )  # fmt: skip
     write_scene_obj_info(stage, plan.scene_id, infos)

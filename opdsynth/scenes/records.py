@@ -27,8 +27,9 @@ DISTRACTOR_PLACES = ("wall", "interior")  # back to a wall like the objects, or 
 FIRST_SCENE_ID = 1_000_000  # scene ids start here, above every PartNet-Mobility model id
 WALL_THICKNESS_M = 0.1
 # The render settings a scene reads (its image size and field of view, the PNG level, how masks are written, the
-# light's ranges, the randomised looks); every other field of SceneConfig.render must keep its default, since no
-# scene reads it.
+# light's ranges, the randomised looks less their environment map, which a room's walls hide: shots.py), declared
+# once: SceneConfig's check (every other field of SceneConfig.render keeps its default), the scene hash (task.py)
+# and `render`'s refusals (batch/config.ScenesJob.reads) follow from it.
 SCENE_RENDER_READS = (
     "size", "fov_deg", "png_compression", "polygon_tolerance", "rle", "ambient_range", "light_range", "randomize",
 )  # fmt: skip

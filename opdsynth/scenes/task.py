@@ -15,7 +15,7 @@ from typing import ClassVar
 
 from opdsynth.assets.manifest import ObjectRecord
 from opdsynth.dataset.obj_info import scene_obj_info_path
-from opdsynth.dataset.runs import TaskOutput, TaskResult, shard_listed_files
+from opdsynth.dataset.runs import SCENE, TaskOutput, TaskResult, shard_listed_files
 from opdsynth.render.plan import RenderConfig
 from opdsynth.scenes.camera import CameraSpec
 from opdsynth.scenes.geometry import ObjectGeometry
@@ -71,10 +71,10 @@ class SceneTask:
     seed: int
     data_root: str
     out_root: str
-    config_hash: str  # scene_hash
+    content_hash: str  # of its shard (scene_hash)
     plan: ScenePlan | None = None
 
-    kind: ClassVar[str] = "scene"
+    kind: ClassVar[str] = SCENE
     category: ClassVar[str] = SCENE_LABEL
 
     @property
@@ -91,9 +91,9 @@ class SceneTask:
     def render(self, renderer, stage: Path) -> TaskOutput:
         if self.plan is None:
             raise ValueError(f"scene {self.scene_id}: render() before planned()")
-        r = render_scene(renderer, self.plan, self.config, self.data_root, stage, self.config_hash)
+        r = render_scene(renderer, self.plan, self.config, self.data_root, stage, self.content_hash)
         result = TaskResult(
-            "scene",
+            SCENE,
             r.scene_id,
             SCENE_LABEL,
             True,
@@ -107,5 +107,5 @@ class SceneTask:
     def owned_files(self, shard: dict) -> list[Path]:
         return [*shard_listed_files(self.out_root, shard), scene_obj_info_path(self.out_root, self.task_id)]
 
-    def planned_images(self, backgrounds: int = 0) -> int:
+    def planned_images(self) -> int:
         return 0 if self.plan is None else len(self.plan.states) * len(self.plan.views)
