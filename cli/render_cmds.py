@@ -105,7 +105,7 @@ def _build_look_cache() -> None:
             )
 
 
-def plural(kind: str) -> str:
+def _plural(kind: str) -> str:
     """A kind of task (dataset/runs.TASK_KINDS: object, scene) as a count of them is written: objects, scenes."""
     return f"{kind}s"
 
@@ -116,11 +116,11 @@ class RunProgress:
 
     def __init__(self, kind: str):
         self.kind, self.images, self.done, self.total = kind, 0, 0, None
-        self.reporter = Reporter(plural(kind), kind, every=10, out=console)
+        self.reporter = Reporter(_plural(kind), kind, every=10, out=console)
 
     def on_plan(self, n_tasks: int, n_images: int) -> None:
         self.total = n_tasks
-        self.reporter.message(f"rendering {n_tasks} {plural(self.kind)}, up to {n_images} images")
+        self.reporter.message(f"rendering {n_tasks} {_plural(self.kind)}, up to {n_images} images")
 
     def on_result(self, r) -> None:
         from opdsynth.dataset.runs import SCENE
@@ -171,7 +171,7 @@ def _summary(report, out: Path) -> None:
     rows = [(c, per[(c, "tasks")], per[(c, "images")], per[(c, "annotations")]) for c in cats]
     rows.append(("total", len(done), sum(r.images for r in done), sum(r.annotations for r in done)))
     console.print(
-        plain_table(("category", plural(report.kind), "images", "annotations"), rows, title="render summary")
+        plain_table(("category", _plural(report.kind), "images", "annotations"), rows, title="render summary")
     )
     for r in report.left_out:
         say(console, (f"left out object {r.task_id}", "yellow"), f" ({r.category}): {r.error}")
@@ -179,7 +179,7 @@ def _summary(report, out: Path) -> None:
     console.print(plain_table(cov[0], cov[1:], title="coverage: objects found, kept, dropped by reason"))
     say(
         console,
-        f"{len(done)} {plural(report.kind)} rendered, {len(report.skipped)} already complete, {len(report.failed)} failed: "
+        f"{len(done)} {_plural(report.kind)} rendered, {len(report.skipped)} already complete, {len(report.failed)} failed: "
         f"images per split {report.counts.images}; {report.seconds:.1f} s; report {report.report_path}",
     )
     for r in report.failed:

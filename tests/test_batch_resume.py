@@ -63,6 +63,25 @@ def test_a_deleted_image_makes_its_object_incomplete_and_a_rerun_renders_it_agai
     assert image.read_bytes() == original  # the same bytes again
 
 
+def test_a_shard_of_version_1_made_by_opdsynth_0_1_is_complete_and_merges(require_renderer, root, tmp_path):
+    """A dataset of the previous version: its shards name the task `model_id` and the content hash `config_hash`.
+    A rerun reads them under their new names (task_id, content_hash): nothing is rendered again, the merge keys
+    urdf-attr.json by the task as before."""
+    out = tmp_path / "objects"
+    args = ["--data-root", root, "--objects", "all", "--out", out, *OBJECTS]
+    assert _render(*args).exit_code == 0
+    for path in (out / "shards").glob("*.json"):
+        shard = json.loads(path.read_text())
+        old = {{"task_id": "model_id", "content_hash": "config_hash"}.get(k, k): v for k, v in shard.items()}
+        path.write_text(json.dumps({**old, "version": 1}))
+    attrs = (out / "urdf-attr.json").read_bytes()
+    before = _mtimes(out)
+    r = _render(*args)
+    assert r.exit_code == 0, r.output
+    assert _report(out)["tasks"] == {"selected": 2, "rendered": 0, "skipped_complete": 2, "failed": 0}
+    assert _mtimes(out) == before and (out / "urdf-attr.json").read_bytes() == attrs
+
+
 @pytest.mark.slow  # a scene run and five reruns
 def test_scene_rerun_renders_nothing_unless_a_setting_that_changes_its_bytes_changes(
     require_renderer, root, tmp_path

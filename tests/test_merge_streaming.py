@@ -11,7 +11,14 @@ import pytest
 
 from opdsynth.assets.manifest import SPLITS
 from opdsynth.dataset import writer
-from opdsynth.dataset.writer import CATEGORIES, DatasetPaths, atomic_write_json, merge_shards, read_shards
+from opdsynth.dataset.writer import (
+    CATEGORIES,
+    SHARD_VERSION,
+    DatasetPaths,
+    atomic_write_json,
+    merge_shards,
+    read_shards,
+)
 
 
 def in_memory_merge(root: Path) -> dict[str, tuple[int, int]]:
@@ -43,7 +50,7 @@ def in_memory_merge(root: Path) -> dict[str, tuple[int, int]]:
         }
         atomic_write_json(paths.annotations(split), coco)
         counts[split] = (len(images), len(annotations))
-    attrs = {str(s["model_id"]): s["urdf_attr"] for s in shards}
+    attrs = {str(s["task_id"]): s["urdf_attr"] for s in shards}
     atomic_write_json(paths.urdf_attr, dict(sorted(attrs.items(), key=lambda kv: int(kv[0]))))
     return counts
 
@@ -59,8 +66,8 @@ def _shard(model_id: int, split: str, names: list[str], anns_per_image: int, lab
         for k in range(len(names))
     ]  # grouped by part, not by image: the merge reorders them by image
     return {
-        "version": 1,
-        "model_id": model_id,
+        "version": SHARD_VERSION,
+        "task_id": model_id,
         "split": split,
         "images": images,
         "annotations": anns,
