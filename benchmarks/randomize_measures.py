@@ -106,7 +106,8 @@ def randomize_interleaved(
     sums = {n: {"cpu_s": 0.0, "seconds": 0.0, "images": 0} for n in cfgs}
     for rec in manifest.objects:  # untimed: this process's first scene, mesh reads and environment maps
         for cfg in cfgs.values():
-            task = ObjectTask(rec, str(samples / rec.path), cfg, 0, str(out / "warm"), None, "warm")
+            composites = min(cfg.backgrounds_per_image, len(backgrounds))
+            task = ObjectTask(rec, str(samples / rec.path), cfg, 0, str(out / "warm"), None, "warm", composites)
             render_committed(task, objects)
     k = 0
     for _ in range(trials):
@@ -114,7 +115,10 @@ def randomize_interleaved(
             k += 1
             for name in list(cfgs) if k % 2 else list(cfgs)[::-1]:
                 shutil.rmtree(out / name, ignore_errors=True)
-                task = ObjectTask(rec, str(samples / rec.path), cfgs[name], 0, str(out / name), None, name)
+                composites = min(cfgs[name].backgrounds_per_image, len(backgrounds))
+                task = ObjectTask(
+                    rec, str(samples / rec.path), cfgs[name], 0, str(out / name), None, name, composites
+                )
                 c0, t0 = time.process_time(), time.perf_counter()
                 res = render_committed(task, objects)
                 sums[name]["cpu_s"] += time.process_time() - c0

@@ -82,7 +82,7 @@ def test_objects_start_longest_first(samples_root):
     from opdsynth.render.plan import plan_object, planned_renders
 
     records = relabel_parts(samples_root).objects
-    tasks = [ObjectTask(r, "", SMALL, 0, "", None, "") for r in records]
+    tasks = [ObjectTask(r, "", SMALL, 0, "", None, "", 0) for r in records]
     ordered = [(-planned_renders(t.record, SMALL), t.record.model_id) for t in longest_first(tasks)]
     assert len({n for n, _ in ordered}) > 1, ordered  # the samples have one or two parts
     assert ordered == sorted(ordered)  # most renders first, ties by id
@@ -102,7 +102,7 @@ def test_killed_run_resumes_to_identical_output(reference, small_root, tmp_path)
     order = [
         t.task_id
         for t in longest_first(
-            [ObjectTask(r, "", SMALL, 0, "", None, "") for r in relabel_parts(small_root).objects]
+            [ObjectTask(r, "", SMALL, 0, "", None, "", 0) for r in relabel_parts(small_root).objects]
         )
     ]
     out = tmp_path / "killed"
@@ -318,7 +318,16 @@ def test_prestarted_workers_warm_up_before_their_first_task(require_renderer, sm
         ((pid, seconds),) = pool.wait_ready(timeout=120)  # before any task was sent
         assert pid == pool.workers[0].proc.pid and isinstance(seconds, float), seconds
         rec = relabel_parts(small_root, ids=[7236]).object(7236)
-        task = ObjectTask(rec, str((small_root / "7236").resolve()), SMALL, 0, str(tmp_path), None, "h")
+        task = ObjectTask(
+            rec,
+            str((small_root / "7236").resolve()),
+            SMALL,
+            0,
+            str(tmp_path),
+            None,
+            "h",
+            SMALL.backgrounds_per_image,
+        )
         (result,) = run_pool([task], 1, pool=pool)
         assert result.ok and result.pid == pid  # the warmed process rendered it
     finally:
