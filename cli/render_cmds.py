@@ -31,7 +31,7 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
 
 def _run_config(v: dict, kind: type):
     """The RunConfig of the parsed options, whose job is a `kind` (ObjectsJob | ScenesJob) of the render settings
-    it reads; --views is the objects' or the scene states' (each kind keeps its own default)."""
+    it reads; --views is the cameras per object or per scene state."""
     from opdsynth.batch.config import RunConfig, ScenesJob
     from opdsynth.render.plan import RenderConfig
     from opdsynth.render.randomize import randomize_config
@@ -40,7 +40,7 @@ def _run_config(v: dict, kind: type):
     run = {"shard": shard, "merge": shard is None}
     looks = randomize_config(v["randomize"], v["randomize_file"], v["keep_exact_depth"], v["envmaps"])
     render = build_config(RenderConfig, select(rows_of(RenderConfig), read_names(kind)), v, randomize=looks)
-    views = {} if v["views"] is None else {"views": v["views"]}
+    views = {"views": v["views"]}
     if kind is ScenesJob:
         own = {"config__render": render, "count": v["scenes"], **{f"config__{k}": n for k, n in views.items()}}
     else:

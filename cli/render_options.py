@@ -10,8 +10,7 @@ import os
 from pathlib import Path
 
 from opdsynth.batch.config import JOB_KINDS, JobKind, ObjectsJob, RunConfig, ScenesJob
-from opdsynth.render.plan import RenderConfig
-from opdsynth.scenes.records import SceneConfig
+from opdsynth.render.plan import VIEWS, RenderConfig
 
 from .options import Opt
 
@@ -24,7 +23,6 @@ WHAT, OBJECTS, LOOKS, SCENES, FORMAT, SCALE = (
     "Scale and resume",
 )
 RUN, RENDER, OBJECT_JOB, SCENE_JOB = RunConfig, RenderConfig, ObjectsJob, ScenesJob
-VIEWS = f"Cameras per object (default {RenderConfig().views}) or per scene state (default {SceneConfig().views})."
 
 
 RENDER_OPTIONS = (
@@ -35,7 +33,7 @@ RENDER_OPTIONS = (
     Opt("demo_count", "Objects made for --objects demo.", WHAT, of=RUN),
     Opt("seed", "Seed of every draw; the same seed gives the same bytes.", WHAT, of=RUN),
     Opt("scenes", "Render N rooms of 2-5 of the objects instead of single objects.", WHAT, field=None, type=int, default=0),
-    Opt("views", VIEWS, WHAT, field=None, type=int | None, default=None),
+    Opt("views", "Cameras per object (or per scene state).", WHAT, field=None, type=int, default=VIEWS),
     Opt("random_states", "Random states per part besides fully open.", OBJECTS, of=RENDER),
     Opt("backgrounds_per_image", "Composites of each render.", OBJECTS, of=RENDER),
     Opt("backgrounds", "Colour (+ _d depth) images; default: bundled.", OBJECTS, of=OBJECT_JOB),

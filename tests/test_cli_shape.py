@@ -66,11 +66,11 @@ class _Stop(Exception):
 
 @pytest.mark.parametrize(
     "flags, views",
-    [([], 5), (["--views", "2"], 2), (["--scenes", "3"], 4), (["--scenes", "3", "--views", "2"], 2)],
+    [([], 5), (["--views", "2"], 2), (["--scenes", "3"], 5), (["--scenes", "3", "--views", "2"], 2)],
 )
 def test_views_reach_the_kind_that_reads_them_each_with_its_own_default(tmp_path, monkeypatch, flags, views):
-    """--views is the cameras per object (RenderConfig.views, 5) or per scene state (SceneConfig.views, 4): left
-    out, each kind keeps its own default; a scene run's render settings stay those it reads."""
+    """--views is the cameras per object (RenderConfig.views) or per scene state (SceneConfig.views), one
+    default for both (5, what the CLI gave scenes before); a scene run's render settings stay those it reads."""
     from typer.testing import CliRunner
 
     import opdsynth.batch.runner as runner
@@ -93,6 +93,6 @@ def test_views_reach_the_kind_that_reads_them_each_with_its_own_default(tmp_path
     job = built[0].job
     if "--scenes" in flags:
         assert isinstance(job, ScenesJob) and job.count == 3
-        assert job.config == SceneConfig(views=views)  # its render settings: SceneConfig's own default
+        assert job.config == SceneConfig(views=views)  # its render settings: SceneConfig's defaults
     else:
         assert isinstance(job, ObjectsJob) and job.render == RenderConfig(views=views) and job.backgrounds is None

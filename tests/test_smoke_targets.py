@@ -214,10 +214,13 @@ def test_tree_hash_script_sees_every_byte_but_reports(demo, tmp_path):
     shard = next((copy / "shards").glob("*.json"))
     record = json.loads(shard.read_text())
     shard.write_text(json.dumps({**record, "content_hash": "another"}))
+    data = digest("--data-only")
     assert digest() != first and digest("--ignore-content-hash") == ignoring
+    shard.unlink()  # the shards are bookkeeping to --data-only
+    assert digest("--data-only") == data != digest()
     png = next((copy / "train").glob("*.png"))
     png.write_bytes(png.read_bytes() + b"\0")
-    assert digest("--ignore-content-hash") != ignoring
+    assert digest("--ignore-content-hash") != ignoring and digest("--data-only") != data
 
 
 @pytest.mark.render

@@ -27,11 +27,14 @@ VIEW_MODES = (
 )
 
 
+VIEWS = 5  # cameras per object (RenderConfig) and per scene state (SceneConfig): one default for both
+
+
 @dataclass(frozen=True)
 class RenderConfig:
     size: int = 256
     fov_deg: float = 50.0  # vertical
-    views: int = 5
+    views: int = VIEWS
     random_states: int = 3
     backgrounds_per_image: int = 4
     resample_views_per_state: bool = False

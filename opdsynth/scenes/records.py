@@ -16,7 +16,7 @@ import numpy as np
 from opdsynth.assets.manifest import ObjectRecord
 from opdsynth.assets.procedural.distractors import BoxPiece
 from opdsynth.dataset.records import FLAVOURS
-from opdsynth.render.plan import LightSpec, RenderConfig
+from opdsynth.render.plan import VIEWS, LightSpec, RenderConfig
 from opdsynth.render.seeds import object_rng
 from opdsynth.scenes.camera import CAMERAS, OPDMULTI_CAMERA, CameraSpec
 
@@ -44,7 +44,7 @@ Matrix4 = tuple[tuple[float, ...], ...]
 class SceneConfig:
     render: RenderConfig = field(default_factory=lambda: RenderConfig(size=256))  # size, fov, rle, png level
     objects: tuple[int, int] = (2, 5)  # articulated objects per scene, inclusive
-    views: int = 4
+    views: int = VIEWS
     # drawn joint states per scene besides the all-closed one, each with its own `views` views aimed at the
     # objects it opens (states.py); a state opens at least one part by `min_openness` after clamping
     states: int = 3
