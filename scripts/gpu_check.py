@@ -218,7 +218,10 @@ def step_render_rt(a, env: dict, limit: float) -> dict:
 
 
 def _train(a, env: dict, limit: float, amp: bool) -> dict:
-    args = ["--backbone", "resnet18", "--size", "64", "--steps", "1", "--warmup", "1", "--predict-repeats", "1"]
+    # tiny: one image a step and no untimed step, since mixed precision on a CPU is bfloat16, about 10 x the time of
+    # float32 there (the step took 301 s with batch 2 and an untimed step, 56 s so): the dry run checks the path
+    args = ["--backbone", "resnet18", "--size", "64", "--batch-size", "1", "--steps", "1", "--warmup", "0"]
+    args += ["--predict-repeats", "1"]
     if not a.tiny:
         args = ["--backbone", "resnet50", "--size", "256", "--batch-size", "4", "--steps", "10", "--warmup", "3"]
     cmd = [sys.executable, REPO / "benchmarks" / "bench_train.py", "--device", a.device, *args]

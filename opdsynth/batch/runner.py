@@ -111,8 +111,8 @@ def _expected_objects(cfg: RunConfig) -> int:
         return len(ids)
     if cfg.manifest is not None and Path(cfg.manifest).is_file():
         try:
-            return len(json.loads(Path(cfg.manifest).read_text()).get("objects", []))
-        except (OSError, ValueError):
+            return len(load_manifest(cfg.manifest).objects)
+        except ValueError:  # ManifestError: resolve_objects reports it, with the file and the field
             return 0
     if cfg.data_root is not None and Path(cfg.data_root).is_dir():
         return sum(1 for p in Path(cfg.data_root).iterdir() if p.is_dir() and p.name.isdigit())
