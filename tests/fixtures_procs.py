@@ -12,7 +12,12 @@ import signal
 import time
 from pathlib import Path
 
+from opdsynth.render.plan import RenderConfig
+
 MARK = "OPDSYNTH_TEST_MARK"
+# the tiny render of the signal and kill tests (their references and their interrupted runs), as a config and as
+# the CLI's flags: one definition of both
+TINY = RenderConfig(views=1, random_states=1, backgrounds_per_image=1, size=64)
 TINY_ARGS = ["--views", "1", "--random-states", "1", "--backgrounds-per-image", "1", "--size", "64"]
 
 

@@ -24,15 +24,23 @@ import uuid
 from pathlib import Path
 
 import pytest
-from fixtures_procs import MARK, age_s, clean_render, kill_child, linked_objects, marked, pool_children, wait_gone
+from fixtures_procs import (
+    MARK,
+    TINY,
+    age_s,
+    clean_render,
+    kill_child,
+    linked_objects,
+    marked,
+    pool_children,
+    wait_gone,
+)
 from test_scale import tree_digest
 
 from opdsynth.batch.runner import ObjectsJob, RunConfig, run_dataset
 from opdsynth.dataset.writer import merge_shards
-from opdsynth.render.plan import RenderConfig
 
 pytestmark = [pytest.mark.render, pytest.mark.slow]  # a seeded stress run: minutes
-TINY = RenderConfig(views=1, random_states=1, backgrounds_per_image=1, size=64)
 OBJECTS = (20279, 7236, 47645)
 SEED = 15
 RUNS, MAX_RUNS, KILLS, KILLS_PER_RUN = 4, 10, 24, 9  # runs go on until KILLS landed

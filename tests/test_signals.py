@@ -20,13 +20,10 @@ import uuid
 from pathlib import Path
 
 import pytest
-from fixtures_procs import MARK, TINY_ARGS, clean_render, linked_objects, marked, wait_gone
+from fixtures_procs import MARK, TINY, TINY_ARGS, clean_render, linked_objects, marked, wait_gone
 from test_scale import tree_digest
 
-from opdsynth.render.plan import RenderConfig
-
 pytestmark = [pytest.mark.render, pytest.mark.slow]  # three signalled runs and their reruns
-TINY = RenderConfig(views=1, random_states=1, backgrounds_per_image=1, size=64)
 OBJECTS = (20279, 7236, 47645, 40147)
 HUNG = 40147  # hangs in the signalled runs: the others complete, and the render cannot end by itself
 

@@ -32,6 +32,7 @@ pytestmark = pytest.mark.slow  # every make target and docs command, run tiny: e
 SMOKED = {
     "make setup": "dry run (installs packages)",
     "make test": "dry run (it is this suite)",
+    "make test-fast": "dry run, and a tiny run of one test (benchmarks/bench_suite.py's test)",
     "make lint": "run",
     "make demo": "tiny run",
     "make docs": "run (tests/test_docs.py)",
