@@ -40,11 +40,10 @@ def _run_config(v: dict, kind: type):
     run = {"shard": shard, "merge": shard is None}
     looks = randomize_config(v["randomize"], v["randomize_file"], v["keep_exact_depth"], v["envmaps"])
     render = build_config(RenderConfig, select(rows_of(RenderConfig), read_names(kind)), v, randomize=looks)
-    views = {"views": v["views"]}
     if kind is ScenesJob:
-        own = {"config__render": render, "count": v["scenes"], **{f"config__{k}": n for k, n in views.items()}}
+        own = {"config__render": render, "config__views": v["views"], "count": v["scenes"]}
     else:
-        own = {"render": replace(render, **views)}
+        own = {"render": replace(render, views=v["views"])}
     job = build_config(kind, rows_of(kind), v, **own)
     return build_config(RunConfig, rows_of(RunConfig), v, job=job, **run)
 
