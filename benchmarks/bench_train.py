@@ -24,7 +24,7 @@ import torch
 from torchvision.models.detection import MaskRCNN
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
-from torchvision.models.detection.mask_rcnn import MaskRCNNPredictor
+from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 
 from opdsynth.learn.model.opdrcnn import NoResizeTransform, OpdRcnnConfig, build_backbone, build_opdrcnn
 
@@ -40,7 +40,8 @@ def plain_maskrcnn(config: OpdRcnnConfig) -> MaskRCNN:
         rpn_anchor_generator=AnchorGenerator(sizes, ((0.5, 1.0, 2.0),) * len(sizes)),
         box_head=TwoMLPHead(backbone.out_channels * 7 * 7, rep),
         box_predictor=FastRCNNPredictor(rep, 4),
-        mask_predictor=MaskRCNNPredictor(256, 256, 4),
+        mask_head=MaskRCNNHeads(backbone.out_channels, list(config.mask_head_channels), 1),
+        mask_predictor=MaskRCNNPredictor(config.mask_head_channels[-1], config.mask_head_channels[-1], 4),
         box_batch_size_per_image=config.box_batch_size_per_image,
     )
     model.transform = NoResizeTransform(1, 1, list(rgb.mean), list(rgb.std))
@@ -190,14 +191,31 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=2, help="untimed steps per model")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--amp", action="store_true", help="mixed precision, as `opdsynth train --amp`")
+    heads = parser.add_argument_group("the heads of both models (default: OpdRcnnConfig's, the paper's sizes)")
+    heads.add_argument("--representation-size", type=int, default=None)
+    heads.add_argument("--box-batch-size-per-image", type=int, default=None)
+    heads.add_argument("--fpn-channels", type=int, default=None)
+    heads.add_argument("--mask-head-channels", default=None, help="comma-separated widths, e.g. 64,64")
     args = parser.parse_args()
+    head_sizes = {
+        "representation_size": args.representation_size,
+        "box_batch_size_per_image": args.box_batch_size_per_image,
+        "fpn_channels": args.fpn_channels,
+        "mask_head_channels": tuple(int(t) for t in args.mask_head_channels.split(","))
+        if args.mask_head_channels
+        else None,
+    }
+    head_sizes = {k: v for k, v in head_sizes.items() if v is not None}
+    if head_sizes and (args.demo is not None or args.backbones is not None):
+        flags = ", ".join("--" + k.replace("_", "-") for k in head_sizes)
+        parser.error(f"{flags}: only the Mask R-CNN comparison reads them, not --demo or --backbones")
     if args.demo is not None:
         sys.exit(demo_steps(args.demo, args.demo_steps, args.demo_limit_s, args.demo_out))
     if args.backbones is not None:
         return compare_backbones(args.backbones.split(","), args)
 
     torch.manual_seed(0)
-    config = OpdRcnnConfig(model="opdrcnn-o", input="rgbd", backbone=args.backbone)
+    config = OpdRcnnConfig(model="opdrcnn-o", input="rgbd", backbone=args.backbone, **head_sizes)
     models = {"maskrcnn-rgb": plain_maskrcnn(config), "opdrcnn-o-rgbd": build_opdrcnn(config)}
     channels = {"maskrcnn-rgb": 3, "opdrcnn-o-rgbd": 4}
     generator = torch.Generator().manual_seed(0)
@@ -221,7 +239,9 @@ def main() -> None:
     ours = statistics.median(times["opdrcnn-o-rgbd"])
     print(
         f"device {args.device}, backbone {args.backbone}, {args.size}px, batch {args.batch_size}, "
-        f"{args.steps} steps (median), mixed precision {'on' if args.amp else 'off'}"
+        f"{args.steps} steps (median), mixed precision {'on' if args.amp else 'off'}, heads: representation "
+        f"{config.representation_size}, {config.box_batch_size_per_image} RoIs/image, FPN {config.fpn_channels}, "
+        f"mask {','.join(map(str, config.mask_head_channels))}"
     )
     print(f"  plain Mask R-CNN (RGB): {base:.4f} s/step")
     print(f"  OpdRcnn-O (RGBD):       {ours:.4f} s/step")

@@ -156,19 +156,25 @@ def relabel(name: str, root: Path, out: Path) -> Path:
     return manifest
 
 
-def render_set(name: str, root: Path, out: Path, s: Settings, views: int, states: int, bgs: int) -> Path:
+def render_set(
+    name: str, root: Path, out: Path, s: Settings, views: int, states: int, bgs: int, workers: int | None = None
+) -> Path:
     return render_data(
         name, root, relabel(name, root, out), out,
         "--size", s.size, "--views", views, "--random-states", states, "--backgrounds-per-image", bgs,
-        "--randomize", s.randomize if name == "own" else "none",
+        "--randomize", s.randomize if name == "own" else "none", workers=workers,
     )  # fmt: skip
 
 
-def render_data(name: str, root: Path, manifest: Path, out: Path, *flags: Any) -> Path:
-    """`opdsynth render` of every object of `manifest` into `out/data_<name>` with `flags` (objects or scenes);
-    prints what rendered and what failed."""
+def render_data(name: str, root: Path, manifest: Path, out: Path, *flags: Any, workers: int | None = None) -> Path:
+    """`opdsynth render` of every object of `manifest` into `out/data_<name>` with `flags` (objects or scenes) and
+    `workers` renderer processes (None: the CLI's default, one per core; the bytes do not depend on it); prints
+    what rendered and what failed."""
     data = out / f"data_{name}"
-    rc = opdsynth("render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data, *flags)
+    more = () if workers is None else ("--workers", workers)
+    rc = opdsynth(
+        "render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data, *flags, *more
+    )
     try:
         r = load_report(data)
     except FileNotFoundError:
@@ -553,6 +559,12 @@ def main() -> int:
     )
     parser.add_argument("--real-objects", default=None, help="comma-separated ids (default: all)")
     parser.add_argument("--device", default="auto")
+    parser.add_argument(
+        "--render-workers",
+        type=int,
+        default=None,
+        help="renderer processes of each render (default: one per core)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="the objects' and renders' seed")
     parser.add_argument(
         "--seeds", default="0", help="comma-separated training seeds, each a run per training set (default: 0)"
@@ -603,8 +615,12 @@ def main() -> int:
         if opdsynth("make-objects", "--count", s.own_count, "--seed", args.seed, "--out", own_root) != 0:
             raise RuntimeError("make-objects failed")
     data = {
-        "real": render_set("real", real_root, out, s, s.real_views, s.real_random_states, s.real_backgrounds),
-        "own": render_set("own", own_root, out, s, s.own_views, s.own_random_states, s.own_backgrounds),
+        "real": render_set(
+            "real", real_root, out, s, s.real_views, s.real_random_states, s.real_backgrounds, args.render_workers
+        ),
+        "own": render_set(
+            "own", own_root, out, s, s.own_views, s.own_random_states, s.own_backgrounds, args.render_workers
+        ),
     }
     data["both"] = compose([data["real"], data["own"]], out / "data_both")
     timings["data_s"] = time.perf_counter() - tic

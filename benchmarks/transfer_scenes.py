@@ -209,6 +209,12 @@ def main() -> int:
         help="folder of real PartNet-Mobility objects (repeatable; default: ../shared's two folders)",
     )
     parser.add_argument("--device", default="auto")
+    parser.add_argument(
+        "--render-workers",
+        type=int,
+        default=None,
+        help="renderer processes of each render (default: one per core)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="the objects' and renders' seed")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds, a run per arm each")
     parser.add_argument(
@@ -266,32 +272,32 @@ def main() -> int:
     own_manifest = transfer.relabel("own", own_root, out)
     real_manifest = all_test(transfer.relabel("real", real_root, out), out / "manifest_real_all_test.json")
     seed = args.seed
+
+    def render(name: str, root: Path, manifest: Path, *flags) -> Path:
+        return transfer.render_data(name, root, manifest, out, *flags, workers=args.render_workers)
+
     rendered = {
-        "own_scenes": transfer.render_data(
-            "own_scenes", own_root, own_manifest, out, *scene_flags(s, s.own_scenes, "none", seed)
+        "own_scenes": render("own_scenes", own_root, own_manifest, *scene_flags(s, s.own_scenes, "none", seed)),
+        "own_scenes_full": render(
+            "own_scenes_full", own_root, own_manifest, *scene_flags(s, s.own_scenes, "full", seed)
         ),
-        "own_scenes_full": transfer.render_data(
-            "own_scenes_full", own_root, own_manifest, out, *scene_flags(s, s.own_scenes, "full", seed)
-        ),
-        "own_objects": transfer.render_data(
+        "own_objects": render(
             "own_objects_all",
             own_root,
             own_manifest,
-            out,
             *object_flags(s, s.own_object_views, s.own_object_states, s.own_object_backgrounds, seed),
-        ),  # fmt: skip
+        ),
     }
     evals = {
-        "real_scenes": transfer.render_data(
-            "real_scenes", real_root, real_manifest, out, *scene_flags(s, s.real_scenes, "none", seed)
+        "real_scenes": render(
+            "real_scenes", real_root, real_manifest, *scene_flags(s, s.real_scenes, "none", seed)
         ),
-        "real_objects": transfer.render_data(
+        "real_objects": render(
             "real_objects",
             real_root,
             real_manifest,
-            out,
             *object_flags(s, s.real_object_views, s.real_object_states, s.real_object_backgrounds, seed),
-        ),  # fmt: skip
+        ),
     }
     timings["render_s"] = time.perf_counter() - tic
     tic = time.perf_counter()

@@ -218,10 +218,12 @@ def step_render_rt(a, env: dict, limit: float) -> dict:
 
 
 def _train(a, env: dict, limit: float, amp: bool) -> dict:
-    # tiny: one image a step and no untimed step, since mixed precision on a CPU is bfloat16, about 10 x the time of
-    # float32 there (the step took 301 s with batch 2 and an untimed step, 56 s so): the dry run checks the path
+    # tiny: one image a step, no untimed step and small heads, since mixed precision on a CPU is bfloat16, about
+    # 10 x the time of float32 there (the amp step took 301 s with batch 2, an untimed step and the paper's heads;
+    # 93 s with one image; 6 s with these heads): the dry run checks the path, not the speed
     args = ["--backbone", "resnet18", "--size", "64", "--batch-size", "1", "--steps", "1", "--warmup", "0"]
-    args += ["--predict-repeats", "1"]
+    args += ["--predict-repeats", "1", "--representation-size", "64", "--box-batch-size-per-image", "16"]
+    args += ["--fpn-channels", "32", "--mask-head-channels", "32"]
     if not a.tiny:
         args = ["--backbone", "resnet50", "--size", "256", "--batch-size", "4", "--steps", "10", "--warmup", "3"]
     cmd = [sys.executable, REPO / "benchmarks" / "bench_train.py", "--device", a.device, *args]
@@ -262,7 +264,8 @@ def step_transfer(a, env: dict, limit: float) -> dict:
         settings = {"own-count": 7, "size": 64, "real-views": 1}
         settings |= {"real-random-states": 1, "real-backgrounds": 0, "own-views": 1, "own-backgrounds": 0}
         settings |= {"steps": 2, "stages": 1, "warmup-steps": 1, "select-images": 2, "select-every": 2}
-        settings |= {"select-max": 1}
+        settings |= {"select-max": 1, "representation-size": 64, "box-batch-size-per-image": 16}
+        settings |= {"fpn-channels": 16, "render-workers": 0}  # small heads, no pool: the path is what is checked
     else:
         settings = {"own-count": 24, "steps": 300, "train-minutes": 0.7, "select-every": 150, "select-images": 30}
         settings |= {"select-max": 2, "batch-size": 4}

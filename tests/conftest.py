@@ -16,6 +16,23 @@ import pytest
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
+
+def share_the_cores(environ=os.environ, cpus: int | None = None) -> int | None:
+    """Under `pytest -n N` (make test) each of the N workers gets cores / N threads of torch's (OpenMP) pool, it
+    and every process it starts (OMP_NUM_THREADS is inherited): N workers each running a pool of all the cores
+    spin on each other's cores (OpenMP threads busy-wait), which costs CPU time, not only wall time. A value the
+    caller set is kept. Returns the threads set, None when nothing was set."""
+    workers = int(environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
+    if workers < 2 or "OMP_NUM_THREADS" in environ:
+        return None
+    threads = max(1, (cpus or os.cpu_count() or 1) // workers)
+    environ["OMP_NUM_THREADS"] = str(threads)
+    return threads
+
+
+if (_threads := share_the_cores()) is not None and "torch" in __import__("sys").modules:
+    __import__("torch").set_num_threads(_threads)  # imported already (a plugin): set its pool too
+
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_samples"
 if not SAMPLES.is_dir():
     SAMPLES = Path(os.environ.get("OPDSYNTH_SAMPLES", "/work/shared/partnet_mobility_samples"))

@@ -50,7 +50,7 @@ SMOKED = {
     "benchmarks/recipe_trial.py": "tiny run",
     "benchmarks/bench_suite.py": "tiny run: make test-fast of one test, in one process",
     "benchmarks/trials_table.py": "run on the tiny recipe trial's trial.json",
-    "benchmarks/bench_scenes.py": "tiny run",
+    "benchmarks/bench_scenes.py": "tiny run (make bench)",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
     "benchmarks/same_pixels.py": "run on the fixture dataset and a changed copy",
     "benchmarks/png_encoders.py": "tiny run on the fixture dataset",
@@ -267,9 +267,10 @@ def test_make_overfit(require_renderer, samples_root, tmp_path):
 def test_make_bench(require_renderer, samples_root, tmp_path):
     """The benchmarks of `make bench`, each with its smallest settings: the render benchmark's headline (the seven
     samples end to end, one trial), randomised looks against none (64 px, one view), CPU per image (one object
-    of partnet_mobility_more, 64 px, one view), one tiny scene and 3 for the memory run, one training step of
+    of partnet_mobility_more, 64 px, one view), one tiny scene for the rate and for the looks and 3 for the memory run, one training step of
     each model at 64 px, 0.3% of the merge. bench_render.py's modes are checked on the JSON they write."""
     merge_json, render_json = tmp_path / "bench_merge.json", tmp_path / "bench_render.json"
+    scenes_json = tmp_path / "bench_scenes.json"
     more = samples_root.parent / "partnet_mobility_more"
     tiny = "--trials 1 --views 1 --random-states 0 --size 64"
     p = make(
@@ -277,8 +278,10 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
         f"BENCH_RENDER_ARGS=--seven-samples-only --trials 1 --samples {samples_root} --out {render_json}",
         f"BENCH_RANDOMIZE_ARGS={tiny} --first-frame-trials 1 --samples {samples_root} --out {render_json}",
         f"BENCH_CPU_ARGS={tiny} --objects 1 --data-root {more} --out {render_json}",
-        f"BENCH_SCENES_ARGS=--scenes 1 --size 64 --views 1 --rss-scenes 3 --rss-size 32 --data-root {samples_root}",
+        f"BENCH_SCENES_ARGS=--scenes 1 --size 64 --views 1 --rss-scenes 3 --rss-size 32 --randomize-scenes 1"
+        f" --data-root {samples_root} --out {scenes_json}",
         "BENCH_TRAIN_ARGS=--backbone resnet18 --size 64 --batch-size 1 --steps 1 --warmup 0 --predict-repeats 1"
+        " --representation-size 64 --box-batch-size-per-image 16 --fpn-channels 32 --mask-head-channels 32"
         " --device cpu",
         "BENCH_BACKBONES_ARGS=--size 64 --batch-size 1 --steps 1 --warmup 0 --device cpu",
         f"BENCH_MERGE_ARGS=--scale 0.003 --repeat 1 --out {merge_json}",
@@ -318,10 +321,25 @@ def test_make_bench(require_renderer, samples_root, tmp_path):
     assert (
         cpu["profile"]["png_bytes"]["colour_files"] == cpu["profile"]["png_bytes"]["depth_files"] == run["images"]
     )
-    assert '"rate"' in p.stdout and '"memory"' in p.stdout, p.output
+    # bench_scenes.py: targets are reported, never an exit status (a run this tiny cannot meet them)
+    for measure in ("rate", "randomize"):
+        assert re.search(rf"^{measure}: target (met|NOT met)$", p.stdout, re.M), p.output
+    scenes = json.loads(scenes_json.read_text())
+    # one view of the all-closed state and of each drawn state kept (SceneConfig.states, default 3)
+    assert 2 <= scenes["rate"]["images"] <= 4 and scenes["memory"]["scenes"] == 3, scenes
+    rz = scenes["randomize"]["sums"]  # the same scene with each preset: the same images
+    assert rz["none"]["images"] == rz["full"]["images"] >= 2 and scenes["randomize"]["target_ratio"] == 0.85, rz
     assert "predict:" in p.stdout and "images/s" in p.stdout
+    assert "heads: representation 64, 16 RoIs/image, FPN 32, mask 32" in p.stdout, p.output  # both models'
     merged = json.loads(merge_json.read_text())
     assert merged["ok"] is True, merged
+
+
+def test_bench_train_refuses_head_sizes_where_the_path_does_not_read_them():
+    for mode in (["--backbones", "resnet18"], ["--demo", "out/x"]):
+        p = run([sys.executable, "benchmarks/bench_train.py", *mode, "--fpn-channels", "8"], 120)
+        words = "--fpn-channels: only the Mask R-CNN comparison reads them"
+        assert p.returncode == 2 and words in p.stderr, p.output
 
 
 def test_bench_render_refuses_a_flag_its_mode_does_not_read():
@@ -413,26 +431,6 @@ def test_recipe_trial_script(tmp_path):
     p = run([sys.executable, "benchmarks/trials_table.py", run_dir / "trial.json"], 120)
     assert p.returncode == 0, p.output
     assert re.search(r"^\| trial \| data \| 2 \| 2 \| \d+\.\d \| [\d.-]+ / [\d.-]+ \|", p.stdout, re.M), p.output
-
-
-@pytest.mark.render
-@pytest.mark.slow
-@pytest.mark.timeout(300)
-def test_bench_scenes_tiny_run(require_renderer, tmp_path):
-    out = tmp_path / "bench_scenes.json"
-    args = ["--scenes", "1", "--size", "64", "--views", "1", "--rss-scenes", "3", "--rss-size", "32", "--out", out]
-    args += ["--randomize-scenes", "1"]
-    p = run([sys.executable, "benchmarks/bench_scenes.py", *args], 280)
-    assert p.returncode == 0, (
-        p.output
-    )  # targets are reported, never an exit status (a run this tiny cannot meet them)
-    assert re.search(r"^rate: target (met|NOT met)$", p.stdout, re.M), p.output
-    result = json.loads(out.read_text())
-    # one view of the all-closed state and of each drawn state kept (SceneConfig.states, default 3)
-    assert 2 <= result["rate"]["images"] <= 4 and result["memory"]["scenes"] == 3, result
-    assert re.search(r"^randomize: target (met|NOT met)$", p.stdout, re.M), p.output
-    rz = result["randomize"]["sums"]  # the same scene with each preset: the same images
-    assert rz["none"]["images"] == rz["full"]["images"] >= 2 and result["randomize"]["target_ratio"] == 0.85, rz
 
 
 def test_same_pixels_script(tmp_path):

@@ -27,6 +27,7 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     }  # fmt: skip
     cmd = [sys.executable, str(REPO / "benchmarks" / "transfer.py"), "--out", str(out)]
     cmd += ["--real-root", str(samples_root), "--device", "cpu", "--seeds", "0,1", "--fpn-channels", "16"]
+    cmd += ["--render-workers", "0"]  # tiny renders: no pool of renderer processes
     cmd += [str(a) for kv in tiny.items() for a in kv]
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]

@@ -28,10 +28,10 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
         "--real-object-backgrounds": 0, "--steps": 2,
     }  # fmt: skip
     cmd = [sys.executable, str(REPO / "benchmarks" / "transfer_scenes.py"), "--out", str(out)]
-    cmd += ["--real-root", str(samples_root), "--device", "cpu"]
+    cmd += ["--real-root", str(samples_root), "--device", "cpu", "--render-workers", "0"]  # tiny: no pool
     cmd += [str(a) for kv in tiny.items() for a in kv]
     for kv in ("representation_size=64", "box_batch_size_per_image=16", "select_images=3", "select_every=1",
-               "select_max=2", "warmup_steps=1"):  # fmt: skip
+               "select_max=2", "warmup_steps=1", "fpn_channels=16"):  # fmt: skip
         cmd += ["--train", kv]
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
