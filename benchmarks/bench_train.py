@@ -6,7 +6,8 @@ batch, image size and detection hyper-parameters, measured in the same run (inte
     python benchmarks/bench_train.py --demo out/demo     # `opdsynth train --steps 20` piped to a file, timed
     python benchmarks/bench_train.py --backbones mobilenet_v2,resnet18 --size 128 --steps 20   # make bench
 
-`--backbones` times the `cpu` preset's OpdRcnn-O (RGBD) with each backbone instead, interleaved: a pretrained
+`--representation-size`, `--box-batch-size-per-image`, `--fpn-channels` and `--mask-head-channels` set both models'
+heads (the GPU check's tiny dry run uses small ones: the path, not the paper's cost). `--backbones` times the `cpu` preset's OpdRcnn-O (RGBD) with each backbone instead, interleaved: a pretrained
 backbone as the preset trains it (frozen batch norm, `trainable_layers` of the preset), one from scratch as
 `--pretrained none` trains it (batch norm, every stage); the weights are random, the cost is the same.
 """

@@ -32,6 +32,8 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
+    for name in ("real", "own"):  # --render-workers reached each render
+        assert json.loads((out / f"data_{name}" / "report.json").read_text())["timings"]["workers"] == 0
     assert results["settings"]["steps"] == 2 and results["settings"]["size"] == 64
     # "both" holds exactly the train images of the two sets
     train = {k: results["counts"][k]["train"]["images"] for k in ("real", "own", "both")}

@@ -36,6 +36,9 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
+    for data in ("own_scenes", "own_scenes_full", "own_objects_all", "real_scenes", "real_objects"):
+        report = json.loads((out / f"data_{data}" / "report.json").read_text())
+        assert report["timings"]["workers"] == 0, data  # --render-workers reached each render
     arms = ("own_scenes", "own_objects", "own_scenes_full", "objects_then_scenes")
     evals = ("real_scenes", "real_scenes_unseen_look", "real_objects")
     assert results["train_sets"] == list(arms)
