@@ -220,7 +220,7 @@ def step_render_rt(a, env: dict, limit: float) -> dict:
 def _train(a, env: dict, limit: float, amp: bool) -> dict:
     # tiny: one image a step, no untimed step and small heads, since mixed precision on a CPU is bfloat16, about
     # 10 x the time of float32 there (the amp step took 301 s with batch 2, an untimed step and the paper's heads;
-    # 93 s with one image; 6 s with these heads): the dry run checks the path, not the speed
+    # 93 s in the suite with one image; the command alone with these heads 6 s): it checks the path, not the speed
     args = ["--backbone", "resnet18", "--size", "64", "--batch-size", "1", "--steps", "1", "--warmup", "0"]
     args += ["--predict-repeats", "1", "--representation-size", "64", "--box-batch-size-per-image", "16"]
     args += ["--fpn-channels", "32", "--mask-head-channels", "32"]
