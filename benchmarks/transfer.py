@@ -5,7 +5,8 @@ Not a test.
     python benchmarks/transfer.py                      # reduced CPU settings (make bench-transfer)
     python benchmarks/transfer.py --preset paper --device cuda
 
-Steps, each reused when its output is complete (rerun after a crash, or `--fresh` to redo all):
+Steps, each reused when its output is complete (rerun after a crash, or `--fresh` to redo all; a training run
+stopped part way goes on from its last checkpoint, `results.json`'s `resumed_from` says which and from where):
  1. objects: symlinks to the real PartNet-Mobility folders (`--real-root`, repeatable) and `--own-count`
     objects of opdsynth's own (`opdsynth make-objects`);
  2. `opdsynth relabel-parts` per set (each its own object-level split) and `opdsynth render`: whatever
@@ -285,25 +286,63 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
     )
 
 
-def _complete(run: Path, config) -> bool:
-    import torch
+TRAINED = "trained.json"  # written in a run directory once train() returned: the run is final
 
+
+def _same_run(ckpt: dict[str, Any], config) -> bool:
+    """Whether a checkpoint was written by a run of `config` (`resume` aside: a resumed run is the same run)."""
     from opdsynth.learn.train import _config_dict
+
+    def without_resume(d: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in d.items() if k != "resume"}
+
+    return without_resume(ckpt["config"]) == without_resume(_config_dict(config))
+
+
+def _run_state(run: Path, config) -> tuple[str, int]:
+    """('complete' | 'partial' | 'none', the checkpoint's step): complete once train() returned for this config
+    (`trained.json`; a run of an older version, without it, when its checkpoint has every step); partial when a
+    checkpoint of this config is there but the run was stopped (killed, crashed, the machine gone): it resumes
+    from that checkpoint."""
+    import torch
 
     path = run / "checkpoint.pt"
     if not path.is_file():
-        return False
+        return "none", 0
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    done = ckpt["step"] >= config.steps or config.max_seconds is not None  # a time-limited run is final
-    return done and ckpt["config"] == _config_dict(config)
+    if not _same_run(ckpt, config):
+        return "none", 0
+    step = int(ckpt["step"])
+    return ("complete" if (run / TRAINED).is_file() or step >= config.steps else "partial"), step
+
+
+def resumed_steps(runs) -> dict[str, int]:
+    """The runs that were stopped part way and resumed, each with the step it resumed from (trained.json)."""
+    out = {}
+    for run in runs:
+        marker = Path(run) / TRAINED
+        if marker.is_file() and (step := json.loads(marker.read_text()).get("resumed_from")) is not None:
+            out[Path(run).name] = step
+    return out
 
 
 def train_one(name: str, config) -> float:
+    """Train `config` into its run directory: nothing when that run is complete, from its last checkpoint when it
+    was stopped part way (`resumed_from` in trained.json; the steps after it draw their batches from the resumed
+    step's seed, as `opdsynth train --resume` does, so the run is not bit-identical to one never stopped). The
+    time limit (`train_minutes`) counts from the start of this process. Returns this process's seconds."""
     from opdsynth.learn.train import TrainProgress, TrainStatus, ValidationDone, train
 
-    if _complete(Path(config.out_dir), config):
+    run_dir = Path(config.out_dir)
+    state, step = _run_state(run_dir, config)
+    if state == "complete":
         say(f"[{name}] trained already: {config.out_dir}")
         return 0.0
+    resumed_from = None
+    if state == "partial":
+        resumed_from = step
+        config = dataclasses.replace(config, resume=run_dir / "checkpoint.pt")
+        say(f"[{name}] resuming from its checkpoint at step {step} of {config.steps}")
     tic = time.perf_counter()
     last = [0.0]
 
@@ -318,14 +357,17 @@ def train_one(name: str, config) -> float:
             now = time.perf_counter()
             if e.step == 1 or e.step == e.total_steps or e.step % 50 == 0 or now - last[0] > 30:
                 last[0] = now
-                eta = (now - tic) / e.step * (e.total_steps - e.step)
+                eta = (now - tic) / max(1, e.step - (resumed_from or 0)) * (e.total_steps - e.step)
                 say(
                     f"[{name}] step {e.step}/{e.total_steps} loss {e.losses['loss']:.3f} "
                     f"{e.seconds_per_step:.2f} s/step elapsed {now - tic:.0f} s ETA {eta:.0f} s"
                 )
 
-    train(config, progress=report)
-    return time.perf_counter() - tic
+    result = train(config, progress=report)
+    seconds = time.perf_counter() - tic
+    marker = {"steps": result.steps, "seconds_this_process": seconds, "resumed_from": resumed_from}
+    (run_dir / TRAINED).write_text(json.dumps(marker) + "\n")
+    return seconds
 
 
 # ------------------------------------------------------------------------------------------ evaluation
@@ -663,6 +705,7 @@ def main() -> int:
         "evaluations": evaluations,  # the first seed's (as before seeds)
         "by_seed": {str(k): v for k, v in by_seed.items()},
         "timings": timings,
+        "resumed_from": resumed_steps(runs.values()),
     }
     text = table(results)
     (out / "results.json").write_text(json.dumps(results, indent=2))

@@ -361,6 +361,7 @@ def main() -> int:
         "evaluations": evaluations,  # the first seed's
         "by_seed": {str(k): v for k, v in by_seed.items()},
         "timings": timings,
+        "resumed_from": transfer.resumed_steps(runs.values()),
     }
     (out / "results.json").write_text(json.dumps(results, indent=2))
     models = transfer.table(results, methods=("OpdRcnn-O",), evaluated_on="all splits")

@@ -39,6 +39,7 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     train = {k: results["counts"][k]["train"]["images"] for k in ("real", "own", "both")}
     assert train["both"] == train["real"] + train["own"] > 0
     assert results["seeds"] == [0, 1] and set(results["by_seed"]) == {"0", "1"}
+    assert results["resumed_from"] == {}  # every run trained in one go
     assert results["settings"]["backbone"] == "mobilenet_v2" and results["settings"]["pretrained"] == "imagenet"
     for name in ("real", "own", "both"):
         for run_dir in (name, f"{name}_seed1"):
@@ -68,3 +69,49 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     assert all(Image.open(out / f"predict_{n}.png").size[0] >= 256 for n in ("real", "own", "both"))
     assert "| real (2) | real" in run.stdout
     assert (out / "runs" / "own_seed1" / "checkpoint.pt").is_file()
+
+
+@pytest.mark.slow
+def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_is_kept(tmp_path, capsys):
+    """transfer.py's train_one (the benchmarks' runs take an hour each): a run stopped after its checkpoint at
+    step 2 of 4 goes on from there when the benchmark is run again, a finished one is not trained again, and a
+    run of another config starts over."""
+    import dataclasses
+
+    import torch
+    from fixtures_dataset import write_fixture_dataset
+
+    from opdsynth.learn.configs import TrainConfig
+    from opdsynth.learn.train import TrainProgress, train
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import transfer
+
+    data = write_fixture_dataset(tmp_path / "data", size=64, views=2, models={"train": (101,), "valid": (201,)})
+    config = TrainConfig(
+        data_dir=data, out_dir=tmp_path / "run", backbone="resnet18", pretrained="none", steps=4, stages=1,
+        select_every=100, select_images=1, checkpoint_every=2, num_workers=0, representation_size=64,
+        box_batch_size_per_image=16, fpn_channels=16, mask_head_channels=(16,), warmup_steps=1,
+    )  # fmt: skip
+
+    def stop_at_step_3(event) -> None:
+        if isinstance(event, TrainProgress) and event.step == 3:
+            raise KeyboardInterrupt  # as Ctrl-C or a killed machine: the checkpoint of step 2 stays
+
+    with pytest.raises(KeyboardInterrupt):
+        train(config, progress=stop_at_step_3)
+    assert transfer._run_state(tmp_path / "run", config) == ("partial", 2)
+    capsys.readouterr()
+    assert transfer.train_one("tiny", config) > 0
+    assert "[tiny] resuming from its checkpoint at step 2 of 4" in capsys.readouterr().out
+    marker = json.loads((tmp_path / "run" / transfer.TRAINED).read_text())
+    assert marker["steps"] == 4 and marker["resumed_from"] == 2
+    assert transfer.resumed_steps([tmp_path / "run"]) == {"run": 2}  # results.json's resumed_from
+    ckpt = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["step"] == 4
+    assert transfer._run_state(tmp_path / "run", config) == ("complete", 4)
+    assert transfer.train_one("tiny", config) == 0.0 and "trained already" in capsys.readouterr().out
+    (tmp_path / "run" / transfer.TRAINED).unlink()  # a run made before trained.json: complete when every step is
+    assert transfer._run_state(tmp_path / "run", config) == ("complete", 4)
+    other = dataclasses.replace(config, lr=config.lr / 2)
+    assert transfer._run_state(tmp_path / "run", other) == ("none", 0)
