@@ -571,6 +571,16 @@ SETTING_TYPES = {
 }
 
 
+def add_render_workers_argument(parser: argparse.ArgumentParser) -> None:
+    """--render-workers, of transfer.py and transfer_scenes.py: render_data's `workers`."""
+    parser.add_argument(
+        "--render-workers",
+        type=int,
+        default=None,
+        help="renderer processes of each render (default: one per core)",
+    )
+
+
 def add_settings_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
     """An option --field-name per field of the dataclass `cls` (default None: the preset's)."""
     for f in dataclasses.fields(cls):
@@ -601,12 +611,7 @@ def main() -> int:
     )
     parser.add_argument("--real-objects", default=None, help="comma-separated ids (default: all)")
     parser.add_argument("--device", default="auto")
-    parser.add_argument(
-        "--render-workers",
-        type=int,
-        default=None,
-        help="renderer processes of each render (default: one per core)",
-    )
+    add_render_workers_argument(parser)
     parser.add_argument("--seed", type=int, default=0, help="the objects' and renders' seed")
     parser.add_argument(
         "--seeds", default="0", help="comma-separated training seeds, each a run per training set (default: 0)"

@@ -209,12 +209,7 @@ def main() -> int:
         help="folder of real PartNet-Mobility objects (repeatable; default: ../shared's two folders)",
     )
     parser.add_argument("--device", default="auto")
-    parser.add_argument(
-        "--render-workers",
-        type=int,
-        default=None,
-        help="renderer processes of each render (default: one per core)",
-    )
+    transfer.add_render_workers_argument(parser)
     parser.add_argument("--seed", type=int, default=0, help="the objects' and renders' seed")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds, a run per arm each")
     parser.add_argument(

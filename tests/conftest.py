@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 from pathlib import Path
 
 import pytest
@@ -30,8 +31,8 @@ def share_the_cores(environ=os.environ, cpus: int | None = None) -> int | None:
     return threads
 
 
-if (_threads := share_the_cores()) is not None and "torch" in __import__("sys").modules:
-    __import__("torch").set_num_threads(_threads)  # imported already (a plugin): set its pool too
+if (_threads := share_the_cores()) is not None and "torch" in sys.modules:
+    sys.modules["torch"].set_num_threads(_threads)  # imported already (a plugin): set its pool too
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility_samples"
 if not SAMPLES.is_dir():

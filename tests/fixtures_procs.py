@@ -16,9 +16,13 @@ from opdsynth.render.plan import RenderConfig
 
 MARK = "OPDSYNTH_TEST_MARK"
 # the tiny render of the signal and kill tests (their references and their interrupted runs), as a config and as
-# the CLI's flags: one definition of both
+# the CLI's flags, the flags made from the config
 TINY = RenderConfig(views=1, random_states=1, backgrounds_per_image=1, size=64)
-TINY_ARGS = ["--views", "1", "--random-states", "1", "--backgrounds-per-image", "1", "--size", "64"]
+TINY_ARGS = [
+    a
+    for field in ("views", "random_states", "backgrounds_per_image", "size")
+    for a in ("--" + field.replace("_", "-"), str(getattr(TINY, field)))
+]
 
 
 def _stat(pid: int) -> tuple[str, int] | None:

@@ -267,8 +267,9 @@ def test_make_overfit(require_renderer, samples_root, tmp_path):
 def test_make_bench(require_renderer, samples_root, tmp_path):
     """The benchmarks of `make bench`, each with its smallest settings: the render benchmark's headline (the seven
     samples end to end, one trial), randomised looks against none (64 px, one view), CPU per image (one object
-    of partnet_mobility_more, 64 px, one view), one tiny scene for the rate and for the looks and 3 for the memory run, one training step of
-    each model at 64 px, 0.3% of the merge. bench_render.py's modes are checked on the JSON they write."""
+    of partnet_mobility_more, 64 px, one view), one tiny scene for the rate and for the looks and 3 for the
+    memory run, one training step of each model at 64 px, 0.3% of the merge. bench_render.py's modes are
+    checked on the JSON they write."""
     merge_json, render_json = tmp_path / "bench_merge.json", tmp_path / "bench_render.json"
     scenes_json = tmp_path / "bench_scenes.json"
     more = samples_root.parent / "partnet_mobility_more"
