@@ -68,6 +68,7 @@ class Settings:
     mirror_extrinsic: bool = _CPU.get("mirror_extrinsic", False)
     extrinsic_beta: float = _CPU.get("extrinsic_beta", 1.0)
     extrinsic_in_stage1: bool = _CPU.get("extrinsic_in_stage1", False)
+    extrinsic_rotation: str = _CPU.get("extrinsic_rotation", "free")
     optimizer: str = _CPU["optimizer"]
     stages: int = _CPU["stages"]
     steps: int = _CPU["steps"]
@@ -263,6 +264,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         mirror_extrinsic=s.mirror_extrinsic,
         extrinsic_beta=s.extrinsic_beta,
         extrinsic_in_stage1=s.extrinsic_in_stage1,
+        extrinsic_rotation=s.extrinsic_rotation,
         steps=s.steps,
         stages=s.stages,
         batch_size=s.batch_size,
@@ -290,13 +292,18 @@ TRAINED = "trained.json"  # written in a run directory once train() returned: th
 
 
 def _same_run(ckpt: dict[str, Any], config) -> bool:
-    """Whether a checkpoint was written by a run of `config` (`resume` aside: a resumed run is the same run)."""
-    from opdsynth.learn.train import _config_dict
+    """Whether a checkpoint was written by a run of `config` (`resume` aside: a resumed run is the same run). A
+    field the checkpoint's config lacks (added to TrainConfig after that run) matches when `config` has its
+    default: the run then trained as that default does."""
+    from opdsynth.learn.train import TrainConfig, _config_dict
 
-    def without_resume(d: dict[str, Any]) -> dict[str, Any]:
-        return {k: v for k, v in d.items() if k != "resume"}
-
-    return without_resume(ckpt["config"]) == without_resume(_config_dict(config))
+    defaults = _config_dict(TrainConfig(data_dir=Path("."), out_dir=Path(".")))
+    kept = {k: v for k, v in ckpt["config"].items() if k != "resume"}
+    now = {k: v for k, v in _config_dict(config).items() if k != "resume"}
+    added = {k for k in now if k not in kept}
+    if any(now[k] != defaults[k] for k in added):
+        return False
+    return kept == {k: v for k, v in now.items() if k not in added}
 
 
 def _run_state(run: Path, config) -> tuple[str, int]:
@@ -396,9 +403,16 @@ def evaluate_model(
         rng = np.random.default_rng(seed)
         indices = sorted(int(i) for i in rng.choice(len(dataset), size=max_images, replace=False))
         gt = gt.subset(dataset.image_ids[i] for i in indices)
-    tic = time.perf_counter()
-    preds = predict_dataset(model, dataset, dev, indices=indices)
-    seconds = time.perf_counter() - tic
+    key = predictions_key(run, eval_data, indices)
+    cache = run / f"predictions_{Path(eval_data).name}.json"
+    kept = json.loads(cache.read_text()) if cache.is_file() else {}
+    if kept.get("key") == key:
+        preds, seconds = kept["predictions"], kept["predict_seconds"]
+    else:
+        tic = time.perf_counter()
+        preds = predict_dataset(model, dataset, dev, indices=indices)
+        seconds = time.perf_counter() - tic
+        write_json_atomic(cache, {"key": key, "predict_seconds": seconds, "predictions": preds})
     train_gt = GroundTruth.from_dir(train_data, "train")
     config = EvalConfig(coco_metrics=False)
     extrinsic = extrinsic_errors(preds, gt)
@@ -415,6 +429,24 @@ def evaluate_model(
         "rows": {k: {m: v[m] for m in METRICS} | {"errors": v["errors"]} for k, v in rows.items()},
         "extrinsic": extrinsic,
     }
+
+
+def predictions_key(run: Path, eval_data: Path, indices: list[int] | None) -> dict[str, Any]:
+    """What a run's kept predictions were made from: its checkpoint (size and time), the evaluation set and the
+    images; a kept file with another key is predicted again."""
+    stat = (Path(run) / "checkpoint.pt").stat()
+    return {
+        "checkpoint_size": stat.st_size,
+        "checkpoint_mtime_ns": stat.st_mtime_ns,
+        "eval_data": str(Path(eval_data).resolve()),
+        "indices": indices,
+    }
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data))
+    tmp.replace(path)
 
 
 def extrinsic_errors(predictions: list[dict[str, Any]], gt) -> dict[str, Any] | None:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
 
@@ -256,3 +257,36 @@ def test_extrinsic_in_stage1_trains_the_extrinsic_head_with_detection(data_dir, 
     # stage 1's total is detection plus extrinsic with the flag
     assert stage1 and all(abs(float(r["loss"]) - d - e) < 1e-3 for r, d, e in zip(stage1, det, extr, strict=True))
     assert all(e > 0 for e in extr)
+
+
+def test_gram_schmidt_extrinsic_is_a_rotation_and_trains(data_dir, tmp_path):
+    from opdsynth.learn.model.frames import matrix_from_vector12
+    from opdsynth.learn.model.heads import ExtrinsicHead
+    from opdsynth.learn.train import TrainConfig, train
+
+    torch.manual_seed(0)
+    head = ExtrinsicHead(16, "gram_schmidt")
+    out = head(torch.randn(3, 16, 32, 32) * 5.0)
+    r = matrix_from_vector12(out)[:, :3, :3]
+    assert torch.allclose(r.transpose(1, 2) @ r, torch.eye(3).expand(3, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.linalg.det(r), torch.ones(3), atol=1e-5)
+    free = ExtrinsicHead(16)
+    free.load_state_dict(head.state_dict())  # the same parameters: only the mapping of the 12 numbers differs
+    raw = free(torch.ones(1, 16, 32, 32))
+    assert not torch.allclose(raw[:, :9], head(torch.ones(1, 16, 32, 32))[:, :9])
+    assert torch.equal(raw[:, 9:], head(torch.ones(1, 16, 32, 32))[:, 9:])  # the translation as regressed
+    with pytest.raises(ValueError, match="unknown extrinsic rotation 'svd'"):
+        ExtrinsicHead(16, "svd")
+
+    config = TrainConfig(
+        data_dir=data_dir, out_dir=tmp_path / "gs", model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=4,
+        stages=2, select_max=1, num_workers=0, extrinsic_rotation="gram_schmidt", **SMALL, optimizer="adamw",
+        lr=1e-3, warmup_steps=1,
+    )  # fmt: skip
+    train(config)
+    ckpt = torch.load(tmp_path / "gs" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["model_config"]["extrinsic_rotation"] == "gram_schmidt"
+    rows = list(csv.DictReader((tmp_path / "gs" / "log.csv").open()))
+    assert all(float(r["loss_motion_extrinsic"]) > 0 for r in rows if r["stage"] == "2")
+    with pytest.raises(ValueError, match="model 'opdrcnn-c' has no extrinsic head"):
+        train(dataclasses.replace(config, model="opdrcnn-c", out_dir=tmp_path / "c"))

@@ -50,6 +50,7 @@ SMOKED = {
     "benchmarks/recipe_trial.py": "tiny run",
     "benchmarks/bench_suite.py": "tiny run: make test-fast of one test, in one process",
     "benchmarks/trials_table.py": "run on the tiny recipe trial's trial.json",
+    "benchmarks/motion_readout.py": "run on the tiny recipe trial's run",
     "benchmarks/bench_scenes.py": "tiny run (make bench)",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
     "benchmarks/same_pixels.py": "run on the fixture dataset and a changed copy",
@@ -432,6 +433,19 @@ def test_recipe_trial_script(tmp_path):
     p = run([sys.executable, "benchmarks/trials_table.py", run_dir / "trial.json"], 120)
     assert p.returncode == 0, p.output
     assert re.search(r"^\| trial \| data \| 2 \| 2 \| \d+\.\d \| [\d.-]+ / [\d.-]+ \|", p.stdout, re.M), p.output
+    # motion_readout.py on the trial's run: the same detections read out with each pose variant
+    out = tmp_path / "readout.json"
+    p = run([sys.executable, "benchmarks/motion_readout.py", run_dir, "--train-data", data, "--eval-data", data,
+             "--out", out], 300)  # fmt: skip
+    assert p.returncode == 0, p.output
+    (rows,) = json.loads(out.read_text())["runs"].values()
+    variants = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
+    assert set(rows) == {f"model/{v}" for v in variants} | {
+        f"MostFreq/{v}" for v in ("as_written", "rotation", "gt_pose")
+    }
+    assert len({r["PDet"] for r in rows.values()}) == 1  # the same detections in every row
+    assert "| OpdRcnn-O | the GT pose (diagnostic) |" in out.with_suffix(".md").read_text()
+    assert (run_dir / "predictions_data.json").is_file()  # kept: a second readout predicts nothing
 
 
 def test_same_pixels_script(tmp_path):

@@ -75,7 +75,7 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
 def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_is_kept(tmp_path, capsys):
     """transfer.py's train_one (the benchmarks' runs take an hour each): a run stopped after its checkpoint at
     step 2 of 4 goes on from there when the benchmark is run again, a finished one is not trained again, and a
-    run of another config starts over."""
+    run of another config starts over; evaluate_model predicts a run's checkpoint once."""
     import dataclasses
 
     import torch
@@ -87,7 +87,8 @@ def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_i
     sys.path.insert(0, str(REPO / "benchmarks"))
     import transfer
 
-    data = write_fixture_dataset(tmp_path / "data", size=64, views=2, models={"train": (101,), "valid": (201,)})
+    models = {"train": (101,), "valid": (201,), "test": (301,)}
+    data = write_fixture_dataset(tmp_path / "data", size=64, views=2, models=models)
     config = TrainConfig(
         data_dir=data, out_dir=tmp_path / "run", backbone="resnet18", pretrained="none", steps=4, stages=1,
         select_every=100, select_images=1, checkpoint_every=2, num_workers=0, representation_size=64,
@@ -115,3 +116,35 @@ def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_i
     assert transfer._run_state(tmp_path / "run", config) == ("complete", 4)
     other = dataclasses.replace(config, lr=config.lr / 2)
     assert transfer._run_state(tmp_path / "run", other) == ("none", 0)
+    # a run of a version before a TrainConfig field existed: the same run at that field's default only
+    older = dict(ckpt, config={k: v for k, v in ckpt["config"].items() if k != "extrinsic_rotation"})
+    torch.save(older, tmp_path / "run" / "checkpoint.pt")
+    assert transfer._run_state(tmp_path / "run", config) == ("complete", 4)
+    assert transfer._run_state(
+        tmp_path / "run", dataclasses.replace(config, extrinsic_rotation="gram_schmidt")
+    ) == (
+        "none",
+        0,
+    )
+    # evaluate_model keeps the run's predictions beside its checkpoint and reuses them while the checkpoint is
+    # the same; another checkpoint (a run trained again) is predicted again
+    import opdsynth.learn.predict as predict_module
+
+    calls = []
+    real_predict = predict_module.predict_dataset
+
+    def counting_predict(*a, **k):
+        calls.append(1)
+        return real_predict(*a, **k)
+
+    predict_module.predict_dataset = counting_predict
+    try:
+        first = transfer.evaluate_model(tmp_path / "run", data, data, "cpu", 0)
+        again = transfer.evaluate_model(tmp_path / "run", data, data, "cpu", 0)
+        assert len(calls) == 1 and again["rows"] == first["rows"]
+        assert json.loads((tmp_path / "run" / "predictions_data.json").read_text())["key"]["indices"] is None
+        torch.save(ckpt, tmp_path / "run" / "checkpoint.pt")  # a new file: its time differs
+        transfer.evaluate_model(tmp_path / "run", data, data, "cpu", 0)
+        assert len(calls) == 2
+    finally:
+        predict_module.predict_dataset = real_predict

@@ -42,6 +42,7 @@ from opdsynth.learn.data import (
     compute_channel_stats,
     default_num_workers,
 )
+from opdsynth.learn.model.heads import EXTRINSIC_ROTATIONS
 from opdsynth.learn.model.opdrcnn import (
     MODELS,
     OpdRcnn,
@@ -135,6 +136,15 @@ def _check(config: TrainConfig) -> None:
         raise ValueError(f"unknown model {config.model!r}; valid models: {', '.join(MODELS)}")
     if config.optimizer not in OPTIMIZERS:
         raise ValueError(f"unknown optimizer {config.optimizer!r}; valid optimizers: {', '.join(OPTIMIZERS)}")
+    if config.extrinsic_rotation not in EXTRINSIC_ROTATIONS:
+        raise ValueError(
+            f"unknown extrinsic_rotation {config.extrinsic_rotation!r}; valid: {', '.join(EXTRINSIC_ROTATIONS)}"
+        )
+    if config.extrinsic_rotation != "free" and config.model != "opdrcnn-o":
+        raise ValueError(
+            f"extrinsic_rotation {config.extrinsic_rotation!r} is OpdRcnn-O's (its camera pose); "
+            f"model {config.model!r} has no extrinsic head"
+        )
     if config.stages not in (1, 2):
         raise ValueError(f"stages must be 1 or 2, got {config.stages}")
     if config.steps < config.stages:
@@ -269,6 +279,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         motion_weights=tuple(config.motion_weights),
         extrinsic_weight=config.extrinsic_weight,
         extrinsic_beta=config.extrinsic_beta,
+        extrinsic_rotation=config.extrinsic_rotation,
         axis_loss=config.axis_loss,
         state_head=config.state_head,
         frozen_bn=pretrained,

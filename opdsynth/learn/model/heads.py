@@ -20,6 +20,9 @@ from opdsynth.learn.model.frames import affine_inverse, matrix_from_vector12, tr
 from opdsynth.learn.model.losses import extrinsic_loss, motion_loss, zero_motion_losses
 
 MOTION_FRAMES = ("camera", "world")
+# How ExtrinsicHead's rotation block is made: free (OPD's: nine numbers as regressed, not a rotation in general)
+# or gram_schmidt (its first two columns orthonormalised, the third their cross product: always a rotation)
+EXTRINSIC_ROTATIONS = ("free", "gram_schmidt")
 
 
 class MLP(nn.Sequential):
@@ -69,10 +72,16 @@ def _conv_bn_relu(in_ch: int, out_ch: int, kernel: int, stride: int) -> list[nn.
 class ExtrinsicHead(nn.Module):
     """OPD's image-level camera-pose head on FPN p2: Conv(256,3,s2)-BN-ReLU-MaxPool-Conv(256,3,s2)-BN-ReLU-
     MaxPool-Conv(64,1)-BN-ReLU-Flatten(1024) -> MLP -> 12. The adaptive pool to 4x4 is the identity at OPD's
-    256 px input and lets other image sizes (>= 64 px) reach the same 1024 features."""
+    256 px input and lets other image sizes (>= 64 px) reach the same 1024 features. With
+    `rotation="gram_schmidt"` the 12-vector's rotation block is the Gram-Schmidt rotation of its first two
+    regressed columns (the third regressed column is unused): the loss and the mapping of motion to the camera
+    then see a rotation, never a skewed or scaled block."""
 
-    def __init__(self, in_channels: int = 256) -> None:
+    def __init__(self, in_channels: int = 256, rotation: str = "free") -> None:
         super().__init__()
+        if rotation not in EXTRINSIC_ROTATIONS:
+            raise ValueError(f"unknown extrinsic rotation {rotation!r}; valid: {', '.join(EXTRINSIC_ROTATIONS)}")
+        self.rotation = rotation
         self.features = nn.Sequential(
             *_conv_bn_relu(in_channels, 256, 3, 2),
             nn.MaxPool2d(2, 2, ceil_mode=True),
@@ -85,7 +94,22 @@ class ExtrinsicHead(nn.Module):
         self.predictor = MLP(64 * 4 * 4, 12)
 
     def forward(self, p2: torch.Tensor) -> torch.Tensor:
-        return self.predictor(self.features(p2))
+        out = self.predictor(self.features(p2))
+        if self.rotation == "free":
+            return out
+        # the two columns start near the identity's (the last layer starts near zero): unit length, so the
+        # normalisation's gradient (1 / length) is tame from the first step
+        a = out[:, 0:3].float() + out.new_tensor([1.0, 0.0, 0.0]).float()
+        b = out[:, 3:6].float() + out.new_tensor([0.0, 1.0, 0.0]).float()
+        return torch.cat([gram_schmidt_columns(a, b).to(out.dtype), out[:, 9:12]], dim=1)
+
+
+def gram_schmidt_columns(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B, 3) and (B, 3) -> (B, 9): the columns c1, c2, c3 of the rotation whose first column is a's direction
+    and whose first two span a and b (c3 = c1 x c2, so the determinant is +1)."""
+    c1 = F.normalize(a, dim=-1, eps=1e-8)
+    c2 = F.normalize(b - (c1 * b).sum(-1, keepdim=True) * c1, dim=-1, eps=1e-8)
+    return torch.cat([c1, c2, torch.cross(c1, c2, dim=-1)], dim=-1)
 
 
 def motion_inference(

@@ -61,6 +61,7 @@ class OpdRcnnConfig:
     motion_weights: tuple[float, float, float] = (1.0, 8.0, 8.0)  # type, axis, origin
     extrinsic_weight: float = 15.0
     extrinsic_beta: float = 1.0  # smooth L1 beta of the extrinsic loss (OPD's 1)
+    extrinsic_rotation: str = "free"  # free (OPD's 9 regressed numbers) | gram_schmidt: heads.EXTRINSIC_ROTATIONS
     axis_loss: str = "signed"  # signed (OPD's) | line (sign-agnostic, as the metric): losses.AXIS_LOSSES
     state_head: bool = False
     state_weight: float = 1.0
@@ -230,7 +231,7 @@ class OpdRcnn(MaskRCNN):
             mask_head=old.mask_head,
             mask_predictor=old.mask_predictor,
             motion_head=MotionHead(rep, state=config.state_head),
-            extrinsic_head=ExtrinsicHead(backbone.out_channels) if world else None,
+            extrinsic_head=ExtrinsicHead(backbone.out_channels, config.extrinsic_rotation) if world else None,
             motion_frame="world" if world else "camera",
             motion_weights=config.motion_weights,
             extrinsic_weight=config.extrinsic_weight,

@@ -1,0 +1,150 @@
+"""Where OpdRcnn-O's motion accuracy goes: one trained run's predictions read out with the predicted camera pose
+as written, its rotation block made a rotation (the nearest one, SVD), the object-frame axis snapped to the
+nearest object axis, and the GT pose (a diagnostic: what the motion head reaches if the pose were right).
+MostFreq is scored on the same detections with the same pose variants beside each. Not a test.
+
+    python benchmarks/motion_readout.py out/transfer/runs/own out/transfer/runs/own_seed1 \
+        --train-data out/transfer/data_own --eval-data out/transfer/data_real --out out/readout/own.json
+
+Each run's test-split predictions are those `transfer.evaluate_model` keeps in the run folder
+(`predictions_<eval folder>.json`, reused while the checkpoint is unchanged).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import transfer  # noqa: E402  (METRICS, say)
+
+VARIANTS = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
+POSES = {"as_written": "as_written", "rotation": "rotation", "gt_pose": "gt_pose"}  # MostFreq's pose variants
+
+
+def nearest_rotation(a):
+    import numpy as np
+
+    u, _, vt = np.linalg.svd(a)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def snap_axis(axis_world):
+    """The object axis (with its sign) nearest to an object-frame direction."""
+    import numpy as np
+
+    out = np.zeros(3)
+    i = int(np.argmax(np.abs(axis_world)))
+    out[i] = 1.0 if axis_world[i] >= 0 else -1.0
+    return out
+
+
+def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any]]:
+    """Predictions with their motion mapped back to the object frame by the pose they were written with, then to
+    the camera by the variant's pose (and snapped first for the *_snap variants); `extrinsic` set to that pose."""
+    import numpy as np
+
+    from opdsynth.dataset.reader import extrinsic_matrix
+
+    out = []
+    for p in preds:
+        t_pred = np.reshape(np.asarray(p["extrinsic"], dtype=np.float64), (4, 4)).T
+        a, t = t_pred[:3, :3], t_pred[:3, 3]
+        axis_w = a @ np.asarray(p["motion"]["axis"])
+        origin_w = a @ np.asarray(p["motion"]["origin"]) + t
+        if variant.endswith("snap"):
+            axis_w = snap_axis(axis_w)
+        if variant.startswith("gt_pose"):
+            pose = extrinsic_matrix(gt.coco.imgs[p["image_id"]])
+        elif variant.startswith("rotation"):
+            pose = t_pred.copy()
+            pose[:3, :3] = nearest_rotation(a)
+        else:
+            pose = t_pred
+        inv = np.linalg.pinv(pose[:3, :3])
+        axis_c = inv @ axis_w
+        origin_c = inv @ (origin_w - pose[:3, 3])
+        motion = dict(
+            p["motion"], axis=(axis_c / max(np.linalg.norm(axis_c), 1e-12)).tolist(), origin=origin_c.tolist()
+        )
+        out.append(dict(p, motion=motion, extrinsic=pose.T.reshape(16).tolist()))
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument(
+        "--train-data", type=Path, required=True, help="the runs' training data (MostFreq's statistics)"
+    )
+    parser.add_argument("--eval-data", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+
+    from opdsynth.learn.evaluation.baselines import run_baseline
+    from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
+    from opdsynth.learn.evaluation.ground_truth import GroundTruth
+
+    gt = GroundTruth.from_dir(args.eval_data, "test")
+    train_gt = GroundTruth.from_dir(args.train_data, "train")
+    config = EvalConfig(coco_metrics=False)
+    results: dict[str, Any] = {"eval_data": str(args.eval_data), "train_data": str(args.train_data), "runs": {}}
+    for run in args.runs:
+        transfer.evaluate_model(run, args.train_data, args.eval_data, args.device, 0)  # predicts once, kept
+        preds = json.loads((run / f"predictions_{args.eval_data.name}.json").read_text())["predictions"]
+        if not preds or preds[0].get("extrinsic") is None:
+            raise SystemExit(f"error: {run}: predictions carry no extrinsic (an OpdRcnn-O run is needed)")
+        rows = {}
+        for variant in VARIANTS:
+            r = evaluate_predictions(gt, readout(preds, gt, variant), config)
+            rows[f"model/{variant}"] = {m: r[m] for m in transfer.METRICS}
+        for variant in POSES:
+            base = run_baseline("mostfreq", readout(preds, gt, variant), gt, train_gt)
+            r = evaluate_predictions(gt, base, config)
+            rows[f"MostFreq/{variant}"] = {m: r[m] for m in transfer.METRICS}
+        results["runs"][str(run)] = rows
+        transfer.say(f"{run}: " + ", ".join(f"{k} +MA {v['PDet+MA']:.1f}" for k, v in rows.items()))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=1) + "\n")
+    md = args.out.with_suffix(".md")
+    md.write_text(readout_table(results))
+    transfer.say(f"wrote {args.out} and {md}")
+    return 0
+
+
+ROW_TEXT = {
+    "as_written": "the predicted pose as written (the benchmark's number)",
+    "rotation": "its rotation block made the nearest rotation",
+    "snap": "the object-frame axis snapped to the nearest object axis",
+    "rotation_snap": "both",
+    "gt_pose": "the GT pose (diagnostic)",
+    "gt_pose_snap": "the GT pose, the axis snapped (diagnostic)",
+}
+
+
+def readout_table(results: dict[str, Any]) -> str:
+    """Mean ± sd (min-max) over the runs of each row: PDet, +MA, +MAO."""
+    runs = list(results["runs"].values())
+    lines = [
+        f"{len(runs)} runs ({', '.join(results['runs'])}), test split of {results['eval_data']}",
+        "",
+        "| method | motion read out with | PDet | +MA | +MAO |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for name in runs[0]:
+        method, variant = name.split("/")
+        cells = [transfer._spread([r[name][m] for r in runs]) for m in ("PDet", "PDet+MA", "PDet+MAO")]
+        lines.append(
+            f"| {'OpdRcnn-O' if method == 'model' else method} | {ROW_TEXT[variant]} | " + " | ".join(cells) + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
