@@ -10,7 +10,9 @@ on the test split of each `--eval` set, with MostFreq and RandMot on its detecti
 
 `--branch-from DIR` copies DIR (a run folder whose checkpoint is at the end of stage 1, e.g. a copy taken when
 another trial reached it: the detection-only stage does not depend on the motion settings) into the run and
-resumes it there with this trial's settings; the model's own settings (model, axis loss, widths) are the copy's.
+resumes it there with this trial's settings: its schedule and its losses (axis loss, loss weights, extrinsic
+beta); the model itself (model, backbone, widths, extrinsic rotation) is the copy's, and a `--set` of one of
+those is refused.
 
 Each run writes `trial.json` (settings, train seconds, every evaluation) beside its checkpoint; a complete run is
 reused. How the `cpu` preset was chosen: docs/benchmarks/learning_cpu.md.
@@ -27,6 +29,17 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import transfer  # noqa: E402  (the benchmark's own settings and steps)
+
+# Settings a branch takes from the copy it resumes (its model's architecture, OpdRcnnConfig's fields of the same
+# names): a --set of one to another value than the copy's is refused
+BRANCH_KEEPS = (
+    "model", "backbone", "trainable_layers", "representation_size", "box_batch_size_per_image",
+    "mask_head_channels", "fpn_channels", "extrinsic_rotation",
+)  # fmt: skip
+
+
+def _same(value):
+    return tuple(value) if isinstance(value, list) else value
 
 
 def parse_settings(items: list[str], parser: argparse.ArgumentParser) -> dict:
@@ -58,6 +71,17 @@ def main() -> int:
     s = dataclasses.replace(transfer.PRESETS["cpu"], train_minutes=None, **parse_settings(args.set, parser))
     config = transfer.train_config(args.data, args.run, s, args.device, args.seed)
     if args.branch_from is not None:
+        import torch
+
+        copy = torch.load(args.branch_from / "checkpoint.pt", map_location="cpu", weights_only=True)[
+            "model_config"
+        ]
+        asked = parse_settings(args.set, parser)
+        fixed = [f"{k}={copy[k]!r}" for k in BRANCH_KEEPS if k in asked and _same(asked[k]) != _same(copy[k])]
+        if fixed:
+            parser.error(
+                f"--set with --branch-from: the model is the copy's ({', '.join(fixed)} in {args.branch_from})"
+            )
         if not args.run.exists():
             import shutil
 

@@ -290,3 +290,11 @@ def test_gram_schmidt_extrinsic_is_a_rotation_and_trains(data_dir, tmp_path):
     assert all(float(r["loss_motion_extrinsic"]) > 0 for r in rows if r["stage"] == "2")
     with pytest.raises(ValueError, match="model 'opdrcnn-c' has no extrinsic head"):
         train(dataclasses.replace(config, model="opdrcnn-c", out_dir=tmp_path / "c"))
+    # a resumed run: the checkpoint's model (its rotation), this command's losses and schedule
+    more = dataclasses.replace(
+        config, steps=6, extrinsic_beta=0.05, extrinsic_rotation="free", resume=tmp_path / "gs" / "checkpoint.pt"
+    )
+    train(more)
+    ckpt = torch.load(tmp_path / "gs" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["step"] == 6 and ckpt["model_config"]["extrinsic_beta"] == 0.05
+    assert ckpt["model_config"]["extrinsic_rotation"] == "gram_schmidt"

@@ -433,6 +433,11 @@ def test_recipe_trial_script(tmp_path):
     p = run([sys.executable, "benchmarks/trials_table.py", run_dir / "trial.json"], 120)
     assert p.returncode == 0, p.output
     assert re.search(r"^\| trial \| data \| 2 \| 2 \| \d+\.\d \| [\d.-]+ / [\d.-]+ \|", p.stdout, re.M), p.output
+    # a branch of the trial's run keeps its model: a --set of another width is refused before any work
+    p = run([sys.executable, "benchmarks/recipe_trial.py", data, tmp_path / "branch", "--branch-from", run_dir,
+             "--set", "fpn_channels=32", "--set", "extrinsic_beta=0.05"], 120)  # fmt: skip
+    assert p.returncode == 2 and "the model is the copy's (fpn_channels=16 in" in p.stderr, p.output
+    assert not (tmp_path / "branch").exists()
     # motion_readout.py on the trial's run: the same detections read out with each pose variant
     out = tmp_path / "readout.json"
     p = run([sys.executable, "benchmarks/motion_readout.py", run_dir, "--train-data", data, "--eval-data", data,

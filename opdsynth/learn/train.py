@@ -56,6 +56,9 @@ from opdsynth.learn.model.opdrcnn import (
 )
 from opdsynth.learn.run_io import VALID_METRICS, CsvLog, ValidSubset, save_atomic
 
+# OpdRcnnConfig fields that only weigh or shape a loss (no parameter, no prediction): a resumed run takes them from
+# its command, as it takes the schedule; the rest of the model (backbone, widths, heads) is the checkpoint's
+RESUMED_LOSS_FIELDS = ("motion_weights", "extrinsic_weight", "extrinsic_beta", "axis_loss")
 DETECTION_LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 
 
@@ -438,8 +441,10 @@ def _build_model(
     """The resumed model (and its RNG state), or a new one on the training split's channel statistics. The
     pretrained file is found (and a checked one's sha256 verified) once, before the statistics are gathered."""
     path = None if resumed is not None else pretrained_path(config.pretrained, config.backbone)
-    if resumed is not None:
-        model_config = OpdRcnnConfig.from_dict(resumed["model_config"])
+    if resumed is not None:  # the checkpoint's model; the losses, like the schedule, are this command's
+        losses = {k: getattr(config, k) for k in RESUMED_LOSS_FIELDS}
+        losses["motion_weights"] = tuple(losses["motion_weights"])
+        model_config = dataclasses.replace(OpdRcnnConfig.from_dict(resumed["model_config"]), **losses)
     elif (stats := checkpoint_stats(config.pretrained, config.input)) is not None:
         emit(TrainStatus(f"starting from {config.pretrained}: its channel statistics"))
         model_config = _model_config(config, *stats)  # a PATH: input_stats keeps them
