@@ -42,7 +42,7 @@ CPU_HINT = "for CPU work"
 TRAIN = (
     Opt("data", "dataset directory (opdsynth format)", DATA, field="data_dir", type=Path),
     Opt("out", "run directory: checkpoint.pt, log.csv, valid.csv", DATA, field="out_dir", type=Path),
-    Opt("resume", "checkpoint (or run directory) to continue", DATA),
+    Opt("resume", "checkpoint (or run directory) to continue: its model, this command's schedule and losses", DATA),
     Opt("seed", "seed of the weights, the sampling and the valid subset", DATA),
     Opt("model", "the paper's two models", MODEL, choices=("opdrcnn-c", "opdrcnn-o")),
     Opt("input", "image channels", MODEL, choices=("rgb", "depth", "rgbd")),
