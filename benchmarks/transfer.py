@@ -542,6 +542,8 @@ def table(
 
 # ---------------------------------------------------------------------------------------------- figure
 COLOURS = {"real": (200, 60, 50), "own": (40, 120, 200), "both": (40, 160, 70)}
+# the other arms' (the scenes study's), in their order
+ARM_COLOURS = ((40, 120, 200), (200, 60, 50), (40, 160, 70), (150, 90, 190), (230, 140, 30), (90, 90, 90))
 
 
 def _read_csv(path: Path) -> list[dict[str, str]]:
@@ -568,7 +570,10 @@ def learning_curve(runs: dict[str, Path], out: Path, smooth: int = 25) -> Path:
         pdet[name] = [(int(r["step"]), float(r["PDet"] or 0)) for r in _read_csv(run / "valid.csv")]
     with figure(1200, 440) as fig:
         loss_ax, pdet_ax = fig.subplots(1, 2)
-        colours = {n: COLOURS[n.split("_seed")[0]] for n in runs if n.split("_seed")[0] in COLOURS}
+        # one colour per training set or arm, shared by its seeds
+        arms = list(dict.fromkeys(n.split("_seed")[0] for n in runs))
+        palette = {a: COLOURS.get(a, ARM_COLOURS[i % len(ARM_COLOURS)]) for i, a in enumerate(arms)}
+        colours = {n: palette[n.split("_seed")[0]] for n in runs}
         line_chart(loss_ax, losses, f"training loss (all terms, mean of {smooth} steps)", "step", "loss", colours)
         line_chart(pdet_ax, pdet, "valid PDet (its own valid split, seeded subset)", "step", "PDet (%)", colours)
         pdet_ax.set_ylim(bottom=0)
