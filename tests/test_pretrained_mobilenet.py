@@ -249,6 +249,12 @@ def test_extrinsic_in_stage1_trains_the_extrinsic_head_with_detection(data_dir, 
         heads[name] = best["roi_heads.extrinsic_head.predictor.0.weight"]
         ckpt = torch.load(tmp_path / name / "checkpoint.pt", map_location="cpu", weights_only=True)
         assert ckpt["model_config"]["extrinsic_beta"] == 0.05
+    # a resumed run keeps its model: asking it for another pose head is refused before any step
+    other_head = dataclasses.replace(
+        config, extrinsic_rotation="gram_schmidt", steps=6, resume=tmp_path / "on" / "checkpoint.pt"
+    )
+    with pytest.raises(ValueError, match="its model's extrinsic rotation is 'free', not 'gram_schmidt'"):
+        train(other_head)
     assert not torch.equal(heads["on"], heads["off"])
     rows = list(csv.DictReader((tmp_path / "on" / "log.csv").open()))
     stage1 = [r for r in rows if r["stage"] == "1"]

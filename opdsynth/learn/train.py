@@ -445,6 +445,11 @@ def _build_model(
         losses = {k: getattr(config, k) for k in RESUMED_LOSS_FIELDS}
         losses["motion_weights"] = tuple(losses["motion_weights"])
         model_config = dataclasses.replace(OpdRcnnConfig.from_dict(resumed["model_config"]), **losses)
+        if config.extrinsic_rotation != "free" and config.extrinsic_rotation != model_config.extrinsic_rotation:
+            raise ValueError(
+                f"--resume {config.resume}: its model's extrinsic rotation is {model_config.extrinsic_rotation!r}, "
+                f"not {config.extrinsic_rotation!r}; a resumed run keeps its model (drop --extrinsic-rotation)"
+            )
     elif (stats := checkpoint_stats(config.pretrained, config.input)) is not None:
         emit(TrainStatus(f"starting from {config.pretrained}: its channel statistics"))
         model_config = _model_config(config, *stats)  # a PATH: input_stats keeps them
