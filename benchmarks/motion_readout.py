@@ -6,7 +6,7 @@ MostFreq is scored on the same detections with the same pose variants beside eac
     python benchmarks/motion_readout.py out/transfer/runs/own out/transfer/runs/own_seed1 \
         --train-data out/transfer/data_own --eval-data out/transfer/data_real --out out/readout/own.json
 
-Each run's test-split predictions are those `transfer.evaluate_model` keeps in the run folder
+Each run's test-split predictions are those `transfer.split_predictions` keeps in the run folder
 (`predictions_<eval folder>.json`, reused while the checkpoint is unchanged).
 """
 
@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import transfer  # noqa: E402  (METRICS, say)
 
 VARIANTS = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
-POSES = {"as_written": "as_written", "rotation": "rotation", "gt_pose": "gt_pose"}  # MostFreq's pose variants
+POSES = ("as_written", "rotation", "gt_pose")  # MostFreq's pose variants
 
 
 def nearest_rotation(a):
@@ -96,8 +96,7 @@ def main() -> int:
     config = EvalConfig(coco_metrics=False)
     results: dict[str, Any] = {"eval_data": str(args.eval_data), "train_data": str(args.train_data), "runs": {}}
     for run in args.runs:
-        transfer.evaluate_model(run, args.train_data, args.eval_data, args.device, 0)  # predicts once, kept
-        preds = json.loads((run / f"predictions_{args.eval_data.name}.json").read_text())["predictions"]
+        preds = transfer.split_predictions(run, args.eval_data, args.device, 0)[0]  # kept beside the run
         if not preds or preds[0].get("extrinsic") is None:
             raise SystemExit(f"error: {run}: predictions carry no extrinsic (an OpdRcnn-O run is needed)")
         rows = {}

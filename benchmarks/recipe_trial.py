@@ -68,7 +68,8 @@ def main() -> int:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    s = dataclasses.replace(transfer.PRESETS["cpu"], train_minutes=None, **parse_settings(args.set, parser))
+    asked = parse_settings(args.set, parser)
+    s = dataclasses.replace(transfer.PRESETS["cpu"], train_minutes=None, **asked)
     config = transfer.train_config(args.data, args.run, s, args.device, args.seed)
     if args.branch_from is not None:
         import torch
@@ -76,7 +77,6 @@ def main() -> int:
         copy = torch.load(args.branch_from / "checkpoint.pt", map_location="cpu", weights_only=True)[
             "model_config"
         ]
-        asked = parse_settings(args.set, parser)
         fixed = [f"{k}={copy[k]!r}" for k in BRANCH_KEEPS if k in asked and _same(asked[k]) != _same(copy[k])]
         if fixed:
             parser.error(

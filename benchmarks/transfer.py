@@ -383,18 +383,48 @@ def evaluate_model(
 ) -> dict[str, Any]:
     """The model, MostFreq and RandMot (both on the model's detections) on the test split of eval_data (all of
     it, or a seeded subset of `max_images`)."""
-    import numpy as np
-
-    from opdsynth.learn.data import OpdDataset
     from opdsynth.learn.evaluation.baselines import run_baseline
     from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
+    from opdsynth.learn.evaluation.ground_truth import GroundTruth
+
+    tested = split_predictions(run, eval_data, device, seed, max_images)
+    if tested is None:
+        return {"images": 0}
+    preds, gt, seconds, of_images, model_config, step = tested
+    train_gt = GroundTruth.from_dir(train_data, "train")
+    config = EvalConfig(coco_metrics=False)
+    extrinsic = extrinsic_errors(preds, gt)
+    rows = {
+        model_row_name(model_config.model): evaluate_predictions(gt, preds, config),
+        "MostFreq": evaluate_predictions(gt, run_baseline("mostfreq", preds, gt, train_gt), config),
+        "RandMot": evaluate_predictions(gt, run_baseline("randmot", preds, gt, None, seed), config),
+    }
+    return {
+        "images": len(gt.image_ids),
+        "of_images": of_images,
+        "steps_trained": step,
+        "predict_seconds": seconds,
+        "rows": {k: {m: v[m] for m in METRICS} | {"errors": v["errors"]} for k, v in rows.items()},
+        "extrinsic": extrinsic,
+    }
+
+
+def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_images: int | None = None):
+    """A run's predictions on the test split of eval_data (all of it, or a seeded subset of `max_images`), kept
+    beside its checkpoint (`predictions_<eval folder>.json`) and reused while the checkpoint and the images are the
+    same: (predictions, the GT of those images, predict seconds, the split's image count, the model's config, the
+    checkpoint's step); None when the split has no image."""
+    import numpy as np
+
+    from opdsynth.dataset.writer import atomic_write_json
+    from opdsynth.learn.data import OpdDataset
     from opdsynth.learn.evaluation.ground_truth import GroundTruth
     from opdsynth.learn.model.opdrcnn import load_checkpoint_model, resolve_device
     from opdsynth.learn.predict import predict_dataset
 
     gt = GroundTruth.from_dir(eval_data, "test")
     if not gt.image_ids:
-        return {"images": 0}
+        return None
     dev = resolve_device(device)
     model, ckpt = load_checkpoint_model(run, dev)
     dataset = OpdDataset(eval_data, "test", model.config.input)
@@ -412,23 +442,8 @@ def evaluate_model(
         tic = time.perf_counter()
         preds = predict_dataset(model, dataset, dev, indices=indices)
         seconds = time.perf_counter() - tic
-        write_json_atomic(cache, {"key": key, "predict_seconds": seconds, "predictions": preds})
-    train_gt = GroundTruth.from_dir(train_data, "train")
-    config = EvalConfig(coco_metrics=False)
-    extrinsic = extrinsic_errors(preds, gt)
-    rows = {
-        model_row_name(model.config.model): evaluate_predictions(gt, preds, config),
-        "MostFreq": evaluate_predictions(gt, run_baseline("mostfreq", preds, gt, train_gt), config),
-        "RandMot": evaluate_predictions(gt, run_baseline("randmot", preds, gt, None, seed), config),
-    }
-    return {
-        "images": len(gt.image_ids),
-        "of_images": len(dataset),
-        "steps_trained": int(ckpt["step"]),
-        "predict_seconds": seconds,
-        "rows": {k: {m: v[m] for m in METRICS} | {"errors": v["errors"]} for k, v in rows.items()},
-        "extrinsic": extrinsic,
-    }
+        atomic_write_json(cache, {"key": key, "predict_seconds": seconds, "predictions": preds})
+    return preds, gt, seconds, len(dataset), model.config, int(ckpt["step"])
 
 
 def predictions_key(run: Path, eval_data: Path, indices: list[int] | None) -> dict[str, Any]:
@@ -441,12 +456,6 @@ def predictions_key(run: Path, eval_data: Path, indices: list[int] | None) -> di
         "eval_data": str(Path(eval_data).resolve()),
         "indices": indices,
     }
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data))
-    tmp.replace(path)
 
 
 def extrinsic_errors(predictions: list[dict[str, Any]], gt) -> dict[str, Any] | None:
