@@ -42,7 +42,8 @@ CPU_HINT = "for CPU work"
 TRAIN = (
     Opt("data", "dataset directory (opdsynth format)", DATA, field="data_dir", type=Path),
     Opt("out", "run directory: checkpoint.pt, log.csv, valid.csv", DATA, field="out_dir", type=Path),
-    Opt("resume", "checkpoint (or run directory) to continue: its model, this command's schedule and losses", DATA),
+    Opt("resume", "checkpoint (or run directory) to continue: its model (a model option typed with another "
+        "value is refused), this command's schedule and losses", DATA),
     Opt("seed", "seed of the weights, the sampling and the valid subset", DATA),
     Opt("model", "the paper's two models", MODEL, choices=("opdrcnn-c", "opdrcnn-o")),
     Opt("input", "image channels", MODEL, choices=("rgb", "depth", "rgbd")),
@@ -139,11 +140,12 @@ def train(values: dict[str, Any]) -> None:
 
     output_folder("--out", values["out"])
     config = build_config(TrainConfig, TRAIN, values)
+    given = given_fields(TRAIN, values)
     if values["preset"] is not None:
-        config = apply_preset(config, values["preset"], given_fields(TRAIN, values))
+        config = apply_preset(config, values["preset"], given)
     try:
         with Reporter("train", "step", every=values["log_every"]) as reporter:
-            result = run_train(config, progress=_train_events(reporter))
+            result = run_train(config, progress=_train_events(reporter), asked=given)
     except NonFiniteLossError as error:
         raise exit_with(str(error), 1) from None
     except LoaderWorkerDied as error:

@@ -253,7 +253,7 @@ def test_extrinsic_in_stage1_trains_the_extrinsic_head_with_detection(data_dir, 
     other_head = dataclasses.replace(
         config, extrinsic_rotation="gram_schmidt", steps=6, resume=tmp_path / "on" / "checkpoint.pt"
     )
-    with pytest.raises(ValueError, match="its model's extrinsic rotation is 'free', not 'gram_schmidt'"):
+    with pytest.raises(ValueError, match="extrinsic_rotation 'gram_schmidt' \\(the checkpoint's: 'free'\\)"):
         train(other_head)
     assert not torch.equal(heads["on"], heads["off"])
     rows = list(csv.DictReader((tmp_path / "on" / "log.csv").open()))

@@ -86,10 +86,25 @@ def test_train_evaluate_predict(data_dir, tmp_path):
     assert tuple(ckpt["model_config"]["anchor_sizes"]) == (16, 32, 64, 128, 192)  # OPD's
     assert (run / "stage1_best.pt").is_file()
 
+    # a resumed run keeps its model: a model option typed with another value is refused, naming both values,
+    # before any step (the checkpoint is untouched)
+    before = (run / "checkpoint.pt").read_bytes()
+    text = _refused(data_dir, run, "--model", "opdrcnn-o", "--input", "rgbd", "--backbone", "resnet18",
+                    "--fpn-channels", "32", "--steps", "3", "--resume", run / "checkpoint.pt")  # fmt: skip
+    assert "a resumed run keeps its checkpoint's model" in text and "fpn_channels 32" in text, text
+    assert "the checkpoint's: 256" in text and "Traceback" not in text
+    assert (run / "checkpoint.pt").read_bytes() == before
+    # the same command and --resume goes on
     _invoke(["train", *common, "--steps", "3", "--resume", run / "checkpoint.pt"])
     with (run / "log.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [int(r["step"]) for r in rows] == [1, 2, 3] and [r["stage"] for r in rows] == ["1", "2", "2"]
+    # and so does --resume with no model option at all: the data is read as the checkpoint's model reads it
+    # (RGBD, OpdRcnn-O), not as the defaults would (RGB, OpdRcnn-C)
+    _invoke(["train", "--data", data_dir, "--out", run, "--batch-size", "2", "--steps", "4", "--resume", run])
+    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["step"] == 4 and ckpt["config"]["input"] == "rgbd" and ckpt["config"]["model"] == "opdrcnn-o"
+    assert ckpt["config"]["backbone"] == "resnet18" and len(ckpt["channel_mean"]) == 4
     assert {"loss_mask", "loss_motion_axis", "loss_motion_extrinsic"} <= set(rows[0])
 
     pred_file = tmp_path / "pred.json"

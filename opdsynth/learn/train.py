@@ -26,7 +26,7 @@ import math
 import signal
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,6 +59,13 @@ from opdsynth.learn.run_io import VALID_METRICS, CsvLog, ValidSubset, save_atomi
 # OpdRcnnConfig fields that only weigh or shape a loss (no parameter, no prediction): a resumed run takes them from
 # its command, as it takes the schedule; the rest of the model (backbone, widths, heads) is the checkpoint's
 RESUMED_LOSS_FIELDS = ("motion_weights", "extrinsic_weight", "extrinsic_beta", "axis_loss")
+# TrainConfig fields that make the model (its parameters, what it reads, how it was started): a resumed run takes
+# them from its checkpoint (`model_config`, `pretrained` from `config`); a caller's other value is refused
+RESUMED_MODEL_FIELDS = (
+    "model", "input", "backbone", "pretrained", "trainable_layers", "representation_size",
+    "box_batch_size_per_image", "mask_head_channels", "fpn_channels", "anchor_sizes", "state_head",
+    "extrinsic_rotation",
+)  # fmt: skip
 DETECTION_LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 
 
@@ -358,11 +365,22 @@ class _Run:
         return select == 1 and not self.config.valid_curve
 
 
-def train(config: TrainConfig, progress: Callable[[TrainEvent], None] | None = None) -> TrainResult:
+def train(
+    config: TrainConfig,
+    progress: Callable[[TrainEvent], None] | None = None,
+    asked: Collection[str] | None = None,
+) -> TrainResult:
     """Set up, train each stage of the plan from where the run is, and return where it ended. A loader
-    worker that dies raises `LoaderWorkerDied`, Ctrl-C `TrainInterrupted`; the last checkpoint stays."""
+    worker that dies raises `LoaderWorkerDied`, Ctrl-C `TrainInterrupted`; the last checkpoint stays.
+
+    With `resume`, the model's fields (`RESUMED_MODEL_FIELDS`) are the checkpoint's; `asked` names the fields
+    the caller chose (a command line's typed options; None: those not at their default), and one of them asked
+    at another value than the checkpoint's is refused (ValueError) before any work."""
+    resume_file, resumed = _resume(config)
+    if resumed is not None:
+        config = resumed_config(config, resumed, asked)
     _check(config)
-    run = _set_up(config, progress or (lambda event: None))
+    run = _set_up(config, progress or (lambda event: None), resume_file, resumed)
     try:
         for stage, first, n in _stage_plan(config):
             if first + n > run.start and not _train_stage(run, stage, first, n):
@@ -378,14 +396,18 @@ def train(config: TrainConfig, progress: Callable[[TrainEvent], None] | None = N
     return TrainResult(run.out / "checkpoint.pt", run.done, run.losses, run.best)
 
 
-def _set_up(config: TrainConfig, emit: Callable[[TrainEvent], None]) -> _Run:
+def _set_up(
+    config: TrainConfig,
+    emit: Callable[[TrainEvent], None],
+    resume_file: Path | None,
+    resumed: dict[str, Any] | None,
+) -> _Run:
     """The model (new or resumed), its data, the validation plan and the run's files."""
     device = resolve_device(config.device)
     amp = device.type == "cuda" if config.amp is None else bool(config.amp)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
-    resume_file, resumed = _resume(config)
     model, model_config = _build_model(config, resumed, emit)
     model.to(device).train()
     scaler = torch.amp.GradScaler("cuda", enabled=amp and device.type == "cuda")
@@ -435,6 +457,33 @@ def _resume(config: TrainConfig) -> tuple[Path | None, dict[str, Any] | None]:
     return path, torch.load(path, map_location="cpu", weights_only=True)
 
 
+def _comparable(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list | tuple) else value
+
+
+def resumed_config(config: TrainConfig, checkpoint: dict[str, Any], asked: Collection[str] | None) -> TrainConfig:
+    """`config` with the model's fields of a checkpoint (what built its model: `model_config`, and the
+    `pretrained` its `config` records). A field in `asked` (None: every field not at its default) at another
+    value than the checkpoint's is a ValueError naming each, with the checkpoint's value."""
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    built, saved = checkpoint["model_config"], checkpoint.get("config", {})
+    kept = {k: _comparable(built[k]) for k in RESUMED_MODEL_FIELDS if k in built}
+    kept["pretrained"] = saved.get("pretrained", config.pretrained)
+    if asked is None:
+        asked = {k for k in RESUMED_MODEL_FIELDS if _comparable(getattr(config, k)) != _comparable(defaults[k])}
+    differ = [
+        f"{k} {getattr(config, k)!r} (the checkpoint's: {kept[k]!r})"
+        for k in RESUMED_MODEL_FIELDS
+        if k in asked and k in kept and _comparable(getattr(config, k)) != kept[k]
+    ]
+    if differ:
+        raise ValueError(
+            f"--resume {config.resume}: a resumed run keeps its checkpoint's model; asked for {'; '.join(differ)}: "
+            "drop those options, or train a new run in another --out"
+        )
+    return dataclasses.replace(config, **kept)
+
+
 def _build_model(
     config: TrainConfig, resumed: dict[str, Any] | None, emit: Callable[[TrainEvent], None]
 ) -> tuple[OpdRcnn, OpdRcnnConfig]:
@@ -445,11 +494,6 @@ def _build_model(
         losses = {k: getattr(config, k) for k in RESUMED_LOSS_FIELDS}
         losses["motion_weights"] = tuple(losses["motion_weights"])
         model_config = dataclasses.replace(OpdRcnnConfig.from_dict(resumed["model_config"]), **losses)
-        if config.extrinsic_rotation != "free" and config.extrinsic_rotation != model_config.extrinsic_rotation:
-            raise ValueError(
-                f"--resume {config.resume}: its model's extrinsic rotation is {model_config.extrinsic_rotation!r}, "
-                f"not {config.extrinsic_rotation!r}; a resumed run keeps its model (drop --extrinsic-rotation)"
-            )
     elif (stats := checkpoint_stats(config.pretrained, config.input)) is not None:
         emit(TrainStatus(f"starting from {config.pretrained}: its channel statistics"))
         model_config = _model_config(config, *stats)  # a PATH: input_stats keeps them
