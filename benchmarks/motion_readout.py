@@ -23,15 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import transfer  # noqa: E402  (METRICS, say)
 
 VARIANTS = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
+OBJECT_VARIANTS = ("as_written", "gt_pose", "gt_pose_snap")  # the model's rows of the per-object table
 POSES = ("as_written", "rotation", "gt_pose")  # MostFreq's pose variants
-
-
-def nearest_rotation(a):
-    import numpy as np
-
-    u, _, vt = np.linalg.svd(a)
-    d = np.sign(np.linalg.det(u @ vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
 
 
 def snap_axis(axis_world):
@@ -50,6 +43,7 @@ def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any
     import numpy as np
 
     from opdsynth.dataset.reader import extrinsic_matrix
+    from opdsynth.learn.evaluation.metrics import nearest_rotation
 
     out = []
     for p in preds:
@@ -73,6 +67,31 @@ def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any
             p["motion"], axis=(axis_c / max(np.linalg.norm(axis_c), 1e-12)).tolist(), origin=origin_c.tolist()
         )
         out.append(dict(p, motion=motion, extrinsic=pose.T.reshape(16).tolist()))
+    return out
+
+
+def by_object(gt, preds: list[dict[str, Any]], config) -> dict[str, dict[str, Any]]:
+    """Per test object and part category (`MODEL/category`): the GT parts, the matched detections (mask IoU >=
+    0.5, as PDet) and the percentage of those with the right motion type and the axis within the threshold (+MA
+    counts, before the AP)."""
+    from opdsynth.dataset.records import CATEGORY_NAMES
+    from opdsynth.learn.evaluation.evaluator import match_predictions
+
+    model_of = {i: int(gt.coco.imgs[i].get("opdsynth", {}).get("model_id") or -1) for i in gt.image_ids}
+
+    def group(record):  # one group per (object, category): matching stays within it, as within a category
+        return model_of[record["image_id"]] * 100 + int(record["category_id"])
+
+    m = match_predictions(gt, preds, group, group, config)
+    out = {}
+    for g in sorted(g for g, n in m.num_gt.items() if n):  # detections of a category the object lacks: none
+        hit = m.matched & (m.group == g)
+        n = int(hit.sum())
+        out[f"{g // 100}/{CATEGORY_NAMES.get(g % 100, g % 100)}"] = {
+            "gt": m.num_gt[g],
+            "matched": n,
+            "type_axis_ok": float(100.0 * (hit & m.type_ok & m.axis_ok).sum() / n) if n else None,  # percent
+        }
     return out
 
 
@@ -108,11 +127,20 @@ def main() -> int:
             r = evaluate_predictions(gt, base, config)
             rows[f"MostFreq/{variant}"] = {m: r[m] for m in transfer.METRICS}
         results["runs"][str(run)] = rows
+        results.setdefault("by_object", {})[str(run)] = {
+            **{f"model/{v}": by_object(gt, readout(preds, gt, v), config) for v in OBJECT_VARIANTS},
+            **{
+                f"MostFreq/{v}": by_object(
+                    gt, run_baseline("mostfreq", readout(preds, gt, v), gt, train_gt), config
+                )
+                for v in ("as_written", "gt_pose")
+            },
+        }
         transfer.say(f"{run}: " + ", ".join(f"{k} +MA {v['PDet+MA']:.1f}" for k, v in rows.items()))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1) + "\n")
     md = args.out.with_suffix(".md")
-    md.write_text(readout_table(results))
+    md.write_text(readout_table(results) + "\n" + object_table(results))
     transfer.say(f"wrote {args.out} and {md}")
     return 0
 
@@ -139,6 +167,37 @@ def readout_table(results: dict[str, Any]) -> str:
     for name in runs[0]:
         method, variant = name.split("/")
         cells = [transfer._spread([r[name][m] for r in runs]) for m in ("PDet", "PDet+MA", "PDet+MAO")]
+        lines.append(
+            f"| {'OpdRcnn-O' if method == 'model' else method} | {ROW_TEXT[variant]} | " + " | ".join(cells) + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def object_table(results: dict[str, Any]) -> str:
+    """Per test object: matched detections and the share with the right type and axis, mean ± sd over runs."""
+    runs = list(results["by_object"].values())
+    keys = list(runs[0]["model/as_written"])
+    rows = list(runs[0])
+    lines = [
+        "Per test object and category: GT parts, matched detections and, of those, the % with the right type"
+        " and the axis within 10 degrees (mean ± sd (min-max) over the runs)",
+        "",
+        "| method | motion read out with | " + " | ".join(keys) + " |",
+        "|---|---|" + "---:|" * len(keys),
+        "| GT parts / matched | | "
+        + " | ".join(
+            f"{runs[0]['model/as_written'][k]['gt']} / "
+            + transfer._spread([r["model/as_written"][k]["matched"] for r in runs])
+            for k in keys
+        )
+        + " |",
+    ]
+    for name in rows:
+        method, variant = name.split("/")
+        cells = []
+        for k in keys:
+            values = [r[name][k]["type_axis_ok"] for r in runs if r[name][k]["type_axis_ok"] is not None]
+            cells.append(transfer._spread(values) if values else "-")
         lines.append(
             f"| {'OpdRcnn-O' if method == 'model' else method} | {ROW_TEXT[variant]} | " + " | ".join(cells) + " |"
         )

@@ -415,19 +415,21 @@ def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_im
     same: (predictions, the GT of those images, predict seconds, the split's image count, the model's config, the
     checkpoint's step); None when the split has no image."""
     import numpy as np
+    import torch
 
     from opdsynth.dataset.writer import atomic_write_json
     from opdsynth.learn.data import OpdDataset
     from opdsynth.learn.evaluation.ground_truth import GroundTruth
-    from opdsynth.learn.model.opdrcnn import load_checkpoint_model, resolve_device
+    from opdsynth.learn.model.opdrcnn import OpdRcnnConfig, model_from_checkpoint, resolve_device
     from opdsynth.learn.predict import predict_dataset
 
     gt = GroundTruth.from_dir(eval_data, "test")
     if not gt.image_ids:
         return None
     dev = resolve_device(device)
-    model, ckpt = load_checkpoint_model(run, dev)
-    dataset = OpdDataset(eval_data, "test", model.config.input)
+    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
+    model_config = OpdRcnnConfig.from_dict(ckpt["model_config"])
+    dataset = OpdDataset(eval_data, "test", model_config.input)
     indices = None
     if max_images is not None and max_images < len(dataset):
         rng = np.random.default_rng(seed)
@@ -438,12 +440,13 @@ def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_im
     kept = json.loads(cache.read_text()) if cache.is_file() else {}
     if kept.get("key") == key:
         preds, seconds = kept["predictions"], kept["predict_seconds"]
-    else:
+    else:  # the model is built only to predict
+        model = model_from_checkpoint(ckpt, dev)
         tic = time.perf_counter()
         preds = predict_dataset(model, dataset, dev, indices=indices)
         seconds = time.perf_counter() - tic
         atomic_write_json(cache, {"key": key, "predict_seconds": seconds, "predictions": preds})
-    return preds, gt, seconds, len(dataset), model.config, int(ckpt["step"])
+    return preds, gt, seconds, len(dataset), model_config, int(ckpt["step"])
 
 
 def predictions_key(run: Path, eval_data: Path, indices: list[int] | None) -> dict[str, Any]:
@@ -465,6 +468,7 @@ def extrinsic_errors(predictions: list[dict[str, Any]], gt) -> dict[str, Any] | 
     import numpy as np
 
     from opdsynth.dataset.reader import extrinsic_matrix
+    from opdsynth.learn.evaluation.metrics import rotation_error_deg
 
     per_image = {p["image_id"]: p["extrinsic"] for p in predictions if p.get("extrinsic") is not None}
     if not per_image:
@@ -473,9 +477,7 @@ def extrinsic_errors(predictions: list[dict[str, Any]], gt) -> dict[str, Any] | 
     for image_id, e in per_image.items():
         pred = np.reshape(np.asarray(e, dtype=np.float64), (4, 4)).T
         true = extrinsic_matrix(gt.coco.imgs[image_id])
-        u, _, vt = np.linalg.svd(pred[:3, :3])
-        cos = (np.trace((u @ vt).T @ true[:3, :3]) - 1.0) / 2.0
-        rotation.append(float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))))
+        rotation.append(rotation_error_deg(pred[:3, :3], true[:3, :3]))
         centre.append(float(np.linalg.norm(pred[:3, 3] - true[:3, 3])))
     r = np.asarray(rotation)
     return {

@@ -169,3 +169,20 @@ def test_baselines_keep_detections_and_replace_motion(data_dir, gt):
     assert rand["PDet"] < 100.0
     with pytest.raises(ValueError, match="valid baselines"):
         run_baseline("nope", dets, gt, train)
+
+
+def test_nearest_rotation_is_a_proper_rotation_and_the_pose_error_its_angle():
+    from opdsynth.learn.evaluation.metrics import nearest_rotation, rotation_error_deg
+
+    t = np.radians(30.0)
+    rz = np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
+    assert np.allclose(nearest_rotation(rz), rz)
+    assert np.allclose(nearest_rotation(2.5 * rz), rz)  # a scaled rotation: the scale goes
+    # a block of det < 0 (a mirrored pose): the nearest proper rotation, never a reflection
+    mirrored = rz @ np.diag([1.0, 1.0, -0.9])
+    r = nearest_rotation(mirrored)
+    assert np.isclose(np.linalg.det(r), 1.0) and np.allclose(r.T @ r, np.eye(3))
+    assert np.isclose(rotation_error_deg(rz, np.eye(3)), 30.0)
+    assert np.isclose(rotation_error_deg(3.0 * rz, rz), 0.0, atol=1e-6)
+    with pytest.raises(ValueError, match=r"shape \(3, 3\), got \(2, 2\)"):
+        nearest_rotation(np.eye(2))

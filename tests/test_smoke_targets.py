@@ -450,6 +450,25 @@ def test_recipe_trial_script(tmp_path):
     }
     assert len({r["PDet"] for r in rows.values()}) == 1  # the same detections in every row
     assert "| OpdRcnn-O | the GT pose (diagnostic) |" in out.with_suffix(".md").read_text()
+    # per test object: every (object, category) with GT parts, the same matches in every row, shares in 0..100
+    (objects,) = json.loads(out.read_text())["by_object"].values()
+    test = json.loads((data / "annotations" / "MotionNet_test.json").read_text())
+    assert sum(c["gt"] for c in objects["model/as_written"].values()) == len(test["annotations"])
+    assert len({json.dumps({k: c["matched"] for k, c in v.items()}) for v in objects.values()}) == 1
+    cells = [c for v in objects.values() for c in v.values()]
+    assert all((c["type_axis_ok"] is None) == (c["matched"] == 0) for c in cells)
+    assert "Per test object and category" in out.with_suffix(".md").read_text()
+    # the GT parts as detections: every part matched, every motion right
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import motion_readout
+
+    from opdsynth.learn.evaluation.baselines import gt_detections
+    from opdsynth.learn.evaluation.evaluator import EvalConfig
+    from opdsynth.learn.evaluation.ground_truth import GroundTruth
+
+    gt = GroundTruth.from_dir(data, "test")
+    perfect = motion_readout.by_object(gt, gt_detections(gt), EvalConfig(coco_metrics=False))
+    assert perfect and all(c["matched"] == c["gt"] > 0 and c["type_axis_ok"] == 100.0 for c in perfect.values())
     assert (run_dir / "predictions_data.json").is_file()  # kept: a second readout predicts nothing
 
 

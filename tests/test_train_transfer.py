@@ -128,23 +128,31 @@ def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_i
     )
     # evaluate_model keeps the run's predictions beside its checkpoint and reuses them while the checkpoint is
     # the same; another checkpoint (a run trained again) is predicted again
+    import opdsynth.learn.model.opdrcnn as opdrcnn_module
     import opdsynth.learn.predict as predict_module
 
-    calls = []
-    real_predict = predict_module.predict_dataset
+    calls, builds = [], []
+    real_predict, real_build = predict_module.predict_dataset, opdrcnn_module.model_from_checkpoint
 
     def counting_predict(*a, **k):
         calls.append(1)
         return real_predict(*a, **k)
 
+    def counting_build(*a, **k):
+        builds.append(1)
+        return real_build(*a, **k)
+
     predict_module.predict_dataset = counting_predict
+    opdrcnn_module.model_from_checkpoint = counting_build
     try:
         first = transfer.evaluate_model(tmp_path / "run", data, data, "cpu", 0)
         again = transfer.evaluate_model(tmp_path / "run", data, data, "cpu", 0)
-        assert len(calls) == 1 and again["rows"] == first["rows"]
+        # reused: neither predicted nor even built again
+        assert len(calls) == 1 and len(builds) == 1 and again["rows"] == first["rows"]
         assert json.loads((tmp_path / "run" / "predictions_data.json").read_text())["key"]["indices"] is None
         torch.save(ckpt, tmp_path / "run" / "checkpoint.pt")  # a new file: its time differs
         transfer.evaluate_model(tmp_path / "run", data, data, "cpu", 0)
-        assert len(calls) == 2
+        assert len(calls) == 2 and len(builds) == 2
     finally:
         predict_module.predict_dataset = real_predict
+        opdrcnn_module.model_from_checkpoint = real_build

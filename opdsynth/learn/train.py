@@ -462,19 +462,19 @@ def _comparable(value: Any) -> Any:
 
 
 def resumed_config(config: TrainConfig, checkpoint: dict[str, Any], asked: Collection[str] | None) -> TrainConfig:
-    """`config` with the model's fields of a checkpoint (what built its model: `model_config`, and the
-    `pretrained` its `config` records). A field in `asked` (None: every field not at its default) at another
-    value than the checkpoint's is a ValueError naming each, with the checkpoint's value."""
+    """`config` with the model's fields of a checkpoint: those its `config` records (the run's TrainConfig), else
+    (a field added since) its `model_config`'s (what built the model), else the default. A field in `asked`
+    (None: every field not at its default) at a value that is neither the recorded nor the built one (e.g.
+    trainable_layers None, built as 3) is a ValueError naming each, with the checkpoint's value."""
     defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
     built, saved = checkpoint["model_config"], checkpoint.get("config", {})
-    kept = {k: _comparable(built[k]) for k in RESUMED_MODEL_FIELDS if k in built}
-    kept["pretrained"] = saved.get("pretrained", config.pretrained)
+    kept = {k: _comparable(saved.get(k, built.get(k, defaults[k]))) for k in RESUMED_MODEL_FIELDS}
     if asked is None:
         asked = {k for k in RESUMED_MODEL_FIELDS if _comparable(getattr(config, k)) != _comparable(defaults[k])}
     differ = [
         f"{k} {getattr(config, k)!r} (the checkpoint's: {kept[k]!r})"
         for k in RESUMED_MODEL_FIELDS
-        if k in asked and k in kept and _comparable(getattr(config, k)) != kept[k]
+        if k in asked and _comparable(getattr(config, k)) not in (kept[k], _comparable(built.get(k, kept[k])))
     ]
     if differ:
         raise ValueError(

@@ -49,6 +49,23 @@ def origin_error(
     return dist / diag
 
 
+def nearest_rotation(block: np.ndarray) -> np.ndarray:
+    """The rotation (det +1) nearest to a 3x3 block in the Frobenius norm: U·diag(1, 1, det(U·Vᵀ))·Vᵀ of its SVD
+    (a predicted pose's block need not be one; without the sign a block of det < 0 would give a reflection)."""
+    a = np.asarray(block, dtype=np.float64)
+    if a.shape != (3, 3):
+        raise ValueError(f"a rotation block must have shape (3, 3), got {a.shape}")
+    u, _, vt = np.linalg.svd(a)
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
+def rotation_error_deg(block_pred: np.ndarray, rotation_gt: np.ndarray) -> float:
+    """Angle in degrees of the rotation between a predicted block's nearest rotation and a GT rotation."""
+    r = nearest_rotation(block_pred)
+    cos = (np.trace(r.T @ np.asarray(rotation_gt, dtype=np.float64)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
 def greedy_match(ious: np.ndarray, iou_threshold: float = 0.5) -> np.ndarray:
     """pycocotools' matching in one (image, category): detections (rows, sorted by descending score) take,
     in turn, the unmatched GT (column) of highest IoU >= threshold. Returns the GT index per detection,

@@ -386,6 +386,11 @@ def load_checkpoint_model(checkpoint: Path, device: str | torch.device = "cpu") 
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(ckpt, dict) or "model" not in ckpt or "model_config" not in ckpt:
         raise ValueError(f"{path} is not an opdsynth checkpoint (needs keys 'model' and 'model_config')")
+    return model_from_checkpoint(ckpt, device), ckpt
+
+
+def model_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "cpu") -> OpdRcnn:
+    """The model of a loaded opdsynth checkpoint dict (`model_config` and `model`), in eval mode."""
     model = build_opdrcnn(OpdRcnnConfig.from_dict(ckpt["model_config"]))
     model.load_state_dict(ckpt["model"])
-    return model.to(device).eval(), ckpt
+    return model.to(device).eval()
