@@ -11,8 +11,8 @@ on the test split of each `--eval` set, with MostFreq and RandMot on its detecti
 `--branch-from DIR` copies DIR (a run folder whose checkpoint is at the end of stage 1, e.g. a copy taken when
 another trial reached it: the detection-only stage does not depend on the motion settings) into the run and
 resumes it there with this trial's settings: its schedule and its losses (axis loss, loss weights, extrinsic
-beta); the model itself (model, backbone, widths, extrinsic rotation) is the copy's, and a `--set` of one of
-those is refused.
+beta); the model itself (model, backbone, widths, extrinsic rotation: train.RESUMED_MODEL_FIELDS) is the copy's,
+and a `--set` of one of those to another value is refused, as `opdsynth train --resume` refuses it.
 
 Each run writes `trial.json` (settings, train seconds, every evaluation) beside its checkpoint; a complete run is
 reused. How the `cpu` preset was chosen: docs/benchmarks/learning_cpu.md.
@@ -29,17 +29,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import transfer  # noqa: E402  (the benchmark's own settings and steps)
-
-# Settings a branch takes from the copy it resumes (its model's architecture, OpdRcnnConfig's fields of the same
-# names): a --set of one to another value than the copy's is refused
-BRANCH_KEEPS = (
-    "model", "backbone", "trainable_layers", "representation_size", "box_batch_size_per_image",
-    "mask_head_channels", "fpn_channels", "extrinsic_rotation",
-)  # fmt: skip
-
-
-def _same(value):
-    return tuple(value) if isinstance(value, list) else value
 
 
 def parse_settings(items: list[str], parser: argparse.ArgumentParser) -> dict:
@@ -74,14 +63,13 @@ def main() -> int:
     if args.branch_from is not None:
         import torch
 
-        copy = torch.load(args.branch_from / "checkpoint.pt", map_location="cpu", weights_only=True)[
-            "model_config"
-        ]
-        fixed = [f"{k}={copy[k]!r}" for k in BRANCH_KEEPS if k in asked and _same(asked[k]) != _same(copy[k])]
-        if fixed:
-            parser.error(
-                f"--set with --branch-from: the model is the copy's ({', '.join(fixed)} in {args.branch_from})"
-            )
+        from opdsynth.learn.train import resumed_config
+
+        copy = torch.load(args.branch_from / "checkpoint.pt", map_location="cpu", weights_only=True)
+        try:  # the check training does on resume (a --set model field other than the copy's), before copying
+            resumed_config(dataclasses.replace(config, resume=args.branch_from), copy, asked=set(asked))
+        except ValueError as error:
+            parser.error(f"--set with --branch-from: {error}")
         if not args.run.exists():
             import shutil
 

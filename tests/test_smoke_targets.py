@@ -436,7 +436,8 @@ def test_recipe_trial_script(tmp_path):
     # a branch of the trial's run keeps its model: a --set of another width is refused before any work
     p = run([sys.executable, "benchmarks/recipe_trial.py", data, tmp_path / "branch", "--branch-from", run_dir,
              "--set", "fpn_channels=32", "--set", "extrinsic_beta=0.05"], 120)  # fmt: skip
-    assert p.returncode == 2 and "the model is the copy's (fpn_channels=16 in" in p.stderr, p.output
+    assert p.returncode == 2 and "--set with --branch-from: --resume" in p.stderr, p.output
+    assert "keeps its checkpoint's model; asked for fpn_channels 32 (the checkpoint's: 16)" in p.stderr, p.output
     assert not (tmp_path / "branch").exists()
     # motion_readout.py on the trial's run: the same detections read out with each pose variant
     out = tmp_path / "readout.json"
