@@ -66,6 +66,7 @@ class Settings:
     trainable_layers: int | None = _CPU.get("trainable_layers")  # None: 3 with pretrained weights, else 5
     axis_loss: str = _CPU.get("axis_loss", "signed")
     mirror_extrinsic: bool = _CPU.get("mirror_extrinsic", False)
+    extrinsic_weight: float = _CPU.get("extrinsic_weight", 15.0)
     extrinsic_beta: float = _CPU.get("extrinsic_beta", 1.0)
     extrinsic_in_stage1: bool = _CPU.get("extrinsic_in_stage1", False)
     extrinsic_rotation: str = _CPU.get("extrinsic_rotation", "free")
@@ -262,6 +263,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         trainable_layers=s.trainable_layers,
         axis_loss=s.axis_loss,
         mirror_extrinsic=s.mirror_extrinsic,
+        extrinsic_weight=s.extrinsic_weight,
         extrinsic_beta=s.extrinsic_beta,
         extrinsic_in_stage1=s.extrinsic_in_stage1,
         extrinsic_rotation=s.extrinsic_rotation,
