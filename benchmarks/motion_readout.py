@@ -70,6 +70,25 @@ def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any
     return out
 
 
+def train_motions(train_gt) -> dict[str, dict[str, int]]:
+    """Per part category of the training split: annotations by motion type and object axis (the largest
+    component of `axis_obj`), e.g. `{"door": {"rotation z": 2616, ...}}`: what MostFreq picks its mode from."""
+    from collections import Counter
+
+    import numpy as np
+
+    from opdsynth.dataset.records import CATEGORY_NAMES
+
+    counts: dict[str, Counter] = {}
+    for ann in train_gt.coco.anns.values():
+        m = ann["motion"]
+        axis = "xyz"[int(np.argmax(np.abs(np.asarray(m["axis_obj"], dtype=np.float64))))]
+        counts.setdefault(CATEGORY_NAMES.get(ann["category_id"], str(ann["category_id"])), Counter())[
+            f"{m['type']} {axis}"
+        ] += 1
+    return {c: dict(n.most_common()) for c, n in sorted(counts.items())}
+
+
 def by_object(gt, preds: list[dict[str, Any]], config) -> dict[str, dict[str, Any]]:
     """Per test object and part category (`MODEL/category`): the GT parts, the matched detections (mask IoU >=
     0.5, as PDet) and the percentage of those with the right motion type and the axis within the threshold (+MA
@@ -113,7 +132,12 @@ def main() -> int:
     gt = GroundTruth.from_dir(args.eval_data, "test")
     train_gt = GroundTruth.from_dir(args.train_data, "train")
     config = EvalConfig(coco_metrics=False)
-    results: dict[str, Any] = {"eval_data": str(args.eval_data), "train_data": str(args.train_data), "runs": {}}
+    results: dict[str, Any] = {
+        "eval_data": str(args.eval_data),
+        "train_data": str(args.train_data),
+        "train_motions": train_motions(train_gt),
+        "runs": {},
+    }
     for run in args.runs:
         preds = transfer.split_predictions(run, args.eval_data, args.device, 0)[0]  # kept beside the run
         if not preds or preds[0].get("extrinsic") is None:
@@ -140,7 +164,16 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1) + "\n")
     md = args.out.with_suffix(".md")
-    md.write_text(readout_table(results) + "\n" + object_table(results))
+    motions = "; ".join(
+        f"{c}: " + ", ".join(f"{k} {n}" for k, n in counts.items())
+        for c, counts in results["train_motions"].items()
+    )
+    md.write_text(
+        readout_table(results)
+        + "\n"
+        + object_table(results)
+        + f"\nThe training split's motions (annotations by type and object axis; MostFreq takes each mode): {motions}\n"
+    )
     transfer.say(f"wrote {args.out} and {md}")
     return 0
 

@@ -63,13 +63,16 @@ def main() -> int:
     if args.branch_from is not None:
         import torch
 
-        from opdsynth.learn.train import resumed_config
+        from opdsynth.learn.train import RESUMED_MODEL_FIELDS, resumed_config
 
         copy = torch.load(args.branch_from / "checkpoint.pt", map_location="cpu", weights_only=True)
         try:  # the check training does on resume (a --set model field other than the copy's), before copying
-            resumed_config(dataclasses.replace(config, resume=args.branch_from), copy, asked=set(asked))
+            config = resumed_config(dataclasses.replace(config, resume=args.branch_from), copy, asked=set(asked))
         except ValueError as error:
             parser.error(f"--set with --branch-from: {error}")
+        # the trial trains and records the copy's model (a preset value it does not --set included)
+        names = {f.name for f in dataclasses.fields(transfer.Settings)}
+        s = dataclasses.replace(s, **{k: getattr(config, k) for k in RESUMED_MODEL_FIELDS if k in names})
         if not args.run.exists():
             import shutil
 

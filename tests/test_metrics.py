@@ -181,7 +181,7 @@ def test_nearest_rotation_is_a_proper_rotation_and_the_pose_error_its_angle():
     # a block of det < 0 (a mirrored pose): the nearest proper rotation, never a reflection
     mirrored = rz @ np.diag([1.0, 1.0, -0.9])
     r = nearest_rotation(mirrored)
-    assert np.isclose(np.linalg.det(r), 1.0) and np.allclose(r.T @ r, np.eye(3))
+    assert np.isclose(np.linalg.det(r), 1.0) and np.allclose(r.T @ r, np.eye(3)) and np.allclose(r, rz)
     assert np.isclose(rotation_error_deg(rz, np.eye(3)), 30.0)
     assert np.isclose(rotation_error_deg(3.0 * rz, rz), 0.0, atol=1e-6)
     with pytest.raises(ValueError, match=r"shape \(3, 3\), got \(2, 2\)"):

@@ -439,6 +439,18 @@ def test_recipe_trial_script(tmp_path):
     assert p.returncode == 2 and "--set with --branch-from: --resume" in p.stderr, p.output
     assert "keeps its checkpoint's model; asked for fpn_channels 32 (the checkpoint's: 16)" in p.stderr, p.output
     assert not (tmp_path / "branch").exists()
+    # a branch that sets only a loss trains the copy's model (its fpn 16, not the preset's 64) and records it
+    p = run([sys.executable, "benchmarks/recipe_trial.py", data, tmp_path / "branch", "--branch-from", run_dir,
+             "--set", "steps=3", "--set", "extrinsic_beta=0.05", "--test-images", "2"], 300)  # fmt: skip
+    assert p.returncode == 0, p.output
+    branch = json.loads((tmp_path / "branch" / "trial.json").read_text())
+    assert branch["settings"]["fpn_channels"] == 16 and branch["settings"]["extrinsic_beta"] == 0.05
+    import torch
+
+    ckpt = torch.load(tmp_path / "branch" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert (
+        ckpt["step"] == 3 and ckpt["model_config"]["fpn_channels"] == 16 and ckpt["config"]["fpn_channels"] == 16
+    )
     # motion_readout.py on the trial's run: the same detections read out with each pose variant
     out = tmp_path / "readout.json"
     p = run([sys.executable, "benchmarks/motion_readout.py", run_dir, "--train-data", data, "--eval-data", data,
@@ -470,6 +482,7 @@ def test_recipe_trial_script(tmp_path):
     gt = GroundTruth.from_dir(data, "test")
     perfect = motion_readout.by_object(gt, gt_detections(gt), EvalConfig(coco_metrics=False))
     assert perfect and all(c["matched"] == c["gt"] > 0 and c["type_axis_ok"] == 100.0 for c in perfect.values())
+    assert all(key.startswith("301/") for key in perfect), perfect  # grouped by the test object's model id
     assert (run_dir / "predictions_data.json").is_file()  # kept: a second readout predicts nothing
 
 

@@ -457,3 +457,40 @@ def test_a_tiny_run_is_deterministic_and_pinned(tmp_path):
     assert ckpt_b["model"].keys() == ckpt["model"].keys()
     assert all(torch.equal(ckpt_b["model"][k], v) for k, v in ckpt["model"].items())
     assert torch.equal(ckpt_b["rng_state"], ckpt["rng_state"])
+
+
+def test_a_resumed_config_takes_the_checkpoints_model_and_refuses_only_what_was_asked(tmp_path):
+    import dataclasses
+
+    from opdsynth.learn.model.opdrcnn import OpdRcnnConfig
+    from opdsynth.learn.presets import apply_preset
+    from opdsynth.learn.train import resumed_config
+
+    # a checkpoint of `--preset cpu --fpn-channels 128`: trainable_layers None, built as 3
+    run = apply_preset(
+        TrainConfig(data_dir=tmp_path, out_dir=tmp_path, model="opdrcnn-o", input="rgbd"), "cpu", set()
+    )
+    run = dataclasses.replace(run, fpn_channels=128)
+    built = OpdRcnnConfig(model="opdrcnn-o", input="rgbd", backbone="mobilenet_v2", fpn_channels=128,
+                          trainable_layers=3, mask_head_channels=(64, 64), representation_size=256,
+                          box_batch_size_per_image=64)  # fmt: skip
+    ckpt = {"model_config": built.to_dict(), "config": {**dataclasses.asdict(run), "mask_head_channels": [64, 64]}}
+    # `--preset cpu --resume R`: the preset's fpn 64 was not typed, so it is not refused: the checkpoint's 128
+    again = apply_preset(TrainConfig(data_dir=tmp_path, out_dir=tmp_path, resume=tmp_path), "cpu", set())
+    kept = resumed_config(again, ckpt, asked=set())
+    assert (kept.fpn_channels, kept.model, kept.input, kept.trainable_layers) == (128, "opdrcnn-o", "rgbd", None)
+    assert kept.mask_head_channels == (64, 64) and kept.steps == again.steps  # the schedule stays the command's
+    # a typed value equal to what the model was built with is accepted (3: None resolved), another is refused
+    typed = dataclasses.replace(again, trainable_layers=3)
+    assert resumed_config(typed, ckpt, asked={"trainable_layers"}).trainable_layers is None
+    with pytest.raises(ValueError, match=r"trainable_layers 5 \(the checkpoint's: 3\)"):
+        resumed_config(dataclasses.replace(again, trainable_layers=5), ckpt, asked={"trainable_layers"})
+    # a library caller that says nothing: the fields not at their default count as asked (the preset's 64 here)
+    with pytest.raises(ValueError, match=r"fpn_channels 64 \(the checkpoint's: 128\)"):
+        resumed_config(again, ckpt, asked=None)
+    # what built the model wins over a recorded config that disagrees (an older resume that dropped options)
+    stale = {**ckpt, "config": {**ckpt["config"], "model": "opdrcnn-c", "input": "rgb"}}
+    assert (resumed_config(again, stale, asked=set()).model, resumed_config(again, stale, asked=set()).input) == (
+        "opdrcnn-o",
+        "rgbd",
+    )

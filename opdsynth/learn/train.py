@@ -462,19 +462,26 @@ def _comparable(value: Any) -> Any:
 
 
 def resumed_config(config: TrainConfig, checkpoint: dict[str, Any], asked: Collection[str] | None) -> TrainConfig:
-    """`config` with the model's fields of a checkpoint: those its `config` records (the run's TrainConfig), else
-    (a field added since) its `model_config`'s (what built the model), else the default. A field in `asked`
-    (None: every field not at its default) at a value that is neither the recorded nor the built one (e.g.
-    trainable_layers None, built as 3) is a ValueError naming each, with the checkpoint's value."""
+    """`config` with the model's fields of a checkpoint: what built its model (`model_config`), else (`pretrained`,
+    or a field added since) what its `config` records, else the default; a recorded None that the model resolved
+    (trainable_layers None, built as 3) stays None. A field in `asked` (None: every field not at its default) at a
+    value that is neither the kept nor the built one is a ValueError naming each, with the built value."""
     defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
     built, saved = checkpoint["model_config"], checkpoint.get("config", {})
-    kept = {k: _comparable(saved.get(k, built.get(k, defaults[k]))) for k in RESUMED_MODEL_FIELDS}
+
+    def kept_value(k: str) -> Any:
+        if k in built and not (k in saved and saved[k] is None):
+            return _comparable(built[k])
+        return _comparable(saved.get(k, defaults[k]))
+
+    kept = {k: kept_value(k) for k in RESUMED_MODEL_FIELDS}
+    shown = {k: _comparable(built[k]) if k in built else kept[k] for k in RESUMED_MODEL_FIELDS}
     if asked is None:
         asked = {k for k in RESUMED_MODEL_FIELDS if _comparable(getattr(config, k)) != _comparable(defaults[k])}
     differ = [
-        f"{k} {getattr(config, k)!r} (the checkpoint's: {kept[k]!r})"
+        f"{k} {getattr(config, k)!r} (the checkpoint's: {shown[k]!r})"
         for k in RESUMED_MODEL_FIELDS
-        if k in asked and _comparable(getattr(config, k)) not in (kept[k], _comparable(built.get(k, kept[k])))
+        if k in asked and _comparable(getattr(config, k)) not in (kept[k], shown[k])
     ]
     if differ:
         raise ValueError(
