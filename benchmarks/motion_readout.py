@@ -27,16 +27,6 @@ OBJECT_VARIANTS = ("as_written", "gt_pose", "gt_pose_snap")  # the model's rows 
 POSES = ("as_written", "rotation", "gt_pose")  # MostFreq's pose variants
 
 
-def snap_axis(axis_world):
-    """The object axis (with its sign) nearest to an object-frame direction."""
-    import numpy as np
-
-    out = np.zeros(3)
-    i = int(np.argmax(np.abs(axis_world)))
-    out[i] = 1.0 if axis_world[i] >= 0 else -1.0
-    return out
-
-
 def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any]]:
     """Predictions with their motion mapped back to the object frame by the pose they were written with, then to
     the camera by the variant's pose (and snapped first for the *_snap variants); `extrinsic` set to that pose."""
@@ -44,6 +34,7 @@ def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any
 
     from opdsynth.dataset.reader import extrinsic_matrix
     from opdsynth.learn.evaluation.metrics import nearest_rotation
+    from opdsynth.learn.predict import snap_to_object_axis
 
     out = []
     for p in preds:
@@ -52,7 +43,7 @@ def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any
         axis_w = a @ np.asarray(p["motion"]["axis"])
         origin_w = a @ np.asarray(p["motion"]["origin"]) + t
         if variant.endswith("snap"):
-            axis_w = snap_axis(axis_w)
+            axis_w = snap_to_object_axis(axis_w)
         if variant.startswith("gt_pose"):
             pose = extrinsic_matrix(gt.coco.imgs[p["image_id"]])
         elif variant.startswith("rotation"):

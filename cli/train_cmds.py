@@ -249,10 +249,12 @@ PREDICT = (
     Opt("split", "the split to predict", A_SPLIT, choices=("train", "valid", "test")),
     Opt("batch_size", "images per forward pass", A_SPLIT),
     Opt("num_workers", "image reader processes (default: automatic)", A_SPLIT),
+    Opt("axis_snap", "OpdRcnn-O: snap each axis to the nearest object axis, through the predicted pose (off: "
+        "the axis as predicted, OPD's; measured on the learning page)", A_SPLIT),
 )  # fmt: skip
 COMMON_READS = ("checkpoint", "out", "device")
 IMAGE_READS = (*COMMON_READS, "image", "depth", "fov", "score_threshold")
-SPLIT_READS = (*COMMON_READS, "data", "split", "batch_size", "num_workers")
+SPLIT_READS = (*COMMON_READS, "data", "split", "batch_size", "num_workers", "axis_snap")
 
 
 @command(PREDICT, PredictConfig)

@@ -186,3 +186,23 @@ def test_nearest_rotation_is_a_proper_rotation_and_the_pose_error_its_angle():
     assert np.isclose(rotation_error_deg(3.0 * rz, rz), 0.0, atol=1e-6)
     with pytest.raises(ValueError, match=r"shape \(3, 3\), got \(2, 2\)"):
         nearest_rotation(np.eye(2))
+
+
+def test_axis_snapping_goes_through_the_predicted_pose_and_keeps_the_rest():
+    from opdsynth.learn.predict import snap_axes, snap_to_object_axis
+
+    assert snap_to_object_axis([0.1, -0.9, 0.2]).tolist() == [0.0, -1.0, 0.0]
+    t = np.radians(40.0)
+    r_world_cam = np.array([[np.cos(t), 0.0, np.sin(t)], [0.0, 1.0, 0.0], [-np.sin(t), 0.0, np.cos(t)]])
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = r_world_cam, [0.5, -1.0, 2.0]
+    # a camera-frame axis 6 degrees off the object's z axis
+    off = np.array([np.sin(np.radians(6.0)), 0.0, np.cos(np.radians(6.0))])
+    record = {"image_id": 3, "score": 0.9, "extrinsic": pose.T.reshape(16).tolist(),
+              "motion": {"type": "rotation", "axis": (r_world_cam.T @ off).tolist(), "origin": [1.0, 2.0, 3.0]}}  # fmt: skip
+    (snapped,) = snap_axes([record])
+    assert np.allclose(r_world_cam @ np.asarray(snapped["motion"]["axis"]), [0.0, 0.0, 1.0])
+    assert snapped["motion"]["origin"] == [1.0, 2.0, 3.0] and snapped["score"] == 0.9
+    assert record["motion"]["axis"] != snapped["motion"]["axis"]  # the input record is left as it was
+    with pytest.raises(ValueError, match="image 4 has no 'extrinsic'"):
+        snap_axes([{"image_id": 4, "motion": {"axis": [0.0, 0.0, 1.0]}}])

@@ -113,6 +113,17 @@ def test_train_evaluate_predict(data_dir, tmp_path):
     assert preds and {"image_id", "category_id", "bbox", "score", "segmentation", "motion"} <= set(preds[0])
     assert isinstance(preds[0]["segmentation"]["counts"], str) and len(preds[0]["extrinsic"]) == 16
     assert preds[0]["motion"]["type"] in ("rotation", "translation") and len(preds[0]["motion"]["axis"]) == 3
+    # --axis-snap: the same detections, each axis along an object axis through its predicted pose
+    snapped_file = tmp_path / "pred_snapped.json"
+    _invoke(["predict", "--data", data_dir, "--split", "test", "--checkpoint", run, "--out", snapped_file,
+             "--axis-snap"])  # fmt: skip
+    snapped = json.loads(snapped_file.read_text())
+    assert [p["bbox"] for p in snapped] == [p["bbox"] for p in preds]
+    for p in snapped:
+        rotation = torch.tensor(p["extrinsic"], dtype=torch.float64).reshape(4, 4).T[:3, :3]
+        axis_obj = rotation @ torch.tensor(p["motion"]["axis"], dtype=torch.float64)
+        axis_obj = axis_obj / axis_obj.norm()
+        assert sorted(axis_obj.abs().tolist())[-1] > 1 - 1e-6, axis_obj  # a signed unit object axis
 
     metrics_file = tmp_path / "metrics.json"
     result = _invoke(

@@ -72,6 +72,7 @@ class PredictConfig:
     device: str = "auto"
     batch_size: int = 4
     num_workers: int | None = None  # image reader processes; None: automatic
+    axis_snap: bool = False  # OpdRcnn-O: each axis snapped to the nearest object axis (predict.snap_axes)
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,34 @@ def detections_to_records(output: dict[str, torch.Tensor], image_id: int) -> lis
     return records
 
 
+def snap_to_object_axis(axis_obj: np.ndarray) -> np.ndarray:
+    """The object axis (+-x, +-y or +-z, its sign kept) nearest to an object-frame direction."""
+    a = np.asarray(axis_obj, dtype=np.float64)
+    out = np.zeros(3)
+    i = int(np.argmax(np.abs(a)))
+    out[i] = 1.0 if a[i] >= 0 else -1.0
+    return out
+
+
+def snap_axes(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """OpdRcnn-O's records with each motion axis snapped to the nearest object axis: the camera-frame axis is
+    taken to the object frame by the record's predicted `extrinsic` (T_world_cam, column-major), snapped, and
+    mapped back by the same pose (the axes of PartNet-Mobility's parts lie along object axes). Origins, boxes
+    and scores are kept. A record without `extrinsic` (OpdRcnn-C predicts no pose) is a ValueError."""
+    out = []
+    for r in records:
+        if r.get("extrinsic") is None:
+            raise ValueError(
+                f"axis snapping needs OpdRcnn-O's predicted camera pose; the prediction of image {r['image_id']} has "
+                "no 'extrinsic' (an OpdRcnn-C checkpoint?)"
+            )
+        rotation = np.reshape(np.asarray(r["extrinsic"], dtype=np.float64), (4, 4)).T[:3, :3]
+        axis_cam = np.linalg.pinv(rotation) @ snap_to_object_axis(rotation @ np.asarray(r["motion"]["axis"]))
+        axis_cam /= max(float(np.linalg.norm(axis_cam)), 1e-12)
+        out.append(dict(r, motion=dict(r["motion"], axis=axis_cam.tolist())))
+    return out
+
+
 def _first(batch: list[tuple[int, torch.Tensor]]) -> list[tuple[int, torch.Tensor]]:
     return batch
 
@@ -116,7 +144,13 @@ def predict_split(
     device = resolve_device(config.device)
     model, _ = load_checkpoint_model(config.checkpoint, device)
     dataset = OpdDataset(config.data_dir, config.split, model.config.input)
+    if config.axis_snap and model.config.model != "opdrcnn-o":
+        raise ValueError(
+            f"--axis-snap needs OpdRcnn-O (a predicted camera pose); {config.checkpoint} is {model.config.model}"
+        )
     records = predict_dataset(model, dataset, device, config.batch_size, progress, num_workers=config.num_workers)
+    if config.axis_snap:
+        records = snap_axes(records)
     if config.out is not None:
         Path(config.out).parent.mkdir(parents=True, exist_ok=True)
         Path(config.out).write_text(json.dumps(records))
