@@ -354,6 +354,7 @@ def train_one(name: str, config) -> float:
         say(f"[{name}] resuming from its checkpoint at step {step} of {config.steps}")
     tic = time.perf_counter()
     last = [0.0]
+    start = [None]  # the step this process started from (a resume, a branch's copy): the ETA counts from it
 
     def report(e) -> None:
         if isinstance(e, TrainStatus):
@@ -364,9 +365,11 @@ def train_one(name: str, config) -> float:
             )
         elif isinstance(e, TrainProgress):
             now = time.perf_counter()
-            if e.step == 1 or e.step == e.total_steps or e.step % 50 == 0 or now - last[0] > 30:
+            if start[0] is None:
+                start[0] = e.step - 1
+            if e.step == start[0] + 1 or e.step == e.total_steps or e.step % 50 == 0 or now - last[0] > 30:
                 last[0] = now
-                eta = (now - tic) / max(1, e.step - (resumed_from or 0)) * (e.total_steps - e.step)
+                eta = (now - tic) / max(1, e.step - start[0]) * (e.total_steps - e.step)
                 say(
                     f"[{name}] step {e.step}/{e.total_steps} loss {e.losses['loss']:.3f} "
                     f"{e.seconds_per_step:.2f} s/step elapsed {now - tic:.0f} s ETA {eta:.0f} s"

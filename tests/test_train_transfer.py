@@ -104,7 +104,9 @@ def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_i
     assert transfer._run_state(tmp_path / "run", config) == ("partial", 2)
     capsys.readouterr()
     assert transfer.train_one("tiny", config) > 0
-    assert "[tiny] resuming from its checkpoint at step 2 of 4" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "[tiny] resuming from its checkpoint at step 2 of 4" in out
+    assert "[tiny] step 3/4 " in out  # the first step of this process is reported (its ETA counts from it)
     marker = json.loads((tmp_path / "run" / transfer.TRAINED).read_text())
     assert marker["steps"] == 4 and marker["resumed_from"] == 2
     assert transfer.resumed_steps([tmp_path / "run"]) == {"run": 2}  # results.json's resumed_from
