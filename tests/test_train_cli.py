@@ -177,6 +177,11 @@ def test_anchor_sizes_option(data_dir, tmp_path):
     assert "--anchor-sizes: comma-separated integers, got '8,16,x'" in output
     output = _refused(data_dir, tmp_path / "b", "--anchor-sizes", "8,16", "--steps", 2)
     assert "one size per FPN level (5), got (8, 16)" in output
+    # that run is OpdRcnn-C (the default model): it predicts no pose, so --axis-snap is refused, nothing written
+    result = CliRunner().invoke(app, ["predict", "--data", str(data_dir), "--checkpoint", str(run), "--out",
+                                      str(tmp_path / "snap.json"), "--axis-snap"])  # fmt: skip
+    assert result.exit_code == 2 and "--axis-snap needs OpdRcnn-O" in result.output, result.output
+    assert "is opdrcnn-c" in result.output and not (tmp_path / "snap.json").exists()
 
 
 def test_optimizer_choice(data_dir, tmp_path):
