@@ -116,13 +116,14 @@ def main() -> int:
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
 
-    from opdsynth.learn.evaluation.baselines import run_baseline
+    from opdsynth.learn.evaluation.baselines import mostfreq, motion_statistics
     from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
     from opdsynth.learn.evaluation.ground_truth import GroundTruth
 
     gt = GroundTruth.from_dir(args.eval_data, "test")
     train_gt = GroundTruth.from_dir(args.train_data, "train")
     config = EvalConfig(coco_metrics=False)
+    stats = motion_statistics(train_gt)  # MostFreq's modes, for every run and pose
     results: dict[str, Any] = {
         "eval_data": str(args.eval_data),
         "train_data": str(args.train_data),
@@ -133,23 +134,15 @@ def main() -> int:
         preds = transfer.split_predictions(run, args.eval_data, args.device, 0)[0]  # kept beside the run
         if not preds or preds[0].get("extrinsic") is None:
             raise SystemExit(f"error: {run}: predictions carry no extrinsic (an OpdRcnn-O run is needed)")
-        rows = {}
-        for variant in VARIANTS:
-            r = evaluate_predictions(gt, readout(preds, gt, variant), config)
-            rows[f"model/{variant}"] = {m: r[m] for m in transfer.METRICS}
-        for variant in POSES:
-            base = run_baseline("mostfreq", readout(preds, gt, variant), gt, train_gt)
-            r = evaluate_predictions(gt, base, config)
-            rows[f"MostFreq/{variant}"] = {m: r[m] for m in transfer.METRICS}
+        read = {v: readout(preds, gt, v) for v in VARIANTS}  # each variant's predictions, once
+        base = {v: mostfreq(read[v], gt, stats) for v in POSES}  # MostFreq on the same detections and pose
+        rows = {f"model/{v}": evaluate_predictions(gt, read[v], config) for v in VARIANTS}
+        rows |= {f"MostFreq/{v}": evaluate_predictions(gt, base[v], config) for v in POSES}
+        rows = {k: {m: r[m] for m in transfer.METRICS} for k, r in rows.items()}
         results["runs"][str(run)] = rows
         results.setdefault("by_object", {})[str(run)] = {
-            **{f"model/{v}": by_object(gt, readout(preds, gt, v), config) for v in OBJECT_VARIANTS},
-            **{
-                f"MostFreq/{v}": by_object(
-                    gt, run_baseline("mostfreq", readout(preds, gt, v), gt, train_gt), config
-                )
-                for v in ("as_written", "gt_pose")
-            },
+            **{f"model/{v}": by_object(gt, read[v], config) for v in OBJECT_VARIANTS},
+            **{f"MostFreq/{v}": by_object(gt, base[v], config) for v in ("as_written", "gt_pose")},
         }
         transfer.say(f"{run}: " + ", ".join(f"{k} +MA {v['PDet+MA']:.1f}" for k, v in rows.items()))
     args.out.parent.mkdir(parents=True, exist_ok=True)
