@@ -33,12 +33,13 @@ def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any
     import numpy as np
 
     from opdsynth.dataset.reader import extrinsic_matrix
+    from opdsynth.dataset.records import col_major, matrix4_from_col_major
     from opdsynth.learn.evaluation.metrics import nearest_rotation
     from opdsynth.learn.predict import snap_to_object_axis
 
     out = []
     for p in preds:
-        t_pred = np.reshape(np.asarray(p["extrinsic"], dtype=np.float64), (4, 4)).T
+        t_pred = matrix4_from_col_major(p["extrinsic"], "a prediction's extrinsic")
         a, t = t_pred[:3, :3], t_pred[:3, 3]
         axis_w = a @ np.asarray(p["motion"]["axis"])
         origin_w = a @ np.asarray(p["motion"]["origin"]) + t
@@ -57,7 +58,7 @@ def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any
         motion = dict(
             p["motion"], axis=(axis_c / max(np.linalg.norm(axis_c), 1e-12)).tolist(), origin=origin_c.tolist()
         )
-        out.append(dict(p, motion=motion, extrinsic=pose.T.reshape(16).tolist()))
+        out.append(dict(p, motion=motion, extrinsic=col_major(pose)))
     return out
 
 

@@ -61,11 +61,11 @@ def main() -> int:
     s = dataclasses.replace(transfer.PRESETS["cpu"], train_minutes=None, **asked)
     config = transfer.train_config(args.data, args.run, s, args.device, args.seed)
     if args.branch_from is not None:
-        import torch
-
+        from opdsynth.learn.model.opdrcnn import read_checkpoint
         from opdsynth.learn.train import RESUMED_MODEL_FIELDS, resumed_config
 
-        copy = torch.load(args.branch_from / "checkpoint.pt", map_location="cpu", weights_only=True)
+        # its config only: the weights stay in the file (training reads the copy's whole checkpoint once)
+        copy = read_checkpoint(args.branch_from, mmap=True, what="--branch-from checkpoint")
         try:  # the check training does on resume (a --set model field other than the copy's), before copying
             config = resumed_config(dataclasses.replace(config, resume=args.branch_from), copy, asked=set(asked))
         except ValueError as error:

@@ -313,12 +313,12 @@ def _run_state(run: Path, config) -> tuple[str, int]:
     (`trained.json`; a run of an older version, without it, when its checkpoint has every step); partial when a
     checkpoint of this config is there but the run was stopped (killed, crashed, the machine gone): it resumes
     from that checkpoint."""
-    import torch
+    from opdsynth.learn.model.opdrcnn import read_checkpoint
 
     path = run / "checkpoint.pt"
     if not path.is_file():
         return "none", 0
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    ckpt = read_checkpoint(path, mmap=True)  # its config and step only
     if not _same_run(ckpt, config):
         return "none", 0
     step = int(ckpt["step"])
@@ -420,19 +420,18 @@ def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_im
     same: (predictions, the GT of those images, predict seconds, the split's image count, the model's config, the
     checkpoint's step); None when the split has no image."""
     import numpy as np
-    import torch
 
     from opdsynth.dataset.writer import atomic_write_json
     from opdsynth.learn.data import OpdDataset
     from opdsynth.learn.evaluation.ground_truth import GroundTruth
-    from opdsynth.learn.model.opdrcnn import OpdRcnnConfig, model_from_checkpoint, resolve_device
+    from opdsynth.learn.model.opdrcnn import OpdRcnnConfig, model_from_checkpoint, read_checkpoint, resolve_device
     from opdsynth.learn.predict import predict_dataset
 
     gt = GroundTruth.from_dir(eval_data, "test")
     if not gt.image_ids:
         return None
     dev = resolve_device(device)
-    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
+    ckpt = read_checkpoint(run, mmap=True)  # the weights are read only when the model predicts
     model_config = OpdRcnnConfig.from_dict(ckpt["model_config"])
     dataset = OpdDataset(eval_data, "test", model_config.input)
     indices = None
@@ -473,6 +472,7 @@ def extrinsic_errors(predictions: list[dict[str, Any]], gt) -> dict[str, Any] | 
     import numpy as np
 
     from opdsynth.dataset.reader import extrinsic_matrix
+    from opdsynth.dataset.records import matrix4_from_col_major
     from opdsynth.learn.evaluation.metrics import rotation_error_deg
 
     per_image = {p["image_id"]: p["extrinsic"] for p in predictions if p.get("extrinsic") is not None}
@@ -480,7 +480,7 @@ def extrinsic_errors(predictions: list[dict[str, Any]], gt) -> dict[str, Any] | 
         return None
     rotation, centre = [], []
     for image_id, e in per_image.items():
-        pred = np.reshape(np.asarray(e, dtype=np.float64), (4, 4)).T
+        pred = matrix4_from_col_major(e, f"the extrinsic predicted for image {image_id}")
         true = extrinsic_matrix(gt.coco.imgs[image_id])
         rotation.append(rotation_error_deg(pred[:3, :3], true[:3, :3]))
         centre.append(float(np.linalg.norm(pred[:3, 3] - true[:3, 3])))

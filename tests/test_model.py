@@ -246,3 +246,21 @@ def test_flip_with_mirrored_extrinsic_keeps_a_rigid_camera_and_mirrors_world_mot
     assert torch.allclose(axis_f, axis_w * m_obj, atol=1e-5) and torch.allclose(
         origin_f, origin_w * m_obj, atol=1e-5
     )
+
+
+def test_read_checkpoint_checks_the_file_and_reads_only_what_is_touched_with_mmap(tmp_path):
+    from opdsynth.learn.model.opdrcnn import read_checkpoint
+
+    run = tmp_path / "run"
+    run.mkdir()
+    weights = torch.arange(6, dtype=torch.float32)
+    torch.save({"model": {"w": weights}, "model_config": {"model": "opdrcnn-o"}, "step": 7}, run / "checkpoint.pt")
+    for mmap in (False, True):
+        ckpt = read_checkpoint(run, mmap=mmap)  # a run folder means its checkpoint.pt
+        assert ckpt["step"] == 7 and ckpt["model_config"] == {"model": "opdrcnn-o"}
+        assert torch.equal(ckpt["model"]["w"], weights)
+    torch.save({"state_dict": {"w": weights}}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match=r"other\.pt is not an opdsynth checkpoint"):
+        read_checkpoint(tmp_path / "other.pt", mmap=True)
+    with pytest.raises(FileNotFoundError, match="--resume checkpoint not found: .*missing"):
+        read_checkpoint(tmp_path / "missing", what="--resume checkpoint")

@@ -82,3 +82,20 @@ def test_K_and_the_camera_of_both_flavours():
     assert reader.fov_deg_of(multi) == 48.4 and reader.fov_deg_of(opd) == 50.0
     f = 48 / (2 * np.tan(np.radians(50.0) / 2))  # a bare image: from the vertical fov, centred
     assert np.allclose(reader.intrinsic_matrix(None, 48, 64), [[f, 0, 32], [0, f, 24], [0, 0, 1]])
+
+
+def test_matrices_as_the_format_stores_them_round_trip_and_a_bad_one_is_named():
+    from opdsynth.dataset.records import col_major, matrix4_from_col_major
+
+    T = np.arange(16, dtype=float).reshape(4, 4)
+    stored = col_major(T)
+    assert stored[:4] == [0.0, 4.0, 8.0, 12.0]  # the first column first, as OPD's `extrinsic.matrix`
+    assert np.array_equal(matrix4_from_col_major(stored), T)
+    assert col_major(np.eye(3)) == [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    with pytest.raises(
+        ValueError, match=r"obj_info object_pose must be 16 column-major numbers, got shape \(12,\)"
+    ):
+        matrix4_from_col_major(stored[:12], "obj_info object_pose")
+    image = {"file_name": "1-0-0.png", "camera": {"extrinsic": {"matrix": stored[:9]}}}
+    with pytest.raises(ValueError, match="1-0-0.png"):
+        reader.extrinsic_matrix(image)

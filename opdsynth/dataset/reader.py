@@ -37,7 +37,7 @@ from pycocotools.coco import COCO
 
 from opdsynth.assets.manifest import PART_LABELS, SPLITS
 from opdsynth.dataset.obj_info import obj_info_path
-from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS, intrinsic_K
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS, intrinsic_K, matrix4_from_col_major
 from opdsynth.dataset.scene_block import SceneBlock, parse_scene_block
 from opdsynth.dataset.writer import DatasetPaths
 
@@ -216,7 +216,7 @@ def extrinsic_matrix(image: dict[str, Any]) -> np.ndarray:
     m16 = extrinsic16(image.get("camera", {}))
     if m16 is None:
         raise ValueError(f"image {image.get('file_name')!r} has no camera extrinsic")
-    return np.reshape(np.asarray(m16, dtype=np.float64), (4, 4)).T
+    return matrix4_from_col_major(m16, f"camera extrinsic of image {image.get('file_name')!r}")
 
 
 def T_world_cam_gl(image: dict[str, Any]) -> np.ndarray:

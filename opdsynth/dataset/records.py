@@ -27,6 +27,20 @@ def intrinsic_K(height_px: int, width_px: int, fov_deg: float) -> np.ndarray:
     return np.array([[f, 0.0, width_px / 2.0], [0.0, f, height_px / 2.0], [0.0, 0.0, 1.0]])
 
 
+def col_major(matrix: np.ndarray) -> list[float]:
+    """A matrix (4x4, 3x3) as the format stores every one: its numbers column by column."""
+    return [float(v) for v in np.asarray(matrix, dtype=np.float64).T.reshape(-1)]
+
+
+def matrix4_from_col_major(values, what: str = "matrix") -> np.ndarray:
+    """The 4x4 of 16 column-major numbers (a camera extrinsic, an object pose); a ValueError names `what` and
+    the shape it got."""
+    m = np.asarray(values, dtype=np.float64)
+    if m.shape != (16,):
+        raise ValueError(f"{what} must be 16 column-major numbers, got shape {m.shape}")
+    return m.reshape(4, 4).T
+
+
 @dataclass(frozen=True)
 class MotionRecord:
     part_id: int

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from opdsynth.assets.procedural.distractors import BoxPiece
+from opdsynth.dataset.records import matrix4_from_col_major
 
 Vec3 = tuple[float, float, float]
 Box = tuple[Vec3, Vec3]  # (lo, hi)
@@ -57,7 +58,7 @@ class SceneObject:
     qpos: tuple[tuple[str, float], ...]  # joint name -> value (radians or metres)
 
     def T_room_obj(self) -> np.ndarray:
-        return np.reshape(np.asarray(self.pose_room, dtype=np.float64), (4, 4)).T
+        return matrix4_from_col_major(self.pose_room, "pose_room")
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ class SceneDistractor:
     pieces: tuple[BoxPiece, ...]  # the boxes of a procedural one, in its object frame
 
     def T_room_obj(self) -> np.ndarray:
-        return np.reshape(np.asarray(self.pose_room, dtype=np.float64), (4, 4)).T
+        return matrix4_from_col_major(self.pose_room, "pose_room")
 
 
 @dataclass(frozen=True)

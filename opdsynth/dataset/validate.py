@@ -34,7 +34,7 @@ from opdsynth.dataset.reader import (
     scene_of,
     segmentation_rle,
 )
-from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS, matrix4_from_col_major
 from opdsynth.dataset.scene_block import SceneBlock
 from opdsynth.dataset.writer import DatasetPaths
 
@@ -275,7 +275,9 @@ def check_scenes(
             if info is None:
                 problems.append(f"{where}: object_key {object_key_of(a)!r} not in obj_info.json")
                 continue
-            T = np.reshape(np.asarray(info["object_pose"], float), (4, 4)).T  # as OPDMulti's mapper applies it
+            T = matrix4_from_col_major(
+                info["object_pose"], "obj_info object_pose"
+            )  # as OPDMulti's mapper applies it
             if not (_close(T[:3, :3] @ m[axis_key], m["axis_obj"]) and _close(T[:3, :3] @ m[origin_key] + T[:3, 3], m["origin_obj"])):  # fmt: skip
                 problems.append(f"{where}: obj_info object_pose does not map the motion onto the object frame")
             if abs(float(info["diagonal"]) - obj.diagonal_m) > 1e-9:

@@ -21,7 +21,7 @@ from zlib_ng import zlib_ng
 
 from opdsynth.assets.manifest import SPLITS
 from opdsynth.children import live_as_child, start_child, watch_parent
-from opdsynth.dataset.records import PartAnnotation
+from opdsynth.dataset.records import PartAnnotation, col_major
 
 CATEGORIES = [
     {"id": 1, "name": "drawer", "supercategory": "Container_parts"},
@@ -211,10 +211,6 @@ def write_sensor_depth_png(path: Path, depth_mm: np.ndarray, compression: int) -
     _write_png(path, depth_mm, compression, "none")
 
 
-def _col_major(T: np.ndarray) -> list[float]:
-    return [float(v) for v in np.asarray(T, float).T.reshape(-1)]
-
-
 def image_record(
     local_id: int,
     stem: str,
@@ -236,8 +232,8 @@ def image_record(
         "height": size,
         "label": category,
         "camera": {
-            "intrinsic": {"fov": float(fov_deg), "aspect": 1.0, "matrix": _col_major(K)},
-            "extrinsic": {"matrix": _col_major(T_world_cam), "position": [float(v) for v in T_world_cam[:3, 3]]},
+            "intrinsic": {"fov": float(fov_deg), "aspect": 1.0, "matrix": col_major(K)},
+            "extrinsic": {"matrix": col_major(T_world_cam), "position": [float(v) for v in T_world_cam[:3, 3]]},
             "viewpoint": {
                 "azimuth_deg": view.azimuth_deg,
                 "elevation_deg": view.elevation_deg,
@@ -246,7 +242,7 @@ def image_record(
                 "mode": view.mode,
             },
         },
-        "object_pose": _col_major(np.eye(4)),
+        "object_pose": col_major(np.eye(4)),
         "diagonal": float(diagonal),
         "seed": int(seed),
         "opdsynth": extra,

@@ -22,7 +22,7 @@ from PIL import Image, ImageDraw
 from pycocotools import mask as mask_utils
 
 from opdsynth.dataset.reader import decode_mask, intrinsic_matrix, project_points_cam, read_channels
-from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_NAMES
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_NAMES, col_major, matrix4_from_col_major
 from opdsynth.learn.configs import PredictConfig, PredictImageConfig
 from opdsynth.learn.data import ImagesOf, OpdDataset, default_num_workers
 from opdsynth.learn.model.frames import matrix_from_vector12
@@ -40,7 +40,7 @@ def detections_to_records(output: dict[str, torch.Tensor], image_id: int) -> lis
     extrinsic = None
     if "extrinsic" in output:
         t = matrix_from_vector12(output["extrinsic"].double())
-        extrinsic = t.T.reshape(16).tolist()
+        extrinsic = col_major(t.numpy())
     records = []
     for i in range(len(boxes)):
         rle = mask_utils.encode(np.asfortranarray(masks[i]))
@@ -90,7 +90,7 @@ def snap_axes(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 f"axis snapping needs OpdRcnn-O's predicted camera pose; the prediction of image {r['image_id']} has "
                 "no 'extrinsic' (an OpdRcnn-C checkpoint?)"
             )
-        rotation = np.reshape(np.asarray(r["extrinsic"], dtype=np.float64), (4, 4)).T[:3, :3]
+        rotation = matrix4_from_col_major(r["extrinsic"], "a prediction's extrinsic")[:3, :3]
         axis_cam = np.linalg.pinv(rotation) @ snap_to_object_axis(rotation @ np.asarray(r["motion"]["axis"]))
         axis_cam /= max(float(np.linalg.norm(axis_cam)), 1e-12)
         out.append(dict(r, motion=dict(r["motion"], axis=axis_cam.tolist())))

@@ -52,6 +52,7 @@ from opdsynth.learn.model.opdrcnn import (
     input_stats,
     load_pretrained,
     pretrained_path,
+    read_checkpoint,
     resolve_device,
 )
 from opdsynth.learn.run_io import VALID_METRICS, CsvLog, ValidSubset, save_atomic
@@ -452,9 +453,7 @@ def _resume(config: TrainConfig) -> tuple[Path | None, dict[str, Any] | None]:
         return None, None
     path = Path(config.resume)
     path = path / "checkpoint.pt" if path.is_dir() else path
-    if not path.is_file():
-        raise FileNotFoundError(f"--resume checkpoint not found: {path}")
-    return path, torch.load(path, map_location="cpu", weights_only=True)
+    return path, read_checkpoint(path, what="--resume checkpoint")
 
 
 def _comparable(value: Any) -> Any:

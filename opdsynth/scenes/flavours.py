@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from opdsynth.dataset.records import col_major
+
 D_CV_GL = np.diag([1.0, -1.0, -1.0])  # OpenGL camera frame -> OpenCV camera frame (its own inverse)
 T_GL_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # 4x4: T_x_cv = T_x_gl @ T_GL_CV
 CAMERA_CONVENTION = {"opd": "opengl", "opdmulti": "opencv"}
@@ -36,10 +38,6 @@ FRAME_FREE_MOTION_KEYS = (
     "openness",
     "pixel_count",
 )
-
-
-def col_major(T: np.ndarray) -> list[float]:
-    return [float(v) for v in np.asarray(T, float).T.reshape(-1)]
 
 
 def frame_name(flavour: str, state: int, view: int, views: int) -> str:

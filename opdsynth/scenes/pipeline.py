@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from opdsynth.dataset.obj_info import write_scene_obj_info
-from opdsynth.dataset.records import intrinsic_K
+from opdsynth.dataset.records import col_major, intrinsic_K
 from opdsynth.dataset.runs import shard_record
 from opdsynth.dataset.writer import DatasetPaths, annotation_record, image_record
 from opdsynth.render.image_layers import ImageLayers, image_randomization, write_image
@@ -82,7 +82,7 @@ def scene_record(plan: ScenePlan, scene_state: SceneState, draws: dict | None = 
                 "source": d.source,
                 "model_id": None if d.record is None else d.record.model_id,
                 "scale": d.scale,
-                "pose_room": [float(v) for v in np.array(d.T_room_obj).T.reshape(-1)],
+                "pose_room": col_major(d.T_room_obj),
                 "place": d.place,
                 "wall": d.wall,
                 "box_room": [list(b) for b in d.box_room],
@@ -99,7 +99,7 @@ def scene_record(plan: ScenePlan, scene_state: SceneState, draws: dict | None = 
                 "model_id": o.model_id,
                 "category": o.record.category,
                 "scale": o.scale,
-                "pose_room": [float(v) for v in np.array(o.T_room_obj).T.reshape(-1)],
+                "pose_room": col_major(o.T_room_obj),
                 "wall": o.wall,
                 "support": o.support,
                 "box_room": [list(b) for b in o.box_room],

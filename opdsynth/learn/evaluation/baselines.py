@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from opdsynth.dataset.reader import extrinsic_matrix, motion_cam
-from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS
+from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_IDS, matrix4_from_col_major
 from opdsynth.learn.evaluation.ground_truth import GroundTruth
 
 BASELINES = ("randmot", "mostfreq")
@@ -106,10 +106,10 @@ def _world_from_camera(gt: GroundTruth, detection: dict[str, Any]) -> np.ndarray
     """Camera-to-object of a detection: its own `extrinsic`, its GT object's `object_pose` (scenes), or the
     image's extrinsic (single objects: the world is the object frame)."""
     if detection.get("extrinsic") is not None:
-        return np.reshape(np.asarray(detection["extrinsic"], dtype=np.float64), (4, 4)).T
+        return matrix4_from_col_major(detection["extrinsic"], "a detection's extrinsic")
     info = gt.object_info(detection)
     if info is not None:
-        return np.reshape(np.asarray(info["object_pose"], dtype=np.float64), (4, 4)).T
+        return matrix4_from_col_major(info["object_pose"], "obj_info object_pose")
     return extrinsic_matrix(gt.coco.imgs[detection["image_id"]])
 
 

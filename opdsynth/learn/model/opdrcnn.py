@@ -376,16 +376,24 @@ def load_pretrained(model: OpdRcnn, path: Path) -> dict[str, list[str]]:
     return {"loaded": sorted(loadable), "skipped": sorted(set(state) - set(loadable))}
 
 
-def load_checkpoint_model(checkpoint: Path, device: str | torch.device = "cpu") -> tuple[OpdRcnn, dict[str, Any]]:
-    """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode."""
+def read_checkpoint(checkpoint: Path, mmap: bool = False, what: str = "checkpoint") -> dict[str, Any]:
+    """An opdsynth checkpoint's contents (a run directory means its checkpoint.pt). `mmap`: the tensors stay in the
+    file until touched, so reading only its config and step costs no more than those (torch.load's mmap).
+    FileNotFoundError names the path (as `what`); a file without 'model' and 'model_config' is a ValueError."""
     path = Path(checkpoint)
     if path.is_dir():
         path = path / "checkpoint.pt"
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        raise FileNotFoundError(f"{what} not found: {path}")
+    ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     if not isinstance(ckpt, dict) or "model" not in ckpt or "model_config" not in ckpt:
         raise ValueError(f"{path} is not an opdsynth checkpoint (needs keys 'model' and 'model_config')")
+    return ckpt
+
+
+def load_checkpoint_model(checkpoint: Path, device: str | torch.device = "cpu") -> tuple[OpdRcnn, dict[str, Any]]:
+    """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode."""
+    ckpt = read_checkpoint(checkpoint)
     return model_from_checkpoint(ckpt, device), ckpt
 
 
