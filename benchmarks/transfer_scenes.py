@@ -226,15 +226,44 @@ def main() -> int:
         metavar="FIELD=VALUE",
         help="a field of transfer.py's Settings over its cpu preset (repeatable), e.g. representation_size=64",
     )
+    parser.add_argument(
+        "--objects-weights",
+        type=Path,
+        default=None,
+        metavar="RUNS",
+        help="objects_then_scenes starts from transfer.py's own-arm runs in this folder (RUNS/own, RUNS/own_seed1, "
+        "...: the same seed's) instead of this study's own_objects arm, which it then does not need",
+    )
+    parser.add_argument(
+        "--fine-tune-steps",
+        type=int,
+        default=None,
+        help="objects_then_scenes' steps on the rooms (default: --steps, as every arm)",
+    )
     transfer.add_settings_arguments(parser, StudySettings)
     args = parser.parse_args()
     arms = tuple(a for a in ARMS if a in args.arms.split(","))
     if set(args.arms.split(",")) - set(ARMS) or not arms:
         parser.error(f"--arms {args.arms!r}: choose from {', '.join(ARMS)}")
-    for arm in arms:
-        if arm in FINE_TUNED and FINE_TUNED[arm][1] not in arms:
-            parser.error(f"--arms: {arm} starts from {FINE_TUNED[arm][1]}, which must be trained too")
     seeds = [int(t) for t in args.seeds.split(",")]
+    if (args.objects_weights is not None or args.fine_tune_steps is not None) and not any(
+        a in FINE_TUNED for a in arms
+    ):
+        parser.error(
+            f"--objects-weights and --fine-tune-steps are read by {', '.join(FINE_TUNED)} only, not in --arms"
+        )
+    starts = {}  # (arm, seed): the checkpoint a fine-tuned arm starts from, when not this study's run
+    if args.objects_weights is not None:
+        for k in seeds:
+            path = args.objects_weights.resolve() / transfer.run_name("own", k) / "checkpoint.pt"
+            if not path.is_file():
+                parser.error(f"--objects-weights: seed {k}'s start {path} is not there (transfer.py's own arm)")
+            starts.update({(arm, k): path for arm in arms if arm in FINE_TUNED})
+    for arm in arms:
+        if arm in FINE_TUNED and args.objects_weights is None and FINE_TUNED[arm][1] not in arms:
+            parser.error(
+                f"--arms: {arm} starts from {FINE_TUNED[arm][1]}, which must be trained too (or give --objects-weights)"
+            )
     s = dataclasses.replace(StudySettings(), **transfer.settings_overrides(args, StudySettings))
     train_overrides: dict[str, Any] = {}
     fields = {f.name: f for f in dataclasses.fields(transfer.Settings)}
@@ -246,6 +275,8 @@ def main() -> int:
     ts = dataclasses.replace(
         transfer.PRESETS["cpu"], **{"size": s.size, "steps": s.steps, "train_minutes": None, **train_overrides}
     )
+    if args.fine_tune_steps is not None and args.fine_tune_steps < ts.stages:
+        parser.error(f"--fine-tune-steps {args.fine_tune_steps}: must be at least the stages ({ts.stages})")
     out = args.out.resolve()
     if args.fresh and out.exists():
         shutil.rmtree(out)
@@ -327,7 +358,8 @@ def main() -> int:
         train_data, start = FINE_TUNED.get(arm, (arm, None))
         config = transfer.train_config(data[train_data], run, ts, args.device, k)
         if start is not None:
-            config = dataclasses.replace(config, pretrained=str(runs[(start, k)] / "checkpoint.pt"))
+            weights = starts.get((arm, k), runs.get((start, k), Path()) / "checkpoint.pt")
+            config = dataclasses.replace(config, pretrained=str(weights), steps=args.fine_tune_steps or ts.steps)
         timings[f"train_{run.name}_s"] = transfer.train_one(run.name, config)
     by_seed: dict[int, dict[str, dict[str, Any]]] = {k: {} for k in seeds}
     tic = time.perf_counter()
@@ -357,6 +389,11 @@ def main() -> int:
         "by_seed": {str(k): v for k, v in by_seed.items()},
         "timings": timings,
         "resumed_from": transfer.resumed_steps(runs.values()),
+        "fine_tuned_from": {
+            transfer.run_name(arm, k): str(starts.get((arm, k), runs.get((FINE_TUNED[arm][1], k), Path())))
+            for (arm, k) in runs
+            if arm in FINE_TUNED
+        },
     }
     (out / "results.json").write_text(json.dumps(results, indent=2))
     models = transfer.table(results, methods=("OpdRcnn-O",), evaluated_on="all splits")
@@ -364,8 +401,9 @@ def main() -> int:
     look = ", ".join(f"{k} {v}" for k, v in results["unseen_look"]["camera"].items())
     text = "\n".join([
         f"Each arm: {n_train} training images, {ts.steps} steps of batch {ts.batch_size} "
-        f"(transfer.py's cpu preset otherwise); objects_then_scenes starts from own_objects' weights (OPDMulti's "
-        f"recipe). Seeds {', '.join(map(str, seeds))}. Evaluated on every image of each set: no arm saw a real object.",
+        f"(transfer.py's cpu preset otherwise); objects_then_scenes starts from "
+        + (f"transfer.py's own-arm weights in {args.objects_weights}" if args.objects_weights else "own_objects' weights")
+        + f" (OPDMulti's recipe){f', {args.fine_tune_steps} steps' if args.fine_tune_steps else ''}. Seeds {', '.join(map(str, seeds))}. Evaluated on every image of each set: no arm saw a real object.",
         f"Unseen look: hue rotated by U(-{HUE_DEG:g}, {HUE_DEG:g}) degrees, then camera effects from seed "
         f"{look_seed}: {look}.",
         "",

@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-pytestmark = [pytest.mark.render, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.render
+@pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     out = tmp_path / "study"
@@ -91,3 +92,41 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     assert "exposure_ev_range (-2.2, 1.8)" in text and "U(-20, 20)" in text
     assert Image.open(out / "learning_curve.png").size == (1200, 440)
     assert Image.open(out / "unseen_look_preview.png").size[1] == 2 * 2 * 64
+    # OPDMulti's arm from transfer.py's own-arm weights (RUNS/own): the study's own_objects arm not trained
+    weights = tmp_path / "transfer_runs"
+    weights.mkdir()
+    (weights / "own").symlink_to(out / "runs" / "own_objects")
+    cmd_ft = [*cmd, "--arms", "objects_then_scenes", "--objects-weights", str(weights), "--fine-tune-steps", "3"]
+    run = subprocess.run(cmd_ft, cwd=REPO, capture_output=True, text=True, check=False)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    results = json.loads((out / "results.json").read_text())
+    assert results["train_sets"] == ["objects_then_scenes"]
+    given = str(weights.resolve() / "own" / "checkpoint.pt")
+    assert results["fine_tuned_from"] == {"objects_then_scenes": given}
+    tuned = torch.load(
+        out / "runs" / "objects_then_scenes" / "checkpoint.pt", map_location="cpu", weights_only=True
+    )
+    assert tuned["config"]["pretrained"] == given and tuned["step"] == 3
+    assert all(ev["steps_trained"] == 3 for ev in results["evaluations"]["objects_then_scenes"].values())
+    assert "| objects_then_scenes (3) | real_scenes (" in (out / "transfer_scenes.md").read_text()
+
+
+def _study(*flags: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(REPO / "benchmarks" / "transfer_scenes.py"), *flags]
+    return subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
+
+
+def test_the_fine_tuning_flags_are_refused_where_no_arm_reads_them(tmp_path):
+    run = _study("--out", str(tmp_path / "s"), "--arms", "own_scenes", "--objects-weights", str(tmp_path))
+    assert run.returncode == 2 and "read by objects_then_scenes only" in run.stderr, run.stderr
+    run = _study("--out", str(tmp_path / "s"), "--arms", "own_scenes", "--fine-tune-steps", "5")
+    assert run.returncode == 2 and "read by objects_then_scenes only" in run.stderr, run.stderr
+    run = _study("--out", str(tmp_path / "s"), "--arms", "objects_then_scenes", "--objects-weights", str(tmp_path))
+    assert run.returncode == 2 and f"seed 0's start {tmp_path.resolve() / 'own' / 'checkpoint.pt'}" in run.stderr
+    run = _study(
+        "--out", str(tmp_path / "s"), "--arms", "own_objects,objects_then_scenes", "--fine-tune-steps", "1"
+    )
+    assert run.returncode == 2 and "--fine-tune-steps 1: must be at least the stages (2)" in run.stderr
+    run = _study("--out", str(tmp_path / "s"), "--arms", "objects_then_scenes")
+    assert run.returncode == 2 and "must be trained too (or give --objects-weights)" in run.stderr
+    assert not (tmp_path / "s").exists()  # refused before anything is written
