@@ -51,6 +51,7 @@ SMOKED = {
     "benchmarks/bench_suite.py": "tiny run: make test-fast of one test, in one process",
     "benchmarks/trials_table.py": "run on the tiny recipe trial's trial.json",
     "benchmarks/motion_readout.py": "run on the tiny recipe trial's run",
+    "benchmarks/detection_readout.py": "run on the tiny recipe trial's run",
     "benchmarks/bench_scenes.py": "tiny run (make bench)",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
     "benchmarks/same_pixels.py": "run on the fixture dataset and a changed copy",
@@ -484,6 +485,34 @@ def test_recipe_trial_script(tmp_path):
     assert perfect and all(c["matched"] == c["gt"] > 0 and c["type_axis_ok"] == 100.0 for c in perfect.values())
     assert all(key.startswith("301/") for key in perfect), perfect  # grouped by the test object's model id
     assert (run_dir / "predictions_data.json").is_file()  # kept: a second readout predicts nothing
+    # detection_readout.py on the same run: every detection scoring >= 0 has one kind, recall by size
+    out = tmp_path / "detections.json"
+    p = run([sys.executable, "benchmarks/detection_readout.py", run_dir, "--eval-data", data, "--score", "0",
+             "--out", out], 300)  # fmt: skip
+    assert p.returncode == 0, p.output
+    (read,) = json.loads(out.read_text())["runs"].values()
+    kept = json.loads((run_dir / "predictions_data.json").read_text())["predictions"]
+    assert sum(read["detections"].values()) == len(kept) and read["gt_parts"] == len(test["annotations"])
+    assert sum(b["parts"] for b in read["recall_by_size_px"].values()) == len(test["annotations"])
+    assert "| part | wrong_category | duplicate | fragment | background |" in out.with_suffix(".md").read_text()
+    import detection_readout
+
+    parts = [{"bbox": [0, 0, 10, 10], "category_id": 1}, {"bbox": [20, 20, 10, 10], "category_id": 2}]
+    dets = [
+        {"bbox": [0, 0, 10, 10], "category_id": 1, "score": 0.9},  # the first part
+        {"bbox": [1, 0, 10, 10], "category_id": 1, "score": 0.8},  # the first part again
+        {"bbox": [20, 20, 10, 10], "category_id": 1, "score": 0.7},  # the second, as the wrong category
+        {"bbox": [0, 0, 4, 4], "category_id": 1, "score": 0.6},  # a piece of the first
+        {"bbox": [50, 50, 5, 5], "category_id": 3, "score": 0.95},  # nothing
+    ]
+    assert detection_readout.classify(parts, dets) == [
+        "part",
+        "duplicate",
+        "wrong_category",
+        "fragment",
+        "background",
+    ]
+    assert detection_readout.classify([], dets[:1]) == ["background"]
 
 
 def test_same_pixels_script(tmp_path):
