@@ -32,37 +32,31 @@ SIZE_BINS_PX = ((0, 12), (12, 20), (20, 32), (32, 64), (64, None))  # sqrt(box a
 MATCH_IOU, FRAGMENT_IOU = 0.5, 0.1
 
 
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of each box of `a` (N, 4) with each of `b` (M, 4), both COCO [x, y, w, h] in pixels: (N, M)."""
-    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
-    x0 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y0 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x1 = np.minimum(a[:, None, 0] + a[:, None, 2], b[None, :, 0] + b[None, :, 2])
-    y1 = np.minimum(a[:, None, 1] + a[:, None, 3], b[None, :, 1] + b[None, :, 3])
-    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
-    union = (a[:, 2] * a[:, 3])[:, None] + (b[:, 2] * b[:, 3])[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+def box_iou(a: list[list[float]], b: list[list[float]]) -> np.ndarray:
+    """IoU of each COCO box [x, y, w, h] of `a` with each of `b`: (len(a), len(b)), pycocotools' box IoU."""
+    from pycocotools import mask as mask_utils
+
+    if not a or not b:
+        return np.zeros((len(a), len(b)))
+    return np.asarray(mask_utils.iou(a, b, [0] * len(b)), dtype=np.float64).reshape(len(a), len(b))
 
 
 def classify(gt_parts: list[dict[str, Any]], detections: list[dict[str, Any]]) -> list[str]:
-    """The kind (KINDS) of each of one image's detections, in their order: matched greedily by score."""
+    """The kind (KINDS) of each of one image's detections, in their order: matched by score as AP matches them
+    (the evaluator's `greedy_match`, on boxes and across categories)."""
+    from opdsynth.learn.evaluation.metrics import greedy_match
+
     kinds = ["background"] * len(detections)
-    if not detections:
+    if not detections or not gt_parts:
         return kinds
-    iou = box_iou([d["bbox"] for d in detections], [g["bbox"] for g in gt_parts]) if gt_parts else None
-    taken: set[int] = set()
-    for i in sorted(range(len(detections)), key=lambda i: -detections[i]["score"]):
-        if iou is None:
-            continue
-        free = [j for j in range(len(gt_parts)) if j not in taken and iou[i, j] >= MATCH_IOU]
-        if free:
-            j = max(free, key=lambda j: iou[i, j])
-            taken.add(j)
-            same = detections[i]["category_id"] == gt_parts[j]["category_id"]
-            kinds[i] = "part" if same else "wrong_category"
-        elif iou[i].max() >= MATCH_IOU:
+    order = np.argsort([-d["score"] for d in detections], kind="mergesort")
+    iou = box_iou([detections[i]["bbox"] for i in order], [g["bbox"] for g in gt_parts])
+    for row, (i, j) in enumerate(zip(order, greedy_match(iou, MATCH_IOU), strict=True)):
+        if j >= 0:
+            kinds[i] = "part" if detections[i]["category_id"] == gt_parts[j]["category_id"] else "wrong_category"
+        elif iou[row].max() >= MATCH_IOU:
             kinds[i] = "duplicate"
-        elif iou[i].max() >= FRAGMENT_IOU:
+        elif iou[row].max() >= FRAGMENT_IOU:
             kinds[i] = "fragment"
     return kinds
 
@@ -81,11 +75,8 @@ def readout(annotations: list[dict[str, Any]], image_ids: list[int], preds: list
         for kind in classify(gt[image_id], kept):
             counts[kind] += 1
         if gt[image_id]:
-            best = (
-                box_iou([g["bbox"] for g in gt[image_id]], [d["bbox"] for d in det[image_id]]).max(axis=1)
-                if det[image_id]
-                else np.zeros(len(gt[image_id]))
-            )
+            iou = box_iou([g["bbox"] for g in gt[image_id]], [d["bbox"] for d in det[image_id]])
+            best = iou.max(axis=1) if det[image_id] else np.zeros(len(gt[image_id]))
             found += [(float(np.sqrt(g["bbox"][2] * g["bbox"][3])), bool(b >= MATCH_IOU)) for g, b in zip(gt[image_id], best, strict=True)]  # fmt: skip
     recall = {}
     for lo, hi in SIZE_BINS_PX:

@@ -252,13 +252,14 @@ def main() -> int:
         parser.error(
             f"--objects-weights and --fine-tune-steps are read by {', '.join(FINE_TUNED)} only, not in --arms"
         )
-    starts = {}  # (arm, seed): the checkpoint a fine-tuned arm starts from, when not this study's run
+    given = {}  # seed: the checkpoint --objects-weights gives a fine-tuned arm to start from
     if args.objects_weights is not None:
         for k in seeds:
-            path = args.objects_weights.resolve() / transfer.run_name("own", k) / "checkpoint.pt"
-            if not path.is_file():
-                parser.error(f"--objects-weights: seed {k}'s start {path} is not there (transfer.py's own arm)")
-            starts.update({(arm, k): path for arm in arms if arm in FINE_TUNED})
+            given[k] = args.objects_weights.resolve() / transfer.run_name("own", k) / "checkpoint.pt"
+            if not given[k].is_file():
+                parser.error(
+                    f"--objects-weights: seed {k}'s start {given[k]} is not there (transfer.py's own arm)"
+                )
     for arm in arms:
         if arm in FINE_TUNED and args.objects_weights is None and FINE_TUNED[arm][1] not in arms:
             parser.error(
@@ -354,12 +355,17 @@ def main() -> int:
 
     # 5-6: train, evaluate (per seed; a fine-tuned arm after the arm it starts from)
     runs = {(arm, k): out / "runs" / transfer.run_name(arm, k) for k in seeds for arm in arms}
+    starts = {  # (arm, seed): the checkpoint a fine-tuned arm starts from
+        (arm, k): given.get(k) or runs[(FINE_TUNED[arm][1], k)] / "checkpoint.pt"
+        for arm, k in runs
+        if arm in FINE_TUNED
+    }
     for (arm, k), run in runs.items():
-        train_data, start = FINE_TUNED.get(arm, (arm, None))
+        train_data = FINE_TUNED.get(arm, (arm, None))[0]
         config = transfer.train_config(data[train_data], run, ts, args.device, k)
-        if start is not None:
-            weights = starts.get((arm, k), runs.get((start, k), Path()) / "checkpoint.pt")
-            config = dataclasses.replace(config, pretrained=str(weights), steps=args.fine_tune_steps or ts.steps)
+        if (arm, k) in starts:
+            steps = args.fine_tune_steps or ts.steps
+            config = dataclasses.replace(config, pretrained=str(starts[(arm, k)]), steps=steps)
         timings[f"train_{run.name}_s"] = transfer.train_one(run.name, config)
     by_seed: dict[int, dict[str, dict[str, Any]]] = {k: {} for k in seeds}
     tic = time.perf_counter()
@@ -389,11 +395,7 @@ def main() -> int:
         "by_seed": {str(k): v for k, v in by_seed.items()},
         "timings": timings,
         "resumed_from": transfer.resumed_steps(runs.values()),
-        "fine_tuned_from": {
-            transfer.run_name(arm, k): str(starts.get((arm, k), runs.get((FINE_TUNED[arm][1], k), Path())))
-            for (arm, k) in runs
-            if arm in FINE_TUNED
-        },
+        "fine_tuned_from": {transfer.run_name(arm, k): str(path) for (arm, k), path in starts.items()},
     }
     (out / "results.json").write_text(json.dumps(results, indent=2))
     models = transfer.table(results, methods=("OpdRcnn-O",), evaluated_on="all splits")

@@ -275,9 +275,8 @@ def check_scenes(
             if info is None:
                 problems.append(f"{where}: object_key {object_key_of(a)!r} not in obj_info.json")
                 continue
-            T = matrix4_from_col_major(
-                info["object_pose"], "obj_info object_pose"
-            )  # as OPDMulti's mapper applies it
+            # as OPDMulti's mapper applies it
+            T = matrix4_from_col_major(info["object_pose"], "obj_info object_pose")
             if not (_close(T[:3, :3] @ m[axis_key], m["axis_obj"]) and _close(T[:3, :3] @ m[origin_key] + T[:3, 3], m["origin_obj"])):  # fmt: skip
                 problems.append(f"{where}: obj_info object_pose does not map the motion onto the object frame")
             if abs(float(info["diagonal"]) - obj.diagonal_m) > 1e-9:
