@@ -13,8 +13,9 @@ stopped part way goes on from its last checkpoint, `results.json`'s `resumed_fro
     renders is used, failures are reported;
  3. training sets real, own and both (both: the two datasets' train and valid splits side by side, files
     linked); `opdsynth.learn.train.train` on each, with a learning curve on its own valid split;
- 4. each model on the real test split and the own test split, with MostFreq (statistics of that model's
-    training split) and RandMot on the model's own detections;
+ 4. each model on the real test split, on the same images in a look no training set has (`unseen_look`: a hue
+    rotation and camera effects wider than `--randomize full`'s; labels and depth unchanged) and on the own test
+    split, with MostFreq (statistics of that model's training split) and RandMot on the model's own detections;
  5. `transfer.md` (the table), `results.json`, `learning_curve.png` (matplotlib; `--curve-format svg|pdf`,
     `--curve-only` redraws it from the runs), and `opdsynth predict` of one real test image with each
     checkpoint.
@@ -27,6 +28,7 @@ import csv
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -556,6 +558,89 @@ def table(
     return "\n".join(lines)
 
 
+# ------------------------------------------------------------------------------------- the unseen look
+HUE_DEG = 20.0  # the unseen look's hue rotation: uniform in +-HUE_DEG per image
+LOOK_SEED_OFFSET = 7919  # the unseen look's seed is --seed + this (renders draw from --seed)
+
+
+def unseen_camera():
+    """Camera-effect ranges no training set used: each range contains and extends `CameraEffects()`'s."""
+    from opdsynth.render.camera_effects import CameraEffects
+
+    return CameraEffects(
+        exposure_ev_range=(-2.2, 1.8),
+        white_balance_range=(-0.3, 0.3),
+        tint_range=(-0.12, 0.12),
+        gamma_range=(0.65, 1.55),
+        contrast_range=(0.7, 1.35),
+        vignette_probability=0.8,
+        vignette_range=(0.05, 0.5),
+        noise_probability=0.7,
+        noise_sigma_range=(0.6, 5.0),
+        blur_probability=0.7,
+        blur_px_range=(0.4, 1.8),
+        jpeg_probability=0.8,
+        jpeg_quality_range=(25.0, 92.0),
+    )
+
+
+def unseen_look(src: Path, out: Path, seed: int) -> Path:
+    """`src` (its test split) with every RGB image redrawn: a hue rotation, then `unseen_camera()`'s effects, each
+    drawn per image from `seed`, the scene id (a single object's: its model id) and the image
+    name. Annotations and depth are `src`'s (linked)."""
+    import cv2
+    import numpy as np
+
+    from opdsynth.render.camera_effects import apply_camera_effects, draw_camera_effects
+    from opdsynth.render.seeds import object_rng
+
+    done = out / "unseen_look.json"
+    cfg = unseen_camera()
+    record = json.loads(json.dumps({"seed": seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(cfg)}))
+    if done.is_file() and json.loads(done.read_text()) == record:
+        return out
+    if out.exists():
+        shutil.rmtree(out)
+    compose([src], out, splits=("test",))
+    coco = read_annotations(annotation_path(out, "test"))
+    for image in coco["images"]:
+        name = image["file_name"]
+        scene_id = int(image.get("opdsynth", {}).get("scene_id") or name.split("-")[0])
+        dst = out / "test" / name
+        rgb = cv2.cvtColor(cv2.imread(str(dst.resolve()), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        hue = float(object_rng(seed, scene_id, f"unseen.hue:{name}").uniform(-HUE_DEG, HUE_DEG))
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)  # hue over 0-255
+        hsv[..., 0] = ((hsv[..., 0].astype(np.int32) + int(round(hue / 360.0 * 256))) % 256).astype(np.uint8)
+        rgb = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB_FULL)
+        rgb = apply_camera_effects(rgb, draw_camera_effects(cfg, seed, scene_id, name))
+        dst.unlink()  # a link to the plain image: never write through it
+        if not cv2.imwrite(str(dst), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+            raise RuntimeError(f"could not write {dst}")
+    done.write_text(json.dumps(record))
+    say(f"unseen look: {len(coco['images'])} images of {src.name} redrawn into {out}")
+    return out
+
+
+def look_preview(plain: Path, unseen: Path, out: Path, count: int = 6, scale: int = 2) -> Path | None:
+    """`count` test images spread over `plain`, their plain look above and the unseen look below (PNG); None
+    when the test split has no image."""
+    from PIL import Image
+
+    names = sorted(p.name for p in (unseen / "test").iterdir()) if (unseen / "test").is_dir() else []
+    if not names:
+        return None
+    pick = names[:: max(1, len(names) // count)][:count]
+    first = Image.open(plain / "test" / pick[0])
+    w, h = first.width * scale, first.height * scale
+    canvas = Image.new("RGB", (w * len(pick), h * 2), "white")
+    for k, name in enumerate(pick):
+        for row, data in enumerate((plain, unseen)):
+            image = Image.open(data / "test" / name).convert("RGB").resize((w, h), Image.NEAREST)
+            canvas.paste(image, (k * w, row * h))
+    canvas.save(out)
+    return out
+
+
 # ---------------------------------------------------------------------------------------------- figure
 COLOURS = {"real": (200, 60, 50), "own": (40, 120, 200), "both": (40, 160, 70)}
 # the other arms' (the scenes study's), in their order
@@ -696,8 +781,6 @@ def main() -> int:
         say(f"wrote {learning_curve({p.name: p for p in sorted((out / 'runs').iterdir()) if p.is_dir()}, curve)}")
         return 0
     if args.fresh and out.exists():
-        import shutil
-
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     roots = args.real_root or list(REAL_ROOTS)
@@ -723,6 +806,13 @@ def main() -> int:
         ),
     }
     data["both"] = compose([data["real"], data["own"]], out / "data_both")
+    look_seed = args.seed + LOOK_SEED_OFFSET
+    evals = {  # the evaluation sets: the two test splits and the real one in a look no training set has
+        "real": data["real"],
+        "real_unseen_look": unseen_look(data["real"], out / "data_real_unseen_look", look_seed),
+        "own": data["own"],
+    }
+    look_preview(evals["real"], evals["real_unseen_look"], out / "unseen_look_preview.png")
     timings["data_s"] = time.perf_counter() - tic
     counts = {k: split_counts(v) for k, v in data.items()}
     for k, c in counts.items():
@@ -744,10 +834,10 @@ def main() -> int:
     tic = time.perf_counter()
     for (name, k), run in runs.items():
         by_seed[k][name] = {}
-        for eval_name in ("real", "own"):
+        for eval_name, eval_data in evals.items():
             say(f"[{run.name}] evaluating on the {eval_name} test split")
             by_seed[k][name][eval_name] = evaluate_model(
-                run, data[name], data[eval_name], args.device, k, s.own_test_images if eval_name == "own" else None
+                run, data[name], eval_data, args.device, k, s.own_test_images if eval_name == "own" else None
             )
     timings["evaluate_s"] = time.perf_counter() - tic
     evaluations = by_seed[seeds[0]]
@@ -760,6 +850,7 @@ def main() -> int:
         "seed": seeds[0],
         "seeds": seeds,
         "counts": counts,
+        "unseen_look": {"seed": look_seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(unseen_camera())},
         "evaluations": evaluations,  # the first seed's (as before seeds)
         "by_seed": {str(k): v for k, v in by_seed.items()},
         "timings": timings,

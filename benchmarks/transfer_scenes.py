@@ -16,7 +16,7 @@ Steps, each reused when its output is complete (rerun after a crash, or `--fresh
     single own objects plain, real scenes plain, single real objects plain;
  4. the unseen look: every real-scene RGB image redrawn with `apply_camera_effects` at `UNSEEN_CAMERA`'s ranges
     (each wider than `CameraEffects()`, the ranges of `--randomize full`) from another seed, after a global hue
-    rotation of up to +-`HUE_DEG`; labels and depth are the plain images';
+    rotation of up to +-`transfer.HUE_DEG`; labels and depth are the plain images';
  5. the arms' training splits cut to the same number of images (a seeded subset of the larger ones; valid
     splits whole), then `opdsynth.learn.train.train` on each;
  6. each model on each evaluation set, with MostFreq and RandMot on its detections; `transfer_scenes.md` (the
@@ -46,8 +46,6 @@ ARMS = ("own_scenes", "own_objects", "own_scenes_full", "objects_then_scenes")
 # OPDMulti's recipe: start from the single-object weights (own_objects of the same seed), fine-tune on the rooms
 FINE_TUNED = {"objects_then_scenes": ("own_scenes", "own_objects")}  # arm: (its training data, its start)
 EVAL_SETS = ("real_scenes", "real_scenes_unseen_look", "real_objects")
-HUE_DEG = 20.0  # the unseen look's hue rotation: uniform in +-HUE_DEG per image
-LOOK_SEED_OFFSET = 7919  # the unseen look's seed is --seed + this (renders draw from --seed)
 
 
 @dataclass(frozen=True)
@@ -70,27 +68,6 @@ class StudySettings:
     # training: transfer.py's cpu preset with these steps for every arm and no time limit
     steps: int = 1500
     eval_images: int | None = None  # a seeded subset of each evaluation set; None: all
-
-
-def unseen_camera():
-    """Camera-effect ranges no training set used: each range contains and extends `CameraEffects()`'s."""
-    from opdsynth.render.camera_effects import CameraEffects
-
-    return CameraEffects(
-        exposure_ev_range=(-2.2, 1.8),
-        white_balance_range=(-0.3, 0.3),
-        tint_range=(-0.12, 0.12),
-        gamma_range=(0.65, 1.55),
-        contrast_range=(0.7, 1.35),
-        vignette_probability=0.8,
-        vignette_range=(0.05, 0.5),
-        noise_probability=0.7,
-        noise_sigma_range=(0.6, 5.0),
-        blur_probability=0.7,
-        blur_px_range=(0.4, 1.8),
-        jpeg_probability=0.8,
-        jpeg_quality_range=(25.0, 92.0),
-    )
 
 
 def say(text: str) -> None:
@@ -120,59 +97,6 @@ def object_flags(s: StudySettings, views: int, states: int, bgs: int, seed: int)
         "--views", views, "--random-states", states, "--backgrounds-per-image", bgs, "--randomize", "none",
         "--size", s.size, "--seed", seed,
     ]  # fmt: skip
-
-
-def unseen_look(src: Path, out: Path, seed: int) -> Path:
-    """`src` (its test split) with every RGB image redrawn: a hue rotation, then `unseen_camera()`'s effects, each
-    drawn per image from `seed`, the scene id and the image name. Annotations and depth are `src`'s (linked)."""
-    import cv2
-    import numpy as np
-
-    from opdsynth.render.camera_effects import apply_camera_effects, draw_camera_effects
-    from opdsynth.render.seeds import object_rng
-
-    done = out / "unseen_look.json"
-    cfg = unseen_camera()
-    record = json.loads(json.dumps({"seed": seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(cfg)}))
-    if done.is_file() and json.loads(done.read_text()) == record:
-        return out
-    if out.exists():
-        shutil.rmtree(out)
-    transfer.compose([src], out, splits=("test",))
-    coco = read_annotations(annotation_path(out, "test"))
-    for image in coco["images"]:
-        name = image["file_name"]
-        scene_id = int(image.get("opdsynth", {}).get("scene_id") or name.split("-")[0])
-        dst = out / "test" / name
-        rgb = cv2.cvtColor(cv2.imread(str(dst.resolve()), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-        hue = float(object_rng(seed, scene_id, f"unseen.hue:{name}").uniform(-HUE_DEG, HUE_DEG))
-        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)  # hue over 0-255
-        hsv[..., 0] = ((hsv[..., 0].astype(np.int32) + int(round(hue / 360.0 * 256))) % 256).astype(np.uint8)
-        rgb = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB_FULL)
-        rgb = apply_camera_effects(rgb, draw_camera_effects(cfg, seed, scene_id, name))
-        dst.unlink()  # a link to the plain image: never write through it
-        if not cv2.imwrite(str(dst), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-            raise RuntimeError(f"could not write {dst}")
-    done.write_text(json.dumps(record))
-    say(f"unseen look: {len(coco['images'])} images of {src.name} redrawn into {out}")
-    return out
-
-
-def look_preview(plain: Path, unseen: Path, out: Path, count: int = 6, scale: int = 2) -> Path:
-    """`count` test images spread over `plain`, their plain look above and the unseen look below (PNG)."""
-    from PIL import Image
-
-    names = sorted(p.name for p in (unseen / "test").iterdir())
-    pick = names[:: max(1, len(names) // count)][:count]
-    first = Image.open(plain / "test" / pick[0])
-    w, h = first.width * scale, first.height * scale
-    canvas = Image.new("RGB", (w * len(pick), h * 2), "white")
-    for k, name in enumerate(pick):
-        for row, data in enumerate((plain, unseen)):
-            image = Image.open(data / "test" / name).convert("RGB").resize((w, h), Image.NEAREST)
-            canvas.paste(image, (k * w, row * h))
-    canvas.save(out)
-    return out
 
 
 def train_images(data: Path) -> list[str]:
@@ -328,12 +252,12 @@ def main() -> int:
     }
     timings["render_s"] = time.perf_counter() - tic
     tic = time.perf_counter()
-    look_seed = seed + LOOK_SEED_OFFSET
-    evals["real_scenes_unseen_look"] = unseen_look(
+    look_seed = seed + transfer.LOOK_SEED_OFFSET
+    evals["real_scenes_unseen_look"] = transfer.unseen_look(
         evals["real_scenes"], out / "data_real_scenes_unseen_look", look_seed
     )
     evals = {k: evals[k] for k in EVAL_SETS}
-    look_preview(evals["real_scenes"], evals["real_scenes_unseen_look"], out / "unseen_look_preview.png")
+    transfer.look_preview(evals["real_scenes"], evals["real_scenes_unseen_look"], out / "unseen_look_preview.png")
     timings["unseen_look_s"] = time.perf_counter() - tic
 
     # 5: the same number of training images for every arm
@@ -388,7 +312,11 @@ def main() -> int:
         "seeds": seeds,
         "train_sets": list(arms),
         "train_images": n_train,
-        "unseen_look": {"seed": look_seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(unseen_camera())},
+        "unseen_look": {
+            "seed": look_seed,
+            "hue_deg": transfer.HUE_DEG,
+            "camera": dataclasses.asdict(transfer.unseen_camera()),
+        },
         "counts": counts,
         "parts_per_train_image": {arm: parts_per_image(data[arm], "train") for arm in data},
         "evaluations": evaluations,  # the first seed's
@@ -406,7 +334,7 @@ def main() -> int:
         f"(transfer.py's cpu preset otherwise); objects_then_scenes starts from "
         + (f"transfer.py's own-arm weights in {args.objects_weights}" if args.objects_weights else "own_objects' weights")
         + f" (OPDMulti's recipe){f', {args.fine_tune_steps} steps' if args.fine_tune_steps else ''}. Seeds {', '.join(map(str, seeds))}. Evaluated on every image of each set: no arm saw a real object.",
-        f"Unseen look: hue rotated by U(-{HUE_DEG:g}, {HUE_DEG:g}) degrees, then camera effects from seed "
+        f"Unseen look: hue rotated by U(-{transfer.HUE_DEG:g}, {transfer.HUE_DEG:g}) degrees, then camera effects from seed "
         f"{look_seed}: {look}.",
         "",
         "The models:",

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
 
@@ -44,7 +45,8 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     for name in ("real", "own", "both"):
         for run_dir in (name, f"{name}_seed1"):
             assert (out / "runs" / run_dir / "log.csv").read_text().count("\n") == 3  # header and two steps
-        for eval_name in ("real", "own"):
+        assert list(results["evaluations"][name]) == ["real", "real_unseen_look", "own"]
+        for eval_name in ("real", "real_unseen_look", "own"):
             ev = results["evaluations"][name][eval_name]
             if ev["images"] == 0:
                 continue
@@ -68,6 +70,17 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     assert curve.size == (1200, 440) and curve.info["Software"].startswith("Matplotlib")
     assert all(Image.open(out / f"predict_{n}.png").size[0] >= 256 for n in ("real", "own", "both"))
     assert "| real (2) | real" in run.stdout
+    # the unseen look: the real test split's files and labels, other pixels; its seed and ranges recorded
+    plain, unseen = out / "data_real", out / "data_real_unseen_look"
+    names = sorted(p.name for p in (plain / "test").iterdir())
+    assert names and names == sorted(p.name for p in (unseen / "test").iterdir())
+    assert not any((unseen / "test" / f).is_symlink() for f in names)
+    a = np.asarray(Image.open(plain / "test" / names[0]).convert("RGB"), dtype=np.int16)
+    b = np.asarray(Image.open(unseen / "test" / names[0]).convert("RGB"), dtype=np.int16)
+    assert a.shape == b.shape and np.abs(a - b).mean() > 1.0
+    assert results["unseen_look"]["seed"] == 7919 and results["unseen_look"]["hue_deg"] == 20.0
+    assert "| real (2) | real_unseen_look (" in table
+    assert Image.open(out / "unseen_look_preview.png").size[1] == 2 * 2 * 64
     assert (out / "runs" / "own_seed1" / "checkpoint.pt").is_file()
 
 
