@@ -72,6 +72,7 @@ class Settings:
     extrinsic_beta: float = _CPU.get("extrinsic_beta", 1.0)
     extrinsic_in_stage1: bool = _CPU.get("extrinsic_in_stage1", False)
     extrinsic_rotation: str = _CPU.get("extrinsic_rotation", "free")
+    extrinsic_norm: str = _CPU.get("extrinsic_norm", "batch")
     optimizer: str = _CPU["optimizer"]
     stages: int = _CPU["stages"]
     steps: int = _CPU["steps"]
@@ -269,6 +270,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         extrinsic_beta=s.extrinsic_beta,
         extrinsic_in_stage1=s.extrinsic_in_stage1,
         extrinsic_rotation=s.extrinsic_rotation,
+        extrinsic_norm=s.extrinsic_norm,
         steps=s.steps,
         stages=s.stages,
         batch_size=s.batch_size,

@@ -85,6 +85,8 @@ TRAIN = (
     Opt("extrinsic_beta", "OpdRcnn-O extrinsic smooth L1 beta (OPD's 1; small: nearly L1)", LOSSES),
     Opt("extrinsic_rotation", "OpdRcnn-O: free (OPD's: the pose's rotation block as regressed) or gram_schmidt "
         "(made a rotation from two regressed columns)", MODEL, choices=("free", "gram_schmidt")),
+    Opt("extrinsic_norm", "OpdRcnn-O: the pose head's normalisation, batch (OPD's BatchNorm) or group (GroupNorm: "
+        "each image's pose from that image alone)", MODEL, choices=("batch", "group")),
     Opt("extrinsic_in_stage1", "OpdRcnn-O: train the extrinsic head in stage 1 (detection only) too", LOSSES),
     Opt("axis_loss", "signed: OPD's, to the GT axis; line: to the nearer of +axis and -axis (the metric is "
         "sign-agnostic)", LOSSES, choices=("signed", "line")),

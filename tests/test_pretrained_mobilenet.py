@@ -304,3 +304,46 @@ def test_gram_schmidt_extrinsic_is_a_rotation_and_trains(data_dir, tmp_path):
     ckpt = torch.load(tmp_path / "gs" / "checkpoint.pt", map_location="cpu", weights_only=True)
     assert ckpt["step"] == 6 and ckpt["model_config"]["extrinsic_beta"] == 0.05
     assert ckpt["model_config"]["extrinsic_rotation"] == "gram_schmidt"
+
+
+def test_group_norm_extrinsic_reads_each_image_alone_and_trains(data_dir, tmp_path):
+    """`extrinsic_norm="group"`: in training, an image's pose does not depend on the other image of its batch
+    (with OPD's BatchNorm it does); the model trains with it, records it, and a resume keeps it."""
+    from opdsynth.learn.model.heads import ExtrinsicHead
+    from opdsynth.learn.train import TrainConfig, train
+
+    torch.manual_seed(0)
+    x, y, z = (torch.randn(1, 16, 32, 32) for _ in range(3))
+    poses = {}
+    for norm in ("batch", "group"):
+        torch.manual_seed(1)
+        head = ExtrinsicHead(16, norm=norm).train()
+        poses[norm] = (head(torch.cat([x, y]))[0], head(torch.cat([x, z]))[0])
+    assert not torch.allclose(*poses["batch"], atol=1e-4)  # BatchNorm: the partner moves x's pose
+    assert torch.allclose(*poses["group"], atol=1e-6)
+    gn = ExtrinsicHead(16, norm="group")
+    assert not any("running" in k for k in gn.state_dict()) and any(
+        isinstance(m, torch.nn.GroupNorm) for m in gn.modules()
+    )
+    with pytest.raises(ValueError, match="unknown extrinsic norm 'layer'"):
+        ExtrinsicHead(16, norm="layer")
+
+    config = TrainConfig(
+        data_dir=data_dir, out_dir=tmp_path / "gn", model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=4,
+        stages=2, select_max=1, num_workers=0, extrinsic_norm="group", **SMALL, optimizer="adamw", lr=1e-3,
+        warmup_steps=1,
+    )  # fmt: skip
+    train(config)
+    ckpt = torch.load(tmp_path / "gn" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["model_config"]["extrinsic_norm"] == "group"
+    assert not any(k.startswith("roi_heads.extrinsic_head") and "running" in k for k in ckpt["model"])
+    rows = list(csv.DictReader((tmp_path / "gn" / "log.csv").open()))
+    assert all(float(r["loss_motion_extrinsic"]) > 0 for r in rows if r["stage"] == "2")
+    with pytest.raises(ValueError, match="unknown extrinsic_norm 'layer'"):
+        train(dataclasses.replace(config, extrinsic_norm="layer", out_dir=tmp_path / "bad"))
+    with pytest.raises(ValueError, match="model 'opdrcnn-c' has no extrinsic head"):
+        train(dataclasses.replace(config, model="opdrcnn-c", out_dir=tmp_path / "c"))
+    # a resume that leaves the option at its default takes the checkpoint's GroupNorm head
+    train(dataclasses.replace(config, extrinsic_norm="batch", steps=6, resume=tmp_path / "gn" / "checkpoint.pt"))
+    ckpt = torch.load(tmp_path / "gn" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["step"] == 6 and ckpt["model_config"]["extrinsic_norm"] == "group"

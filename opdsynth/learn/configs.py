@@ -33,6 +33,8 @@ class TrainConfig:
     extrinsic_beta: float = 1.0  # OpdRcnn-O: smooth L1 beta of the extrinsic loss (OPD's 1; small: nearly L1)
     # OpdRcnn-O: the extrinsic's rotation block as regressed (free, OPD's) or made a rotation (gram_schmidt)
     extrinsic_rotation: str = "free"
+    # OpdRcnn-O: the extrinsic head's normalisation, batch (OPD's BatchNorm) or group (GroupNorm, per image)
+    extrinsic_norm: str = "batch"
     extrinsic_in_stage1: bool = False  # OpdRcnn-O: train the (image-level) extrinsic head in stage 1 too
     axis_loss: str = "signed"  # signed (OPD's smooth L1 to the GT axis) | line (to the nearer of +axis and -axis)
     state_head: bool = False

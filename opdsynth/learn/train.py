@@ -42,7 +42,7 @@ from opdsynth.learn.data import (
     compute_channel_stats,
     default_num_workers,
 )
-from opdsynth.learn.model.heads import EXTRINSIC_ROTATIONS
+from opdsynth.learn.model.heads import EXTRINSIC_NORMS, EXTRINSIC_ROTATIONS
 from opdsynth.learn.model.opdrcnn import (
     MODELS,
     OpdRcnn,
@@ -65,7 +65,7 @@ RESUMED_LOSS_FIELDS = ("motion_weights", "extrinsic_weight", "extrinsic_beta", "
 RESUMED_MODEL_FIELDS = (
     "model", "input", "backbone", "pretrained", "trainable_layers", "representation_size",
     "box_batch_size_per_image", "mask_head_channels", "fpn_channels", "anchor_sizes", "state_head",
-    "extrinsic_rotation",
+    "extrinsic_rotation", "extrinsic_norm",
 )  # fmt: skip
 DETECTION_LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 
@@ -154,6 +154,13 @@ def _check(config: TrainConfig) -> None:
     if config.extrinsic_rotation != "free" and config.model != "opdrcnn-o":
         raise ValueError(
             f"extrinsic_rotation {config.extrinsic_rotation!r} is OpdRcnn-O's (its camera pose); "
+            f"model {config.model!r} has no extrinsic head"
+        )
+    if config.extrinsic_norm not in EXTRINSIC_NORMS:
+        raise ValueError(f"unknown extrinsic_norm {config.extrinsic_norm!r}; valid: {', '.join(EXTRINSIC_NORMS)}")
+    if config.extrinsic_norm != "batch" and config.model != "opdrcnn-o":
+        raise ValueError(
+            f"extrinsic_norm {config.extrinsic_norm!r} is OpdRcnn-O's (its camera pose); "
             f"model {config.model!r} has no extrinsic head"
         )
     if config.stages not in (1, 2):
@@ -291,6 +298,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         extrinsic_weight=config.extrinsic_weight,
         extrinsic_beta=config.extrinsic_beta,
         extrinsic_rotation=config.extrinsic_rotation,
+        extrinsic_norm=config.extrinsic_norm,
         axis_loss=config.axis_loss,
         state_head=config.state_head,
         frozen_bn=pretrained,

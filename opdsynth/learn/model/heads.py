@@ -23,6 +23,9 @@ MOTION_FRAMES = ("camera", "world")
 # How ExtrinsicHead's rotation block is made: free (OPD's: nine numbers as regressed, not a rotation in general)
 # or gram_schmidt (its first two columns orthonormalised, the third their cross product: always a rotation)
 EXTRINSIC_ROTATIONS = ("free", "gram_schmidt")
+# the extrinsic head's normalisation: batch (OPD's BatchNorm: at a batch of 2 each image's pose depends on its
+# batch partner in training and on running statistics at test) | group (GroupNorm: per image, the same in both)
+EXTRINSIC_NORMS = ("batch", "group")
 
 
 class MLP(nn.Sequential):
@@ -61,12 +64,9 @@ class MotionHead(nn.Module):
         return out
 
 
-def _conv_bn_relu(in_ch: int, out_ch: int, kernel: int, stride: int) -> list[nn.Module]:
-    return [
-        nn.Conv2d(in_ch, out_ch, kernel, stride, kernel // 2, bias=False),
-        nn.BatchNorm2d(out_ch),
-        nn.ReLU(True),
-    ]
+def _conv_bn_relu(in_ch: int, out_ch: int, kernel: int, stride: int, norm: str = "batch") -> list[nn.Module]:
+    layer = nn.BatchNorm2d(out_ch) if norm == "batch" else nn.GroupNorm(min(32, out_ch), out_ch)
+    return [nn.Conv2d(in_ch, out_ch, kernel, stride, kernel // 2, bias=False), layer, nn.ReLU(True)]
 
 
 class ExtrinsicHead(nn.Module):
@@ -75,20 +75,24 @@ class ExtrinsicHead(nn.Module):
     256 px input and lets other image sizes (>= 64 px) reach the same 1024 features. With
     `rotation="gram_schmidt"` the 12-vector's rotation block is the Gram-Schmidt rotation of its first two
     regressed columns (the third regressed column is unused): the loss and the mapping of motion to the camera
-    then see a rotation, never a skewed or scaled block."""
+    then see a rotation, never a skewed or scaled block. With `norm="group"` each BatchNorm is a GroupNorm of 32
+    groups (same parameter names and shapes, no running statistics): an image's pose then depends on that image
+    alone, in training as at test."""
 
-    def __init__(self, in_channels: int = 256, rotation: str = "free") -> None:
+    def __init__(self, in_channels: int = 256, rotation: str = "free", norm: str = "batch") -> None:
         super().__init__()
         if rotation not in EXTRINSIC_ROTATIONS:
             raise ValueError(f"unknown extrinsic rotation {rotation!r}; valid: {', '.join(EXTRINSIC_ROTATIONS)}")
+        if norm not in EXTRINSIC_NORMS:
+            raise ValueError(f"unknown extrinsic norm {norm!r}; valid: {', '.join(EXTRINSIC_NORMS)}")
         self.rotation = rotation
         self.features = nn.Sequential(
-            *_conv_bn_relu(in_channels, 256, 3, 2),
+            *_conv_bn_relu(in_channels, 256, 3, 2, norm),
             nn.MaxPool2d(2, 2, ceil_mode=True),
-            *_conv_bn_relu(256, 256, 3, 2),
+            *_conv_bn_relu(256, 256, 3, 2, norm),
             nn.MaxPool2d(2, 2, ceil_mode=True),
             nn.AdaptiveAvgPool2d((4, 4)),
-            *_conv_bn_relu(256, 64, 1, 1),
+            *_conv_bn_relu(256, 64, 1, 1, norm),
             nn.Flatten(),
         )
         self.predictor = MLP(64 * 4 * 4, 12)

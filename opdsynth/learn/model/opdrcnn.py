@@ -62,6 +62,7 @@ class OpdRcnnConfig:
     extrinsic_weight: float = 15.0
     extrinsic_beta: float = 1.0  # smooth L1 beta of the extrinsic loss (OPD's 1)
     extrinsic_rotation: str = "free"  # free (OPD's 9 regressed numbers) | gram_schmidt: heads.EXTRINSIC_ROTATIONS
+    extrinsic_norm: str = "batch"  # the extrinsic head's BatchNorm (OPD's) | group: heads.EXTRINSIC_NORMS
     axis_loss: str = "signed"  # signed (OPD's) | line (sign-agnostic, as the metric): losses.AXIS_LOSSES
     state_head: bool = False
     state_weight: float = 1.0
@@ -231,7 +232,9 @@ class OpdRcnn(MaskRCNN):
             mask_head=old.mask_head,
             mask_predictor=old.mask_predictor,
             motion_head=MotionHead(rep, state=config.state_head),
-            extrinsic_head=ExtrinsicHead(backbone.out_channels, config.extrinsic_rotation) if world else None,
+            extrinsic_head=ExtrinsicHead(backbone.out_channels, config.extrinsic_rotation, config.extrinsic_norm)
+            if world
+            else None,
             motion_frame="world" if world else "camera",
             motion_weights=config.motion_weights,
             extrinsic_weight=config.extrinsic_weight,
