@@ -264,3 +264,21 @@ def test_read_checkpoint_checks_the_file_and_reads_only_what_is_touched_with_mma
         read_checkpoint(tmp_path / "other.pt", mmap=True)
     with pytest.raises(FileNotFoundError, match="--resume checkpoint not found: .*missing"):
         read_checkpoint(tmp_path / "missing", what="--resume checkpoint")
+
+
+@pytest.mark.parametrize("zip_format", [True, False])
+def test_checkpoint_stats_reads_the_normalisation_of_either_file_format(tmp_path, zip_format):
+    """`--pretrained PATH` of an opdsynth checkpoint: its channel mean and std, read memory-mapped from torch's zip
+    format and in full from the legacy one (which cannot be mapped); another input is refused by name."""
+    from opdsynth.learn.model.opdrcnn import OpdRcnnConfig, checkpoint_stats
+
+    config = OpdRcnnConfig(input="rgbd", channel_mean=(1.0, 2.0, 3.0, 4.0), channel_std=(5.0, 6.0, 7.0, 8.0))
+    path = tmp_path / "ckpt.pt"
+    torch.save({"model": {"w": torch.ones(2)}, "model_config": config.to_dict()}, path,
+               _use_new_zipfile_serialization=zip_format)  # fmt: skip
+    assert checkpoint_stats(str(path), "rgbd") == ((1.0, 2.0, 3.0, 4.0), (5.0, 6.0, 7.0, 8.0))
+    with pytest.raises(ValueError, match="a checkpoint of input 'rgbd', not 'rgb'"):
+        checkpoint_stats(str(path), "rgb")
+    torch.save({"w": torch.ones(2)}, path)  # a plain state dict: no normalisation to keep
+    assert checkpoint_stats(str(path), "rgbd") is None
+    assert checkpoint_stats("imagenet", "rgbd") is None

@@ -328,7 +328,10 @@ def checkpoint_stats(spec: str, input: str) -> tuple[tuple[float, ...], tuple[fl
     other spec or file."""
     if spec in PRETRAINED or not Path(spec).is_file():
         return None
-    ckpt = torch.load(spec, map_location="cpu", weights_only=True)
+    try:  # memory-mapped: only the config is read here (load_pretrained reads the weights)
+        ckpt = torch.load(spec, map_location="cpu", weights_only=True, mmap=True)
+    except RuntimeError:  # a file in torch's legacy (non-zip) format cannot be memory-mapped
+        ckpt = torch.load(spec, map_location="cpu", weights_only=True)
     if not (isinstance(ckpt, dict) and isinstance(ckpt.get("model_config"), dict)):
         return None
     config = OpdRcnnConfig.from_dict(ckpt["model_config"])
