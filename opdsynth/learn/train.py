@@ -48,6 +48,7 @@ from opdsynth.learn.model.opdrcnn import (
     OpdRcnn,
     OpdRcnnConfig,
     build_opdrcnn,
+    checkpoint_file,
     checkpoint_stats,
     input_stats,
     load_pretrained,
@@ -459,8 +460,7 @@ def _resume(config: TrainConfig) -> tuple[Path | None, dict[str, Any] | None]:
     """The checkpoint file `resume` names (a file or a run directory) and its contents; (None, None) without."""
     if config.resume is None:
         return None, None
-    path = Path(config.resume)
-    path = path / "checkpoint.pt" if path.is_dir() else path
+    path = checkpoint_file(config.resume)
     return path, read_checkpoint(path, what="--resume checkpoint")
 
 

@@ -382,13 +382,17 @@ def load_pretrained(model: OpdRcnn, path: Path) -> dict[str, list[str]]:
     return {"loaded": sorted(loadable), "skipped": sorted(set(state) - set(loadable))}
 
 
+def checkpoint_file(checkpoint: Path) -> Path:
+    """The checkpoint file a path names: a run directory means its checkpoint.pt."""
+    path = Path(checkpoint)
+    return path / "checkpoint.pt" if path.is_dir() else path
+
+
 def read_checkpoint(checkpoint: Path, mmap: bool = False, what: str = "checkpoint") -> dict[str, Any]:
     """An opdsynth checkpoint's contents (a run directory means its checkpoint.pt). `mmap`: the tensors stay in the
     file until touched, so reading only its config and step costs no more than those (torch.load's mmap).
     FileNotFoundError names the path (as `what`); a file without 'model' and 'model_config' is a ValueError."""
-    path = Path(checkpoint)
-    if path.is_dir():
-        path = path / "checkpoint.pt"
+    path = checkpoint_file(checkpoint)
     if not path.is_file():
         raise FileNotFoundError(f"{what} not found: {path}")
     ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
