@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -295,6 +296,17 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
 
 
 TRAINED = "trained.json"  # written in a run directory once train() returned: the run is final
+TRAIN_DATA = "train_data.json"  # written in a run directory before it trains: the data it trains on
+
+
+def data_fingerprint(data: Path) -> dict[str, str | None]:
+    """The sha256 of `data`'s train and valid annotation files, what a run trains and selects on (each image's
+    look is recorded in them: another `--randomize`, other objects or views are another fingerprint)."""
+    out = {}
+    for split in ("train", "valid"):
+        path = Path(annotation_path(data, split))
+        out[split] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+    return out
 
 
 def _same_run(ckpt: dict[str, Any], config) -> bool:
@@ -314,9 +326,10 @@ def _same_run(ckpt: dict[str, Any], config) -> bool:
 
 def _run_state(run: Path, config) -> tuple[str, int]:
     """('complete' | 'partial' | 'none', the checkpoint's step): complete once train() returned for this config
-    (`trained.json`; a run of an older version, without it, when its checkpoint has every step); partial when a
-    checkpoint of this config is there but the run was stopped (killed, crashed, the machine gone): it resumes
-    from that checkpoint."""
+    and data (`trained.json`; a run of an older version, without it, when its checkpoint has every step); partial
+    when a checkpoint of this config and data is there but the run was stopped (killed, crashed, the machine gone):
+    it resumes from that checkpoint; none when there is no checkpoint, or one of other settings or other data
+    (`train_data.json`)."""
     from opdsynth.learn.model.opdrcnn import read_checkpoint
 
     path = run / "checkpoint.pt"
@@ -324,6 +337,9 @@ def _run_state(run: Path, config) -> tuple[str, int]:
         return "none", 0
     ckpt = read_checkpoint(path, mmap=True)  # its config and step only
     if not _same_run(ckpt, config):
+        return "none", 0
+    mark = run / TRAIN_DATA  # a run of a version before it: its data is taken to be the same
+    if mark.is_file() and json.loads(mark.read_text()) != data_fingerprint(Path(config.data_dir)):
         return "none", 0
     step = int(ckpt["step"])
     return ("complete" if (run / TRAINED).is_file() or step >= config.steps else "partial"), step
@@ -351,6 +367,11 @@ def train_one(name: str, config) -> float:
     if state == "complete":
         say(f"[{name}] trained already: {config.out_dir}")
         return 0.0
+    if state == "none":  # a run of other settings or data may be there: this run replaces it, from step 0
+        for stale in (TRAINED, "checkpoint.pt", "stage1_best.pt"):  # none of it may pass for this run's
+            (run_dir / stale).unlink(missing_ok=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / TRAIN_DATA).write_text(json.dumps(data_fingerprint(Path(config.data_dir))) + "\n")
     resumed_from = None
     if state == "partial":
         resumed_from = step
@@ -458,13 +479,18 @@ def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_im
 
 
 def predictions_key(run: Path, eval_data: Path, indices: list[int] | None) -> dict[str, Any]:
-    """What a run's kept predictions were made from: its checkpoint (size and time), the evaluation set and the
-    images; a kept file with another key is predicted again."""
+    """What a run's kept predictions were made from: its checkpoint (size and time), the evaluation set (its path,
+    its test annotations' sha256 and, for a redrawn look, its record: `unseen_look.json`) and the images; a kept
+    file with another key is predicted again."""
     stat = (Path(run) / "checkpoint.pt").stat()
+    test = Path(annotation_path(eval_data, "test"))
+    look = Path(eval_data) / "unseen_look.json"
     return {
         "checkpoint_size": stat.st_size,
         "checkpoint_mtime_ns": stat.st_mtime_ns,
         "eval_data": str(Path(eval_data).resolve()),
+        "test_annotations_sha256": hashlib.sha256(test.read_bytes()).hexdigest() if test.is_file() else None,
+        "look": json.loads(look.read_text()) if look.is_file() else None,
         "indices": indices,
     }
 
@@ -598,7 +624,10 @@ def unseen_look(src: Path, out: Path, seed: int) -> Path:
 
     done = out / "unseen_look.json"
     cfg = unseen_camera()
-    record = json.loads(json.dumps({"seed": seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(cfg)}))
+    source = annotation_path(src, "test")  # its sha256 in the record: a re-rendered source is redrawn
+    record = {"seed": seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(cfg)}
+    record["source_test_sha256"] = hashlib.sha256(source.read_bytes()).hexdigest() if source.is_file() else None
+    record = json.loads(json.dumps(record))
     if done.is_file() and json.loads(done.read_text()) == record:
         return out
     if out.exists():
@@ -624,8 +653,8 @@ def unseen_look(src: Path, out: Path, seed: int) -> Path:
 
 
 def look_preview(plain: Path, unseen: Path, out: Path, count: int = 6, scale: int = 2) -> Path | None:
-    """`count` test images spread over `plain`, their plain look above and the unseen look below (PNG); None
-    when the test split has no image."""
+    """`count` test images spread over the unseen set's test split, their plain look (`plain`) above and the unseen
+    look below (PNG); None when the test split has no image."""
     from PIL import Image
 
     names = sorted(p.name for p in (unseen / "test").iterdir()) if (unseen / "test").is_dir() else []

@@ -14,7 +14,8 @@ Steps, each reused when its output is complete (rerun after a crash, or `--fresh
     so every real room and every real object is a test image;
  3. renders: own scenes plain and with `--randomize full` (the same seed: the same rooms, cameras and labels),
     single own objects plain, real scenes plain, single real objects plain;
- 4. the unseen look: every real-scene RGB image redrawn with `apply_camera_effects` at `UNSEEN_CAMERA`'s ranges
+ 4. the unseen look (`transfer.unseen_look`): every real-scene RGB image redrawn with `apply_camera_effects` at
+    `transfer.unseen_camera()`'s ranges
     (each wider than `CameraEffects()`, the ranges of `--randomize full`) from another seed, after a global hue
     rotation of up to +-`transfer.HUE_DEG`; labels and depth are the plain images';
  5. the arms' training splits cut to the same number of images (a seeded subset of the larger ones; valid

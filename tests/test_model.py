@@ -267,7 +267,7 @@ def test_read_checkpoint_checks_the_file_and_reads_only_what_is_touched_with_mma
 
 
 @pytest.mark.parametrize("zip_format", [True, False])
-def test_checkpoint_stats_reads_the_normalisation_of_either_file_format(tmp_path, zip_format):
+def test_checkpoint_stats_reads_the_normalisation_of_either_file_format(tmp_path, zip_format, monkeypatch):
     """`--pretrained PATH` of an opdsynth checkpoint: its channel mean and std, read memory-mapped from torch's zip
     format and in full from the legacy one (which cannot be mapped); another input is refused by name."""
     from opdsynth.learn.model.opdrcnn import OpdRcnnConfig, checkpoint_stats
@@ -276,7 +276,15 @@ def test_checkpoint_stats_reads_the_normalisation_of_either_file_format(tmp_path
     path = tmp_path / "ckpt.pt"
     torch.save({"model": {"w": torch.ones(2)}, "model_config": config.to_dict()}, path,
                _use_new_zipfile_serialization=zip_format)  # fmt: skip
+    mmap_args, real_load = [], torch.load
+
+    def recording_load(*a, **k):
+        mmap_args.append(k.get("mmap", False))
+        return real_load(*a, **k)
+
+    monkeypatch.setattr(torch, "load", recording_load)
     assert checkpoint_stats(str(path), "rgbd") == ((1.0, 2.0, 3.0, 4.0), (5.0, 6.0, 7.0, 8.0))
+    assert mmap_args == ([True] if zip_format else [True, False])  # mapped; the legacy file read in full
     with pytest.raises(ValueError, match="a checkpoint of input 'rgbd', not 'rgb'"):
         checkpoint_stats(str(path), "rgb")
     torch.save({"w": torch.ones(2)}, path)  # a plain state dict: no normalisation to keep

@@ -78,6 +78,12 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     a = np.asarray(Image.open(plain / "test" / names[0]).convert("RGB"), dtype=np.int16)
     b = np.asarray(Image.open(unseen / "test" / names[0]).convert("RGB"), dtype=np.int16)
     assert a.shape == b.shape and np.abs(a - b).mean() > 1.0
+    labels = []
+    for d in (plain, unseen):
+        coco = json.loads((d / "annotations" / "MotionNet_test.json").read_text())
+        files = {i["id"]: i["file_name"] for i in coco["images"]}
+        labels.append(sorted((files[x["image_id"]], x["bbox"], x["motion"]["type"]) for x in coco["annotations"]))
+    assert labels[0] == labels[1] and labels[0]
     assert results["unseen_look"]["seed"] == 7919 and results["unseen_look"]["hue_deg"] == 20.0
     assert "| real (2) | real_unseen_look (" in table
     assert Image.open(out / "unseen_look_preview.png").size[1] == 2 * 2 * 64
@@ -171,3 +177,19 @@ def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_i
     finally:
         predict_module.predict_dataset = real_predict
         opdrcnn_module.model_from_checkpoint = real_build
+    # the data a run trained on (train_data.json, written before it trains): the same settings on other data (another
+    # look, other objects) are another run, trained from step 0, not resumed and not taken as done
+    run_dir = tmp_path / "run"
+    assert json.loads((run_dir / transfer.TRAIN_DATA).read_text()) == transfer.data_fingerprint(data)
+    assert transfer._run_state(run_dir, config) == ("complete", 4)
+    train_json = data / "annotations" / "MotionNet_train.json"
+    coco = json.loads(train_json.read_text())
+    coco["info"] = {**coco.get("info", {}), "description": "rendered again"}
+    train_json.write_text(json.dumps(coco))
+    assert transfer._run_state(run_dir, config) == ("none", 0)
+    capsys.readouterr()
+    assert transfer.train_one("tiny", config) > 0
+    out = capsys.readouterr().out
+    assert "resuming" not in out and "[tiny] step 1/4 " in out
+    assert json.loads((run_dir / transfer.TRAINED).read_text())["resumed_from"] is None
+    assert transfer._run_state(run_dir, config) == ("complete", 4)

@@ -322,16 +322,24 @@ def input_stats(input: str, mean: tuple[float, ...], std: tuple[float, ...], pre
     return (*IMAGENET_MEAN, *mean[3:]), (*IMAGENET_STD, *std[3:])
 
 
+def _torch_load(path: Path, mmap: bool = False) -> Any:
+    """torch.load on the CPU, tensors only; `mmap`: memory-mapped (a tensor is read when touched), or read in full
+    when the file is in torch's legacy (non-zip) format, which cannot be mapped."""
+    if mmap:
+        try:
+            return torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        except RuntimeError:
+            pass
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
 def checkpoint_stats(spec: str, input: str) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
     """The channel mean and std of an opdsynth checkpoint named by `--pretrained PATH` of the same input (a model
     fine-tuned from it keeps the normalisation it learnt with, as OPDMulti from OPDSynth weights); None for any
     other spec or file."""
     if spec in PRETRAINED or not Path(spec).is_file():
         return None
-    try:  # memory-mapped: only the config is read here (load_pretrained reads the weights)
-        ckpt = torch.load(spec, map_location="cpu", weights_only=True, mmap=True)
-    except RuntimeError:  # a file in torch's legacy (non-zip) format cannot be memory-mapped
-        ckpt = torch.load(spec, map_location="cpu", weights_only=True)
+    ckpt = _torch_load(Path(spec), mmap=True)  # only the config is read here (load_pretrained reads the weights)
     if not (isinstance(ckpt, dict) and isinstance(ckpt.get("model_config"), dict)):
         return None
     config = OpdRcnnConfig.from_dict(ckpt["model_config"])
@@ -395,7 +403,7 @@ def read_checkpoint(checkpoint: Path, mmap: bool = False, what: str = "checkpoin
     path = checkpoint_file(checkpoint)
     if not path.is_file():
         raise FileNotFoundError(f"{what} not found: {path}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
+    ckpt = _torch_load(path, mmap=mmap)
     if not isinstance(ckpt, dict) or "model" not in ckpt or "model_config" not in ckpt:
         raise ValueError(f"{path} is not an opdsynth checkpoint (needs keys 'model' and 'model_config')")
     return ckpt
