@@ -367,9 +367,11 @@ def train_one(name: str, config) -> float:
     if state == "complete":
         say(f"[{name}] trained already: {config.out_dir}")
         return 0.0
-    if state == "none":  # a run of other settings or data may be there: this run replaces it, from step 0
-        for stale in (TRAINED, "checkpoint.pt", "stage1_best.pt"):  # none of it may pass for this run's
-            (run_dir / stale).unlink(missing_ok=True)
+    if state == "none":  # a run of other settings or data may be there (or a copy of one, to branch from): its
+        # marker is not this run's; without a resume of the caller's this run replaces it from step 0
+        stale = (TRAINED,) if config.resume is not None else (TRAINED, "checkpoint.pt", "stage1_best.pt")
+        for stale_file in stale:
+            (run_dir / stale_file).unlink(missing_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / TRAIN_DATA).write_text(json.dumps(data_fingerprint(Path(config.data_dir))) + "\n")
     resumed_from = None
