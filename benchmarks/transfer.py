@@ -687,6 +687,20 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def run_colours(names: list[str]) -> dict[str, tuple[int, int, int]]:
+    """A line colour per run folder name: one hue per training set or arm (`NAME`, `NAME_seedK`), seed 0 in full
+    and each later seed lighter (mixed 30% more with white, at most 60%), so that a set's seeds stay one family
+    and can be told apart."""
+    arms = list(dict.fromkeys(n.split("_seed")[0] for n in names))
+    palette = {a: COLOURS.get(a, ARM_COLOURS[i % len(ARM_COLOURS)]) for i, a in enumerate(arms)}
+    out = {}
+    for n in names:
+        arm, _, seed = n.partition("_seed")
+        f = min(0.6, 0.3 * (int(seed) if seed.isdigit() else 0))
+        out[n] = tuple(int(round(c + (255 - c) * f)) for c in palette[arm])
+    return out
+
+
 def learning_curve(runs: dict[str, Path], out: Path, smooth: int = 25) -> Path:
     """Training loss (a moving mean of `smooth` steps) and valid PDet against step, one line per training set;
     `out`'s suffix picks PNG (1200 x 440 px), SVG or PDF."""
@@ -704,10 +718,7 @@ def learning_curve(runs: dict[str, Path], out: Path, smooth: int = 25) -> Path:
         pdet[name] = [(int(r["step"]), float(r["PDet"] or 0)) for r in _read_csv(run / "valid.csv")]
     with figure(1200, 440) as fig:
         loss_ax, pdet_ax = fig.subplots(1, 2)
-        # one colour per training set or arm, shared by its seeds
-        arms = list(dict.fromkeys(n.split("_seed")[0] for n in runs))
-        palette = {a: COLOURS.get(a, ARM_COLOURS[i % len(ARM_COLOURS)]) for i, a in enumerate(arms)}
-        colours = {n: palette[n.split("_seed")[0]] for n in runs}
+        colours = run_colours(list(runs))
         line_chart(loss_ax, losses, f"training loss (all terms, mean of {smooth} steps)", "step", "loss", colours)
         line_chart(pdet_ax, pdet, "valid PDet (its own valid split, seeded subset)", "step", "PDet (%)", colours)
         pdet_ax.set_ylim(bottom=0)

@@ -177,6 +177,13 @@ def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_i
     finally:
         predict_module.predict_dataset = real_predict
         opdrcnn_module.model_from_checkpoint = real_build
+    # the learning curve's colours: one hue per set, its seeds lighter in turn, every run its own colour
+    colours = transfer.run_colours(["own", "own_seed1", "own_seed2", "real", "real_seed1"])
+    assert colours["own"] == transfer.COLOURS["own"] and len(set(colours.values())) == 5
+    assert all(
+        a <= b for a, b in zip(colours["own"], colours["own_seed1"], strict=True)
+    )  # lighter, channel by channel
+    assert all(a <= b for a, b in zip(colours["own_seed1"], colours["own_seed2"], strict=True))
     # the data a run trained on (train_data.json, written before it trains): the same settings on other data (another
     # look, other objects) are another run, trained from step 0, not resumed and not taken as done
     run_dir = tmp_path / "run"
