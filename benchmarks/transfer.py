@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import hashlib
 import json
 import os
 import shutil
@@ -299,14 +298,17 @@ TRAINED = "trained.json"  # written in a run directory once train() returned: th
 TRAIN_DATA = "train_data.json"  # written in a run directory before it trains: the data it trains on
 
 
+def file_sha256(path: Path) -> str | None:
+    """The sha256 of a file (the weights check's reader), None when there is no such file."""
+    from opdsynth.learn.model.weights import sha256_of
+
+    return sha256_of(path) if Path(path).is_file() else None
+
+
 def data_fingerprint(data: Path) -> dict[str, str | None]:
     """The sha256 of `data`'s train and valid annotation files, what a run trains and selects on (each image's
     look is recorded in them: another `--randomize`, other objects or views are another fingerprint)."""
-    out = {}
-    for split in ("train", "valid"):
-        path = Path(annotation_path(data, split))
-        out[split] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
-    return out
+    return {split: file_sha256(annotation_path(data, split)) for split in ("train", "valid")}
 
 
 def _same_run(ckpt: dict[str, Any], config) -> bool:
@@ -485,13 +487,12 @@ def predictions_key(run: Path, eval_data: Path, indices: list[int] | None) -> di
     its test annotations' sha256 and, for a redrawn look, its record: `unseen_look.json`) and the images; a kept
     file with another key is predicted again."""
     stat = (Path(run) / "checkpoint.pt").stat()
-    test = Path(annotation_path(eval_data, "test"))
     look = Path(eval_data) / "unseen_look.json"
     return {
         "checkpoint_size": stat.st_size,
         "checkpoint_mtime_ns": stat.st_mtime_ns,
         "eval_data": str(Path(eval_data).resolve()),
-        "test_annotations_sha256": hashlib.sha256(test.read_bytes()).hexdigest() if test.is_file() else None,
+        "test_annotations_sha256": file_sha256(annotation_path(eval_data, "test")),
         "look": json.loads(look.read_text()) if look.is_file() else None,
         "indices": indices,
     }
@@ -626,9 +627,8 @@ def unseen_look(src: Path, out: Path, seed: int) -> Path:
 
     done = out / "unseen_look.json"
     cfg = unseen_camera()
-    source = annotation_path(src, "test")  # its sha256 in the record: a re-rendered source is redrawn
     record = {"seed": seed, "hue_deg": HUE_DEG, "camera": dataclasses.asdict(cfg)}
-    record["source_test_sha256"] = hashlib.sha256(source.read_bytes()).hexdigest() if source.is_file() else None
+    record["source_test_sha256"] = file_sha256(annotation_path(src, "test"))  # a re-rendered source is redrawn
     record = json.loads(json.dumps(record))
     if done.is_file() and json.loads(done.read_text()) == record:
         return out

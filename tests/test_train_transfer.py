@@ -9,9 +9,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 from PIL import Image
+from unseen_look_checks import assert_same_labels_other_pixels
 
 pytestmark = pytest.mark.render
 REPO = Path(__file__).resolve().parents[1]
@@ -71,19 +71,7 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     assert all(Image.open(out / f"predict_{n}.png").size[0] >= 256 for n in ("real", "own", "both"))
     assert "| real (2) | real" in run.stdout
     # the unseen look: the real test split's files and labels, other pixels; its seed and ranges recorded
-    plain, unseen = out / "data_real", out / "data_real_unseen_look"
-    names = sorted(p.name for p in (plain / "test").iterdir())
-    assert names and names == sorted(p.name for p in (unseen / "test").iterdir())
-    assert not any((unseen / "test" / f).is_symlink() for f in names)
-    a = np.asarray(Image.open(plain / "test" / names[0]).convert("RGB"), dtype=np.int16)
-    b = np.asarray(Image.open(unseen / "test" / names[0]).convert("RGB"), dtype=np.int16)
-    assert a.shape == b.shape and np.abs(a - b).mean() > 1.0
-    labels = []
-    for d in (plain, unseen):
-        coco = json.loads((d / "annotations" / "MotionNet_test.json").read_text())
-        files = {i["id"]: i["file_name"] for i in coco["images"]}
-        labels.append(sorted((files[x["image_id"]], x["bbox"], x["motion"]["type"]) for x in coco["annotations"]))
-    assert labels[0] == labels[1] and labels[0]
+    assert_same_labels_other_pixels(out / "data_real", out / "data_real_unseen_look")
     assert results["unseen_look"]["seed"] == 7919 and results["unseen_look"]["hue_deg"] == 20.0
     assert "| real (2) | real_unseen_look (" in table
     assert Image.open(out / "unseen_look_preview.png").size[1] == 2 * 2 * 64

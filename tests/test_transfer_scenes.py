@@ -10,9 +10,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 from PIL import Image
+from unseen_look_checks import assert_same_labels_other_pixels
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -72,19 +72,7 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
             assert ev["steps_trained"] == 2 and set(ev["rows"]) == {"OpdRcnn-O", "MostFreq", "RandMot"}
             assert all(0.0 <= (row["PDet"] or 0.0) <= 100.0 for row in ev["rows"].values())
     # the unseen look: the same files and labels, other pixels (written files, not links to the plain ones)
-    plain, unseen = out / "data_real_scenes", out / "data_real_scenes_unseen_look"
-    names = sorted(p.name for p in (plain / "test").iterdir())
-    assert names == sorted(p.name for p in (unseen / "test").iterdir())
-    assert not any((unseen / "test" / f).is_symlink() for f in names)
-    a = np.asarray(Image.open(plain / "test" / names[0]).convert("RGB"), dtype=np.int16)
-    b = np.asarray(Image.open(unseen / "test" / names[0]).convert("RGB"), dtype=np.int16)
-    assert a.shape == b.shape and np.abs(a - b).mean() > 1.0
-    labels = []
-    for d in (plain, unseen):
-        coco = json.loads((d / "annotations" / "MotionNet_test.json").read_text())
-        files = {i["id"]: i["file_name"] for i in coco["images"]}
-        labels.append(sorted((files[x["image_id"]], x["bbox"], x["motion"]["type"]) for x in coco["annotations"]))
-    assert labels[0] == labels[1] and labels[0]
+    assert_same_labels_other_pixels(out / "data_real_scenes", out / "data_real_scenes_unseen_look")
     # the tables: 12 model rows, then 36 with the baselines; the unseen look's ranges are stated
     text = (out / "transfer_scenes.md").read_text()
     assert text.count("| OpdRcnn-O |") == 24 and text.count("| MostFreq |") == 12

@@ -148,22 +148,18 @@ def _check(config: TrainConfig) -> None:
         raise ValueError(f"unknown model {config.model!r}; valid models: {', '.join(MODELS)}")
     if config.optimizer not in OPTIMIZERS:
         raise ValueError(f"unknown optimizer {config.optimizer!r}; valid optimizers: {', '.join(OPTIMIZERS)}")
-    if config.extrinsic_rotation not in EXTRINSIC_ROTATIONS:
-        raise ValueError(
-            f"unknown extrinsic_rotation {config.extrinsic_rotation!r}; valid: {', '.join(EXTRINSIC_ROTATIONS)}"
-        )
-    if config.extrinsic_rotation != "free" and config.model != "opdrcnn-o":
-        raise ValueError(
-            f"extrinsic_rotation {config.extrinsic_rotation!r} is OpdRcnn-O's (its camera pose); "
-            f"model {config.model!r} has no extrinsic head"
-        )
-    if config.extrinsic_norm not in EXTRINSIC_NORMS:
-        raise ValueError(f"unknown extrinsic_norm {config.extrinsic_norm!r}; valid: {', '.join(EXTRINSIC_NORMS)}")
-    if config.extrinsic_norm != "batch" and config.model != "opdrcnn-o":
-        raise ValueError(
-            f"extrinsic_norm {config.extrinsic_norm!r} is OpdRcnn-O's (its camera pose); "
-            f"model {config.model!r} has no extrinsic head"
-        )
+    # the extrinsic head's options: each a valid value, and off its default only for OpdRcnn-O (which has the head)
+    for field_name, valid, default in (
+        ("extrinsic_rotation", EXTRINSIC_ROTATIONS, "free"),
+        ("extrinsic_norm", EXTRINSIC_NORMS, "batch"),
+    ):
+        value = getattr(config, field_name)
+        if value not in valid:
+            raise ValueError(f"unknown {field_name} {value!r}; valid: {', '.join(valid)}")
+        if value != default and config.model != "opdrcnn-o":
+            raise ValueError(
+                f"{field_name} {value!r} is OpdRcnn-O's (its camera pose); model {config.model!r} has no extrinsic head"
+            )
     if config.stages not in (1, 2):
         raise ValueError(f"stages must be 1 or 2, got {config.stages}")
     if config.steps < config.stages:

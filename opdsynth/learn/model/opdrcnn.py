@@ -328,7 +328,7 @@ def _torch_load(path: Path, mmap: bool = False) -> Any:
     if mmap:
         try:
             return torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-        except RuntimeError:
+        except RuntimeError:  # the legacy format's refusal to map; any other fault is raised by the full read
             pass
     return torch.load(path, map_location="cpu", weights_only=True)
 
