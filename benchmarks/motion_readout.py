@@ -1,7 +1,10 @@
 """Where OpdRcnn-O's motion accuracy goes: one trained run's predictions read out with the predicted camera pose
 as written, its rotation block made a rotation (the nearest one, SVD), the object-frame axis snapped to the
 nearest object axis, and the GT pose (a diagnostic: what the motion head reaches if the pose were right).
-MostFreq is scored on the same detections with the same pose variants beside each. Not a test.
+MostFreq is scored on the same detections with the same pose variants beside each. Two oracle rows bound what
+any motion head can reach on these detections: each matched detection given its GT part's motion, mapped to the
+camera by the predicted pose (`oracle`) or by the GT pose (`oracle_gt_pose`: every matched detection right).
+Not a test.
 
     python benchmarks/motion_readout.py out/transfer/runs/own out/transfer/runs/own_seed1 \
         --train-data out/transfer/data_own --eval-data out/transfer/data_real --out out/readout/own.json
@@ -23,29 +26,52 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import transfer  # noqa: E402  (METRICS, say)
 
 VARIANTS = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
+VARIANTS += ("oracle", "oracle_gt_pose")  # bounds: what any motion head reaches on the same detections
 OBJECT_VARIANTS = ("as_written", "gt_pose", "gt_pose_snap")  # the model's rows of the per-object table
 POSES = ("as_written", "rotation", "gt_pose")  # MostFreq's pose variants
 
 
-def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any]]:
+def matched_annotations(preds: list[dict[str, Any]], gt, config) -> dict[int, dict[str, Any]]:
+    """The GT annotation each detection is matched to as PDet matches it (per image and category, by score, mask
+    IoU >= the threshold), keyed by the detection's index in `preds`; unmatched detections are absent."""
+    from opdsynth.learn.evaluation.evaluator import match_predictions
+
+    m = match_predictions(gt, preds, lambda a: a["category_id"], lambda d: d["category_id"], config)
+    return {int(i): gt.coco.anns[int(a)] for i, a in zip(m.det_index, m.gt_ann_id, strict=True) if a >= 0}
+
+
+def readout(
+    preds: list[dict[str, Any]], gt, variant: str, matched: dict[int, dict[str, Any]] | None = None
+) -> list[dict[str, Any]]:
     """Predictions with their motion mapped back to the object frame by the pose they were written with, then to
-    the camera by the variant's pose (and snapped first for the *_snap variants); `extrinsic` set to that pose."""
+    the camera by the variant's pose (and snapped first for the *_snap variants); `extrinsic` set to that pose.
+    The oracle variants take a matched detection's motion from its GT part (`matched`: matched_annotations)."""
     import numpy as np
 
-    from opdsynth.dataset.reader import extrinsic_matrix
+    from opdsynth.dataset.reader import extrinsic_matrix, motion_cam
     from opdsynth.dataset.records import col_major, matrix4_from_col_major
     from opdsynth.learn.evaluation.metrics import nearest_rotation
     from opdsynth.learn.predict import snap_to_object_axis
 
+    if variant.startswith("oracle") and matched is None:
+        raise ValueError(f"readout variant {variant!r} needs the detections' matched annotations")
     out = []
-    for p in preds:
+    for index, p in enumerate(preds):
         t_pred = matrix4_from_col_major(p["extrinsic"], "a prediction's extrinsic")
         a, t = t_pred[:3, :3], t_pred[:3, 3]
         axis_w = a @ np.asarray(p["motion"]["axis"])
         origin_w = a @ np.asarray(p["motion"]["origin"]) + t
+        motion_type = p["motion"]["type"]
+        ann = matched.get(index) if variant.startswith("oracle") else None
+        if ann is not None:  # the GT part's motion, camera frame -> object frame by the GT pose
+            t_gt = extrinsic_matrix(gt.coco.imgs[p["image_id"]])
+            axis_gt, origin_gt = (np.asarray(v, dtype=np.float64) for v in motion_cam(ann["motion"]))
+            axis_w = t_gt[:3, :3] @ axis_gt
+            origin_w = t_gt[:3, :3] @ origin_gt + t_gt[:3, 3]
+            motion_type = ann["motion"]["type"]
         if variant.endswith("snap"):
             axis_w = snap_to_object_axis(axis_w)
-        if variant.startswith("gt_pose"):
+        if variant.startswith("gt_pose") or variant == "oracle_gt_pose":
             pose = extrinsic_matrix(gt.coco.imgs[p["image_id"]])
         elif variant.startswith("rotation"):
             pose = t_pred.copy()
@@ -56,7 +82,10 @@ def readout(preds: list[dict[str, Any]], gt, variant: str) -> list[dict[str, Any
         axis_c = inv @ axis_w
         origin_c = inv @ (origin_w - pose[:3, 3])
         motion = dict(
-            p["motion"], axis=(axis_c / max(np.linalg.norm(axis_c), 1e-12)).tolist(), origin=origin_c.tolist()
+            p["motion"],
+            type=motion_type,
+            axis=(axis_c / max(np.linalg.norm(axis_c), 1e-12)).tolist(),
+            origin=origin_c.tolist(),
         )
         out.append(dict(p, motion=motion, extrinsic=col_major(pose)))
     return out
@@ -135,7 +164,8 @@ def main() -> int:
         preds = transfer.split_predictions(run, args.eval_data, args.device, 0)[0]  # kept beside the run
         if not preds or preds[0].get("extrinsic") is None:
             raise SystemExit(f"error: {run}: predictions carry no extrinsic (an OpdRcnn-O run is needed)")
-        read = {v: readout(preds, gt, v) for v in VARIANTS}  # each variant's predictions, once
+        matched = matched_annotations(preds, gt, config)
+        read = {v: readout(preds, gt, v, matched) for v in VARIANTS}  # each variant's predictions, once
         base = {v: mostfreq(read[v], gt, stats) for v in POSES}  # MostFreq on the same detections and pose
         rows = {f"model/{v}": evaluate_predictions(gt, read[v], config) for v in VARIANTS}
         rows |= {f"MostFreq/{v}": evaluate_predictions(gt, base[v], config) for v in POSES}
@@ -170,6 +200,8 @@ ROW_TEXT = {
     "rotation_snap": "both",
     "gt_pose": "the GT pose (diagnostic)",
     "gt_pose_snap": "the GT pose, the axis snapped (diagnostic)",
+    "oracle": "oracle: the GT part's motion, mapped by the predicted pose (what any motion head can reach)",
+    "oracle_gt_pose": "oracle: the GT part's motion and the GT pose (every matched detection right)",
 }
 
 

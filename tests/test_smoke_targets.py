@@ -459,10 +459,14 @@ def test_recipe_trial_script(tmp_path):
     assert p.returncode == 0, p.output
     (rows,) = json.loads(out.read_text())["runs"].values()
     variants = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
+    variants += ("oracle", "oracle_gt_pose")
     assert set(rows) == {f"model/{v}" for v in variants} | {
         f"MostFreq/{v}" for v in ("as_written", "rotation", "gt_pose")
     }
     assert len({r["PDet"] for r in rows.values()}) == 1  # the same detections in every row
+    # the oracle with the GT pose: every matched detection has the right type, axis and origin
+    oracle = rows["model/oracle_gt_pose"]
+    assert oracle["PDet+MA"] == oracle["PDet+MAO"] == oracle["PDet"], oracle  # (a tiny run may find none: below)
     assert "| OpdRcnn-O | the GT pose (diagnostic) |" in out.with_suffix(".md").read_text()
     # per test object: every (object, category) with GT parts, the same matches in every row, shares in 0..100
     (objects,) = json.loads(out.read_text())["by_object"].values()
@@ -484,6 +488,38 @@ def test_recipe_trial_script(tmp_path):
     perfect = motion_readout.by_object(gt, gt_detections(gt), EvalConfig(coco_metrics=False))
     assert perfect and all(c["matched"] == c["gt"] > 0 and c["type_axis_ok"] == 100.0 for c in perfect.values())
     assert all(key.startswith("301/") for key in perfect), perfect  # grouped by the test object's model id
+    # each GT part as a detection is matched to its own annotation; the oracle then gives it that part's motion
+    # (its type too), mapped to the camera by the detection's pose (`oracle`) or by the GT pose
+    dets = gt_detections(gt)
+    matched = motion_readout.matched_annotations(dets, gt, EvalConfig(coco_metrics=False))
+    assert sorted(matched) == list(range(len(dets))) and sorted(a["id"] for a in matched.values()) == sorted(
+        a["id"] for a in test["annotations"]
+    )
+    import numpy as np
+
+    from opdsynth.dataset.reader import extrinsic_matrix, motion_cam
+    from opdsynth.dataset.records import col_major
+
+    roll = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # the pose turned 90 degrees in roll
+    turned = []
+    for d in dets:
+        pose = extrinsic_matrix(gt.coco.imgs[d["image_id"]])
+        pose[:3, :3] = pose[:3, :3] @ roll
+        flipped = "translation" if d["motion"]["type"] == "rotation" else "rotation"
+        turned.append(dict(d, extrinsic=col_major(pose), motion=dict(d["motion"], type=flipped, axis=[1.0, 0, 0])))
+    for variant in ("oracle", "oracle_gt_pose"):
+        read = motion_readout.readout(turned, gt, variant, matched)
+        for i, r in enumerate(read):
+            axis_gt = np.asarray(motion_cam(matched[i]["motion"])[0])
+            expected = roll.T @ axis_gt if variant == "oracle" else axis_gt
+            assert r["motion"]["type"] == matched[i]["motion"]["type"]
+            assert np.allclose(r["motion"]["axis"], expected / np.linalg.norm(expected), atol=1e-6), (variant, i)
+        shares = [
+            c["type_axis_ok"] for c in motion_readout.by_object(gt, read, EvalConfig(coco_metrics=False)).values()
+        ]
+        assert (min(shares) < 100.0) if variant == "oracle" else shares == [100.0] * len(shares), (variant, shares)
+    with pytest.raises(ValueError, match="matched annotations"):
+        motion_readout.readout(turned, gt, "oracle")
     assert (run_dir / "predictions_data.json").is_file()  # kept: a second readout predicts nothing
     # detection_readout.py on the same run: every detection scoring >= 0 has one kind, recall by size
     out = tmp_path / "detections.json"

@@ -57,6 +57,8 @@ class _Matches:
     origin_err: np.ndarray  # diagonal fractions, NaN when unmatched
     gt_rotation: np.ndarray  # bool, matched GT is revolute
     num_gt: dict[int, int]
+    det_index: np.ndarray  # the row's detection: its index in `predictions`
+    gt_ann_id: np.ndarray  # the matched GT annotation's id, -1 when unmatched
 
 
 def match_predictions(
@@ -68,32 +70,34 @@ def match_predictions(
 ) -> _Matches:
     rows: dict[str, list] = defaultdict(list)
     num_gt: dict[int, int] = defaultdict(int)
-    dets_by_image: dict[int, list[dict[str, Any]]] = defaultdict(list)
-    for p in predictions:
-        dets_by_image[p["image_id"]].append(p)
+    dets_by_image: dict[int, list[tuple[int, dict[str, Any]]]] = defaultdict(list)
+    for index, p in enumerate(predictions):
+        dets_by_image[p["image_id"]].append((index, p))
     for image_id in gt.image_ids:
         info = gt.coco.imgs[image_id]
         h, w = int(info["height"]), int(info["width"])
         anns = gt.annotations(image_id)
-        groups = sorted({gt_group(a) for a in anns} | {det_group(d) for d in dets_by_image[image_id]})
+        groups = sorted({gt_group(a) for a in anns} | {det_group(d) for _, d in dets_by_image[image_id]})
         for g in groups:
             g_anns = [a for a in anns if gt_group(a) == g]
             num_gt[g] += len(g_anns)
-            dets = [d for d in dets_by_image[image_id] if det_group(d) == g]
-            order = np.argsort([-d["score"] for d in dets], kind="mergesort")[: config.max_detections]
+            dets = [(i, d) for i, d in dets_by_image[image_id] if det_group(d) == g]
+            order = np.argsort([-d["score"] for _, d in dets], kind="mergesort")[: config.max_detections]
             dets = [dets[i] for i in order]
             if not dets:
                 continue
             if g_anns:
                 ious = mask_utils.iou(
-                    [segmentation_rle(d["segmentation"], h, w) for d in dets],
+                    [segmentation_rle(d["segmentation"], h, w) for _, d in dets],
                     [segmentation_rle(a["segmentation"], h, w) for a in g_anns],
                     [0] * len(g_anns),
                 )
             else:
                 ious = np.zeros((len(dets), 0))
             match = greedy_match(np.asarray(ious).reshape(len(dets), len(g_anns)), config.iou_threshold)
-            for d, m in zip(dets, match, strict=True):
+            for (index, d), m in zip(dets, match, strict=True):
+                rows["det_index"].append(index)
+                rows["gt_ann_id"].append(int(g_anns[m]["id"]) if m >= 0 else -1)
                 rows["group"].append(g)
                 rows["score"].append(float(d["score"]))
                 rows["matched"].append(m >= 0)
@@ -131,6 +135,8 @@ def match_predictions(
         origin_err=origin_err,
         gt_rotation=matched & (gt_type == MOTION_TYPE_IDS["rotation"]),
         num_gt=dict(num_gt),
+        det_index=np.array(rows["det_index"], dtype=np.int64).reshape(n),
+        gt_ann_id=np.array(rows["gt_ann_id"], dtype=np.int64).reshape(n),
     )
 
 
