@@ -1,10 +1,11 @@
 """Where OpdRcnn-O's motion accuracy goes: one trained run's predictions read out with the predicted camera pose
 as written, its rotation block made a rotation (the nearest one, SVD), the object-frame axis snapped to the
 nearest object axis, and the GT pose (a diagnostic: what the motion head reaches if the pose were right).
-MostFreq is scored on the same detections with the same pose variants beside each. Two oracle rows bound what
-any motion head can reach on these detections: each matched detection given its GT part's motion, mapped to the
-camera by the predicted pose (`oracle`) or by the GT pose (`oracle_gt_pose`: every matched detection right).
-Not a test.
+MostFreq is scored on the same detections with the same pose variants beside each. Two oracle rows: each
+matched detection given its GT part's motion in the object frame, mapped to the camera by the predicted pose
+(`oracle`: what a motion head that is right in the object frame reaches with that pose; a model's own axis can
+score above it where its errors undo the pose's) or by the GT pose (`oracle_gt_pose`: every matched detection
+right, +MA = PDet: the bound of any motion on these detections). Not a test.
 
     python benchmarks/motion_readout.py out/transfer/runs/own out/transfer/runs/own_seed1 \
         --train-data out/transfer/data_own --eval-data out/transfer/data_real --out out/readout/own.json
@@ -26,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import transfer  # noqa: E402  (METRICS, say)
 
 VARIANTS = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
-VARIANTS += ("oracle", "oracle_gt_pose")  # bounds: what any motion head reaches on the same detections
+VARIANTS += ("oracle", "oracle_gt_pose")  # the GT part's motion on the same detections, by each pose
 OBJECT_VARIANTS = ("as_written", "gt_pose", "gt_pose_snap")  # the model's rows of the per-object table
 POSES = ("as_written", "rotation", "gt_pose")  # MostFreq's pose variants
 
@@ -179,18 +180,23 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1) + "\n")
     md = args.out.with_suffix(".md")
+    md.write_text(markdown(results))
+    transfer.say(f"wrote {args.out} and {md}")
+    return 0
+
+
+def markdown(results: dict[str, Any]) -> str:
+    """The readout's tables and the training split's motions, from its results JSON."""
     motions = "; ".join(
         f"{c}: " + ", ".join(f"{k} {n}" for k, n in counts.items())
         for c, counts in results["train_motions"].items()
     )
-    md.write_text(
+    return (
         readout_table(results)
         + "\n"
         + object_table(results)
         + f"\nThe training split's motions (annotations by type and object axis; MostFreq takes each mode): {motions}\n"
     )
-    transfer.say(f"wrote {args.out} and {md}")
-    return 0
 
 
 ROW_TEXT = {
@@ -200,7 +206,7 @@ ROW_TEXT = {
     "rotation_snap": "both",
     "gt_pose": "the GT pose (diagnostic)",
     "gt_pose_snap": "the GT pose, the axis snapped (diagnostic)",
-    "oracle": "oracle: the GT part's motion, mapped by the predicted pose (what any motion head can reach)",
+    "oracle": "oracle: the GT part's object-frame motion, mapped by the predicted pose",
     "oracle_gt_pose": "oracle: the GT part's motion and the GT pose (every matched detection right)",
 }
 
