@@ -73,6 +73,7 @@ class Settings:
     extrinsic_in_stage1: bool = _CPU.get("extrinsic_in_stage1", False)
     extrinsic_rotation: str = _CPU.get("extrinsic_rotation", "free")
     extrinsic_norm: str = _CPU.get("extrinsic_norm", "batch")
+    extrinsic_level: str = _CPU.get("extrinsic_level", "p2")
     optimizer: str = _CPU["optimizer"]
     stages: int = _CPU["stages"]
     steps: int = _CPU["steps"]
@@ -271,6 +272,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         extrinsic_in_stage1=s.extrinsic_in_stage1,
         extrinsic_rotation=s.extrinsic_rotation,
         extrinsic_norm=s.extrinsic_norm,
+        extrinsic_level=s.extrinsic_level,
         steps=s.steps,
         stages=s.stages,
         batch_size=s.batch_size,

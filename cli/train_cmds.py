@@ -87,6 +87,8 @@ TRAIN = (
         "(made a rotation from two regressed columns)", MODEL, choices=("free", "gram_schmidt")),
     Opt("extrinsic_norm", "OpdRcnn-O: the pose head's normalisation, batch (OPD's BatchNorm) or group (GroupNorm: "
         "each image's pose from that image alone)", MODEL, choices=("batch", "group")),
+    Opt("extrinsic_level", "OpdRcnn-O: the FPN level the pose head reads, p2 (OPD's: the finest, stride 4) to p5 "
+        "(stride 32)", MODEL, choices=("p2", "p3", "p4", "p5")),
     Opt("extrinsic_in_stage1", "OpdRcnn-O: train the extrinsic head in stage 1 (detection only) too", LOSSES),
     Opt("axis_loss", "signed: OPD's, to the GT axis; line: to the nearer of +axis and -axis (the metric is "
         "sign-agnostic)", LOSSES, choices=("signed", "line")),

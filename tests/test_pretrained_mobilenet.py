@@ -347,3 +347,42 @@ def test_group_norm_extrinsic_reads_each_image_alone_and_trains(data_dir, tmp_pa
     train(dataclasses.replace(config, extrinsic_norm="batch", steps=6, resume=tmp_path / "gn" / "checkpoint.pt"))
     ckpt = torch.load(tmp_path / "gn" / "checkpoint.pt", map_location="cpu", weights_only=True)
     assert ckpt["step"] == 6 and ckpt["model_config"]["extrinsic_norm"] == "group"
+
+
+def test_extrinsic_level_names_the_fpn_level_the_pose_head_reads(data_dir, tmp_path):
+    """`extrinsic_level`: OpdRcnn-O's pose head reads that FPN level (p2, OPD's, stride 4 ... p5, stride 32) in
+    inference and training; the model trains with it, records it, and a resume keeps it; refused for OpdRcnn-C."""
+    from opdsynth.learn.model.heads import ExtrinsicHead
+    from opdsynth.learn.model.opdrcnn import OpdRcnnConfig, build_opdrcnn
+    from opdsynth.learn.train import TrainConfig, train
+
+    seen = []
+    for level, stride in (("p2", 4), ("p5", 32)):
+        model = build_opdrcnn(OpdRcnnConfig(model="opdrcnn-o", input="rgb", backbone="resnet18", fpn_channels=16))
+        model.roi_heads.extrinsic_head = ExtrinsicHead(16, level=level)
+        model.roi_heads.extrinsic_head.register_forward_pre_hook(lambda m, a: seen.append(a[0].shape[-1]))
+        model.eval()
+        with torch.inference_mode():
+            (out,) = model([torch.rand(3, 128, 128) * 255])
+        assert out["extrinsic"].shape == (12,)
+        assert seen[-1] == 128 // stride, (level, seen)
+    with pytest.raises(ValueError, match="unknown extrinsic level 'p6'"):
+        ExtrinsicHead(16, level="p6")
+
+    config = TrainConfig(
+        data_dir=data_dir, out_dir=tmp_path / "p4", model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=4,
+        stages=2, select_max=1, num_workers=0, extrinsic_level="p4", **SMALL, optimizer="adamw", lr=1e-3,
+        warmup_steps=1,
+    )  # fmt: skip
+    train(config)
+    ckpt = torch.load(tmp_path / "p4" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["model_config"]["extrinsic_level"] == "p4"
+    rows = list(csv.DictReader((tmp_path / "p4" / "log.csv").open()))
+    assert all(float(r["loss_motion_extrinsic"]) > 0 for r in rows if r["stage"] == "2")
+    with pytest.raises(ValueError, match="unknown extrinsic_level 'p6'"):
+        train(dataclasses.replace(config, extrinsic_level="p6", out_dir=tmp_path / "bad"))
+    with pytest.raises(ValueError, match="extrinsic_level 'p4' is OpdRcnn-O's"):
+        train(dataclasses.replace(config, model="opdrcnn-c", out_dir=tmp_path / "c"))
+    train(dataclasses.replace(config, extrinsic_level="p2", steps=6, resume=tmp_path / "p4" / "checkpoint.pt"))
+    ckpt = torch.load(tmp_path / "p4" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["step"] == 6 and ckpt["model_config"]["extrinsic_level"] == "p4"

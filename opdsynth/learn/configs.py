@@ -35,6 +35,8 @@ class TrainConfig:
     extrinsic_rotation: str = "free"
     # OpdRcnn-O: the extrinsic head's normalisation, batch (OPD's BatchNorm) or group (GroupNorm, per image)
     extrinsic_norm: str = "batch"
+    # OpdRcnn-O: the FPN level the extrinsic head reads, p2 (OPD's, stride 4) to p5 (stride 32)
+    extrinsic_level: str = "p2"
     extrinsic_in_stage1: bool = False  # OpdRcnn-O: train the (image-level) extrinsic head in stage 1 too
     axis_loss: str = "signed"  # signed (OPD's smooth L1 to the GT axis) | line (to the nearer of +axis and -axis)
     state_head: bool = False

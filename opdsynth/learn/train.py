@@ -42,7 +42,7 @@ from opdsynth.learn.data import (
     compute_channel_stats,
     default_num_workers,
 )
-from opdsynth.learn.model.heads import EXTRINSIC_NORMS, EXTRINSIC_ROTATIONS
+from opdsynth.learn.model.heads import EXTRINSIC_LEVELS, EXTRINSIC_NORMS, EXTRINSIC_ROTATIONS
 from opdsynth.learn.model.opdrcnn import (
     MODELS,
     OpdRcnn,
@@ -66,7 +66,7 @@ RESUMED_LOSS_FIELDS = ("motion_weights", "extrinsic_weight", "extrinsic_beta", "
 RESUMED_MODEL_FIELDS = (
     "model", "input", "backbone", "pretrained", "trainable_layers", "representation_size",
     "box_batch_size_per_image", "mask_head_channels", "fpn_channels", "anchor_sizes", "state_head",
-    "extrinsic_rotation", "extrinsic_norm",
+    "extrinsic_rotation", "extrinsic_norm", "extrinsic_level",
 )  # fmt: skip
 DETECTION_LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 
@@ -152,6 +152,7 @@ def _check(config: TrainConfig) -> None:
     for field_name, valid, default in (
         ("extrinsic_rotation", EXTRINSIC_ROTATIONS, "free"),
         ("extrinsic_norm", EXTRINSIC_NORMS, "batch"),
+        ("extrinsic_level", tuple(EXTRINSIC_LEVELS), "p2"),
     ):
         value = getattr(config, field_name)
         if value not in valid:
@@ -296,6 +297,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         extrinsic_beta=config.extrinsic_beta,
         extrinsic_rotation=config.extrinsic_rotation,
         extrinsic_norm=config.extrinsic_norm,
+        extrinsic_level=config.extrinsic_level,
         axis_loss=config.axis_loss,
         state_head=config.state_head,
         frozen_bn=pretrained,

@@ -26,6 +26,8 @@ EXTRINSIC_ROTATIONS = ("free", "gram_schmidt")
 # the extrinsic head's normalisation: batch (OPD's BatchNorm: at a batch of 2 each image's pose depends on its
 # batch partner in training and on running statistics at test) | group (GroupNorm: per image, the same in both)
 EXTRINSIC_NORMS = ("batch", "group")
+# the FPN level the extrinsic head reads: p2 (OPD's: the finest, stride 4) to p5 (stride 32); the FPN's keys
+EXTRINSIC_LEVELS = {"p2": "0", "p3": "1", "p4": "2", "p5": "3"}
 
 
 class MLP(nn.Sequential):
@@ -77,15 +79,21 @@ class ExtrinsicHead(nn.Module):
     regressed columns (the third regressed column is unused): the loss and the mapping of motion to the camera
     then see a rotation, never a skewed or scaled block. With `norm="group"` each BatchNorm is a GroupNorm of 32
     groups (same parameter names and shapes, no running statistics): an image's pose then depends on that image
-    alone, in training as at test."""
+    alone, in training as at test. `level` names the FPN level it reads (`feature_key`: p2, OPD's, to p5; the same
+    layers at every level, the adaptive pool making up for the smaller map)."""
 
-    def __init__(self, in_channels: int = 256, rotation: str = "free", norm: str = "batch") -> None:
+    def __init__(
+        self, in_channels: int = 256, rotation: str = "free", norm: str = "batch", level: str = "p2"
+    ) -> None:
         super().__init__()
         if rotation not in EXTRINSIC_ROTATIONS:
             raise ValueError(f"unknown extrinsic rotation {rotation!r}; valid: {', '.join(EXTRINSIC_ROTATIONS)}")
         if norm not in EXTRINSIC_NORMS:
             raise ValueError(f"unknown extrinsic norm {norm!r}; valid: {', '.join(EXTRINSIC_NORMS)}")
+        if level not in EXTRINSIC_LEVELS:
+            raise ValueError(f"unknown extrinsic level {level!r}; valid: {', '.join(EXTRINSIC_LEVELS)}")
         self.rotation = rotation
+        self.feature_key = EXTRINSIC_LEVELS[level]
         self.features = nn.Sequential(
             *_conv_bn_relu(in_channels, 256, 3, 2, norm),
             nn.MaxPool2d(2, 2, ceil_mode=True),
@@ -204,7 +212,7 @@ class MotionRoIHeads(RoIHeads):
         if self.motion_frame == "world":  # world-frame targets need the GT extrinsic
             valid = valid & torch.stack([torch.isfinite(t["extrinsic"]).all() for t in targets])
         if self.extrinsic_head is not None:
-            pred = self.extrinsic_head(features["0"])
+            pred = self.extrinsic_head(features[self.extrinsic_head.feature_key])
             gt = torch.stack([t["extrinsic"] for t in targets]).to(pred.dtype)
             losses.update(extrinsic_loss(pred, gt, valid, self.extrinsic_weight, self.extrinsic_beta))
 
@@ -264,7 +272,11 @@ class MotionRoIHeads(RoIHeads):
             if self.motion_head.state_layer is not None:
                 out["state_logits"] = ref.new_zeros(0, 2)
         per_image = motion_inference(out, counts)
-        extrinsics = self.extrinsic_head(features["0"]) if self.extrinsic_head is not None else None
+        extrinsics = (
+            self.extrinsic_head(features[self.extrinsic_head.feature_key])
+            if self.extrinsic_head is not None
+            else None
+        )
         for i, (r, m) in enumerate(zip(result, per_image, strict=True)):
             if extrinsics is not None:
                 r["extrinsic"] = extrinsics[i]

@@ -63,6 +63,7 @@ class OpdRcnnConfig:
     extrinsic_beta: float = 1.0  # smooth L1 beta of the extrinsic loss (OPD's 1)
     extrinsic_rotation: str = "free"  # free (OPD's 9 regressed numbers) | gram_schmidt: heads.EXTRINSIC_ROTATIONS
     extrinsic_norm: str = "batch"  # the extrinsic head's BatchNorm (OPD's) | group: heads.EXTRINSIC_NORMS
+    extrinsic_level: str = "p2"  # the FPN level the extrinsic head reads (OPD's p2): heads.EXTRINSIC_LEVELS
     axis_loss: str = "signed"  # signed (OPD's) | line (sign-agnostic, as the metric): losses.AXIS_LOSSES
     state_head: bool = False
     state_weight: float = 1.0
@@ -232,7 +233,9 @@ class OpdRcnn(MaskRCNN):
             mask_head=old.mask_head,
             mask_predictor=old.mask_predictor,
             motion_head=MotionHead(rep, state=config.state_head),
-            extrinsic_head=ExtrinsicHead(backbone.out_channels, config.extrinsic_rotation, config.extrinsic_norm)
+            extrinsic_head=ExtrinsicHead(
+                backbone.out_channels, config.extrinsic_rotation, config.extrinsic_norm, config.extrinsic_level
+            )
             if world
             else None,
             motion_frame="world" if world else "camera",
