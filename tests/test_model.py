@@ -129,6 +129,7 @@ def test_opdrcnn_o_maps_world_predictions_back_to_the_camera(data_dir):
         def __init__(self, fn):
             super().__init__()
             self.fn, self.state_layer = fn, None
+            self.feature_key = "0"  # as an extrinsic head: the FPN level it reads (p2)
 
         def forward(self, x):
             return self.fn(x)
