@@ -265,10 +265,40 @@ def test_extrinsic_in_stage1_trains_the_extrinsic_head_with_detection(data_dir, 
     assert all(e > 0 for e in extr)
 
 
+def _pose_option_trains_and_resumes(data_dir, out_dir, field, value, default, unknown, **resume_changes):
+    """A tiny OpdRcnn-O training with one pose-head option: recorded in the checkpoint, the pose loss trained in
+    stage 2, an unknown value and OpdRcnn-C refused, and a resume that leaves the option at its default (with
+    `resume_changes`) keeps the checkpoint's. Returns the first and the resumed checkpoints."""
+    from opdsynth.learn.train import TrainConfig, train
+
+    config = TrainConfig(
+        data_dir=data_dir, out_dir=out_dir, model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=4, stages=2,
+        select_max=1, num_workers=0, **{field: value}, **SMALL, optimizer="adamw", lr=1e-3, warmup_steps=1,
+    )  # fmt: skip
+    train(config)
+    first = torch.load(out_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert first["model_config"][field] == value
+    rows = list(csv.DictReader((out_dir / "log.csv").open()))
+    assert all(float(r["loss_motion_extrinsic"]) > 0 for r in rows if r["stage"] == "2")
+    with pytest.raises(ValueError, match=f"unknown {field} '{unknown}'"):
+        train(dataclasses.replace(config, **{field: unknown}, out_dir=out_dir.parent / "bad"))
+    with pytest.raises(
+        ValueError, match=f"{field} '{value}' is OpdRcnn-O's .* model 'opdrcnn-c' has no extrinsic head"
+    ):
+        train(dataclasses.replace(config, model="opdrcnn-c", out_dir=out_dir.parent / "c"))
+    train(
+        dataclasses.replace(
+            config, **{field: default}, steps=6, resume=out_dir / "checkpoint.pt", **resume_changes
+        )
+    )
+    resumed = torch.load(out_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert resumed["step"] == 6 and resumed["model_config"][field] == value
+    return first, resumed
+
+
 def test_gram_schmidt_extrinsic_is_a_rotation_and_trains(data_dir, tmp_path):
     from opdsynth.learn.model.frames import matrix_from_vector12
     from opdsynth.learn.model.heads import ExtrinsicHead
-    from opdsynth.learn.train import TrainConfig, train
 
     torch.manual_seed(0)
     head = ExtrinsicHead(16, "gram_schmidt")
@@ -284,33 +314,17 @@ def test_gram_schmidt_extrinsic_is_a_rotation_and_trains(data_dir, tmp_path):
     with pytest.raises(ValueError, match="unknown extrinsic rotation 'svd'"):
         ExtrinsicHead(16, "svd")
 
-    config = TrainConfig(
-        data_dir=data_dir, out_dir=tmp_path / "gs", model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=4,
-        stages=2, select_max=1, num_workers=0, extrinsic_rotation="gram_schmidt", **SMALL, optimizer="adamw",
-        lr=1e-3, warmup_steps=1,
-    )  # fmt: skip
-    train(config)
-    ckpt = torch.load(tmp_path / "gs" / "checkpoint.pt", map_location="cpu", weights_only=True)
-    assert ckpt["model_config"]["extrinsic_rotation"] == "gram_schmidt"
-    rows = list(csv.DictReader((tmp_path / "gs" / "log.csv").open()))
-    assert all(float(r["loss_motion_extrinsic"]) > 0 for r in rows if r["stage"] == "2")
-    with pytest.raises(ValueError, match="model 'opdrcnn-c' has no extrinsic head"):
-        train(dataclasses.replace(config, model="opdrcnn-c", out_dir=tmp_path / "c"))
     # a resumed run: the checkpoint's model (its rotation), this command's losses and schedule
-    more = dataclasses.replace(
-        config, steps=6, extrinsic_beta=0.05, extrinsic_rotation="free", resume=tmp_path / "gs" / "checkpoint.pt"
+    _, resumed = _pose_option_trains_and_resumes(
+        data_dir, tmp_path / "gs", "extrinsic_rotation", "gram_schmidt", "free", "svd", extrinsic_beta=0.05
     )
-    train(more)
-    ckpt = torch.load(tmp_path / "gs" / "checkpoint.pt", map_location="cpu", weights_only=True)
-    assert ckpt["step"] == 6 and ckpt["model_config"]["extrinsic_beta"] == 0.05
-    assert ckpt["model_config"]["extrinsic_rotation"] == "gram_schmidt"
+    assert resumed["model_config"]["extrinsic_beta"] == 0.05
 
 
 def test_group_norm_extrinsic_reads_each_image_alone_and_trains(data_dir, tmp_path):
     """`extrinsic_norm="group"`: in training, an image's pose does not depend on the other image of its batch
     (with OPD's BatchNorm it does); the model trains with it, records it, and a resume keeps it."""
     from opdsynth.learn.model.heads import ExtrinsicHead
-    from opdsynth.learn.train import TrainConfig, train
 
     torch.manual_seed(0)
     x, y, z = (torch.randn(1, 16, 32, 32) for _ in range(3))
@@ -328,25 +342,12 @@ def test_group_norm_extrinsic_reads_each_image_alone_and_trains(data_dir, tmp_pa
     with pytest.raises(ValueError, match="unknown extrinsic norm 'layer'"):
         ExtrinsicHead(16, norm="layer")
 
-    config = TrainConfig(
-        data_dir=data_dir, out_dir=tmp_path / "gn", model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=4,
-        stages=2, select_max=1, num_workers=0, extrinsic_norm="group", **SMALL, optimizer="adamw", lr=1e-3,
-        warmup_steps=1,
-    )  # fmt: skip
-    train(config)
-    ckpt = torch.load(tmp_path / "gn" / "checkpoint.pt", map_location="cpu", weights_only=True)
-    assert ckpt["model_config"]["extrinsic_norm"] == "group"
-    assert not any(k.startswith("roi_heads.extrinsic_head") and "running" in k for k in ckpt["model"])
-    rows = list(csv.DictReader((tmp_path / "gn" / "log.csv").open()))
-    assert all(float(r["loss_motion_extrinsic"]) > 0 for r in rows if r["stage"] == "2")
-    with pytest.raises(ValueError, match="unknown extrinsic_norm 'layer'"):
-        train(dataclasses.replace(config, extrinsic_norm="layer", out_dir=tmp_path / "bad"))
-    with pytest.raises(ValueError, match="model 'opdrcnn-c' has no extrinsic head"):
-        train(dataclasses.replace(config, model="opdrcnn-c", out_dir=tmp_path / "c"))
     # a resume that leaves the option at its default takes the checkpoint's GroupNorm head
-    train(dataclasses.replace(config, extrinsic_norm="batch", steps=6, resume=tmp_path / "gn" / "checkpoint.pt"))
-    ckpt = torch.load(tmp_path / "gn" / "checkpoint.pt", map_location="cpu", weights_only=True)
-    assert ckpt["step"] == 6 and ckpt["model_config"]["extrinsic_norm"] == "group"
+    first, resumed = _pose_option_trains_and_resumes(
+        data_dir, tmp_path / "gn", "extrinsic_norm", "group", "batch", "layer"
+    )
+    for ckpt in (first, resumed):
+        assert not any(k.startswith("roi_heads.extrinsic_head") and "running" in k for k in ckpt["model"])
 
 
 def test_extrinsic_level_names_the_fpn_level_the_pose_head_reads(data_dir, tmp_path):
@@ -354,7 +355,6 @@ def test_extrinsic_level_names_the_fpn_level_the_pose_head_reads(data_dir, tmp_p
     inference and training; the model trains with it, records it, and a resume keeps it; refused for OpdRcnn-C."""
     from opdsynth.learn.model.heads import ExtrinsicHead
     from opdsynth.learn.model.opdrcnn import OpdRcnnConfig, build_opdrcnn
-    from opdsynth.learn.train import TrainConfig, train
 
     seen = []
     for level, stride in (("p2", 4), ("p5", 32)):
@@ -369,20 +369,4 @@ def test_extrinsic_level_names_the_fpn_level_the_pose_head_reads(data_dir, tmp_p
     with pytest.raises(ValueError, match="unknown extrinsic level 'p6'"):
         ExtrinsicHead(16, level="p6")
 
-    config = TrainConfig(
-        data_dir=data_dir, out_dir=tmp_path / "p4", model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=4,
-        stages=2, select_max=1, num_workers=0, extrinsic_level="p4", **SMALL, optimizer="adamw", lr=1e-3,
-        warmup_steps=1,
-    )  # fmt: skip
-    train(config)
-    ckpt = torch.load(tmp_path / "p4" / "checkpoint.pt", map_location="cpu", weights_only=True)
-    assert ckpt["model_config"]["extrinsic_level"] == "p4"
-    rows = list(csv.DictReader((tmp_path / "p4" / "log.csv").open()))
-    assert all(float(r["loss_motion_extrinsic"]) > 0 for r in rows if r["stage"] == "2")
-    with pytest.raises(ValueError, match="unknown extrinsic_level 'p6'"):
-        train(dataclasses.replace(config, extrinsic_level="p6", out_dir=tmp_path / "bad"))
-    with pytest.raises(ValueError, match="extrinsic_level 'p4' is OpdRcnn-O's"):
-        train(dataclasses.replace(config, model="opdrcnn-c", out_dir=tmp_path / "c"))
-    train(dataclasses.replace(config, extrinsic_level="p2", steps=6, resume=tmp_path / "p4" / "checkpoint.pt"))
-    ckpt = torch.load(tmp_path / "p4" / "checkpoint.pt", map_location="cpu", weights_only=True)
-    assert ckpt["step"] == 6 and ckpt["model_config"]["extrinsic_level"] == "p4"
+    _pose_option_trains_and_resumes(data_dir, tmp_path / "p4", "extrinsic_level", "p4", "p2", "p6")
