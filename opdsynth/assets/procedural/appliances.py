@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from opdsynth.assets.procedural.components import (
     GAP_M,
+    SHELL,
     Cell,
     Names,
     button,
     carcass,
+    choice,
     hinged_door,
     knob,
     panel,
@@ -19,12 +19,6 @@ from opdsynth.assets.procedural.components import (
 from opdsynth.assets.procedural.looks import appliance_look
 from opdsynth.assets.procedural.mesh import box, cylinder
 from opdsynth.assets.procedural.spec import ObjectBuilder
-
-SHELL = {"side": "frame", "top": "frame", "bottom": "frame", "back": "frame"}
-
-
-def _choice(rng: np.random.Generator, options: list):
-    return options[int(rng.integers(len(options)))]
 
 
 def refrigerator(b: ObjectBuilder) -> None:
@@ -36,11 +30,11 @@ def refrigerator(b: ObjectBuilder) -> None:
     t, kick = 0.03, float(rng.uniform(0.04, 0.08))
     front = carcass(b, w, h - kick, d, t, kick, look.body, SHELL)
     panel(b, b.body, "frame", (-w / 2 + 0.02, 0, -d / 2), (w / 2 - 0.02, kick, d / 2 - 0.02), look.dark)
-    layout = _choice(rng, ["single", "top_freezer", "top_freezer", "bottom_freezer", "side_by_side"])
-    hinge = _choice(rng, ["left", "right"])
+    layout = choice(rng, ["single", "top_freezer", "top_freezer", "bottom_freezer", "side_by_side"])
+    hinge = choice(rng, ["left", "right"])
     td = float(rng.uniform(0.05, 0.07))
     g = GAP_M
-    names = Names(_choice(rng, ["door", "rotation_door"]), "door", _choice(rng, ["door_frame", "door"]))
+    names = Names(choice(rng, ["door", "rotation_door"]), "door", choice(rng, ["door_frame", "door"]))
     zf, zb = front.z_front, front.z_back
     # compartments (interior cells) and the doors that cover them (overlay cells, outer extents)
     if layout == "single":
@@ -75,7 +69,7 @@ def refrigerator(b: ObjectBuilder) -> None:
             (upper_cell, hinge, upper_cell.y0 + 0.04 + half[0]),
             (lower_cell, hinge, lower_cell.y1 - 0.04 - half[1]),
         ]
-    style = _choice(rng, ["bar", "round", "pull"])
+    style = choice(rng, ["bar", "round", "pull"])
     door_links = [
         hinged_door(b, cell, look, names, side, td, style, (1.5, 2.1), overlay=True, handle_y=hy)
         for cell, side, hy in doors
@@ -136,8 +130,8 @@ def microwave(b: ObjectBuilder) -> None:
         look.dark if rng.random() < 0.5 else look.body,
     )
     cavity = Cell(front.x0, x_div - t, front.y0, front.y1, zf, zb)
-    names = Names(_choice(rng, ["door", "rotation_door"]), "door", _choice(rng, ["door_frame", "door"]))
-    style = _choice(rng, ["bar", "pull", None])
+    names = Names(choice(rng, ["door", "rotation_door"]), "door", choice(rng, ["door_frame", "door"]))
+    style = choice(rng, ["bar", "pull", None])
     hinged_door(b, cavity, look, names, "left", 0.03, style, (1.4, 1.9), window=True)
     # control panel: a display, then knobs or buttons below it
     pcx = (x_div - t + front.x1) / 2
@@ -190,7 +184,7 @@ def washing_machine(b: ObjectBuilder) -> None:
     td = float(rng.uniform(0.04, 0.06))
     travel = float(rng.uniform(1.2, 1.5708))
     lower, upper = b.limits(travel)
-    names = Names(_choice(rng, ["door", "rotation_door"]), "door", "door_frame")
+    names = Names(choice(rng, ["door", "rotation_door"]), "door", "door_frame")
     door = b.link("hinge", names.sem_label, names.joint_name, (0, -1, 0), (cx - r, cy, z0), lower, upper, "door")
     b.part(door, names.surface, [cylinder((cx, cy, z0 + td / 2), r, td, 2, look.front, segments=32)])
     b.part(door, "glass", [cylinder((cx, cy, z0 + td + 0.002), 0.68 * r, 0.004, 2, look.glass, segments=32)])

@@ -20,6 +20,12 @@ from opdsynth.assets.procedural.mesh import Material, Prim, box, cylinder
 from opdsynth.assets.procedural.spec import LinkSpec, ObjectBuilder
 
 GAP_M = 0.003  # clearance between a moving part and the panels around it
+SHELL = {"side": "frame", "top": "frame", "bottom": "frame", "back": "frame"}  # a carcass's panels' names
+
+
+def choice(rng: np.random.Generator, options: list):
+    """One of `options`, by one `rng.integers` draw (every builder draws its choices this way)."""
+    return options[int(rng.integers(len(options)))]
 
 
 @dataclass(frozen=True)

@@ -4,14 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from opdsynth.assets.procedural.components import Cell, Names, drawer, panel, pick_handle_style, wheel
+from opdsynth.assets.procedural.components import Cell, Names, choice, drawer, panel, pick_handle_style, wheel
 from opdsynth.assets.procedural.looks import Look, furniture_look, plastic_look
 from opdsynth.assets.procedural.mesh import box, cylinder
 from opdsynth.assets.procedural.spec import LinkSpec, ObjectBuilder
-
-
-def _choice(rng: np.random.Generator, options: list):
-    return options[int(rng.integers(len(options)))]
 
 
 def _walls(
@@ -92,7 +88,7 @@ def _bail(b: ObjectBuilder, pivot, along: int, width: float, drop: float, axis, 
 def box_object(b: ObjectBuilder) -> None:
     """An open box with a top lid hinged at the back; sometimes a drawer below; side handles."""
     rng = b.rng
-    b.body.sem_label, b.body.name = "box_body", _choice(rng, ["box_body", "frame"])
+    b.body.sem_label, b.body.name = "box_body", choice(rng, ["box_body", "frame"])
     look = furniture_look(b) if rng.random() < 0.5 else plastic_look(b)
     has_drawer = rng.random() < 0.3
     w, d = float(rng.uniform(0.3, 0.8)), float(rng.uniform(0.25, 0.6))
@@ -107,10 +103,10 @@ def box_object(b: ObjectBuilder) -> None:
     if ys is not None:
         panel(b, b.body, "shelf", (-w / 2 + t, ys, -d / 2 + t), (w / 2 - t, ys + t, d / 2), look.inner)
         cell = Cell(-w / 2 + t, w / 2 - t, t, ys, d / 2, -d / 2 + t)
-        drawer(b, cell, look, Names("drawer", "drawer", "drawer_front"), _choice(rng, ["knob", "pull", "bar"]))
+        drawer(b, cell, look, Names("drawer", "drawer", "drawer_front"), choice(rng, ["knob", "pull", "bar"]))
     skirt = float(rng.uniform(0.02, 0.25 * h)) if rng.random() < 0.4 else 0.0
     # three spellings the relabeller must resolve: by joint name, by semantics label, by part name
-    lid_names = _choice(
+    lid_names = choice(
         rng,
         [
             Names("rotation_lid", "countertop", "countertop"),
@@ -136,7 +132,7 @@ def trash_can(b: ObjectBuilder) -> None:
     has_drawer = (not round_) and rng.random() < 0.35
     h = float(rng.uniform(0.4, 0.75))
     t = 0.01
-    lid_names = _choice(
+    lid_names = choice(
         rng,
         [
             Names("lid", "cover_lid", "cover"),
@@ -195,7 +191,7 @@ def suitcase(b: ObjectBuilder) -> None:
     names = {"side": "shell", "back": "shell", "front": "shell"}
     panel(b, b.body, "shell", (-w / 2, 0, -d / 2), (w / 2, t, d / 2), look.body)
     _walls(b, w, d, t, ys, t, look.body, names)
-    lid_names = _choice(
+    lid_names = choice(
         rng,
         [
             Names("rotation_lid", "lid", "shell"),

@@ -9,6 +9,7 @@ from opdsynth.assets.procedural.components import (
     Cell,
     Names,
     carcass,
+    choice,
     drawer,
     hinged_door,
     panel,
@@ -22,21 +23,17 @@ from opdsynth.assets.procedural.looks import Look, furniture_look
 from opdsynth.assets.procedural.spec import ObjectBuilder
 
 
-def _choice(rng: np.random.Generator, options: list):
-    return options[int(rng.integers(len(options)))]
-
-
 def _door_names(rng: np.random.Generator) -> Names:
     # 'rotation_door' is not in StorageFurniture's table: the relabeller must use the joint name
     return Names(
-        _choice(rng, ["rotation_door", "rotation_door", "door"]),
-        _choice(rng, ["cabinet_door", "door"]),
+        choice(rng, ["rotation_door", "rotation_door", "door"]),
+        choice(rng, ["cabinet_door", "door"]),
         "cabinet_door_surface",
     )
 
 
 def _drawer_names(rng: np.random.Generator) -> Names:
-    return Names("drawer", _choice(rng, ["drawer", "drawer_box"]), "drawer_front")
+    return Names("drawer", choice(rng, ["drawer", "drawer_box"]), "drawer_front")
 
 
 def _casters(b: ObjectBuilder, look: Look, x0: float, x1: float, z0: float, z1: float, r: float) -> None:
@@ -74,11 +71,11 @@ def _base(b: ObjectBuilder, look: Look, w: float, d: float, casters: bool) -> fl
 def storage_furniture(b: ObjectBuilder) -> None:
     """Cabinet with 1-4 drawers and 0-4 doors (hinged left/right, sliding pairs or drop-down)."""
     rng = b.rng
-    b.body.sem_label, b.body.name = "furniture_body", _choice(rng, ["cabinet_frame", "shelf", "frame"])
+    b.body.sem_label, b.body.name = "furniture_body", choice(rng, ["cabinet_frame", "shelf", "frame"])
     look = furniture_look(b)
     n_drawers = int(rng.integers(1, 5))
     n_doors = int(rng.integers(0, 5))
-    style = _choice(rng, ["hinged", "hinged", "hinged", "sliding", "dropdown"])
+    style = choice(rng, ["hinged", "hinged", "hinged", "sliding", "dropdown"])
     cols = 2 if n_drawers in (2, 4) and rng.random() < 0.5 else 1
     rows: list[tuple[str, int]] = [("drawer", cols)] * (n_drawers // cols)
     door_rows: list[tuple[str, int]] = []
@@ -110,7 +107,7 @@ def storage_furniture(b: ObjectBuilder) -> None:
     casters = casters or no_door_cavity  # every cabinet gets a distractor: casters or a tray
     y0 = _base(b, look, w, d, casters)
     h = sum(row_h) + t * (len(rows) + 1)
-    top_name = _choice(rng, ["top_panel", "countertop"])
+    top_name = choice(rng, ["top_panel", "countertop"])
     front = carcass(b, w, h, d, t, y0, look.body, {"top": top_name})
     if rng.random() < 0.35:  # an overhanging top board
         o = float(rng.uniform(0.005, 0.03))
@@ -157,14 +154,14 @@ def storage_furniture(b: ObjectBuilder) -> None:
                 b,
                 row,
                 look,
-                Names("translation_door", _choice(rng, ["door", "cabinet_door"]), "cabinet_door_surface"),
+                Names("translation_door", choice(rng, ["door", "cabinet_door"]), "cabinet_door_surface"),
             )
             continue
         if kind == "dropdown":
             hinged_door(b, row, look, _door_names(rng), "bottom", 0.018, handle_style, (1.35, 1.5708))
         else:
             xs = split(row.x0, row.x1, [1.0] * n, 0.0)
-            sides = ["left", "right"] if n == 2 else [_choice(rng, ["left", "right"])]
+            sides = ["left", "right"] if n == 2 else [choice(rng, ["left", "right"])]
             for (cx0, cx1), side in zip(xs, sides, strict=True):
                 cell = Cell(cx0, cx1, ry0, ry1, row.z_front, row.z_back)
                 hinged_door(b, cell, look, _door_names(rng), side, 0.018, handle_style, window=rng.random() < 0.15)
@@ -210,7 +207,7 @@ def table(b: ObjectBuilder) -> None:
             wheel(b, (x + lw / 2, r, z + lw / 2), r, 0.02, 0, look)
     ah = float(rng.uniform(0.09, 0.15))
     ya0 = y_top - ah
-    names = Names("drawer", _choice(rng, ["drawer_box", "drawer", "drawer_box"]), "drawer_front")
+    names = Names("drawer", choice(rng, ["drawer_box", "drawer", "drawer_box"]), "drawer_front")
     handle_style = pick_handle_style(rng)
     # side and back aprons, flush with the legs' outer faces
     for x in (lx[0], lx[1] + lw - ta):

@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from opdsynth.assets.procedural.components import (
+    SHELL,
     Cell,
     Names,
     button,
     carcass,
+    choice,
     handle_prims,
     hinged_door,
     knob,
@@ -20,17 +22,11 @@ from opdsynth.assets.procedural.looks import appliance_look, furniture_look
 from opdsynth.assets.procedural.mesh import box, cylinder
 from opdsynth.assets.procedural.spec import ObjectBuilder
 
-SHELL = {"side": "frame", "top": "frame", "bottom": "frame", "back": "frame"}
-
-
-def _choice(rng: np.random.Generator, options: list):
-    return options[int(rng.integers(len(options)))]
-
 
 def dishwasher(b: ObjectBuilder) -> None:
     """Drop-down door hinged at its bottom edge (axis along the width), racks inside."""
     rng = b.rng
-    b.body.sem_label, b.body.name = "dishwasher_body", _choice(rng, ["frame", "surface"])
+    b.body.sem_label, b.body.name = "dishwasher_body", choice(rng, ["frame", "surface"])
     look = appliance_look(b)
     w, h, d = float(rng.uniform(0.45, 0.62)), float(rng.uniform(0.8, 0.87)), float(rng.uniform(0.55, 0.62))
     if w < 0.52:
@@ -38,8 +34,8 @@ def dishwasher(b: ObjectBuilder) -> None:
     t, kick = 0.02, float(rng.uniform(0.08, 0.12))
     panel(b, b.body, "frame", (-w / 2 + 0.01, 0, -d / 2), (w / 2 - 0.01, kick, d / 2 - 0.05), look.dark)
     front = carcass(b, w, h - kick, d, t, kick, look.body, {**SHELL, "top": "surface"})
-    names = Names(_choice(rng, ["rotation_door", "door"]), "door", "door_frame")
-    style = _choice(rng, ["bar", "round", "pull"])
+    names = Names(choice(rng, ["rotation_door", "door"]), "door", "door_frame")
+    style = choice(rng, ["bar", "round", "pull"])
     td = float(rng.uniform(0.045, 0.06))
     door = hinged_door(b, front, look, names, "bottom", td, style, (1.4, 1.5708), leaf=True)
     if rng.random() < 0.5:  # a display strip at the top of the door ('display_panel' is by_motion here)
@@ -68,7 +64,7 @@ def dishwasher(b: ObjectBuilder) -> None:
             zb,
             z1,
             look,
-            _choice(rng, ["tray", "translation_tray"]),
+            choice(rng, ["tray", "translation_tray"]),
             float(rng.uniform(0.5, 0.8)) * (z1 - zb),
         )
 
@@ -96,14 +92,14 @@ def oven(b: ObjectBuilder) -> None:
     panel(b, b.body, "frame", (front.x0, front.y0 + kick, zb), (front.x1, front.y0 + kick + t, zf), look.inner)
     panel(b, b.body, "frame", (front.x0, front.y1 - cs - t, zb), (front.x1, front.y1 - cs, zf), look.inner)
     weights = [1.0] if n_doors == 1 else [1.0, float(rng.uniform(0.6, 1.0))]
-    style = _choice(rng, ["bar", "round"])
+    style = choice(rng, ["bar", "round"])
     td = float(rng.uniform(0.04, 0.055))
     cells = split(*region, weights, t)
     for i, (y0, y1) in enumerate(cells):
         if i:
             panel(b, b.body, "frame", (front.x0, y0 - t, zb), (front.x1, y0, zf), look.inner)
         cell = Cell(front.x0, front.x1, y0, y1, zf, zb)
-        names = Names(_choice(rng, ["door", "rotation_door"]), "door", "door_frame")
+        names = Names(choice(rng, ["door", "rotation_door"]), "door", "door_frame")
         hinged_door(b, cell, look, names, "bottom", td, style, (1.35, 1.5708), window=True)
         z1 = zf - td - 0.02
         n_trays = int(rng.integers(1, 3)) if y1 - y0 > 0.3 else 1
@@ -150,8 +146,8 @@ def safe(b: ObjectBuilder) -> None:
             (front.x1, front.cy + 0.01, front.z_front - t - 0.01),
             look.inner,
         )
-    side = _choice(rng, ["left", "right"])
-    names = Names(_choice(rng, ["door", "rotation_door"]), "door", _choice(rng, ["door_frame", "door_surface"]))
+    side = choice(rng, ["left", "right"])
+    names = Names(choice(rng, ["door", "rotation_door"]), "door", choice(rng, ["door_frame", "door_surface"]))
     td = t * 0.9
     rotating_handle = rng.random() < 0.5
     door = hinged_door(b, front, look, names, side, td, None, (1.4, 1.9), leaf=False)
