@@ -58,6 +58,15 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     asked = parse_settings(args.set, parser)
+    try:  # the trial trains at the size the data was rendered at, and records that size
+        size = transfer.image_size(args.data)
+    except ValueError as error:
+        parser.error(str(error))
+    if asked.setdefault("size", size) != size:
+        parser.error(
+            f"--set size={asked['size']}: {args.data} is rendered at {size} px and a trial trains on its images as "
+            "they are (render the size with `transfer.py --size`)"
+        )
     s = dataclasses.replace(transfer.PRESETS["cpu"], train_minutes=None, **asked)
     config = transfer.train_config(args.data, args.run, s, args.device, args.seed)
     if args.branch_from is not None:

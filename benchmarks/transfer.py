@@ -253,6 +253,17 @@ def split_counts(data: Path) -> dict[str, dict[str, int]]:
     return out
 
 
+def image_size(data: Path) -> int:
+    """The side (px) of the square images of `data`'s train split, as rendered; a ValueError names a set with
+    none, or with images of other sizes or not square."""
+    path = annotation_path(data, "train")
+    images = read_annotations(path)["images"] if path.is_file() else []
+    sizes = {(int(i["width"]), int(i["height"])) for i in images}
+    if len(sizes) != 1 or len({*next(iter(sizes))}) != 1:
+        raise ValueError(f"{data}: its train split has images of sizes {sorted(sizes)}; need one square size")
+    return next(iter(sizes))[0]
+
+
 # -------------------------------------------------------------------------------------------- training
 def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
     from opdsynth.learn.train import TrainConfig

@@ -417,6 +417,10 @@ def test_recipe_trial_script(tmp_path):
     """One recipe on the tests' fixture dataset: two training steps, two test images."""
     data = write_fixture_dataset(tmp_path / "data", size=64, views=2, models={"train": (101,), "test": (301,)})
     run_dir = tmp_path / "trial"
+    # the trial trains at the data's size: another size asked for is refused before any work
+    p = run([sys.executable, "benchmarks/recipe_trial.py", data, run_dir, "--set", "size=128"], 120)
+    assert p.returncode == 2 and f"--set size=128: {data} is rendered at 64 px" in p.stderr, p.output
+    assert not run_dir.exists()
     p = run(
         [sys.executable, "benchmarks/recipe_trial.py", data, run_dir, "--set", "steps=2", "--set", "fpn_channels=16",
          "--set", "axis_loss=line", "--test-images", "2"], 580,
@@ -431,6 +435,7 @@ def test_recipe_trial_script(tmp_path):
         evaluation["images"] == 2 and trial["settings"]["steps"] == 2 and trial["settings"]["axis_loss"] == "line"
     )
     assert trial["settings"]["backbone"] == "mobilenet_v2" and trial["train_seconds"] > 0
+    assert trial["settings"]["size"] == 64  # the data's, not the Settings' default (128)
     p = run([sys.executable, "benchmarks/trials_table.py", run_dir / "trial.json"], 120)
     assert p.returncode == 0, p.output
     assert re.search(r"^\| trial \| data \| 2 \| 2 \| \d+\.\d \| [\d.-]+ / [\d.-]+ \|", p.stdout, re.M), p.output
