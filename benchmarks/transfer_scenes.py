@@ -20,8 +20,8 @@ Steps, each reused when its output is complete (rerun after a crash, or `--fresh
     rotation of up to +-`transfer.HUE_DEG`; labels and depth are the plain images';
  5. the arms' training splits cut to the same number of images (a seeded subset of the larger ones; valid
     splits whole), then `opdsynth.learn.train.train` on each;
- 6. each model on each evaluation set, with MostFreq and RandMot on its detections; `transfer_scenes.md` (the
-    tables), `results.json` and `learning_curve.png`.
+ 6. each model on each evaluation set (`--eval-sets`: some of them; all are rendered), with MostFreq and RandMot
+    on its detections; `transfer_scenes.md` (the tables), `results.json` and `learning_curve.png`.
 """
 
 from __future__ import annotations
@@ -142,6 +142,12 @@ def main() -> int:
         default=",".join(ARMS),
         help=f"which arms to train and evaluate (default: all of {', '.join(ARMS)})",
     )
+    parser.add_argument(
+        "--eval-sets",
+        default=",".join(EVAL_SETS),
+        help=f"which evaluation sets each run is evaluated on (default: all of {', '.join(EVAL_SETS)}); all are "
+        "rendered",
+    )
     parser.add_argument("--fresh", action="store_true", help="redo every step")
     parser.add_argument("--data-only", action="store_true", help="stop after rendering and cutting")
     parser.add_argument(
@@ -170,6 +176,9 @@ def main() -> int:
     arms = tuple(a for a in ARMS if a in args.arms.split(","))
     if set(args.arms.split(",")) - set(ARMS) or not arms:
         parser.error(f"--arms {args.arms!r}: choose from {', '.join(ARMS)}")
+    eval_sets = tuple(e for e in EVAL_SETS if e in args.eval_sets.split(","))
+    if set(args.eval_sets.split(",")) - set(EVAL_SETS) or not eval_sets:
+        parser.error(f"--eval-sets {args.eval_sets!r}: choose from {', '.join(EVAL_SETS)}")
     seeds = [int(t) for t in args.seeds.split(",")]
     if (args.objects_weights is not None or args.fine_tune_steps is not None) and not any(
         a in FINE_TUNED for a in arms
@@ -297,7 +306,8 @@ def main() -> int:
     for (arm, k), run in runs.items():
         by_seed[k][arm] = {}
         train_data = FINE_TUNED.get(arm, (arm, None))[0]
-        for name, eval_data in evals.items():
+        for name in eval_sets:
+            eval_data = evals[name]
             say(f"[{run.name}] evaluating on {name}")
             by_seed[k][arm][name] = transfer.evaluate_model(
                 run, data[train_data], eval_data, args.device, k, s.eval_images

@@ -85,6 +85,7 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     weights.mkdir()
     (weights / "own").symlink_to(out / "runs" / "own_objects")
     cmd_ft = [*cmd, "--arms", "objects_then_scenes", "--objects-weights", str(weights), "--fine-tune-steps", "3"]
+    cmd_ft += ["--eval-sets", "real_scenes"]  # the other two sets rendered (kept), not evaluated
     run = subprocess.run(cmd_ft, cwd=REPO, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
@@ -95,7 +96,8 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
         out / "runs" / "objects_then_scenes" / "checkpoint.pt", map_location="cpu", weights_only=True
     )
     assert tuned["config"]["pretrained"] == given and tuned["step"] == 3
-    assert all(ev["steps_trained"] == 3 for ev in results["evaluations"]["objects_then_scenes"].values())
+    assert set(results["evaluations"]["objects_then_scenes"]) == {"real_scenes"}
+    assert results["evaluations"]["objects_then_scenes"]["real_scenes"]["steps_trained"] == 3
     assert "| objects_then_scenes (3) | real_scenes (" in (out / "transfer_scenes.md").read_text()
 
 
@@ -115,6 +117,8 @@ def test_the_fine_tuning_flags_are_refused_where_no_arm_reads_them(tmp_path):
         "--out", str(tmp_path / "s"), "--arms", "own_objects,objects_then_scenes", "--fine-tune-steps", "1"
     )
     assert run.returncode == 2 and "--fine-tune-steps 1: must be at least the stages (2)" in run.stderr
+    run = _study("--out", str(tmp_path / "s"), "--eval-sets", "real_scenes,real_rooms")
+    assert run.returncode == 2 and "--eval-sets 'real_scenes,real_rooms': choose from real_scenes," in run.stderr
     run = _study("--out", str(tmp_path / "s"), "--arms", "objects_then_scenes")
     assert run.returncode == 2 and "must be trained too (or give --objects-weights)" in run.stderr
     assert not (tmp_path / "s").exists()  # refused before anything is written
