@@ -124,6 +124,14 @@ def parts_per_image(data: Path, split: str) -> float:
 
 
 # ------------------------------------------------------------------------------------------------ main
+def chosen(parser: argparse.ArgumentParser, flag: str, value: str, names: tuple[str, ...]) -> tuple[str, ...]:
+    """The names of comma-separated `value` in `names`' order; an unknown or no name is refused (exit 2)."""
+    picked = tuple(n for n in names if n in value.split(","))
+    if set(value.split(",")) - set(names) or not picked:
+        parser.error(f"{flag} {value!r}: choose from {', '.join(names)}")
+    return picked
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=transfer.REPO / "out" / "transfer_scenes")
@@ -173,12 +181,8 @@ def main() -> int:
     )
     transfer.add_settings_arguments(parser, StudySettings)
     args = parser.parse_args()
-    arms = tuple(a for a in ARMS if a in args.arms.split(","))
-    if set(args.arms.split(",")) - set(ARMS) or not arms:
-        parser.error(f"--arms {args.arms!r}: choose from {', '.join(ARMS)}")
-    eval_sets = tuple(e for e in EVAL_SETS if e in args.eval_sets.split(","))
-    if set(args.eval_sets.split(",")) - set(EVAL_SETS) or not eval_sets:
-        parser.error(f"--eval-sets {args.eval_sets!r}: choose from {', '.join(EVAL_SETS)}")
+    arms = chosen(parser, "--arms", args.arms, ARMS)
+    eval_sets = chosen(parser, "--eval-sets", args.eval_sets, EVAL_SETS)
     seeds = [int(t) for t in args.seeds.split(",")]
     if (args.objects_weights is not None or args.fine_tune_steps is not None) and not any(
         a in FINE_TUNED for a in arms
