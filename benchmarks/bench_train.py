@@ -45,7 +45,7 @@ def plain_maskrcnn(config: OpdRcnnConfig) -> MaskRCNN:
         mask_predictor=MaskRCNNPredictor(config.mask_head_channels[-1], config.mask_head_channels[-1], 4),
         box_batch_size_per_image=config.box_batch_size_per_image,
     )
-    model.transform = NoResizeTransform(1, 1, list(rgb.mean), list(rgb.std))
+    model.transform = NoResizeTransform(rgb.mean, rgb.std)
     return model
 
 

@@ -85,6 +85,7 @@ class Settings:
     box_batch_size_per_image: int = _CPU["box_batch_size_per_image"]
     mask_head_channels: tuple[int, ...] = _CPU["mask_head_channels"]
     fpn_channels: int = _CPU["fpn_channels"]
+    input_scale: float = _CPU.get("input_scale", 1.0)  # images enlarged inside the model (TrainConfig's)
     select_images: int = _CPU["select_images"]
     select_max: int = _CPU["select_max"]
     select_every: int = _CPU["select_every"]
@@ -295,6 +296,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         box_batch_size_per_image=s.box_batch_size_per_image,
         mask_head_channels=s.mask_head_channels,
         fpn_channels=s.fpn_channels,
+        input_scale=s.input_scale,
         select_images=s.select_images,
         select_max=s.select_max,
         select_every=s.select_every,

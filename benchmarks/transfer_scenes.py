@@ -333,6 +333,8 @@ def main() -> int:
             "camera": dataclasses.asdict(transfer.unseen_camera()),
         },
         "counts": counts,
+        # each evaluation set's test annotations: two studies of the same sets compare byte for byte
+        "eval_sha256": {k: transfer.file_sha256(transfer.annotation_path(v, "test")) for k, v in evals.items()},
         "parts_per_train_image": {arm: parts_per_image(data[arm], "train") for arm in data},
         "evaluations": evaluations,  # the first seed's
         "by_seed": {str(k): v for k, v in by_seed.items()},

@@ -510,3 +510,43 @@ def test_a_resumed_config_takes_the_checkpoints_model_and_refuses_only_what_was_
         "opdrcnn-o",
         "rgbd",
     )
+
+
+def test_input_scale_transform():
+    """`input_scale` 2: the image, a target's boxes and masks enlarged together; predictions back at the image's
+    own size (an untrained model's detections, boxes and masks of 48 x 64)."""
+    from opdsynth.learn.model.opdrcnn import NoResizeTransform, OpdRcnn, OpdRcnnConfig
+
+    transform = NoResizeTransform((0.0,) * 3, (1.0,) * 3, 2.0)
+    image = torch.rand(3, 48, 64)
+    masks = torch.zeros(1, 48, 64, dtype=torch.uint8)
+    masks[0, 10:20, 30:40] = 1
+    target = {"boxes": torch.tensor([[30.0, 10.0, 40.0, 20.0]]), "masks": masks}
+    big, big_target = transform.resize(image, target)
+    assert big.shape == (3, 96, 128)
+    assert big_target["boxes"].tolist() == [[60.0, 20.0, 80.0, 40.0]]
+    assert big_target["masks"].dtype == torch.uint8 and int(big_target["masks"].sum()) == 4 * int(masks.sum())
+    assert target["boxes"].tolist() == [[30.0, 10.0, 40.0, 20.0]]  # the caller's target is not changed
+    assert NoResizeTransform((0.0,) * 3, (1.0,) * 3).resize(image)[0] is image  # scale 1: OPD's native size
+    with pytest.raises(ValueError, match="input_scale must be in 0.25..4, got 8"):
+        OpdRcnnConfig(backbone="resnet18", input_scale=8)
+    model = OpdRcnn(OpdRcnnConfig(backbone="resnet18", input="rgb", input_scale=2.0, score_thresh=0.0)).eval()
+    with torch.no_grad():
+        (out,) = model([image])
+    assert len(out["boxes"]) > 0
+    assert float(out["boxes"][:, 2].max()) <= 64 and float(out["boxes"][:, 3].max()) <= 48
+    assert tuple(out["masks"].shape[-2:]) == (48, 64)
+
+
+@pytest.mark.slow
+def test_input_scale_option(data_dir, tmp_path):
+    run = tmp_path / "s"
+    _invoke(["train", "--data", data_dir, "--out", run, "--backbone", "resnet18", "--steps", 1, "--stages", 1,
+             "--input-scale", 2])  # fmt: skip
+    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["model_config"]["input_scale"] == 2.0
+    _invoke(["predict", "--data", data_dir, "--checkpoint", run, "--out", tmp_path / "p.json"])
+    records = json.loads((tmp_path / "p.json").read_text())
+    assert records and {tuple(r["segmentation"]["size"]) for r in records} == {(64, 64)}
+    assert "input_scale must be in 0.25..4, got 5" in _refused(data_dir, tmp_path / "r", "--input-scale", 5,
+                                                               "--steps", 2)  # fmt: skip

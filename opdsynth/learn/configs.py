@@ -65,6 +65,9 @@ class TrainConfig:
     # RPN anchor sizes in px, one per FPN level: OPD's. Halving them for 128 px renders (parts often under 16 px)
     # did worse on the transfer benchmark's own objects: valid PDet 3.2 against 10.1 after 2,100 steps.
     anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 192)
+    # Images enlarged by this factor inside the model, trained and predicted so (1: the native size, OPD's);
+    # predictions come back at the image's size. 2 for rooms at 256 px, whose parts are often 12-40 px.
+    input_scale: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,7 @@ RESUMED_LOSS_FIELDS = ("motion_weights", "extrinsic_weight", "extrinsic_beta", "
 RESUMED_MODEL_FIELDS = (
     "model", "input", "backbone", "pretrained", "trainable_layers", "representation_size",
     "box_batch_size_per_image", "mask_head_channels", "fpn_channels", "anchor_sizes", "state_head",
-    "extrinsic_rotation", "extrinsic_norm", "extrinsic_level",
+    "input_scale", "extrinsic_rotation", "extrinsic_norm", "extrinsic_level",
 )  # fmt: skip
 DETECTION_LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 
@@ -307,6 +307,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         mask_head_channels=tuple(config.mask_head_channels),
         fpn_channels=config.fpn_channels,
         anchor_sizes=tuple(config.anchor_sizes),
+        input_scale=float(config.input_scale),
     )
 
 

@@ -78,6 +78,9 @@ class OpdRcnnConfig:
     # ResNet-18 itself at 128 px; 128 halves a CPU step.
     fpn_channels: int = 256
     anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 192)  # one per FPN level (OPD's sizes)
+    # Every image enlarged by this factor inside the model, at training and test time (1: OPD's native size);
+    # the predictions come back at the image's own size
+    input_scale: float = 1.0
     score_thresh: float = 0.05
     nms_thresh: float = 0.5
     # Test-time counts sized for three classes and a few parts per image: torchvision's 1000 proposals
@@ -104,6 +107,8 @@ class OpdRcnnConfig:
             )
         if self.fpn_channels < 1:
             raise ValueError(f"fpn_channels must be >= 1, got {self.fpn_channels}")
+        if not 0.25 <= self.input_scale <= 4.0:
+            raise ValueError(f"input_scale must be in 0.25..4, got {self.input_scale}")
         if len(self.anchor_sizes) != 5:
             raise ValueError(f"anchor_sizes needs one size per FPN level (5), got {self.anchor_sizes}")
 
@@ -130,9 +135,30 @@ class OpdRcnnConfig:
 
 
 class NoResizeTransform(GeneralizedRCNNTransform):
-    """Normalise and batch only: OPD trains and predicts at the native image size."""
+    """Normalise and batch; OPD trains and predicts at the native image size (`scale` 1). Another `scale`
+    enlarges every image by that factor inside the model (bilinear; a target's boxes and masks with it), and
+    `postprocess` brings the boxes and masks back to the image's own size."""
+
+    def __init__(self, mean, std, scale: float = 1.0) -> None:
+        super().__init__(1, 1, list(mean), list(std))
+        self.scale = float(scale)
 
     def resize(self, image, target=None):
+        if self.scale == 1.0:
+            return image, target
+        h, w = image.shape[-2:]
+        size = (round(h * self.scale), round(w * self.scale))
+        image = nn.functional.interpolate(image[None], size=size, mode="bilinear", align_corners=False)[0]
+        if target is not None:
+            target = dict(target)
+            target["boxes"] = target["boxes"] * torch.tensor(
+                [size[1] / w, size[0] / h] * 2, dtype=target["boxes"].dtype, device=target["boxes"].device
+            )
+            if "masks" in target:
+                masks = target["masks"][:, None].float()
+                target["masks"] = nn.functional.interpolate(masks, size=size, mode="nearest")[:, 0].to(
+                    target["masks"].dtype
+                )
         return image, target
 
 
@@ -214,7 +240,7 @@ class OpdRcnn(MaskRCNN):
             ),
         )
         self.config = config
-        self.transform = NoResizeTransform(1, 1, list(config.mean), list(config.std))
+        self.transform = NoResizeTransform(config.mean, config.std, config.input_scale)
         old = self.roi_heads
         world = config.model == "opdrcnn-o"
         self.roi_heads = MotionRoIHeads(
