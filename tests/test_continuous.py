@@ -251,3 +251,24 @@ def test_motion_proofs_hold_on_the_real_objects(real_render):
     models = {model for model, _ in checked}
     assert len(models) >= 20, sorted(models)
     assert len(models & continuous) >= 5, sorted(models & continuous)
+
+
+def test_openable_label_on_a_fixed_joint_is_flagged(tmp_path):
+    """A door held by a fixed joint is no part, and the manifest says it will be visible but never annotated."""
+    write_tiny_object(tmp_path, 9, joint_type="fixed")
+    rec = relabel_parts(tmp_path).object(9)
+    assert rec.parts == () and rec.excluded == ()
+    (flag,) = [f for f in rec.flags if "fixed joint" in f]
+    assert flag.startswith("link_0: openable label on a fixed joint 'joint_0'") and "false positive" in flag
+    write_tiny_object(tmp_path / "moving", 9)
+    assert not [f for f in relabel_parts(tmp_path / "moving").object(9).flags if "fixed joint" in f]
+
+
+def test_real_objects_with_openable_links_on_fixed_joints(real_root):
+    """GenSim2 fixed all but one joint of its copies (SOURCES.md): a Table's other drawers, a Refrigerator's
+    second door are drawn but not annotated. The manifest names each (semantics.txt's drawer and door links)."""
+    m = relabel_parts(real_root)
+    fixed = {o.model_id: sorted(f.split(":")[0] for f in o.flags if "on a fixed joint" in f) for o in m.objects}
+    fixed = {k: v for k, v in fixed.items() if v}
+    assert set(fixed) == {11178, 19179, 23472, 25308, 31249, 32761}, fixed
+    assert fixed[32761] == ["link_1", "link_2", "link_3"] and sum(map(len, fixed.values())) == 10

@@ -27,7 +27,7 @@ from opdsynth.assets.manifest import (
     ObjectRecord,
     PartRecord,
 )
-from opdsynth.assets.partnet import AssetError, ObjectAsset, load_object
+from opdsynth.assets.partnet import AssetError, Joint, ObjectAsset, load_object
 
 DEFAULT_LABEL_TABLE = Path(__file__).resolve().parents[2] / "assets_manifest" / "label_table.json"
 SPLIT_RATIOS = (0.70, 0.15, 0.15)
@@ -303,6 +303,7 @@ def relabel_object(
         part, part_flags = _part_record(asset, joint, label, reason)
         parts.append(part)
         flags.extend(part_flags)
+    flags.extend(_fixed_openable_flags(asset, table))
     record = ObjectRecord(
         asset.model_id,
         asset.category,
@@ -317,6 +318,33 @@ def relabel_object(
         tuple(held),
     )
     return _with_bbox(asset, record)
+
+
+def fixed_openable_joints(asset: ObjectAsset, table: LabelTable) -> list[tuple[Joint, str, str]]:
+    """(joint, label, the label's reason) of each link that semantics.txt says moves (hinge or slider) and whose
+    label is openable, but that a fixed joint holds to the static body (not inside a moving link's rigid
+    subtree): it looks like a part in every image but is never annotated (assets whose movable joints were made
+    fixed, e.g. GenSim2's copies of PartNet-Mobility objects)."""
+    moving = {name for j in asset.moving_joints for name in asset.rigid_subtree(j.child)}
+    out = []
+    for joint in asset.joints:
+        if joint.is_moving or joint.child in moving:
+            continue
+        if asset.link(joint.child).semantics_joint not in ("hinge", "slider"):
+            continue  # the body and what is fixed to it in PartNet-Mobility too
+        label, reason = classify_link(asset, joint.child, table)
+        if label is not None:
+            out.append((joint, label, reason))
+    return out
+
+
+def _fixed_openable_flags(asset: ObjectAsset, table: LabelTable) -> list[str]:
+    """A flag per `fixed_openable_joints` link: a detector that finds it is charged a false positive."""
+    return [
+        f"{joint.child}: openable label on a fixed joint {joint.name!r} ({reason}): visible in every image but "
+        "never annotated, so a detector that finds it is charged a false positive"
+        for joint, _, reason in fixed_openable_joints(asset, table)
+    ]
 
 
 def _with_bbox(asset: ObjectAsset, rec: ObjectRecord) -> ObjectRecord:

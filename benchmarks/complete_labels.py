@@ -1,0 +1,149 @@
+"""Real rooms with every drawer and door labelled: how much PDet the unlabelled ones cost. Not a test.
+
+GenSim2's copies of PartNet-Mobility objects (`../shared/partnet_mobility_more`, its SOURCES.md) made every joint
+but one fixed: a table's other drawers, a refrigerator's second door are drawn in every image but never annotated
+(`opdsynth relabel-parts` flags each: "openable label on a fixed joint"), so a detector that finds one is charged
+a false positive. This script copies those objects with each such joint given back the motion semantics.txt
+names (slider: prismatic, hinge: revolute; the URDF's own axis, origin and limits, which GenSim2 kept), relabels
+them, renders the study's real rooms from them (the same rooms, seed and settings as `transfer_scenes.py`'s
+real_scenes; the restored parts are parts now, so they are opened like the others and the images differ where
+they are), and evaluates each run on both sets:
+
+    python benchmarks/complete_labels.py out/transfer_scenes_256x2/runs/own_scenes \
+        out/transfer_scenes_256x2/runs/own_scenes_seed1 --study out/transfer_scenes_256x2 --size 256 \
+        --out out/complete_labels_256
+
+`--study` is a `transfer_scenes.py --out` folder (its real objects, real rooms and own rooms, whose train split
+gives MostFreq its frequencies); the study's settings flags (`--size`, ...) must be the study's own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import statistics
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import transfer  # noqa: E402  (relabel, render_data, evaluate_model, say)
+import transfer_scenes  # noqa: E402  (StudySettings, scene_flags, all_test)
+
+MOTION_OF = {"slider": "prismatic", "hinge": "revolute"}  # semantics.txt's joint word: the URDF type it names
+SETS = ("real_scenes", "real_scenes_complete")
+
+
+def restore_object(src: Path, dst: Path) -> list[str]:
+    """`src` copied to `dst` with each of its fixed openable joints (relabel.fixed_openable_joints) given the
+    motion semantics.txt names; the joints restored ("joint_1 prismatic"). A joint without a range is refused."""
+    from opdsynth.assets.partnet import load_object
+    from opdsynth.assets.relabel import fixed_openable_joints, load_label_table
+
+    asset = load_object(src)
+    found = fixed_openable_joints(asset, load_label_table())
+    if dst.exists() or dst.is_symlink():
+        shutil.rmtree(dst) if dst.is_dir() and not dst.is_symlink() else dst.unlink()
+    if not found:
+        dst.symlink_to(src.resolve(), target_is_directory=True)
+        return []
+    shutil.copytree(src.resolve(), dst)  # a copy: mesh paths must stay inside the object's folder
+    tree = ET.parse(dst / "mobility.urdf")
+    joints = {j.get("name"): j for j in tree.getroot().iter("joint")}
+    restored = []
+    for joint, _, _ in found:
+        element = joints[joint.name]
+        limit, axis = element.find("limit"), element.find("axis")
+        if limit is None or axis is None or float(limit.get("upper", 0)) <= float(limit.get("lower", 0)):
+            raise ValueError(f"{src.name}: fixed joint {joint.name!r} has no axis or range to restore")
+        kind = MOTION_OF[asset.link(joint.child).semantics_joint]
+        element.set("type", kind)
+        restored.append(f"{joint.name} {kind}")
+    tree.write(dst / "mobility.urdf", encoding="utf-8", xml_declaration=False)
+    return restored
+
+
+def _spread(values: list[float]) -> str:
+    if len(values) == 1:
+        return f"{values[0]:.1f}"
+    return f"{statistics.mean(values):.1f} ± {statistics.stdev(values):.1f} ({min(values):.1f}-{max(values):.1f})"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "runs", nargs="*", type=Path, help="trained runs (transfer_scenes.py's runs/...); none: render only"
+    )
+    parser.add_argument("--study", type=Path, required=True, help="a transfer_scenes.py --out folder")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--seed", type=int, default=0, help="the study's objects' and renders' seed")
+    parser.add_argument("--device", default="cpu")
+    transfer.add_settings_arguments(parser, transfer_scenes.StudySettings)
+    transfer.add_render_workers_argument(parser)
+    args = parser.parse_args()
+    s = dataclasses.replace(
+        transfer_scenes.StudySettings(), **transfer.settings_overrides(args, transfer_scenes.StudySettings)
+    )
+    study, out = args.study.resolve(), args.out.resolve()
+    plain, train_data = study / "data_real_scenes", study / "data_own_scenes"
+    for path in (study / "real_objects", plain, train_data, *args.runs):
+        if not path.exists():
+            parser.error(f"{path} is not there (a transfer_scenes.py --out folder and its trained runs)")
+    sizes = {(im["width"], im["height"]) for im in transfer.read_annotations(transfer.annotation_path(plain, "test"))["images"]}  # fmt: skip
+    if sizes != {(s.size, s.size)}:
+        parser.error(f"--size {s.size}: the study's real rooms are {sorted(sizes)}; give the study's settings")
+    out.mkdir(parents=True, exist_ok=True)
+
+    root = out / "real_objects_restored"
+    root.mkdir(exist_ok=True)
+    restored = {}
+    for src in sorted(p for p in (study / "real_objects").iterdir() if (p / "mobility.urdf").is_file()):
+        if joints := restore_object(src, root / src.name):
+            restored[src.name] = joints
+    transfer.say(f"restored {sum(map(len, restored.values()))} joints in {len(restored)} objects: {restored}")
+    manifest = transfer_scenes.all_test(
+        transfer.relabel("real_restored", root, out), out / "manifest_real_restored_all_test.json"
+    )
+    complete = transfer.render_data(
+        "real_scenes_complete", root, manifest, out,
+        *transfer_scenes.scene_flags(s, s.real_scenes, "none", args.seed), workers=args.render_workers,
+    )  # fmt: skip
+    sets = {"real_scenes": plain, "real_scenes_complete": complete}
+    counts = {k: transfer.split_counts(v)["test"] for k, v in sets.items()}
+    results: dict[str, Any] = {"study": str(study), "restored": restored, "counts": counts, "runs": {}}
+    transfer.say(", ".join(f"{k}: {c['images']} images, {c['parts']} parts" for k, c in counts.items()))
+    if not args.runs:
+        return 0
+    for run in args.runs:
+        results["runs"][str(run)] = {}
+        for name, data in sets.items():
+            transfer.say(f"[{run.name}] evaluating on {name}")
+            r = transfer.evaluate_model(run, train_data, data, args.device, 0)
+            results["runs"][str(run)][name] = {row: v["PDet"] for row, v in r["rows"].items() if row != "RandMot"}
+            results["runs"][str(run)][name] |= {f"{row} +MA": v["PDet+MA"] for row, v in r["rows"].items()}
+    (out / "complete_labels.json").write_text(json.dumps(results, indent=1) + "\n")
+    model = next(iter(next(iter(results["runs"].values()))["real_scenes"]))
+    lines = [
+        f"{len(args.runs)} runs; restored joints: {restored}",
+        "",
+        "| evaluated on | images | GT parts | PDet | +MA (MostFreq) |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name in SETS:
+        per = [r[name] for r in results["runs"].values()]
+        lines.append(
+            f"| {name} | {counts[name]['images']} | {counts[name]['parts']} | {_spread([p[model] for p in per])} | "
+            f"{statistics.mean(p[f'{model} +MA'] for p in per):.1f} ({statistics.mean(p['MostFreq +MA'] for p in per):.1f}) |"
+        )  # fmt: skip
+    (out / "complete_labels.md").write_text("\n".join(lines) + "\n")
+    transfer.say("\n".join(lines))
+    transfer.say(f"wrote {out / 'complete_labels.md'} and {out / 'complete_labels.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
