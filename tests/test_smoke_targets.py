@@ -52,6 +52,7 @@ SMOKED = {
     "benchmarks/trials_table.py": "run on the tiny recipe trial's trial.json",
     "benchmarks/motion_readout.py": "run on the tiny recipe trial's run",
     "benchmarks/detection_readout.py": "run on the tiny recipe trial's run",
+    "benchmarks/complete_labels.py": "tiny run on the tiny scenes study (tests/test_transfer_scenes.py)",
     "benchmarks/bench_scenes.py": "tiny run (make bench)",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
     "benchmarks/same_pixels.py": "run on the fixture dataset and a changed copy",
