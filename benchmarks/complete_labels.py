@@ -67,12 +67,6 @@ def restore_object(src: Path, dst: Path) -> list[str]:
     return restored
 
 
-def _spread(values: list[float]) -> str:
-    if len(values) == 1:
-        return f"{values[0]:.1f}"
-    return f"{statistics.mean(values):.1f} ± {statistics.stdev(values):.1f} ({min(values):.1f}-{max(values):.1f})"
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -136,7 +130,7 @@ def main() -> int:
     for name in SETS:
         per = [r[name] for r in results["runs"].values()]
         lines.append(
-            f"| {name} | {counts[name]['images']} | {counts[name]['parts']} | {_spread([p[model] for p in per])} | "
+            f"| {name} | {counts[name]['images']} | {counts[name]['parts']} | {transfer._spread([p[model] for p in per])} | "
             f"{statistics.mean(p[f'{model} +MA'] for p in per):.1f} ({statistics.mean(p['MostFreq +MA'] for p in per):.1f}) |"
         )  # fmt: skip
     (out / "complete_labels.md").write_text("\n".join(lines) + "\n")
