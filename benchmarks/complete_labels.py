@@ -46,8 +46,10 @@ def restore_object(src: Path, dst: Path) -> list[str]:
 
     asset = load_object(src)
     found = fixed_openable_joints(asset, load_label_table())
-    if dst.exists() or dst.is_symlink():
-        shutil.rmtree(dst) if dst.is_dir() and not dst.is_symlink() else dst.unlink()
+    if dst.is_symlink() or dst.is_file():
+        dst.unlink()
+    elif dst.exists():
+        shutil.rmtree(dst)
     if not found:
         dst.symlink_to(src.resolve(), target_is_directory=True)
         return []
@@ -87,9 +89,8 @@ def main() -> int:
     for path in (study / "real_objects", plain, train_data, *args.runs):
         if not path.exists():
             parser.error(f"{path} is not there (a transfer_scenes.py --out folder and its trained runs)")
-    sizes = {(im["width"], im["height"]) for im in transfer.read_annotations(transfer.annotation_path(plain, "test"))["images"]}  # fmt: skip
-    if sizes != {(s.size, s.size)}:
-        parser.error(f"--size {s.size}: the study's real rooms are {sorted(sizes)}; give the study's settings")
+    if (side := transfer.image_size(plain, "test")) != s.size:
+        parser.error(f"--size {s.size}: the study's real rooms are {side} px; give the study's settings")
     out.mkdir(parents=True, exist_ok=True)
 
     root = out / "real_objects_restored"

@@ -254,14 +254,14 @@ def split_counts(data: Path) -> dict[str, dict[str, int]]:
     return out
 
 
-def image_size(data: Path) -> int:
-    """The side (px) of the square images of `data`'s train split, as rendered; a ValueError names a set with
-    none, or with images of other sizes or not square."""
-    path = annotation_path(data, "train")
+def image_size(data: Path, split: str = "train") -> int:
+    """The side (px) of the square images of `data`'s `split`, as rendered; a ValueError names a set with none,
+    or with images of other sizes or not square."""
+    path = annotation_path(data, split)
     images = read_annotations(path)["images"] if path.is_file() else []
     sizes = {(int(i["width"]), int(i["height"])) for i in images}
     if len(sizes) != 1 or len({*next(iter(sizes))}) != 1:
-        raise ValueError(f"{data}: its train split has images of sizes {sorted(sizes)}; need one square size")
+        raise ValueError(f"{data}: its {split} split has images of sizes {sorted(sizes)}; need one square size")
     return next(iter(sizes))[0]
 
 

@@ -62,8 +62,8 @@ TRAIN = (
     Opt("anchor_sizes", "RPN anchor sizes in px, one per FPN level (default: OPD's 16,32,64,128,192)", MODEL,
         type=str | None, default=None, convert=int_list("--anchor-sizes")),
     Opt("input_scale", "every image enlarged by this factor inside the model, trained and predicted so "
-        "(1: the native size, OPD's; 2 helps rooms' small parts at 4 times a step's cost); predictions come "
-        "back at the image's size", MODEL),
+        "(1: the native size, OPD's; 2 costs about 3 times a step and did not help rooms at 256 px); "
+        "predictions come back at the image's size", MODEL),
     Opt("representation_size", f"box head width (1024; e.g. 256 {CPU_HINT})", MODEL),
     Opt("box_batch_size", "RoIs sampled per image for the box, mask and motion heads", MODEL,
         field="box_batch_size_per_image"),

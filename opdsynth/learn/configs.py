@@ -66,7 +66,8 @@ class TrainConfig:
     # did worse on the transfer benchmark's own objects: valid PDet 3.2 against 10.1 after 2,100 steps.
     anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 192)
     # Images enlarged by this factor inside the model, trained and predicted so (1: the native size, OPD's);
-    # predictions come back at the image's size. 2 for rooms at 256 px, whose parts are often 12-40 px.
+    # predictions come back at the image's size. 2 on the rooms at 256 px (parts often 12-40 px): not told apart
+    # in plain real rooms, worse in an unseen look, 3 times a step (docs/benchmarks/learning_cpu.md).
     input_scale: float = 1.0
 
 

@@ -20,7 +20,7 @@ from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.backbone_utils import BackboneWithFPN
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
-from torchvision.models.detection.transform import GeneralizedRCNNTransform
+from torchvision.models.detection.transform import GeneralizedRCNNTransform, resize_boxes
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 from torchvision.ops.misc import FrozenBatchNorm2d
 
@@ -151,9 +151,7 @@ class NoResizeTransform(GeneralizedRCNNTransform):
         image = nn.functional.interpolate(image[None], size=size, mode="bilinear", align_corners=False)[0]
         if target is not None:
             target = dict(target)
-            target["boxes"] = target["boxes"] * torch.tensor(
-                [size[1] / w, size[0] / h] * 2, dtype=target["boxes"].dtype, device=target["boxes"].device
-            )
+            target["boxes"] = resize_boxes(target["boxes"], [h, w], list(size))  # postprocess's inverse
             if "masks" in target:
                 masks = target["masks"][:, None].float()
                 target["masks"] = nn.functional.interpolate(masks, size=size, mode="nearest")[:, 0].to(
