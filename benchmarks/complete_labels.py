@@ -1,20 +1,27 @@
-"""Real rooms with every drawer and door labelled: how much PDet the unlabelled ones cost. Not a test.
+"""Real images with every drawer and door labelled: how much PDet the unlabelled ones cost. Not a test.
 
 GenSim2's copies of PartNet-Mobility objects (`../shared/partnet_mobility_more`, its SOURCES.md) made every joint
 but one fixed: a table's other drawers, a refrigerator's second door are drawn in every image but never annotated
 (`opdsynth relabel-parts` flags each: "openable label on a fixed joint"), so a detector that finds one is charged
 a false positive. This script copies those objects with each such joint given back the motion semantics.txt
 names (slider: prismatic, hinge: revolute; the URDF's own axis, origin and limits, which GenSim2 kept), relabels
-them, renders the study's real rooms from them (the same rooms, seed and settings as `transfer_scenes.py`'s
-real_scenes; the restored parts are parts now, so they are opened like the others and the images differ where
-they are), and evaluates each run on both sets:
+them, renders the study's real images from them (the restored parts are parts now, so they are opened like the
+others and the images differ where they are), and evaluates each run on both sets. `--study` is either
 
-    python benchmarks/complete_labels.py out/transfer_scenes_256x2/runs/own_scenes \
-        out/transfer_scenes_256x2/runs/own_scenes_seed1 --study out/transfer_scenes_256x2 --size 256 \
-        --out out/complete_labels_256
+- a `transfer_scenes.py --out` folder: its real rooms rendered again (the same rooms, seed and settings as its
+  real_scenes; the study's settings flags, `--size`, ..., must be the study's own), MostFreq's frequencies from
+  its own rooms' train split:
 
-`--study` is a `transfer_scenes.py --out` folder (its real objects, real rooms and own rooms, whose train split
-gives MostFreq its frequencies); the study's settings flags (`--size`, ...) must be the study's own.
+      python benchmarks/complete_labels.py out/transfer_scenes_256x2/runs/own_scenes \
+          out/transfer_scenes_256x2/runs/own_scenes_seed1 --study out/transfer_scenes_256x2 --size 256 \
+          --out out/complete_labels_256
+
+- or a `transfer.py --out` folder (`make bench-transfer`'s): its real objects rendered again with the settings
+  its `data_real` was rendered with (read from that render's report.json; no settings flag is read, so none is
+  taken), the same object split, MostFreq's frequencies from its own objects' train split:
+
+      python benchmarks/complete_labels.py out/transfer/runs/own out/transfer/runs/own_seed1 \
+          out/transfer/runs/own_seed2 --study out/transfer --out out/complete_labels_objects
 """
 
 from __future__ import annotations
@@ -33,9 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import transfer  # noqa: E402  (relabel, render_data, evaluate_model, say)
 import transfer_scenes  # noqa: E402  (StudySettings, scene_flags, all_test)
+from transfer import load_report  # noqa: E402
 
 MOTION_OF = {"slider": "prismatic", "hinge": "revolute"}  # semantics.txt's joint word: the URDF type it names
-SETS = ("real_scenes", "real_scenes_complete")
 
 
 def restore_object(src: Path, dst: Path) -> list[str]:
@@ -69,6 +76,26 @@ def restore_object(src: Path, dst: Path) -> list[str]:
     return restored
 
 
+def _splits(manifest: dict[str, Any]) -> dict[str, list[str]]:
+    """A relabel-parts manifest's object ids per split."""
+    by: dict[str, list[str]] = {}
+    for o in manifest["objects"]:
+        by.setdefault(o["split"], []).append(str(o["model_id"]))
+    return {k: sorted(v) for k, v in sorted(by.items())}
+
+
+def object_flags(report: dict[str, Any]) -> list[Any]:
+    """`opdsynth render` flags that render objects as the render of `report` (its report.json) did: size, views,
+    random states, backgrounds per image and seed, with the plain look (transfer.py's real objects)."""
+    r = report["config"]["job"]["render"]
+    if (look := r["randomize"]["preset"]) != "none":
+        raise SystemExit(f"error: {report['config']['out']} was rendered with --randomize {look}, not plain")
+    return [
+        "--size", r["size"], "--views", r["views"], "--random-states", r["random_states"],
+        "--backgrounds-per-image", r["backgrounds_per_image"], "--randomize", "none", "--seed", report["seed"],
+    ]  # fmt: skip
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -85,11 +112,22 @@ def main() -> int:
         transfer_scenes.StudySettings(), **transfer.settings_overrides(args, transfer_scenes.StudySettings)
     )
     study, out = args.study.resolve(), args.out.resolve()
-    plain, train_data = study / "data_real_scenes", study / "data_own_scenes"
+    scenes = not (study / "data_real").is_dir()  # transfer.py's folder has data_real, transfer_scenes.py's not
+    plain = study / ("data_real_scenes" if scenes else "data_real")
+    train_data = study / ("data_own_scenes" if scenes else "data_own")
     for path in (study / "real_objects", plain, train_data, *args.runs):
         if not path.exists():
-            parser.error(f"{path} is not there (a transfer_scenes.py --out folder and its trained runs)")
-    if (side := transfer.image_size(plain, "test")) != s.size:
+            parser.error(
+                f"{path} is not there (a transfer_scenes.py or transfer.py --out folder and its trained runs)"
+            )
+    given = transfer.settings_overrides(args, transfer_scenes.StudySettings)
+    if not scenes and given:
+        parser.error(
+            f"{', '.join('--' + k.replace('_', '-') for k in given)}: {study} is a transfer.py folder, whose "
+            "real objects are rendered again with its data_real's own settings; these flags are for a "
+            "transfer_scenes.py folder"
+        )
+    if scenes and (side := transfer.image_size(plain, "test")) != s.size:
         parser.error(f"--size {s.size}: the study's real rooms are {side} px; give the study's settings")
     out.mkdir(parents=True, exist_ok=True)
 
@@ -100,14 +138,21 @@ def main() -> int:
         if joints := restore_object(src, root / src.name):
             restored[src.name] = joints
     transfer.say(f"restored {sum(map(len, restored.values()))} joints in {len(restored)} objects: {restored}")
-    manifest = transfer_scenes.all_test(
-        transfer.relabel("real_restored", root, out), out / "manifest_real_restored_all_test.json"
-    )
+    if scenes:
+        manifest = transfer_scenes.all_test(
+            transfer.relabel("real_restored", root, out), out / "manifest_real_restored_all_test.json"
+        )
+        flags = transfer_scenes.scene_flags(s, s.real_scenes, "none", args.seed)
+    else:  # the same objects in the same splits (relabel-parts' split is by object), as data_real was rendered
+        manifest = transfer.relabel("real_restored", root, out)
+        split_of = {k: _splits(json.loads(m.read_text())) for k, m in (("study", study / "manifest_real.json"), ("restored", manifest))}  # fmt: skip
+        if split_of["study"] != split_of["restored"]:
+            raise SystemExit(f"error: the restored objects' split {split_of['restored']} is not the study's {split_of['study']}")  # fmt: skip
+        flags = object_flags(load_report(plain))
     complete = transfer.render_data(
-        "real_scenes_complete", root, manifest, out,
-        *transfer_scenes.scene_flags(s, s.real_scenes, "none", args.seed), workers=args.render_workers,
-    )  # fmt: skip
-    sets = {"real_scenes": plain, "real_scenes_complete": complete}
+        f"{plain.name.removeprefix('data_')}_complete", root, manifest, out, *flags, workers=args.render_workers
+    )
+    sets = {plain.name.removeprefix("data_"): plain, complete.name.removeprefix("data_"): complete}
     counts = {k: transfer.split_counts(v)["test"] for k, v in sets.items()}
     results: dict[str, Any] = {"study": str(study), "restored": restored, "counts": counts, "runs": {}}
     transfer.say(", ".join(f"{k}: {c['images']} images, {c['parts']} parts" for k, c in counts.items()))
@@ -121,14 +166,14 @@ def main() -> int:
             results["runs"][str(run)][name] = {row: v["PDet"] for row, v in r["rows"].items() if row != "RandMot"}
             results["runs"][str(run)][name] |= {f"{row} +MA": v["PDet+MA"] for row, v in r["rows"].items()}
     (out / "complete_labels.json").write_text(json.dumps(results, indent=1) + "\n")
-    model = next(iter(next(iter(results["runs"].values()))["real_scenes"]))
+    model = next(iter(next(iter(results["runs"].values()))[next(iter(sets))]))
     lines = [
         f"{len(args.runs)} runs; restored joints: {restored}",
         "",
         "| evaluated on | images | GT parts | PDet | +MA (MostFreq) |",
         "|---|---:|---:|---:|---:|",
     ]
-    for name in SETS:
+    for name in sets:
         per = [r[name] for r in results["runs"].values()]
         lines.append(
             f"| {name} | {counts[name]['images']} | {counts[name]['parts']} | {transfer._spread([p[model] for p in per])} | "

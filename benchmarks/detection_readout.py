@@ -1,7 +1,9 @@
 """Where PDet goes: one trained run's test-split detections sorted by what each one is. Per image, in score order,
 a detection takes the best unmatched GT part it overlaps by box IoU >= 0.5 (as AP matches them); the others are
 duplicates (their best part already taken), part fragments (box IoU 0.1-0.5 with a part) or background. The
-parts' recall (any detection at IoU >= 0.5, any score) is given by box size. Not a test.
+parts' recall (any detection at IoU >= 0.5, any score) is given by box size, and by object (the PartNet model id
+of each part); on a set of single objects also each object's PDet (the evaluator's, on that object's images) and
+its detections' kinds per image. Not a test.
 
     python benchmarks/detection_readout.py out/transfer_scenes_4k/runs/own_scenes \
         out/transfer_scenes_4k/runs/own_scenes_seed1 --eval-data out/transfer_scenes_4k/data_real_scenes \
@@ -94,6 +96,58 @@ def readout(annotations: list[dict[str, Any]], image_ids: list[int], preds: list
     }
 
 
+def by_object(
+    coco: dict[str, Any], preds: list[dict[str, Any]], score: float, gt=None
+) -> dict[str, dict[str, Any]]:
+    """Per PartNet model id (a part's `model_id` in a scene, its image's `opdsynth.model_id` otherwise): its GT
+    parts and their recall (any detection at box IoU >= 0.5, any score). Where every image shows one object and `gt`
+    (the split's GroundTruth) is given, also the object's images, its PDet (the evaluator on those images alone) and
+    its detections scoring >= `score` by kind, per image."""
+    from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
+
+    image_model = {im["id"]: (im.get("opdsynth") or {}).get("model_id") for im in coco["images"]}
+    single = bool(image_model) and all(m is not None for m in image_model.values())
+    gt_by_image, det = defaultdict(list), defaultdict(list)
+    for a in coco["annotations"]:
+        gt_by_image[a["image_id"]].append(a)
+    for p in preds:
+        det[p["image_id"]].append(p)
+    rows: dict[str, dict[str, Any]] = {}
+
+    def row(model_id: Any, label: str | None) -> dict[str, Any]:
+        return rows.setdefault(str(model_id), {"label": label, "gt_parts": 0, "found": 0, "images": []})
+
+    labels = {im["id"]: im.get("label") for im in coco["images"]}
+    for image_id, parts in gt_by_image.items():
+        boxes = [d["bbox"] for d in det[image_id]]
+        best = box_iou([g["bbox"] for g in parts], boxes).max(axis=1) if boxes else np.zeros(len(parts))
+        for g, b in zip(parts, best, strict=True):
+            model_id = g.get("model_id", image_model.get(image_id))
+            r = row(model_id, labels[image_id] if single else None)
+            r["gt_parts"] += 1
+            r["found"] += int(b >= MATCH_IOU)
+    if single:
+        for image_id, model_id in image_model.items():
+            row(model_id, labels[image_id])["images"].append(image_id)
+    out = {}
+    for model_id, r in rows.items():
+        o = {"label": r["label"], "gt_parts": r["gt_parts"], "recall": 100.0 * r["found"] / r["gt_parts"] if r["gt_parts"] else None}  # fmt: skip
+        if single and gt is not None:
+            ids = r["images"]
+            counts = dict.fromkeys(KINDS, 0)
+            for i in ids:
+                for kind in classify(gt_by_image[i], [d for d in det[i] if d["score"] >= score]):
+                    counts[kind] += 1
+            mine = [p for i in ids for p in det[i]]
+            o |= {
+                "images": len(ids),
+                "PDet": evaluate_predictions(gt.subset(ids), mine, EvalConfig(coco_metrics=False))["PDet"],
+                "per_image": {k: v / max(len(ids), 1) for k, v in counts.items()},
+            }
+        out[model_id] = o
+    return out
+
+
 def _spread(values: list[float | None]) -> str:
     v = [x for x in values if x is not None]
     if not v:
@@ -122,6 +176,33 @@ def table(results: dict[str, Any]) -> str:
         "|" + "---:|" * len(first["recall_by_size_px"]),
         "| " + " | ".join(_spread([r["recall_by_size_px"][b]["recall"] for r in runs]) for b in first["recall_by_size_px"]) + " |",
     ]  # fmt: skip
+    objects = first.get("by_object") or {}
+    single = any("PDet" in o for o in objects.values())
+
+    def mean_of(model_id: str, key: str, kind: str | None = None) -> float | None:
+        v = [
+            (r["by_object"][model_id][key] if kind is None else r["by_object"][model_id][key][kind]) for r in runs
+        ]
+        v = [x for x in v if x is not None]
+        return statistics.mean(v) if v else None
+
+    order = sorted(objects, key=lambda m: (mean_of(m, "PDet" if single else "recall") or 0.0, m))
+    lines += ["", "By object (the mean over the runs; fewest found first):", ""]
+    if single:
+        lines += [
+            "| object | category | images | GT parts | PDet | recall | "
+            + " | ".join(f"{k} / image" for k in ("part", "fragment", "background"))
+            + " |",  # fmt: skip
+            "|---|---|" + "---:|" * 7,
+        ]
+        for m in order:
+            o = objects[m]
+            cells = [_spread([mean_of(m, "PDet")]), _spread([mean_of(m, "recall")])]
+            cells += [f"{mean_of(m, 'per_image', k):.2f}" for k in ("part", "fragment", "background")]
+            lines.append(f"| {m} | {o['label']} | {o['images']} | {o['gt_parts']} | " + " | ".join(cells) + " |")
+    else:
+        lines += ["| object | GT parts | recall |", "|---|---:|---:|"]
+        lines += [f"| {m} | {objects[m]['gt_parts']} | {_spread([mean_of(m, 'recall')])} |" for m in order]
     return "\n".join(lines) + "\n"
 
 
@@ -137,8 +218,10 @@ def main() -> int:
         parser.error(f"--score {args.score}: must be in [0, 1]")
 
     from opdsynth.dataset.reader import annotation_path, read_annotations
+    from opdsynth.learn.evaluation.ground_truth import GroundTruth
 
     coco = read_annotations(annotation_path(args.eval_data, "test"))
+    gt = GroundTruth.from_dir(args.eval_data, "test")
     image_ids = [im["id"] for im in coco["images"]]
     results: dict[str, Any] = {"eval_data": str(args.eval_data), "runs": {}}
     for run in args.runs:
@@ -146,6 +229,7 @@ def main() -> int:
         if got is None:
             raise SystemExit(f"error: {args.eval_data} has no test image")
         r = readout(coco["annotations"], image_ids, got[0], args.score)
+        r["by_object"] = by_object(coco, got[0], args.score, gt)
         results["runs"][str(run)] = r
         transfer.say(f"{run}: " + ", ".join(f"{k} {v:.2f}" for k, v in r["per_image"].items()) + " per image")
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -46,5 +46,19 @@ def test_the_script_refuses_a_folder_that_is_no_study(tmp_path):
         [sys.executable, str(BENCH / "complete_labels.py"), "--study", str(tmp_path), "--out", str(tmp_path / "o")],
         capture_output=True, text=True, check=False,
     )  # fmt: skip
-    assert r.returncode == 2 and "is not there (a transfer_scenes.py --out folder" in r.stderr, r.stderr
+    assert r.returncode == 2 and "is not there (a transfer_scenes.py or transfer.py --out folder" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_settings_flag_is_refused_for_a_transfer_folder(tmp_path):
+    """A transfer.py folder's real objects are rendered again with its data_real's own settings: a study flag,
+    which only a transfer_scenes.py folder reads, is refused before anything is written."""
+    for name in ("real_objects", "data_real", "data_own"):
+        (tmp_path / name).mkdir()
+    r = subprocess.run(
+        [sys.executable, str(BENCH / "complete_labels.py"), "--study", str(tmp_path), "--out", str(tmp_path / "o"),
+         "--size", "64", "--distractors", "0"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert r.returncode == 2 and "--size, --distractors: " in r.stderr and "is a transfer.py folder" in r.stderr
     assert not (tmp_path / "o").exists()

@@ -537,7 +537,30 @@ def test_recipe_trial_script(tmp_path):
     assert sum(read["detections"].values()) == len(kept) and read["gt_parts"] == len(test["annotations"])
     assert sum(b["parts"] for b in read["recall_by_size_px"].values()) == len(test["annotations"])
     assert "| part | wrong_category | duplicate | fragment | background |" in out.with_suffix(".md").read_text()
+    # by object: every test object, its parts, and (single objects) its images, PDet and kinds per image
+    models = {im["opdsynth"]["model_id"] for im in test["images"]}
+    assert set(read["by_object"]) == {str(m) for m in models}
+    assert sum(o["gt_parts"] for o in read["by_object"].values()) == len(test["annotations"])
+    assert sum(o["images"] for o in read["by_object"].values()) == len(test["images"])
+    for model_id, o in read["by_object"].items():  # --score 0: each of the object's detections has one kind
+        mine = [d for d in kept if str(gt.coco.imgs[d["image_id"]]["opdsynth"]["model_id"]) == model_id]
+        assert sum(o["per_image"].values()) * o["images"] == pytest.approx(len(mine))
+        assert o["PDet"] is None or 0.0 <= o["PDet"] <= 100.0
+    assert "| object | category | images | GT parts | PDet |" in out.with_suffix(".md").read_text()
     import detection_readout
+
+    scene = {  # two objects in one room image: a part of each, one found
+        "images": [{"id": 1, "label": "Scene", "opdsynth": {"scene_id": 7}}],
+        "annotations": [
+            {"image_id": 1, "bbox": [0, 0, 10, 10], "category_id": 1, "model_id": 11},
+            {"image_id": 1, "bbox": [40, 40, 10, 10], "category_id": 2, "model_id": 22},
+        ],
+    }
+    got = detection_readout.by_object(scene, [{"image_id": 1, "bbox": [0, 0, 10, 9], "category_id": 1, "score": 0.9}], 0.5)  # fmt: skip
+    assert got == {
+        "11": {"label": None, "gt_parts": 1, "recall": 100.0},
+        "22": {"label": None, "gt_parts": 1, "recall": 0.0},
+    }
 
     parts = [{"bbox": [0, 0, 10, 10], "category_id": 1}, {"bbox": [20, 20, 10, 10], "category_id": 2}]
     dets = [

@@ -76,6 +76,18 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     assert "| real (2) | real_unseen_look (" in table
     assert Image.open(out / "unseen_look_preview.png").size[1] == 2 * 2 * 64
     assert (out / "runs" / "own_seed1" / "checkpoint.pt").is_file()
+    # benchmarks/complete_labels.py on this folder: the samples have no fixed drawer or door, so nothing is
+    # restored, the real objects render as data_real (its report's settings, no flag) and score the same
+    labels = tmp_path / "labels"
+    labels_cmd = [sys.executable, str(REPO / "benchmarks" / "complete_labels.py"), str(out / "runs" / "own"),
+                  "--study", str(out), "--out", str(labels), "--render-workers", "0"]  # fmt: skip
+    done = subprocess.run(labels_cmd, cwd=REPO, capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    got = json.loads((labels / "complete_labels.json").read_text())
+    assert got["restored"] == {} and got["counts"]["real"] == got["counts"]["real_complete"]
+    (scores,) = got["runs"].values()
+    assert scores["real"] == scores["real_complete"]
+    assert "| real_complete |" in (labels / "complete_labels.md").read_text()
 
 
 @pytest.mark.slow
