@@ -118,12 +118,17 @@ def by_object(
         return rows.setdefault(str(model_id), {"label": label, "gt_parts": 0, "found": 0, "images": []})
 
     labels = {im["id"]: im.get("label") for im in coco["images"]}
+    in_rooms = {  # a room's objects' categories (its images' label is "Scene")
+        o["model_id"]: o["category"]
+        for im in coco["images"]
+        for o in ((im.get("opdsynth") or {}).get("scene") or {}).get("objects", [])
+    }
     for image_id, parts in gt_by_image.items():
         boxes = [d["bbox"] for d in det[image_id]]
         best = box_iou([g["bbox"] for g in parts], boxes).max(axis=1) if boxes else np.zeros(len(parts))
         for g, b in zip(parts, best, strict=True):
             model_id = g.get("model_id", image_model.get(image_id))
-            r = row(model_id, labels[image_id] if single else None)
+            r = row(model_id, labels[image_id] if single else in_rooms.get(model_id))
             r["gt_parts"] += 1
             r["found"] += int(b >= MATCH_IOU)
     if single:
@@ -201,8 +206,8 @@ def table(results: dict[str, Any]) -> str:
             cells += [f"{mean_of(m, 'per_image', k):.2f}" for k in ("part", "fragment", "background")]
             lines.append(f"| {m} | {o['label']} | {o['images']} | {o['gt_parts']} | " + " | ".join(cells) + " |")
     else:
-        lines += ["| object | GT parts | recall |", "|---|---:|---:|"]
-        lines += [f"| {m} | {objects[m]['gt_parts']} | {_spread([mean_of(m, 'recall')])} |" for m in order]
+        lines += ["| object | category | GT parts | recall |", "|---|---|---:|---:|"]
+        lines += [f"| {m} | {objects[m]['label']} | {objects[m]['gt_parts']} | {_spread([mean_of(m, 'recall')])} |" for m in order]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -67,6 +67,9 @@ TRAIN = (
     Opt("representation_size", f"box head width (1024; e.g. 256 {CPU_HINT})", MODEL),
     Opt("box_batch_size", "RoIs sampled per image for the box, mask and motion heads", MODEL,
         field="box_batch_size_per_image"),
+    Opt("near_misses", "the share (0-1) of each image's sampled negative RoIs drawn from near misses, boxes "
+        "overlapping a part by IoU 0.1-0.5 (pieces of parts); 0: torchvision's uniform draw", LOSSES,
+        field="near_miss_fraction"),
     Opt("state_head", "also predict open/closed (motion.isClosed)", MODEL),
     Opt("steps", "training steps (both stages together)", SCHEDULE),
     Opt("stages", "2 (the paper): detection only, then all losses from the best detection weights; "

@@ -550,3 +550,50 @@ def test_input_scale_option(data_dir, tmp_path):
     assert records and {tuple(r["segmentation"]["size"]) for r in records} == {(64, 64)}
     assert "input_scale must be in 0.25..4, got 5" in _refused(data_dir, tmp_path / "r", "--input-scale", 5,
                                                                "--steps", 2)  # fmt: skip
+
+
+def _sampled_near_misses(fraction: float, near: int) -> tuple[int, int, int]:
+    """One image, one GT part at [0, 0, 10, 10], 4 proposals on it, `near` near misses (box IoU 0.1-0.5 with it)
+    and 40 far from it, 16 RoIs sampled: (positives, near misses, far negatives) of the draw."""
+    from torchvision.ops import box_iou
+
+    from opdsynth.learn.model.opdrcnn import OpdRcnn, OpdRcnnConfig
+
+    heads = OpdRcnn(
+        OpdRcnnConfig(backbone="resnet18", input="rgb", box_batch_size_per_image=16, near_miss_fraction=fraction)
+    ).roi_heads
+    gt = torch.tensor([[0.0, 0.0, 10.0, 10.0]])
+    on = torch.tensor([[0.0, 0.0, 10.0, 9.0]] * 4)
+    pieces = torch.tensor([[0.0, 0.0, 4.0, 10.0]] * near)  # box IoU 0.4: a piece of the part
+    far = torch.tensor([[50.0, 50.0, 60.0, 60.0]] * 40)
+    target = {"boxes": gt, "labels": torch.tensor([1]), "masks": torch.zeros(1, 64, 64, dtype=torch.uint8)}
+    torch.manual_seed(0)
+    (props,), _, (labels,), _ = heads.select_training_samples([torch.cat([on, pieces, far])], [target])
+    iou = box_iou(props, gt)[:, 0]
+    positives = int((labels > 0).sum())
+    negatives = labels == 0
+    return positives, int((negatives & (iou >= 0.1)).sum()), int((negatives & (iou < 0.1)).sum())
+
+
+def test_near_miss_sampling():
+    """`near_miss_fraction`: that share of an image's sampled negatives are near misses; too few of them, the rest
+    from the others; 0 is torchvision's uniform draw. The same counts as torchvision's in each case (4 positives of
+    5 with the GT box itself, 12 negatives)."""
+    assert _sampled_near_misses(1.0, 20) == (4, 12, 0)
+    assert _sampled_near_misses(0.5, 20) == (4, 6, 6)
+    assert _sampled_near_misses(1.0, 3) == (4, 3, 9)  # only 3 near misses: topped up with far ones
+    pos, near, far = _sampled_near_misses(0.0, 20)
+    assert (pos, near + far) == (4, 12)
+    with pytest.raises(ValueError, match="near_miss_fraction must be in \\[0, 1\\], got 1.5"):
+        _sampled_near_misses(1.5, 2)
+
+
+@pytest.mark.slow
+def test_near_misses_option(data_dir, tmp_path):
+    run = tmp_path / "n"
+    _invoke(["train", "--data", data_dir, "--out", run, "--backbone", "resnet18", "--steps", 1, "--stages", 1,
+             "--near-misses", 0.5])  # fmt: skip
+    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["model_config"]["near_miss_fraction"] == 0.5
+    assert "near_miss_fraction must be in [0, 1], got 2" in _refused(data_dir, tmp_path / "r", "--near-misses", 2,
+                                                                     "--steps", 2)  # fmt: skip

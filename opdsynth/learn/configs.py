@@ -60,6 +60,9 @@ class TrainConfig:
     trainable_layers: int | None = None  # None: 3 with pretrained weights, else 5
     representation_size: int = 1024
     box_batch_size_per_image: int = 256
+    # the share of each image's sampled negative RoIs drawn from near misses (box IoU 0.1-0.5 with a part: pieces
+    # of parts); 0: torchvision's uniform draw
+    near_miss_fraction: float = 0.0
     mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)  # Mask R-CNN's; (128, 128) for CPU work
     fpn_channels: int = 256  # torchvision's; 128 for CPU work
     # RPN anchor sizes in px, one per FPN level: OPD's. Halving them for 128 px renders (parts often under 16 px)

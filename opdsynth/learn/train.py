@@ -60,7 +60,7 @@ from opdsynth.learn.run_io import VALID_METRICS, CsvLog, ValidSubset, save_atomi
 
 # OpdRcnnConfig fields that only weigh or shape a loss (no parameter, no prediction): a resumed run takes them from
 # its command, as it takes the schedule; the rest of the model (backbone, widths, heads) is the checkpoint's
-RESUMED_LOSS_FIELDS = ("motion_weights", "extrinsic_weight", "extrinsic_beta", "axis_loss")
+RESUMED_LOSS_FIELDS = ("motion_weights", "extrinsic_weight", "extrinsic_beta", "axis_loss", "near_miss_fraction")
 # TrainConfig fields that make the model (its parameters, what it reads, how it was started): a resumed run takes
 # them from its checkpoint (`model_config`, `pretrained` from `config`); a caller's other value is refused
 RESUMED_MODEL_FIELDS = (
@@ -304,6 +304,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         trainable_layers=(3 if pretrained else 5) if config.trainable_layers is None else config.trainable_layers,
         representation_size=config.representation_size,
         box_batch_size_per_image=config.box_batch_size_per_image,
+        near_miss_fraction=float(config.near_miss_fraction),
         mask_head_channels=tuple(config.mask_head_channels),
         fpn_channels=config.fpn_channels,
         anchor_sizes=tuple(config.anchor_sizes),

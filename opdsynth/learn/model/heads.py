@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 from torchvision.models.detection.roi_heads import RoIHeads
+from torchvision.ops import box_iou
 
 from opdsynth.learn.model.frames import affine_inverse, matrix_from_vector12, transform_motion
 from opdsynth.learn.model.losses import extrinsic_loss, motion_loss, zero_motion_losses
@@ -28,6 +29,9 @@ EXTRINSIC_ROTATIONS = ("free", "gram_schmidt")
 EXTRINSIC_NORMS = ("batch", "group")
 # the FPN level the extrinsic head reads: p2 (OPD's: the finest, stride 4) to p5 (stride 32); the FPN's keys
 EXTRINSIC_LEVELS = {"p2": "0", "p3": "1", "p4": "2", "p5": "3"}
+# A near miss: a proposal whose best box IoU with a GT part is in [NEAR_MISS_IOU, the matcher's 0.5), a piece of
+# a part or a box over a part and its surroundings (Fast R-CNN's background range was [0.1, 0.5))
+NEAR_MISS_IOU = 0.1
 
 
 class MLP(nn.Sequential):
@@ -162,9 +166,15 @@ class MotionRoIHeads(RoIHeads):
         extrinsic_beta: float = 1.0,
         state_weight: float = 1.0,
         axis_loss: str = "signed",
+        near_miss_fraction: float = 0.0,
         **kwargs,
     ) -> None:
         super().__init__(*args, **kwargs)
+        if not 0.0 <= near_miss_fraction <= 1.0:
+            raise ValueError(f"near_miss_fraction must be in [0, 1], got {near_miss_fraction}")
+        # the share of each image's sampled negatives drawn from its near misses (0: torchvision's uniform draw)
+        self.near_miss_fraction = near_miss_fraction
+        self._best_iou: list[torch.Tensor] | None = None
         if motion_frame not in MOTION_FRAMES:
             raise ValueError(f"unknown motion_frame {motion_frame!r}; valid: {', '.join(MOTION_FRAMES)}")
         if motion_frame == "world" and extrinsic_head is None:
@@ -186,6 +196,43 @@ class MotionRoIHeads(RoIHeads):
         # the motion branch reads the positives' features instead of pooling them again (as OPD does).
         if self.training:
             self._box_features_of_samples = output
+
+    def assign_targets_to_proposals(self, proposals, gt_boxes, gt_labels):
+        matched_idxs, labels = super().assign_targets_to_proposals(proposals, gt_boxes, gt_labels)
+        if self.near_miss_fraction > 0:  # each proposal's best IoU with a GT part, for subsample
+            self._best_iou = [
+                box_iou(g, p).max(dim=0).values if g.numel() else p.new_zeros(len(p))
+                for p, g in zip(proposals, gt_boxes, strict=True)
+            ]
+        return matched_idxs, labels
+
+    def subsample(self, labels):
+        """torchvision's draw (positives up to the positive fraction, the rest negatives, uniformly) unless
+        `near_miss_fraction` > 0: then that share of each image's negatives is drawn from its near misses (best
+        IoU with a part in [NEAR_MISS_IOU, 0.5)) and the rest from the other negatives, either topped up from
+        the other when it has too few. The same counts as torchvision's."""
+        best, self._best_iou = self._best_iou, None
+        if best is None:
+            return super().subsample(labels)
+        sampler = self.fg_bg_sampler
+        sampled = []
+        for lab, iou in zip(labels, best, strict=True):
+            pos = torch.where(lab >= 1)[0]
+            neg = torch.where(lab == 0)[0]
+            num_pos = min(int(sampler.batch_size_per_image * sampler.positive_fraction), pos.numel())
+            num_neg = min(sampler.batch_size_per_image - num_pos, neg.numel())
+            near = iou[neg] >= NEAR_MISS_IOU
+            near_neg, far_neg = neg[near], neg[~near]
+            n_near = min(round(num_neg * self.near_miss_fraction), near_neg.numel())
+            n_far = min(num_neg - n_near, far_neg.numel())
+            n_near = min(num_neg - n_far, near_neg.numel())  # too few far ones: more near misses
+            keep = [
+                pos[torch.randperm(pos.numel(), device=pos.device)[:num_pos]],
+                near_neg[torch.randperm(near_neg.numel(), device=pos.device)[:n_near]],
+                far_neg[torch.randperm(far_neg.numel(), device=pos.device)[:n_far]],
+            ]
+            sampled.append(torch.sort(torch.cat(keep)).values)
+        return sampled
 
     def select_training_samples(self, proposals, targets):
         # The one hook into the parent's forward: remember the sampled proposals for the motion branch.

@@ -71,6 +71,9 @@ class OpdRcnnConfig:
     trainable_layers: int = 5
     representation_size: int = 1024
     box_batch_size_per_image: int = 256
+    # the share of each image's sampled negative RoIs drawn from near misses (heads.NEAR_MISS_IOU: box IoU
+    # 0.1-0.5 with a part); 0: torchvision's uniform draw
+    near_miss_fraction: float = 0.0
     # Mask R-CNN's mask head: 4 convolutions of 256 channels. On the CPU it is most of a step's cost (it runs on
     # every positive RoI while training and every detection at test time); (128, 128) is about 5x cheaper.
     mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)
@@ -107,6 +110,8 @@ class OpdRcnnConfig:
             )
         if self.fpn_channels < 1:
             raise ValueError(f"fpn_channels must be >= 1, got {self.fpn_channels}")
+        if not 0.0 <= self.near_miss_fraction <= 1.0:
+            raise ValueError(f"near_miss_fraction must be in [0, 1], got {self.near_miss_fraction}")
         if not 0.25 <= self.input_scale <= 4.0:
             raise ValueError(f"input_scale must be in 0.25..4, got {self.input_scale}")
         if len(self.anchor_sizes) != 5:
@@ -268,6 +273,7 @@ class OpdRcnn(MaskRCNN):
             extrinsic_beta=config.extrinsic_beta,
             state_weight=config.state_weight,
             axis_loss=config.axis_loss,
+            near_miss_fraction=config.near_miss_fraction,
         )
 
 
