@@ -46,7 +46,9 @@ def test_the_script_refuses_a_folder_that_is_no_study(tmp_path):
         [sys.executable, str(BENCH / "complete_labels.py"), "--study", str(tmp_path), "--out", str(tmp_path / "o")],
         capture_output=True, text=True, check=False,
     )  # fmt: skip
-    assert r.returncode == 2 and "is not there (a transfer_scenes.py or transfer.py --out folder" in r.stderr, r.stderr
+    assert r.returncode == 2 and "is not there (a transfer_scenes.py or transfer.py --out folder" in r.stderr, (
+        r.stderr
+    )
     assert not (tmp_path / "o").exists()
 
 
