@@ -114,7 +114,12 @@ def test_sigkill_of_the_render_leaves_no_renderer_behind(require_renderer, root,
     proc = _start(_command(root, out), mark, tmp_path / "log.txt")
     try:
         _wait_for(moment, out, mark, proc)
-        assert len(marked(mark)) >= 2  # the render and at least one renderer process
+        # the render and at least one renderer process: polled, since the first child seen may be a short-lived one
+        # and the pool's renderers follow it within moments
+        deadline = time.monotonic() + 60
+        while len(marked(mark)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+        assert len(marked(mark)) >= 2, marked(mark)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
         left = wait_gone(mark, 10)
