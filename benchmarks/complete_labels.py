@@ -76,12 +76,11 @@ def restore_object(src: Path, dst: Path) -> list[str]:
     return restored
 
 
-def _splits(manifest: dict[str, Any]) -> dict[str, list[str]]:
-    """A relabel-parts manifest's object ids per split."""
-    by: dict[str, list[str]] = {}
-    for o in manifest["objects"]:
-        by.setdefault(o["split"], []).append(str(o["model_id"]))
-    return {k: sorted(v) for k, v in sorted(by.items())}
+def _splits(manifest: Path) -> dict[int, str]:
+    """Each object's split in a relabel-parts manifest (read and checked by `load_manifest`)."""
+    from opdsynth.assets.manifest import load_manifest
+
+    return {o.model_id: o.split for o in load_manifest(manifest).objects}
 
 
 def object_flags(report: dict[str, Any]) -> list[Any]:
@@ -101,16 +100,17 @@ def main() -> int:
     parser.add_argument(
         "runs", nargs="*", type=Path, help="trained runs (transfer_scenes.py's runs/...); none: render only"
     )
-    parser.add_argument("--study", type=Path, required=True, help="a transfer_scenes.py --out folder")
+    parser.add_argument(
+        "--study", type=Path, required=True, help="a transfer_scenes.py or transfer.py --out folder"
+    )
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seed", type=int, default=0, help="the study's objects' and renders' seed")
     parser.add_argument("--device", default="cpu")
     transfer.add_settings_arguments(parser, transfer_scenes.StudySettings)
     transfer.add_render_workers_argument(parser)
     args = parser.parse_args()
-    s = dataclasses.replace(
-        transfer_scenes.StudySettings(), **transfer.settings_overrides(args, transfer_scenes.StudySettings)
-    )
+    given = transfer.settings_overrides(args, transfer_scenes.StudySettings)
+    s = dataclasses.replace(transfer_scenes.StudySettings(), **given)
     study, out = args.study.resolve(), args.out.resolve()
     scenes = not (study / "data_real").is_dir()  # transfer.py's folder has data_real, transfer_scenes.py's not
     plain = study / ("data_real_scenes" if scenes else "data_real")
@@ -120,7 +120,6 @@ def main() -> int:
             parser.error(
                 f"{path} is not there (a transfer_scenes.py or transfer.py --out folder and its trained runs)"
             )
-    given = transfer.settings_overrides(args, transfer_scenes.StudySettings)
     if not scenes and given:
         parser.error(
             f"{', '.join('--' + k.replace('_', '-') for k in given)}: {study} is a transfer.py folder, whose "
@@ -145,7 +144,7 @@ def main() -> int:
         flags = transfer_scenes.scene_flags(s, s.real_scenes, "none", args.seed)
     else:  # the same objects in the same splits (relabel-parts' split is by object), as data_real was rendered
         manifest = transfer.relabel("real_restored", root, out)
-        split_of = {k: _splits(json.loads(m.read_text())) for k, m in (("study", study / "manifest_real.json"), ("restored", manifest))}  # fmt: skip
+        split_of = {k: _splits(m) for k, m in (("study", study / "manifest_real.json"), ("restored", manifest))}
         if split_of["study"] != split_of["restored"]:
             raise SystemExit(f"error: the restored objects' split {split_of['restored']} is not the study's {split_of['study']}")  # fmt: skip
         flags = object_flags(load_report(plain))

@@ -63,23 +63,38 @@ def classify(gt_parts: list[dict[str, Any]], detections: list[dict[str, Any]]) -
     return kinds
 
 
+def by_image(records: list[dict[str, Any]]) -> defaultdict[int, list[dict[str, Any]]]:
+    """GT parts or detections grouped by their `image_id`."""
+    grouped = defaultdict(list)
+    for r in records:
+        grouped[r["image_id"]].append(r)
+    return grouped
+
+
+def parts_found(parts: list[dict[str, Any]], detections: list[dict[str, Any]]) -> list[bool]:
+    """For each of one image's GT parts: whether any detection (any score) overlaps it by box IoU >= 0.5."""
+    if not parts or not detections:
+        return [False] * len(parts)
+    best = box_iou([g["bbox"] for g in parts], [d["bbox"] for d in detections]).max(axis=1)
+    return [bool(b >= MATCH_IOU) for b in best]
+
+
+def kind_counts(gt: dict[int, list], det: dict[int, list], image_ids: list[int], score: float) -> dict[str, int]:
+    """How many of the detections scoring >= `score` on `image_ids` are of each kind (KINDS)."""
+    counts = dict.fromkeys(KINDS, 0)
+    for image_id in image_ids:
+        for kind in classify(gt[image_id], [d for d in det[image_id] if d["score"] >= score]):
+            counts[kind] += 1
+    return counts
+
+
 def readout(annotations: list[dict[str, Any]], image_ids: list[int], preds: list[dict[str, Any]], score: float):
     """Counts of one run's detections scoring >= `score` by kind, per image, and the parts' recall by size."""
-    gt, det = defaultdict(list), defaultdict(list)
-    for a in annotations:
-        gt[a["image_id"]].append(a)
-    for p in preds:
-        det[p["image_id"]].append(p)
-    counts = dict.fromkeys(KINDS, 0)
+    gt, det = by_image(annotations), by_image(preds)
+    counts = kind_counts(gt, det, image_ids, score)
     found = []  # (size px, found at IoU >= 0.5 by any detection)
     for image_id in image_ids:
-        kept = [d for d in det[image_id] if d["score"] >= score]
-        for kind in classify(gt[image_id], kept):
-            counts[kind] += 1
-        if gt[image_id]:
-            iou = box_iou([g["bbox"] for g in gt[image_id]], [d["bbox"] for d in det[image_id]])
-            best = iou.max(axis=1) if det[image_id] else np.zeros(len(gt[image_id]))
-            found += [(float(np.sqrt(g["bbox"][2] * g["bbox"][3])), bool(b >= MATCH_IOU)) for g, b in zip(gt[image_id], best, strict=True)]  # fmt: skip
+        found += [(float(np.sqrt(g["bbox"][2] * g["bbox"][3])), ok) for g, ok in zip(gt[image_id], parts_found(gt[image_id], det[image_id]), strict=True)]  # fmt: skip
     recall = {}
     for lo, hi in SIZE_BINS_PX:
         inside = [ok for s, ok in found if s >= lo and (hi is None or s < hi)]
@@ -107,11 +122,7 @@ def by_object(
 
     image_model = {im["id"]: (im.get("opdsynth") or {}).get("model_id") for im in coco["images"]}
     single = bool(image_model) and all(m is not None for m in image_model.values())
-    gt_by_image, det = defaultdict(list), defaultdict(list)
-    for a in coco["annotations"]:
-        gt_by_image[a["image_id"]].append(a)
-    for p in preds:
-        det[p["image_id"]].append(p)
+    gt_by_image, det = by_image(coco["annotations"]), by_image(preds)
     rows: dict[str, dict[str, Any]] = {}
 
     def row(model_id: Any, label: str | None) -> dict[str, Any]:
@@ -124,13 +135,11 @@ def by_object(
         for o in ((im.get("opdsynth") or {}).get("scene") or {}).get("objects", [])
     }
     for image_id, parts in gt_by_image.items():
-        boxes = [d["bbox"] for d in det[image_id]]
-        best = box_iou([g["bbox"] for g in parts], boxes).max(axis=1) if boxes else np.zeros(len(parts))
-        for g, b in zip(parts, best, strict=True):
+        for g, ok in zip(parts, parts_found(parts, det[image_id]), strict=True):
             model_id = g.get("model_id", image_model.get(image_id))
             r = row(model_id, labels[image_id] if single else in_rooms.get(model_id))
             r["gt_parts"] += 1
-            r["found"] += int(b >= MATCH_IOU)
+            r["found"] += int(ok)
     if single:
         for image_id, model_id in image_model.items():
             row(model_id, labels[image_id])["images"].append(image_id)
@@ -139,10 +148,7 @@ def by_object(
         o = {"label": r["label"], "gt_parts": r["gt_parts"], "recall": 100.0 * r["found"] / r["gt_parts"] if r["gt_parts"] else None}  # fmt: skip
         if single and gt is not None:
             ids = r["images"]
-            counts = dict.fromkeys(KINDS, 0)
-            for i in ids:
-                for kind in classify(gt_by_image[i], [d for d in det[i] if d["score"] >= score]):
-                    counts[kind] += 1
+            counts = kind_counts(gt_by_image, det, ids, score)
             mine = [p for i in ids for p in det[i]]
             o |= {
                 "images": len(ids),

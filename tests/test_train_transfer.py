@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from complete_labels_checks import assert_complete_labels_restore_nothing
 from PIL import Image
 from unseen_look_checks import assert_same_labels_other_pixels
 
@@ -78,16 +79,7 @@ def test_transfer_benchmark_end_to_end(require_renderer, samples_root, tmp_path)
     assert (out / "runs" / "own_seed1" / "checkpoint.pt").is_file()
     # benchmarks/complete_labels.py on this folder: the samples have no fixed drawer or door, so nothing is
     # restored, the real objects render as data_real (its report's settings, no flag) and score the same
-    labels = tmp_path / "labels"
-    labels_cmd = [sys.executable, str(REPO / "benchmarks" / "complete_labels.py"), str(out / "runs" / "own"),
-                  "--study", str(out), "--out", str(labels), "--render-workers", "0"]  # fmt: skip
-    done = subprocess.run(labels_cmd, cwd=REPO, capture_output=True, text=True, check=False)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    got = json.loads((labels / "complete_labels.json").read_text())
-    assert got["restored"] == {} and got["counts"]["real"] == got["counts"]["real_complete"]
-    (scores,) = got["runs"].values()
-    assert scores["real"] == scores["real_complete"]
-    assert "| real_complete |" in (labels / "complete_labels.md").read_text()
+    assert_complete_labels_restore_nothing(out / "runs" / "own", out, tmp_path / "labels", "real")
 
 
 @pytest.mark.slow

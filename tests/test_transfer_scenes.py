@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from complete_labels_checks import assert_complete_labels_restore_nothing
 from PIL import Image
 from unseen_look_checks import assert_same_labels_other_pixels
 
@@ -80,16 +81,8 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     assert "exposure_ev_range (-2.2, 1.8)" in text and "U(-20, 20)" in text
     # benchmarks/complete_labels.py on this study: the samples have no fixed drawer or door, so nothing is restored,
     # the rooms render as the study's and the run scores the same on both sets
-    labels = tmp_path / "labels"
-    labels_cmd = [sys.executable, str(REPO / "benchmarks" / "complete_labels.py"), str(out / "runs" / "own_scenes"),
-                  "--study", str(out), "--out", str(labels), "--render-workers", "0"]  # fmt: skip
-    labels_cmd += [str(a) for k in ("--size", "--real-scenes", "--scene-views", "--scene-states", "--distractors") for a in (k, tiny[k])]  # fmt: skip
-    done = subprocess.run(labels_cmd, cwd=REPO, capture_output=True, text=True, check=False)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    got = json.loads((labels / "complete_labels.json").read_text())
-    assert got["restored"] == {} and got["counts"]["real_scenes"] == got["counts"]["real_scenes_complete"]
-    (scores,) = got["runs"].values()
-    assert scores["real_scenes"] == scores["real_scenes_complete"]
+    study_flags = [str(a) for k in ("--size", "--real-scenes", "--scene-views", "--scene-states", "--distractors") for a in (k, tiny[k])]  # fmt: skip
+    assert_complete_labels_restore_nothing(out / "runs" / "own_scenes", out, tmp_path / "labels", "real_scenes", *study_flags)  # fmt: skip
     assert Image.open(out / "learning_curve.png").size == (1200, 440)
     assert Image.open(out / "unseen_look_preview.png").size[1] == 2 * 2 * 64
     # OPDMulti's arm from transfer.py's own-arm weights (RUNS/own): the study's own_objects arm not trained
