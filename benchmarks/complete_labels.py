@@ -104,7 +104,12 @@ def main() -> int:
         "--study", type=Path, required=True, help="a transfer_scenes.py or transfer.py --out folder"
     )
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--seed", type=int, default=0, help="the study's objects' and renders' seed")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="a transfer_scenes.py study's objects' and renders' seed (default 0)",
+    )
     parser.add_argument("--device", default="cpu")
     transfer.add_settings_arguments(parser, transfer_scenes.StudySettings)
     transfer.add_render_workers_argument(parser)
@@ -120,6 +125,8 @@ def main() -> int:
             parser.error(
                 f"{path} is not there (a transfer_scenes.py or transfer.py --out folder and its trained runs)"
             )
+    if not scenes and args.seed is not None:
+        parser.error(f"--seed: {study} is a transfer.py folder, rendered again with its data_real's own seed")
     if not scenes and given:
         parser.error(
             f"{', '.join('--' + k.replace('_', '-') for k in given)}: {study} is a transfer.py folder, whose "
@@ -141,7 +148,7 @@ def main() -> int:
         manifest = transfer_scenes.all_test(
             transfer.relabel("real_restored", root, out), out / "manifest_real_restored_all_test.json"
         )
-        flags = transfer_scenes.scene_flags(s, s.real_scenes, "none", args.seed)
+        flags = transfer_scenes.scene_flags(s, s.real_scenes, "none", 0 if args.seed is None else args.seed)
     else:  # the same objects in the same splits (relabel-parts' split is by object), as data_real was rendered
         manifest = transfer.relabel("real_restored", root, out)
         split_of = {k: _splits(m) for k, m in (("study", study / "manifest_real.json"), ("restored", manifest))}

@@ -64,3 +64,10 @@ def test_a_settings_flag_is_refused_for_a_transfer_folder(tmp_path):
     )  # fmt: skip
     assert r.returncode == 2 and "--size, --distractors: " in r.stderr and "is a transfer.py folder" in r.stderr
     assert not (tmp_path / "o").exists()
+    r = subprocess.run(
+        [sys.executable, str(BENCH / "complete_labels.py"), "--study", str(tmp_path), "--out", str(tmp_path / "o"),
+         "--seed", "3"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert r.returncode == 2 and "--seed: " in r.stderr and "its data_real's own seed" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()
