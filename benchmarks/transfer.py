@@ -175,6 +175,9 @@ def render_set(
     )  # fmt: skip
 
 
+RENDER_WAIT_S = 6 * 3600  # a study started beside another on the same data waits for its render, then checks it
+
+
 def render_data(name: str, root: Path, manifest: Path, out: Path, *flags: Any, workers: int | None = None) -> Path:
     """`opdsynth render` of every object of `manifest` into `out/data_<name>` with `flags` (objects or scenes) and
     `workers` renderer processes (None: the CLI's default, one per core; the bytes do not depend on it); prints
@@ -182,8 +185,9 @@ def render_data(name: str, root: Path, manifest: Path, out: Path, *flags: Any, w
     data = out / f"data_{name}"
     more = () if workers is None else ("--workers", workers)
     rc = opdsynth(
-        "render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data, *flags, *more
-    )
+        "render", "--data-root", root, "--manifest", manifest, "--objects", "all", "--out", data, *flags, *more,
+        "--wait", RENDER_WAIT_S,
+    )  # fmt: skip
     try:
         r = load_report(data)
     except FileNotFoundError:

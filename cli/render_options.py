@@ -60,6 +60,7 @@ RENDER_OPTIONS = (
     Opt("executor", "Where tasks run.", SCALE, of=RUN, choices=("local", "ray")),
     Opt("ray_address", "Existing Ray cluster (default: start one).", SCALE, of=RUN),
     Opt("shard", "I/N: render the I-th of N slices of the tasks (0-based).", SCALE, field=None, type=str | None, default=None),
+    Opt("wait", "Seconds to wait for another run that holds --out to end (0: refuse at once).", SCALE, field="wait_s", of=RUN, type=float),
     Opt("force", "Re-render tasks that are already complete.", SCALE, of=RUN),
     Opt("timeout", "Seconds per task before its worker is stopped.", SCALE, field="timeout_s", of=RUN, type=float),
     Opt("retries", "More attempts of a task whose renderer process died.", SCALE, of=RUN),

@@ -177,3 +177,62 @@ def test_a_dead_holders_lock_does_not_block(tmp_path):
     with hold_output(out):
         assert json.loads(lock_path(out).read_text())["pid"] == os.getpid()
     assert time.monotonic() - t0 < 5
+
+
+def test_a_waiting_run_takes_the_folder_once_its_holder_ends(tmp_path, monkeypatch):
+    from opdsynth.batch import lock
+
+    out = tmp_path / "out"
+    holder = _holder(out)
+    naps = []
+
+    def nap(seconds):  # the waiter found the folder held and sleeps: its holder ends now
+        naps.append(seconds)
+        _stop(holder)
+
+    monkeypatch.setattr(lock.time, "sleep", nap)
+    try:
+        with hold_output(out, wait_s=600):
+            assert json.loads(lock_path(out).read_text())["pid"] == os.getpid()
+    finally:
+        _stop(holder)
+    assert naps and naps[0] <= lock.POLL_S  # it waited (at least one try failed), then took the folder
+
+
+def test_a_wait_that_runs_out_is_refused_naming_the_holder(tmp_path, monkeypatch):
+    from opdsynth.batch import lock
+
+    out = tmp_path / "out"
+    holder = _holder(out)
+    naps = []
+    monkeypatch.setattr(lock.time, "sleep", lambda s: naps.append(s))
+    clock = iter(range(0, 10_000, 1))  # a second passes per look at the clock
+    monkeypatch.setattr(lock.time, "monotonic", lambda: float(next(clock)))
+    try:
+        with pytest.raises(OutputInUse, match=f"pid {holder.pid}"):
+            with hold_output(out, wait_s=3):
+                pass
+        with pytest.raises(OutputInUse, match=f"pid {holder.pid}"):  # a slice waits the same way
+            with hold_output(out, (0, 2), wait_s=2):
+                pass
+    finally:
+        _stop(holder)
+    assert naps and all(s <= lock.POLL_S for s in naps)
+    with pytest.raises(ValueError, match="wait_s -1"):
+        with hold_output(out, wait_s=-1):
+            pass
+
+
+def test_render_wait_option_is_checked_and_recorded():
+    from opdsynth.batch.config import RunConfig
+
+    with pytest.raises(ValueError, match="wait -2"):
+        RunConfig(out=Path("x"), wait_s=-2)
+    cmd = ["render", "--objects", "demo", "--out", "unused", "--wait", "-2"]
+    r = subprocess.run(
+        [sys.executable, "-m", "opdsynth_cli.main", *cmd],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "wait -2" in r.stderr and not Path("unused").exists(), r.stderr

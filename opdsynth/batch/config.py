@@ -141,6 +141,7 @@ class RunConfig:
     retries: int = 1  # more attempts of a task whose renderer process died (local workers)
     demo_count: int = DEMO_COUNT
     merge: bool = True
+    wait_s: float = 0.0  # how long to wait for another live run that holds `out` (0: refuse at once)
 
     def __post_init__(self) -> None:
         if not isinstance(self.job, JOB_KINDS):
@@ -149,6 +150,8 @@ class RunConfig:
             raise ValueError(f"executor {self.executor!r}; valid: {EXECUTORS}")
         if self.retries < 0:
             raise ValueError(f"retries {self.retries}: need 0 or more")
+        if self.wait_s < 0:
+            raise ValueError(f"wait {self.wait_s}: need 0 or more seconds")
         if self.shard is not None and not 0 <= self.shard[0] < self.shard[1]:
             raise ValueError(f"shard {self.shard[0]}/{self.shard[1]}: need 0 <= I < N")
         object_ids(self.objects)  # its error names the value

@@ -6,7 +6,9 @@ holder's lock refuses.
 A whole run takes `.locks/run` exclusively. A `--shard I/N` run takes it shared, and `.locks/shard<I>of<N>`
 exclusively: the slices of one Slurm array render into one folder side by side, while a whole run and a slice,
 or two runs of one slice, refuse each other. Each holder writes its pid and host into the file it holds
-exclusively, for the refusal's message. Renderer processes never hold it: the descriptor is not inherited
+exclusively, for the refusal's message. A run given `wait_s` tries again every POLL_S seconds for that long before
+it refuses (the first to find the lock free takes it; a dead holder's lock is free at once). Renderer processes
+never hold it: the descriptor is not inherited
 (Python opens files close-on-exec; pool workers are spawned), and Ray tasks run elsewhere.
 """
 
@@ -16,11 +18,13 @@ import fcntl
 import json
 import os
 import socket
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 LOCKS_DIR = ".locks"
+POLL_S = 1.0  # how often a waiting run tries the lock again
 
 
 class OutputInUse(ValueError):
@@ -51,14 +55,19 @@ def _live_slices(out: Path) -> list[str]:
     return found
 
 
-def _take(path: Path, how: int):
+def _take(path: Path, how: int, until: float = 0.0):
+    """The open lock file, locked `how`; None if a live holder still has it at the monotonic time `until`."""
     f = open(path, "a+")  # never truncated before the lock is ours: the holder's pid and host stay readable
-    try:
-        fcntl.flock(f, how | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.close()
-        return None
-    return f
+    while True:
+        try:
+            fcntl.flock(f, how | fcntl.LOCK_NB)
+            return f
+        except BlockingIOError:
+            left = until - time.monotonic()
+            if left <= 0:
+                f.close()
+                return None
+            time.sleep(min(POLL_S, left))
 
 
 def _refuse(out: Path, whom: str) -> OutputInUse:
@@ -75,14 +84,18 @@ def _write_holder(f) -> None:
 
 
 @contextmanager
-def hold_output(out: Path, shard: tuple[int, int] | None = None) -> Iterator[None]:
-    """Hold `out` for this run while inside; OutputInUse (one line naming the live holder) if a live run holds it."""
+def hold_output(out: Path, shard: tuple[int, int] | None = None, wait_s: float = 0.0) -> Iterator[None]:
+    """Hold `out` for this run while inside; OutputInUse (one line naming the live holder) if a live run still holds
+    it after `wait_s` seconds (0: at once)."""
+    if wait_s < 0:
+        raise ValueError(f"wait_s {wait_s}: need 0 or more seconds")
     out = Path(out)
+    until = time.monotonic() + wait_s
     (out / LOCKS_DIR).mkdir(parents=True, exist_ok=True)
     whole = lock_path(out)
     held = []
     try:
-        f = _take(whole, fcntl.LOCK_EX if shard is None else fcntl.LOCK_SH)
+        f = _take(whole, fcntl.LOCK_EX if shard is None else fcntl.LOCK_SH, until)
         if f is None:
             if shard is not None:
                 raise _refuse(out, _holder(whole))
@@ -93,7 +106,7 @@ def hold_output(out: Path, shard: tuple[int, int] | None = None) -> Iterator[Non
             _write_holder(f)
         else:
             mine = lock_path(out, shard)
-            g = _take(mine, fcntl.LOCK_EX)
+            g = _take(mine, fcntl.LOCK_EX, until)
             if g is None:
                 raise _refuse(out, f"{_holder(mine)}, --shard {shard[0]}/{shard[1]}")
             held.append(g)

@@ -206,7 +206,7 @@ def run_dataset(
     already resolved, used instead of cfg's data root, manifest and --objects."""
     t0 = time.perf_counter()
     out = Path(cfg.out).resolve()
-    with hold_output(out, cfg.shard):  # before any work: a second run into `out` is refused here
+    with hold_output(out, cfg.shard, cfg.wait_s):  # before any work: a second run into `out` is refused here
         job, results, counts, versions_found = _run_held(cfg, out, on_plan, on_result, resolved)
         results.sort(key=lambda r: r.task_id)
         coverage = job.coverage(results)
