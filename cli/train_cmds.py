@@ -217,8 +217,9 @@ EVALUATE = (
     Opt("device", "auto (CUDA when available) | cpu | cuda", RUN),
     Opt("batch_size", "images per forward pass", RUN),
     Opt("num_workers", "image reader processes (default: automatic)", RUN),
+    Opt("nms_iou", "test-time NMS IoU: a lower-scoring detection of a category overlapping a kept one by more is dropped (default: the checkpoint's, OPD's 0.5)", RUN),
 )  # fmt: skip
-CHECKPOINT_READS = ("device", "batch_size", "num_workers")
+CHECKPOINT_READS = ("device", "batch_size", "num_workers", "nms_iou")
 
 
 @command(EVALUATE, EvaluateConfig)
@@ -251,6 +252,7 @@ PREDICT = (
     Opt("checkpoint", "checkpoint.pt or run directory", CHECKPOINT, type=Path),
     Opt("out", "FILE.json for a split, FILE.png for an image", CHECKPOINT, type=Path, default=REQUIRED),
     Opt("device", "auto (CUDA when available) | cpu | cuda", CHECKPOINT),
+    Opt("nms_iou", "test-time NMS IoU: a lower-scoring detection of a category overlapping a kept one by more is dropped (default: the checkpoint's, OPD's 0.5)", CHECKPOINT),
     Opt("depth", "depth PNG (mm) of IMAGE, for depth/rgbd models", ONE_IMAGE, of=PredictImageConfig),
     Opt("fov", "vertical field of view of IMAGE (degrees), to project axes", ONE_IMAGE, of=PredictImageConfig,
         field="fov_deg"),
@@ -262,7 +264,7 @@ PREDICT = (
     Opt("axis_snap", "OpdRcnn-O: snap each axis to the nearest object axis, through the predicted pose (off: "
         "the axis as predicted, OPD's; measured on the learning page)", A_SPLIT),
 )  # fmt: skip
-COMMON_READS = ("checkpoint", "out", "device")
+COMMON_READS = ("checkpoint", "out", "device", "nms_iou")
 IMAGE_READS = (*COMMON_READS, "image", "depth", "fov", "score_threshold")
 SPLIT_READS = (*COMMON_READS, "data", "split", "batch_size", "num_workers", "axis_snap")
 

@@ -52,6 +52,7 @@ SMOKED = {
     "benchmarks/trials_table.py": "run on the tiny recipe trial's trial.json",
     "benchmarks/motion_readout.py": "run on the tiny recipe trial's run",
     "benchmarks/detection_readout.py": "run on the tiny recipe trial's run",
+    "benchmarks/nms_trial.py": "run on the tiny recipe trial's run",
     "benchmarks/complete_labels.py": "tiny run on the tiny scenes study (tests/test_transfer_scenes.py)",
     "benchmarks/bench_scenes.py": "tiny run (make bench)",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
@@ -547,7 +548,45 @@ def test_recipe_trial_script(tmp_path):
         assert sum(o["per_image"].values()) * o["images"] == pytest.approx(len(mine))
         assert o["PDet"] is None or 0.0 <= o["PDet"] <= 100.0
     assert "| object | category | images | GT parts | PDet |" in out.with_suffix(".md").read_text()
+    # a test-time NMS IoU: at the checkpoint's own (0.5) the predictions kept above; at 0.05 no two detections of
+    # one category in an image overlap by more; a prediction file does not read the option (refused)
     import detection_readout
+
+    for iou in ("0.5", "0.05"):
+        p = run([sys.executable, "-m", "opdsynth_cli.main", "predict", "--checkpoint", run_dir, "--data", data,
+                 "--nms-iou", iou, "--out", tmp_path / f"nms{iou}.json"], 300)  # fmt: skip
+        assert p.returncode == 0, p.output
+    assert json.loads((tmp_path / "nms0.5.json").read_text()) == kept
+    tight = json.loads((tmp_path / "nms0.05.json").read_text())
+    assert tight, "no detection at all: the NMS check would be empty"
+    for image_id, dets in detection_readout.by_image(tight).items():
+        for c in {d["category_id"] for d in dets}:
+            same = [d["bbox"] for d in dets if d["category_id"] == c]
+            iou_matrix = detection_readout.box_iou(same, same)
+            assert (iou_matrix[~np.eye(len(same), dtype=bool)] <= 0.05 + 1e-6).all(), (image_id, c)
+    p = run([sys.executable, "-m", "opdsynth_cli.main", "evaluate", "--data", data, "--predictions",
+             tmp_path / "nms0.05.json", "--nms-iou", "0.3"], 120)  # fmt: skip
+    assert p.returncode == 2 and "--nms-iou" in p.stderr, p.output
+    p = run([sys.executable, "-m", "opdsynth_cli.main", "predict", "--checkpoint", run_dir, "--data", data,
+             "--nms-iou", "0", "--out", tmp_path / "x.json"], 120)  # fmt: skip
+    assert p.returncode == 2 and "nms_thresh (--nms-iou) must be in (0, 1], got 0" in p.stderr, p.output
+    # nms_trial.py: each IoU's scores on the selection split, the IoU chosen by its mean PDet
+    out = tmp_path / "nms.json"
+    p = run([sys.executable, "benchmarks/nms_trial.py", run_dir, "--select-data", data, "--select-split", "test",
+             "--iou", "0.5,0.05", "--out", out], 300)  # fmt: skip
+    assert p.returncode == 0, p.output
+    trial = json.loads(out.read_text())
+    (per_iou,) = trial["runs"].values()
+    assert per_iou["0.5"]["data test"]["detections"] == len(kept)
+    assert per_iou["0.05"]["data test"]["detections"] == len(tight)
+    best = max(("0.05", "0.5"), key=lambda i: (per_iou[i]["data test"]["PDet"], -float(i)))
+    assert (
+        trial["chosen_iou"] == float(best)
+        and f"| {float(best):g} (chosen) |" in out.with_suffix(".md").read_text()
+    )
+    p = run([sys.executable, "benchmarks/nms_trial.py", run_dir, "--select-data", data, "--iou", "0.5,1.5",
+             "--out", out], 60)  # fmt: skip
+    assert p.returncode == 2 and "each must be in (0, 1]" in p.stderr, p.output
 
     scene = {  # two objects in one room image: a part of each, one found
         "images": [{"id": 1, "label": "Scene", "opdsynth": {"scene_id": 7}}],

@@ -84,6 +84,7 @@ class PredictConfig:
     batch_size: int = 4
     num_workers: int | None = None  # image reader processes; None: automatic
     axis_snap: bool = False  # OpdRcnn-O: each axis snapped to the nearest object axis (predict.snap_axes)
+    nms_iou: float | None = None  # test-time NMS IoU in place of the checkpoint's (OpdRcnnConfig.nms_thresh)
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,7 @@ class PredictImageConfig:
     device: str = "auto"
     fov_deg: float = 50.0  # vertical field of view for K (cx, cy at the image centre)
     score_threshold: float = 0.5  # parts drawn
+    nms_iou: float | None = None  # test-time NMS IoU in place of the checkpoint's (OpdRcnnConfig.nms_thresh)
 
 
 @dataclass(frozen=True)
@@ -121,4 +123,5 @@ class EvaluateConfig:
     seed: int = 0
     batch_size: int = 4
     num_workers: int | None = None  # image reader processes; None: automatic
+    nms_iou: float | None = None  # with a checkpoint: test-time NMS IoU in place of the checkpoint's
     metrics: EvalConfig = EvalConfig()

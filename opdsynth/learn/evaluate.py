@@ -32,6 +32,7 @@ def run_evaluation(config: EvaluateConfig, progress: Callable[[int, int], None] 
                 device=config.device,
                 batch_size=config.batch_size,
                 num_workers=config.num_workers,
+                nms_iou=config.nms_iou,
             ),
             progress,
         )

@@ -142,7 +142,7 @@ def predict_split(
     config: PredictConfig, progress: Callable[[int, int], None] | None = None
 ) -> list[dict[str, Any]]:
     device = resolve_device(config.device)
-    model, _ = load_checkpoint_model(config.checkpoint, device)
+    model, _ = load_checkpoint_model(config.checkpoint, device, config.nms_iou)
     dataset = OpdDataset(config.data_dir, config.split, model.config.input)
     if config.axis_snap and model.config.model != "opdrcnn-o":
         raise ValueError(
@@ -198,7 +198,7 @@ def draw_predictions(rgb: np.ndarray, records: list[dict[str, Any]], K: np.ndarr
 def predict_image(config: PredictImageConfig) -> list[dict[str, Any]]:
     """Predict one image (and its depth) and draw the parts scoring >= score_threshold into `out`."""
     device = resolve_device(config.device)
-    model, _ = load_checkpoint_model(config.checkpoint, device)
+    model, _ = load_checkpoint_model(config.checkpoint, device, config.nms_iou)
     image_file = Path(config.image)
     if not image_file.is_file():
         raise FileNotFoundError(f"image not found: {image_file}")

@@ -85,6 +85,8 @@ class OpdRcnnConfig:
     # the predictions come back at the image's own size
     input_scale: float = 1.0
     score_thresh: float = 0.05
+    # The box IoU over which a lower-scoring detection of the same category is dropped at test time (OPD's and
+    # detectron2's 0.5); `opdsynth predict/evaluate --nms-iou` sets it for one run of a checkpoint
     nms_thresh: float = 0.5
     # Test-time counts sized for three classes and a few parts per image: torchvision's 1000 proposals
     # and 100 detections cost most of the CPU time of inference (the mask head runs on every detection).
@@ -110,6 +112,8 @@ class OpdRcnnConfig:
             )
         if self.fpn_channels < 1:
             raise ValueError(f"fpn_channels must be >= 1, got {self.fpn_channels}")
+        if not 0.0 < self.nms_thresh <= 1.0:
+            raise ValueError(f"nms_thresh (--nms-iou) must be in (0, 1], got {self.nms_thresh}")
         if not 0.0 <= self.near_miss_fraction <= 1.0:
             raise ValueError(f"near_miss_fraction must be in [0, 1], got {self.near_miss_fraction}")
         if not 0.25 <= self.input_scale <= 4.0:
@@ -442,14 +446,23 @@ def read_checkpoint(checkpoint: Path, mmap: bool = False, what: str = "checkpoin
     return ckpt
 
 
-def load_checkpoint_model(checkpoint: Path, device: str | torch.device = "cpu") -> tuple[OpdRcnn, dict[str, Any]]:
-    """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode."""
+def load_checkpoint_model(
+    checkpoint: Path, device: str | torch.device = "cpu", nms_iou: float | None = None
+) -> tuple[OpdRcnn, dict[str, Any]]:
+    """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode; `nms_iou` in
+    place of the checkpoint's test-time NMS IoU (None: the checkpoint's)."""
     ckpt = read_checkpoint(checkpoint)
-    return model_from_checkpoint(ckpt, device), ckpt
+    return model_from_checkpoint(ckpt, device, nms_iou), ckpt
 
 
-def model_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "cpu") -> OpdRcnn:
-    """The model of a loaded opdsynth checkpoint dict (`model_config` and `model`), in eval mode."""
-    model = build_opdrcnn(OpdRcnnConfig.from_dict(ckpt["model_config"]))
+def model_from_checkpoint(
+    ckpt: dict[str, Any], device: str | torch.device = "cpu", nms_iou: float | None = None
+) -> OpdRcnn:
+    """The model of a loaded opdsynth checkpoint dict (`model_config` and `model`), in eval mode; `nms_iou` in
+    place of its test-time NMS IoU (None: the checkpoint's)."""
+    config = OpdRcnnConfig.from_dict(ckpt["model_config"])
+    if nms_iou is not None:
+        config = dataclasses.replace(config, nms_thresh=nms_iou)
+    model = build_opdrcnn(config)
     model.load_state_dict(ckpt["model"])
     return model.to(device).eval()
