@@ -87,6 +87,7 @@ class Settings:
     fpn_channels: int = _CPU["fpn_channels"]
     input_scale: float = _CPU.get("input_scale", 1.0)  # images enlarged inside the model (TrainConfig's)
     near_miss_fraction: float = _CPU.get("near_miss_fraction", 0.0)  # negatives from near misses (TrainConfig's)
+    nms_iou: float = _CPU.get("nms_iou", 0.5)  # the test-time NMS IoU (TrainConfig's)
     select_images: int = _CPU["select_images"]
     select_max: int = _CPU["select_max"]
     select_every: int = _CPU["select_every"]
@@ -303,6 +304,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         fpn_channels=s.fpn_channels,
         input_scale=s.input_scale,
         near_miss_fraction=s.near_miss_fraction,
+        nms_iou=s.nms_iou,
         select_images=s.select_images,
         select_max=s.select_max,
         select_every=s.select_every,

@@ -70,6 +70,8 @@ TRAIN = (
     Opt("near_misses", "the share (0-1) of each image's sampled negative RoIs drawn from near misses, boxes "
         "overlapping a part by IoU 0.1-0.5 (pieces of parts); 0: torchvision's uniform draw", LOSSES,
         field="near_miss_fraction"),
+    Opt("nms_iou", "the test-time NMS IoU the checkpoint predicts with (and validation picks by): a "
+        "lower-scoring detection of a category overlapping a kept one by more is dropped (OPD's 0.5)", MODEL),
     Opt("state_head", "also predict open/closed (motion.isClosed)", MODEL),
     Opt("steps", "training steps (both stages together)", SCHEDULE),
     Opt("stages", "2 (the paper): detection only, then all losses from the best detection weights; "

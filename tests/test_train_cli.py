@@ -597,3 +597,23 @@ def test_near_misses_option(data_dir, tmp_path):
     assert ckpt["model_config"]["near_miss_fraction"] == 0.5
     assert "near_miss_fraction must be in [0, 1], got 2" in _refused(data_dir, tmp_path / "r", "--near-misses", 2,
                                                                      "--steps", 2)  # fmt: skip
+
+
+def test_nms_iou_option(data_dir, tmp_path):
+    """--nms-iou is written into the checkpoint's model (what predict and the validation use); a resumed run takes
+    the command's, as it takes a loss's; out of (0, 1] it is refused before training."""
+    run = tmp_path / "n"
+    _invoke(["train", "--data", data_dir, "--out", run, "--backbone", "resnet18", "--steps", 1, "--stages", 1,
+             "--nms-iou", 0.4])  # fmt: skip
+    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["model_config"]["nms_thresh"] == 0.4 and ckpt["config"]["nms_iou"] == 0.4
+    from opdsynth.learn.model.opdrcnn import load_checkpoint_model
+
+    assert load_checkpoint_model(run)[0].roi_heads.nms_thresh == 0.4
+    assert load_checkpoint_model(run, nms_iou=0.3)[0].roi_heads.nms_thresh == 0.3  # predict --nms-iou
+    _invoke(["train", "--data", data_dir, "--out", run, "--backbone", "resnet18", "--steps", 2, "--stages", 1,
+             "--nms-iou", 0.3, "--resume", run])  # fmt: skip
+    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert ckpt["step"] == 2 and ckpt["model_config"]["nms_thresh"] == 0.3
+    assert "nms_iou (--nms-iou) must be in (0, 1], got 0.0" in _refused(data_dir, tmp_path / "r", "--nms-iou", 0)
+    assert not (tmp_path / "r" / "checkpoint.pt").exists()

@@ -63,6 +63,9 @@ class TrainConfig:
     # the share of each image's sampled negative RoIs drawn from near misses (box IoU 0.1-0.5 with a part: pieces
     # of parts); 0: torchvision's uniform draw
     near_miss_fraction: float = 0.0
+    # the test-time NMS IoU the checkpoint predicts with (OpdRcnnConfig.nms_thresh; OPD's 0.5), also in the
+    # validation that picks the best detection weights; a resumed run takes the command's
+    nms_iou: float = 0.5
     mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)  # Mask R-CNN's; (128, 128) for CPU work
     fpn_channels: int = 256  # torchvision's; 128 for CPU work
     # RPN anchor sizes in px, one per FPN level: OPD's. Halving them for 128 px renders (parts often under 16 px)

@@ -167,6 +167,8 @@ def _check(config: TrainConfig) -> None:
         raise ValueError(f"steps ({config.steps}) must be at least the number of stages ({config.stages})")
     if config.batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {config.batch_size}")
+    if not 0.0 < config.nms_iou <= 1.0:
+        raise ValueError(f"nms_iou (--nms-iou) must be in (0, 1], got {config.nms_iou}")
     for name in ("select_images", "select_max", "select_every"):
         if getattr(config, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
@@ -305,6 +307,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         representation_size=config.representation_size,
         box_batch_size_per_image=config.box_batch_size_per_image,
         near_miss_fraction=float(config.near_miss_fraction),
+        nms_thresh=float(config.nms_iou),
         mask_head_channels=tuple(config.mask_head_channels),
         fpn_channels=config.fpn_channels,
         anchor_sizes=tuple(config.anchor_sizes),
@@ -507,6 +510,7 @@ def _build_model(
     if resumed is not None:  # the checkpoint's model; the losses, like the schedule, are this command's
         losses = {k: getattr(config, k) for k in RESUMED_LOSS_FIELDS}
         losses["motion_weights"] = tuple(losses["motion_weights"])
+        losses["nms_thresh"] = float(config.nms_iou)  # test-time: the command's too
         model_config = dataclasses.replace(OpdRcnnConfig.from_dict(resumed["model_config"]), **losses)
     elif (stats := checkpoint_stats(config.pretrained, config.input)) is not None:
         emit(TrainStatus(f"starting from {config.pretrained}: its channel statistics"))
