@@ -27,8 +27,11 @@ import transfer  # noqa: E402  (say, _spread)
 METRICS = ("PDet", "PDet+MA")
 
 
-def score_split(model, data: Path, split: str, train_gt, device) -> dict[str, Any]:
-    """One model's predictions on `split` of `data`, scored, with MostFreq's +MA on the same detections."""
+def score_split(model, data: Path, split: str, train_gt, device, max_images: int | None = None) -> dict[str, Any]:
+    """One model's predictions on `split` of `data` (all of it, or a subset of `max_images` seeded by 0), scored,
+    with MostFreq's +MA on the same detections."""
+    import numpy as np
+
     from opdsynth.learn.data import OpdDataset
     from opdsynth.learn.evaluation.baselines import run_baseline
     from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
@@ -36,8 +39,14 @@ def score_split(model, data: Path, split: str, train_gt, device) -> dict[str, An
     from opdsynth.learn.predict import predict_dataset
 
     gt = GroundTruth.from_dir(data, split)
+    dataset = OpdDataset(data, split, model.config.input)
+    indices = None
+    if max_images is not None and max_images < len(dataset):
+        rng = np.random.default_rng(0)
+        indices = sorted(int(i) for i in rng.choice(len(dataset), size=max_images, replace=False))
+        gt = gt.subset(dataset.image_ids[i] for i in indices)
     tic = time.perf_counter()
-    preds = predict_dataset(model, OpdDataset(data, split, model.config.input), device)
+    preds = predict_dataset(model, dataset, device, indices=indices)
     seconds = time.perf_counter() - tic
     config = EvalConfig(coco_metrics=False)
     own = evaluate_predictions(gt, preds, config)
@@ -89,6 +98,7 @@ def main() -> int:
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (or checkpoint.pt files)")
     parser.add_argument("--select-data", type=Path, required=True, help="the data whose --select-split chooses")
     parser.add_argument("--select-split", default="valid", choices=("train", "valid", "test"))
+    parser.add_argument("--select-images", type=int, default=None, help="a seeded subset of the selection split")
     parser.add_argument("--eval", type=Path, action="append", default=[], help="a set whose test split is scored")
     parser.add_argument("--train-data", type=Path, default=None, help="MostFreq's training split (default: --select-data's)")  # fmt: skip
     parser.add_argument("--iou", default="0.3,0.4,0.5", help="comma-separated NMS IoUs in (0, 1]")
@@ -101,23 +111,29 @@ def main() -> int:
         parser.error(f"--iou {args.iou!r}: expected comma-separated numbers")
     if not all(0.0 < i <= 1.0 for i in ious):
         parser.error(f"--iou {args.iou!r}: each must be in (0, 1]")
+    if args.select_images is not None and args.select_images < 1:
+        parser.error(f"--select-images {args.select_images}: need 1 or more")
 
     from opdsynth.learn.evaluation.ground_truth import GroundTruth
     from opdsynth.learn.model.opdrcnn import model_from_checkpoint, read_checkpoint, resolve_device
 
     device = resolve_device(args.device)
     train_gt = GroundTruth.from_dir(args.train_data or args.select_data, "train")
-    sets = [(f"{args.select_data.name} {args.select_split}", args.select_data, args.select_split)]
-    sets += [(f"{d.name} test", d, "test") for d in args.eval]
-    if len({name for name, _, _ in sets}) != len(sets):
+    sets = [
+        (f"{args.select_data.name} {args.select_split}", args.select_data, args.select_split, args.select_images)
+    ]
+    sets += [(f"{d.name} test", d, "test", None) for d in args.eval]
+    if len({name for name, *_ in sets}) != len(sets):
         parser.error("--select-data and --eval name the same set twice")
-    results: dict[str, Any] = {"select": sets[0][0], "sets": {n: str(d) for n, d, _ in sets}, "runs": {}}
+    results: dict[str, Any] = {"select": sets[0][0], "sets": {n: str(d) for n, d, *_ in sets}, "runs": {}}
     for run in args.runs:
         ckpt = read_checkpoint(run)
         per_iou = {}
         for iou in ious:
             model = model_from_checkpoint(ckpt, device, iou)
-            per_iou[str(iou)] = {name: score_split(model, d, split, train_gt, device) for name, d, split in sets}
+            per_iou[str(iou)] = {
+                name: score_split(model, d, split, train_gt, device, n) for name, d, split, n in sets
+            }
             transfer.say(f"{run} NMS {iou:g}: " + ", ".join(f"{n} PDet {r['PDet']:.1f}" for n, r in per_iou[str(iou)].items()))  # fmt: skip
         results["runs"][str(run)] = per_iou
     results["chosen_iou"] = chosen_iou(results, sets[0][0])

@@ -548,15 +548,16 @@ def test_recipe_trial_script(tmp_path):
         assert sum(o["per_image"].values()) * o["images"] == pytest.approx(len(mine))
         assert o["PDet"] is None or 0.0 <= o["PDet"] <= 100.0
     assert "| object | category | images | GT parts | PDet |" in out.with_suffix(".md").read_text()
-    # a test-time NMS IoU: at the checkpoint's own (0.5) the predictions kept above; at 0.05 no two detections of
-    # one category in an image overlap by more; a prediction file does not read the option (refused)
+    # a test-time NMS IoU: at the checkpoint's own (the preset's) the predictions kept above; at 0.05 no two
+    # detections of one category in an image overlap by more; a prediction file does not read the option (refused)
     import detection_readout
 
-    for iou in ("0.5", "0.05"):
+    own = str(torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)["model_config"]["nms_thresh"])  # fmt: skip
+    for iou in (own, "0.05"):
         p = run([sys.executable, "-m", "opdsynth_cli.main", "predict", "--checkpoint", run_dir, "--data", data,
                  "--nms-iou", iou, "--out", tmp_path / f"nms{iou}.json"], 300)  # fmt: skip
         assert p.returncode == 0, p.output
-    assert json.loads((tmp_path / "nms0.5.json").read_text()) == kept
+    assert json.loads((tmp_path / f"nms{own}.json").read_text()) == kept
     tight = json.loads((tmp_path / "nms0.05.json").read_text())
     assert tight, "no detection at all: the NMS check would be empty"
     for image_id, dets in detection_readout.by_image(tight).items():
@@ -573,13 +574,13 @@ def test_recipe_trial_script(tmp_path):
     # nms_trial.py: each IoU's scores on the selection split, the IoU chosen by its mean PDet
     out = tmp_path / "nms.json"
     p = run([sys.executable, "benchmarks/nms_trial.py", run_dir, "--select-data", data, "--select-split", "test",
-             "--iou", "0.5,0.05", "--out", out], 300)  # fmt: skip
+             "--iou", f"{own},0.05", "--out", out], 300)  # fmt: skip
     assert p.returncode == 0, p.output
     trial = json.loads(out.read_text())
     (per_iou,) = trial["runs"].values()
-    assert per_iou["0.5"]["data test"]["detections"] == len(kept)
+    assert per_iou[own]["data test"]["detections"] == len(kept)
     assert per_iou["0.05"]["data test"]["detections"] == len(tight)
-    best = max(("0.05", "0.5"), key=lambda i: (per_iou[i]["data test"]["PDet"], -float(i)))
+    best = max(("0.05", own), key=lambda i: (per_iou[i]["data test"]["PDet"], -float(i)))
     assert (
         trial["chosen_iou"] == float(best)
         and f"| {float(best):g} (chosen) |" in out.with_suffix(".md").read_text()
@@ -587,6 +588,11 @@ def test_recipe_trial_script(tmp_path):
     p = run([sys.executable, "benchmarks/nms_trial.py", run_dir, "--select-data", data, "--iou", "0.5,1.5",
              "--out", out], 60)  # fmt: skip
     assert p.returncode == 2 and "each must be in (0, 1]" in p.stderr, p.output
+    p = run([sys.executable, "benchmarks/nms_trial.py", run_dir, "--select-data", data, "--select-split", "test",
+             "--select-images", "1", "--iou", "0.5", "--out", out], 300)  # fmt: skip
+    assert p.returncode == 0, p.output
+    (per_iou,) = json.loads(out.read_text())["runs"].values()
+    assert per_iou["0.5"]["data test"]["images"] == 1  # a seeded subset of the selection split
 
     scene = {  # two objects in one room image: a part of each, one found
         "images": [{"id": 1, "label": "Scene", "opdsynth": {"scene_id": 7}}],

@@ -4,7 +4,7 @@ trains with): each a set of `TrainConfig` fields over the dataclass's defaults. 
 - `cpu`: a 2-core machine in under 30 minutes. ImageNet MobileNetV2 (the checked wheel file, `weights.py`)
   with frozen batch norm and its stride 8-32 stages trained (`trainable_layers` left to its default: 3 with
   pretrained weights, all 5 with `--pretrained none`), a 64-channel FPN, a narrow box and mask head,
-  AdamW. How each value was chosen: docs/benchmarks/learning_cpu.md (benchmarks/recipe_trial.py).
+  AdamW, a test-time NMS IoU of 0.4. How each value was chosen: docs/benchmarks/learning_cpu.md (benchmarks/recipe_trial.py).
 - `paper`: OPD's schedule and model (ResNet-50, Mask R-CNN's widths, SGD at 0.01, batch 8, 20,000 steps in
   two stages): a GPU's recipe. Its pretrained weights are the user's (`--pretrained PATH|coco`).
 """
@@ -33,6 +33,8 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
         "box_batch_size_per_image": 64,
         "mask_head_channels": (64, 64),
         "fpn_channels": 64,
+        # the test-time NMS IoU, chosen on the own valid split (0.3-0.5 read on 3 seeds; OPD's 0.5)
+        "nms_iou": 0.4,
         "select_images": 100,
         "select_max": 8,
         "select_every": 300,
