@@ -30,7 +30,6 @@ METRICS = ("PDet", "PDet+MA")
 def score_split(model, data: Path, split: str, train_gt, device, max_images: int | None = None) -> dict[str, Any]:
     """One model's predictions on `split` of `data` (all of it, or a subset of `max_images` seeded by 0), scored,
     with MostFreq's +MA on the same detections."""
-    import numpy as np
 
     from opdsynth.learn.data import OpdDataset
     from opdsynth.learn.evaluation.baselines import run_baseline
@@ -40,10 +39,8 @@ def score_split(model, data: Path, split: str, train_gt, device, max_images: int
 
     gt = GroundTruth.from_dir(data, split)
     dataset = OpdDataset(data, split, model.config.input)
-    indices = None
-    if max_images is not None and max_images < len(dataset):
-        rng = np.random.default_rng(0)
-        indices = sorted(int(i) for i in rng.choice(len(dataset), size=max_images, replace=False))
+    indices = transfer.seeded_subset(len(dataset), max_images, 0)
+    if indices is not None:
         gt = gt.subset(dataset.image_ids[i] for i in indices)
     tic = time.perf_counter()
     preds = predict_dataset(model, dataset, device, indices=indices)

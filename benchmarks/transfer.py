@@ -466,12 +466,21 @@ def evaluate_model(
     }
 
 
+def seeded_subset(count: int, max_images: int | None, seed: int) -> list[int] | None:
+    """`max_images` of `count` image indices drawn by `seed`, sorted; None (all of them) when there are no more."""
+    import numpy as np
+
+    if max_images is None or max_images >= count:
+        return None
+    rng = np.random.default_rng(seed)
+    return sorted(int(i) for i in rng.choice(count, size=max_images, replace=False))
+
+
 def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_images: int | None = None):
     """A run's predictions on the test split of eval_data (all of it, or a seeded subset of `max_images`), kept
     beside its checkpoint (`predictions_<eval folder>.json`) and reused while the checkpoint and the images are the
     same: (predictions, the GT of those images, predict seconds, the split's image count, the model's config, the
     checkpoint's step); None when the split has no image."""
-    import numpy as np
 
     from opdsynth.dataset.writer import atomic_write_json
     from opdsynth.learn.data import OpdDataset
@@ -486,10 +495,8 @@ def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_im
     ckpt = read_checkpoint(run, mmap=True)  # the weights are read only when the model predicts
     model_config = OpdRcnnConfig.from_dict(ckpt["model_config"])
     dataset = OpdDataset(eval_data, "test", model_config.input)
-    indices = None
-    if max_images is not None and max_images < len(dataset):
-        rng = np.random.default_rng(seed)
-        indices = sorted(int(i) for i in rng.choice(len(dataset), size=max_images, replace=False))
+    indices = seeded_subset(len(dataset), max_images, seed)
+    if indices is not None:
         gt = gt.subset(dataset.image_ids[i] for i in indices)
     key = predictions_key(run, eval_data, indices)
     cache = run / f"predictions_{Path(eval_data).name}.json"
