@@ -168,7 +168,8 @@ def train(values: dict[str, Any]) -> None:
     if result.stage1_best:
         b = result.stage1_best
         score = "" if b["score"] is None else f" {b['score']:.3f}"
-        say(stdout, f"stage 2 started from step {b['step']} ({b['metric']}{score})")
+        best_file = result.checkpoint.parent / "stage1_best.pt"
+        say(stdout, f"stage 2 started from step {b['step']} ({b['metric']}{score}), kept as {best_file}")
 
 
 def _fmt(x: float | None) -> str:

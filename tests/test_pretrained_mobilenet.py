@@ -246,7 +246,7 @@ def test_extrinsic_in_stage1_trains_the_extrinsic_head_with_detection(data_dir, 
         torch.manual_seed(0)
         train(config)
         best = torch.load(tmp_path / name / "stage1_best.pt", map_location="cpu", weights_only=True)
-        heads[name] = best["roi_heads.extrinsic_head.predictor.0.weight"]
+        heads[name] = best["model"]["roi_heads.extrinsic_head.predictor.0.weight"]
         ckpt = torch.load(tmp_path / name / "checkpoint.pt", map_location="cpu", weights_only=True)
         assert ckpt["model_config"]["extrinsic_beta"] == 0.05
     # a resumed run keeps its model: asking it for another pose head is refused before any step

@@ -136,6 +136,15 @@ def test_train_evaluate_predict(data_dir, tmp_path):
     from_ckpt = tmp_path / "metrics_ckpt.json"
     _invoke(["evaluate", "--data", data_dir, "--checkpoint", run / "checkpoint.pt", "--out", from_ckpt])
     assert json.loads(from_ckpt.read_text())["PDet"] == pytest.approx(metrics["PDet"])
+    # the stage-1 best is a weights-only checkpoint: evaluate reads it; --resume refuses it, saying what to do
+    best = torch.load(run / "stage1_best.pt", map_location="cpu", weights_only=True)
+    assert best["stage"] == 1 and best["step"] == 1 and "optimizer" not in best
+    assert best["model_config"] == ckpt["model_config"]
+    from_best = tmp_path / "metrics_best.json"
+    _invoke(["evaluate", "--data", data_dir, "--checkpoint", run / "stage1_best.pt", "--out", from_best])
+    assert METRIC_KEYS <= set(json.loads(from_best.read_text()))
+    text = _refused(data_dir, run, "--steps", "5", "--resume", run / "stage1_best.pt")
+    assert "holds weights only (the stage-1 best of step 1)" in text and "--pretrained" in text, text
 
     baseline = tmp_path / "mostfreq.json"
     _invoke(["evaluate", "--data", data_dir, "--baseline", "mostfreq", "--out", baseline])

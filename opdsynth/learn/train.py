@@ -4,7 +4,9 @@
   checkpoint.pt   one dict: model, optimizer, scheduler, step, stage, config, model_config (with the
                   channel mean/std of the training split), rng state; rewritten every `checkpoint_every`
                   steps and at the end. `resume` continues from it.
-  stage1_best.pt  with `stages=2`: the best detection-only weights, the start of stage 2.
+  stage1_best.pt  with `stages=2`: the best detection-only weights, the start of stage 2, as a weights-only
+                  checkpoint (model, model_config, channel statistics, config, step, stage 1): `opdsynth
+                  evaluate`/`predict` read it like checkpoint.pt; `resume` refuses it (no optimizer state).
   log.csv         one row per step: step, stage, lr, seconds (the step), data_seconds (waiting for the
                   batch), loss and every loss term.
   valid.csv       one row per evaluation on the valid subset: step, stage, purpose (select | curve), images,
@@ -464,7 +466,14 @@ def _resume(config: TrainConfig) -> tuple[Path | None, dict[str, Any] | None]:
     if config.resume is None:
         return None, None
     path = checkpoint_file(config.resume)
-    return path, read_checkpoint(path, what="--resume checkpoint")
+    checkpoint = read_checkpoint(path, what="--resume checkpoint")
+    if "optimizer" not in checkpoint:
+        raise ValueError(
+            f"--resume {path}: the file holds weights only (the stage-1 best of step {checkpoint.get('step')}), not "
+            f"a run's state; resume from the run's checkpoint.pt, evaluate or predict with this file, or start a new "
+            f"run from its weights with --pretrained {path}"
+        )
+    return path, checkpoint
 
 
 def _comparable(value: Any) -> Any:
@@ -573,7 +582,7 @@ def _start_stage(run: _Run, stage: int, n: int) -> tuple[torch.optim.Optimizer, 
         optimizer.load_state_dict(run.resumed["optimizer"])
         scheduler.load_state_dict(run.resumed["scheduler"])
     elif stage == 2:
-        state = run.best_state or torch.load(run.out / "stage1_best.pt", map_location="cpu", weights_only=True)
+        state = run.best_state or _stage1_best_weights(run.out / "stage1_best.pt")
         run.model.load_state_dict(state)
     return optimizer, scheduler
 
@@ -630,7 +639,7 @@ def _validate(run: _Run, stage: int, purpose: str, window: deque[float]) -> None
     if is_best:
         run.best = {"score": score, "step": run.done, "metric": metric}
         run.best_state = {k: v.detach().to("cpu", copy=True) for k, v in run.model.state_dict().items()}
-        save_atomic(run.out / "stage1_best.pt", run.best_state)
+        _write_stage1_best(run)
     if metrics is not None:
         images = len(run.validator.indices)
         run.vlog.write(
@@ -639,6 +648,29 @@ def _validate(run: _Run, stage: int, purpose: str, window: deque[float]) -> None
             | {"best": int(is_best)}
         )
         run.emit(ValidationDone(run.done, stage, purpose, images, seconds, metrics, is_best))
+
+
+def _write_stage1_best(run: _Run) -> None:
+    """stage1_best.pt: the best stage-1 weights with what `opdsynth evaluate` needs to build their model."""
+    save_atomic(
+        run.out / "stage1_best.pt",
+        {
+            "model": run.best_state,
+            "step": run.done,
+            "stage": 1,
+            "config": _config_dict(run.config),
+            "model_config": run.model_config.to_dict(),
+            "channel_mean": list(run.model_config.mean),
+            "channel_std": list(run.model_config.std),
+            "stage1_best": run.best,
+        },
+    )
+
+
+def _stage1_best_weights(path: Path) -> dict[str, torch.Tensor]:
+    """The weights of a stage1_best.pt: a weights-only checkpoint, or (runs before 2026-12-25) a bare state dict."""
+    saved = torch.load(path, map_location="cpu", weights_only=True)
+    return saved["model"] if isinstance(saved.get("model"), dict) else saved
 
 
 def _score(
