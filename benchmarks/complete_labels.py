@@ -95,6 +95,10 @@ def object_flags(report: dict[str, Any]) -> list[Any]:
     ]  # fmt: skip
 
 
+# the study settings that rendering a transfer_scenes.py study's real rooms again reads (the rest are its training's)
+SCENE_FLAGS_READ = ("size", "real_scenes", "scene_views", "scene_states", "distractors")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -133,6 +137,11 @@ def main() -> int:
             "real objects are rendered again with its data_real's own settings; these flags are for a "
             "transfer_scenes.py folder"
         )
+    if scenes and (unread := [k for k in given if k not in SCENE_FLAGS_READ]):
+        parser.error(
+            f"{', '.join('--' + k.replace('_', '-') for k in unread)}: not read here; the real rooms are rendered "
+            f"again from --{', --'.join(k.replace('_', '-') for k in SCENE_FLAGS_READ)} (the study's values)"
+        )
     if scenes and (side := transfer.image_size(plain, "test")) != s.size:
         parser.error(f"--size {s.size}: the study's real rooms are {side} px; give the study's settings")
     out.mkdir(parents=True, exist_ok=True)
@@ -148,7 +157,9 @@ def main() -> int:
         manifest = transfer_scenes.all_test(
             transfer.relabel("real_restored", root, out), out / "manifest_real_restored_all_test.json"
         )
-        flags = transfer_scenes.scene_flags(s, s.real_scenes, "none", 0 if args.seed is None else args.seed)
+        flags = transfer_scenes.scene_flags(
+            s, s.real_scenes, "none", 0 if args.seed is None else args.seed, own=False
+        )
     else:  # the same objects in the same splits (relabel-parts' split is by object), as data_real was rendered
         manifest = transfer.relabel("real_restored", root, out)
         split_of = {k: _splits(m) for k, m in (("study", study / "manifest_real.json"), ("restored", manifest))}

@@ -59,6 +59,8 @@ class StudySettings:
     scene_views: int = 2
     scene_states: int = 3
     distractors: int = 4
+    # the own (training) rooms' distractors; None: `distractors`, as the real rooms'
+    own_distractors: int | None = None
     # single objects
     own_object_views: int = 2
     own_object_states: int = 1
@@ -86,10 +88,12 @@ def all_test(manifest: Path, out: Path) -> Path:
     return out
 
 
-def scene_flags(s: StudySettings, scenes: int, randomize: str, seed: int) -> list[Any]:
+def scene_flags(s: StudySettings, scenes: int, randomize: str, seed: int, own: bool) -> list[Any]:
+    """`opdsynth render`'s scene flags for the own (training) rooms or, `own` false, the real (evaluation) ones."""
+    distractors = s.own_distractors if own and s.own_distractors is not None else s.distractors
     return [
         "--scenes", scenes, "--views", s.scene_views, "--scene-states", s.scene_states, "--distractors",
-        s.distractors, "--randomize", randomize, "--size", s.size, "--seed", seed,
+        distractors, "--randomize", randomize, "--size", s.size, "--seed", seed,
     ]  # fmt: skip
 
 
@@ -242,9 +246,11 @@ def main() -> int:
         return transfer.render_data(name, root, manifest, out, *flags, workers=args.render_workers)
 
     rendered = {
-        "own_scenes": render("own_scenes", own_root, own_manifest, *scene_flags(s, s.own_scenes, "none", seed)),
+        "own_scenes": render(
+            "own_scenes", own_root, own_manifest, *scene_flags(s, s.own_scenes, "none", seed, own=True)
+        ),
         "own_scenes_full": render(
-            "own_scenes_full", own_root, own_manifest, *scene_flags(s, s.own_scenes, "full", seed)
+            "own_scenes_full", own_root, own_manifest, *scene_flags(s, s.own_scenes, "full", seed, own=True)
         ),
         "own_objects": render(
             "own_objects_all",
@@ -255,7 +261,7 @@ def main() -> int:
     }
     evals = {
         "real_scenes": render(
-            "real_scenes", real_root, real_manifest, *scene_flags(s, s.real_scenes, "none", seed)
+            "real_scenes", real_root, real_manifest, *scene_flags(s, s.real_scenes, "none", seed, own=False)
         ),
         "real_objects": render(
             "real_objects",

@@ -71,3 +71,18 @@ def test_a_settings_flag_is_refused_for_a_transfer_folder(tmp_path):
     )  # fmt: skip
     assert r.returncode == 2 and "--seed: " in r.stderr and "its data_real's own seed" in r.stderr, r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_settings_flag_a_rooms_study_does_not_read_is_refused(tmp_path):
+    """A transfer_scenes.py folder's real rooms are rendered again from the scene flags alone: a training or own-room
+    flag (--steps, --own-distractors) is refused before anything is written, naming the flags that are read."""
+    for name in ("real_objects", "data_real_scenes", "data_own_scenes"):
+        (tmp_path / name).mkdir()
+    r = subprocess.run(
+        [sys.executable, str(BENCH / "complete_labels.py"), "--study", str(tmp_path), "--out", str(tmp_path / "o"),
+         "--distractors", "4", "--steps", "8000", "--own-distractors", "8"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert r.returncode == 2 and "--own-distractors, --steps: not read here" in r.stderr, r.stderr
+    assert "--size, --real-scenes, --scene-views, --scene-states, --distractors" in r.stderr
+    assert not (tmp_path / "o").exists()

@@ -25,7 +25,7 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     out = tmp_path / "study"
     tiny = {
         "--size": 64, "--own-count": 12, "--own-scenes": 6, "--real-scenes": 3, "--scene-views": 1,
-        "--scene-states": 1, "--distractors": 1, "--own-object-views": 1, "--own-object-states": 1,
+        "--scene-states": 1, "--distractors": 1, "--own-distractors": 2, "--own-object-views": 1, "--own-object-states": 1,
         "--own-object-backgrounds": 0, "--real-object-views": 1, "--real-object-states": 1,
         "--real-object-backgrounds": 0, "--steps": 2,
     }  # fmt: skip
@@ -41,6 +41,8 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     for data in ("own_scenes", "own_scenes_full", "own_objects_all", "real_scenes", "real_objects"):
         report = json.loads((out / f"data_{data}" / "report.json").read_text())
         assert report["timings"]["workers"] == 0, data  # --render-workers reached each render
+        if "scenes" in data:  # --own-distractors for the own (training) rooms, --distractors for the real ones
+            assert report["config"]["job"]["config"]["distractors"] == (1 if data == "real_scenes" else 2), data
     arms = ("own_scenes", "own_objects", "own_scenes_full", "objects_then_scenes")
     evals = ("real_scenes", "real_scenes_unseen_look", "real_objects")
     assert results["train_sets"] == list(arms)
