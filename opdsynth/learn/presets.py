@@ -26,7 +26,8 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
         "lr": 3e-4,
         "warmup_steps": 100,
         "grad_clip": 10.0,
-        "steps": 4000,
+        # 5,000 since 2026-12-25: 25 minutes of a free core; 4,000 and 6,000 measured beside it (3 seeds each)
+        "steps": 5000,
         "stages": 2,
         "batch_size": 2,
         "representation_size": 256,
