@@ -14,7 +14,7 @@ from rich.table import Table
 from rich.text import Text
 
 from opdsynth.learn.configs import EvaluateConfig, PredictConfig, PredictImageConfig, TrainConfig
-from opdsynth.learn.presets import PRESETS, apply_preset
+from opdsynth.learn.presets import PRESETS, TRAIN_PRESETS, apply_preset
 
 from .errors import INTERRUPTED, exit_with, output_file, output_folder
 from .options import REQUIRED, Opt, build_config, command, given_fields, int_list, refuse_unread, select
@@ -48,7 +48,7 @@ TRAIN = (
     Opt("model", "the paper's two models", MODEL, choices=("opdrcnn-c", "opdrcnn-o")),
     Opt("input", "image channels", MODEL, choices=("rgb", "depth", "rgbd")),
     Opt("preset", "a whole recipe: cpu (a 2-core machine, under 30 minutes: ImageNet MobileNetV2 from "
-        "`make setup`, AdamW, 5,000 steps) | paper (OPD's ResNet-50 schedule, for a GPU); options given "
+        f"`make setup`, AdamW, {TRAIN_PRESETS['cpu']['steps']:,} steps) | paper (OPD's ResNet-50 schedule, for a GPU); options given "
         "beside it override its values", DATA, field=None, type=str | None, default=None, choices=PRESETS),
     Opt("backbone", "resnet50 is the paper's; mobilenet_v2 with --pretrained imagenet suits a CPU", MODEL,
         choices=("resnet50", "resnet18", "resnet34", "resnet101", "mobilenet_v2")),
