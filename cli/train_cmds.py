@@ -91,8 +91,10 @@ TRAIN = (
     Opt("motion_weights", "loss weights of the motion type, axis and origin", LOSSES),
     Opt("extrinsic_weight", "OpdRcnn-O extrinsic loss weight", LOSSES),
     Opt("extrinsic_beta", "OpdRcnn-O extrinsic smooth L1 beta (OPD's 1; small: nearly L1)", LOSSES),
-    Opt("extrinsic_rotation", "OpdRcnn-O: free (OPD's: the pose's rotation block as regressed) or gram_schmidt "
-        "(made a rotation from two regressed columns)", MODEL, choices=("free", "gram_schmidt")),
+    Opt("extrinsic_rotation", "OpdRcnn-O: free (OPD's: the pose's rotation block as regressed), gram_schmidt "
+        "(made a rotation from two regressed columns) or look_at (a camera with no roll at a regressed azimuth and "
+        "elevation, world z up, as opdsynth renders: training refuses GT poses with roll)", MODEL,
+        choices=("free", "gram_schmidt", "look_at")),
     Opt("extrinsic_norm", "OpdRcnn-O: the pose head's normalisation, batch (OPD's BatchNorm) or group (GroupNorm: "
         "each image's pose from that image alone)", MODEL, choices=("batch", "group")),
     Opt("extrinsic_level", "OpdRcnn-O: the FPN level the pose head reads, p2 (OPD's: the finest, stride 4) to p5 "

@@ -93,6 +93,18 @@ def jitter_rgb(image: torch.Tensor, brightness: float, contrast: float) -> torch
     return torch.cat([rgb, image[3:]], dim=0)
 
 
+def gt_extrinsics(dataset: OpdDataset) -> tuple[torch.Tensor, list[str]]:
+    """Every image's GT extrinsic 12-vector (N, 12; NaN where an image has none) and file name, from the
+    annotations alone (no image is read)."""
+    vecs, names = [], []
+    for image_id in dataset.image_ids:
+        info = dataset.coco.imgs[image_id]
+        extrinsic = extrinsic16(info.get("camera", {}))
+        vecs.append(extrinsic_vector12(extrinsic) if extrinsic is not None else np.full(12, np.nan))
+        names.append(str(info.get("file_name", image_id)))
+    return torch.tensor(np.asarray(vecs, dtype=np.float64).reshape(-1, 12)), names
+
+
 class OpdDataset(torch.utils.data.Dataset):
     """One split of an opdsynth dataset as `(image (C,H,W) float32, target dict)` samples."""
 

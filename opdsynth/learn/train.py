@@ -43,8 +43,14 @@ from opdsynth.learn.data import (
     collate,
     compute_channel_stats,
     default_num_workers,
+    gt_extrinsics,
 )
-from opdsynth.learn.model.heads import EXTRINSIC_LEVELS, EXTRINSIC_NORMS, EXTRINSIC_ROTATIONS
+from opdsynth.learn.model.heads import (
+    EXTRINSIC_LEVELS,
+    EXTRINSIC_NORMS,
+    EXTRINSIC_ROTATIONS,
+    check_look_at_poses,
+)
 from opdsynth.learn.model.opdrcnn import (
     MODELS,
     OpdRcnn,
@@ -544,6 +550,8 @@ def _train_dataset(config: TrainConfig) -> OpdDataset:
     dataset = OpdDataset(config.data_dir, "train", config.input, aug)
     if len(dataset) == 0:
         raise ValueError(f"the train split of {config.data_dir} has no images")
+    if world and config.extrinsic_rotation == "look_at":  # a head that cannot express the GT poses is refused
+        check_look_at_poses(*gt_extrinsics(dataset))
     return dataset
 
 

@@ -22,8 +22,13 @@ from opdsynth.learn.model.losses import extrinsic_loss, motion_loss, zero_motion
 
 MOTION_FRAMES = ("camera", "world")
 # How ExtrinsicHead's rotation block is made: free (OPD's: nine numbers as regressed, not a rotation in general)
-# or gram_schmidt (its first two columns orthonormalised, the third their cross product: always a rotation)
-EXTRINSIC_ROTATIONS = ("free", "gram_schmidt")
+# or gram_schmidt (its first two columns orthonormalised, the third their cross product: always a rotation) or
+# look_at (the rotation of a camera with no roll looking at the object, world z up, as opdsynth renders every
+# view: made from a regressed azimuth and elevation, two unit 2-vectors; see `look_at_columns`)
+EXTRINSIC_ROTATIONS = ("free", "gram_schmidt", "look_at")
+# look_at's start: the regressed 2-vectors are added to those of azimuth 0 and elevation 40 degrees (the middle
+# of the most common view mode), so the first steps see a camera in front of the object
+_LOOK_AT_START = (1.0, 0.0, 0.766, 0.643)
 # the extrinsic head's normalisation: batch (OPD's BatchNorm: at a batch of 2 each image's pose depends on its
 # batch partner in training and on running statistics at test) | group (GroupNorm: per image, the same in both)
 EXTRINSIC_NORMS = ("batch", "group")
@@ -81,7 +86,10 @@ class ExtrinsicHead(nn.Module):
     256 px input and lets other image sizes (>= 64 px) reach the same 1024 features. With
     `rotation="gram_schmidt"` the 12-vector's rotation block is the Gram-Schmidt rotation of its first two
     regressed columns (the third regressed column is unused): the loss and the mapping of motion to the camera
-    then see a rotation, never a skewed or scaled block. With `norm="group"` each BatchNorm is a GroupNorm of 32
+    then see a rotation, never a skewed or scaled block. With `rotation="look_at"` it is the rotation of a
+    camera with no roll (its x axis level, world z up) at the regressed azimuth and elevation (`look_at_columns`;
+    four of the nine numbers are read): two degrees of freedom instead of three or nine, for data whose cameras
+    have no roll, as every opdsynth render (training checks the GT poses: `check_look_at_poses`). With `norm="group"` each BatchNorm is a GroupNorm of 32
     groups (same parameter names and shapes, no running statistics): an image's pose then depends on that image
     alone, in training as at test. `level` names the FPN level it reads (`feature_key`: p2, OPD's, to p5; the same
     layers at every level, the adaptive pool making up for the smaller map)."""
@@ -113,6 +121,10 @@ class ExtrinsicHead(nn.Module):
         out = self.predictor(self.features(p2))
         if self.rotation == "free":
             return out
+        if self.rotation == "look_at":
+            start = out.new_tensor(_LOOK_AT_START).float()
+            azimuth, elevation = (out[:, 0:4].float() + start).split(2, dim=1)
+            return torch.cat([look_at_columns(azimuth, elevation).to(out.dtype), out[:, 9:12]], dim=1)
         # the two columns start near the identity's (the last layer starts near zero): unit length, so the
         # normalisation's gradient (1 / length) is tame from the first step
         a = out[:, 0:3].float() + out.new_tensor([1.0, 0.0, 0.0]).float()
@@ -126,6 +138,36 @@ def gram_schmidt_columns(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     c1 = F.normalize(a, dim=-1, eps=1e-8)
     c2 = F.normalize(b - (c1 * b).sum(-1, keepdim=True) * c1, dim=-1, eps=1e-8)
     return torch.cat([c1, c2, torch.cross(c1, c2, dim=-1)], dim=-1)
+
+
+def look_at_columns(azimuth: torch.Tensor, elevation: torch.Tensor) -> torch.Tensor:
+    """(B, 2) and (B, 2), each (cos, sin) up to scale -> (B, 9): the columns of R in T_world_cam of a camera at
+    azimuth a and elevation e looking at the object with no roll (`render.plan.sample_view`'s convention: a = 0
+    in front, the front facing -x; world z up): x = (sin a, -cos a, 0) level, z = the direction from the object
+    to the camera (-cos e cos a, -cos e sin a, sin e), y = z x x (camera up)."""
+    ca, sa = F.normalize(azimuth, dim=-1, eps=1e-8).unbind(-1)
+    ce, se = F.normalize(elevation, dim=-1, eps=1e-8).unbind(-1)
+    x = torch.stack([sa, -ca, torch.zeros_like(ca)], dim=-1)
+    z = torch.stack([-ce * ca, -ce * sa, se], dim=-1)
+    return torch.cat([x, torch.cross(z, x, dim=-1), z], dim=-1)
+
+
+# the largest camera roll (degrees: the camera x axis's angle out of the level plane) that `look_at` accepts in
+# the GT poses it trains on; opdsynth's renders have none (float rounding only)
+LOOK_AT_MAX_ROLL_DEG = 0.5
+
+
+def check_look_at_poses(vec12s: torch.Tensor, names: Sequence[str]) -> None:
+    """Refuse GT poses (N, 12) that a `look_at` head cannot express: a camera with roll (its x axis out of the
+    level plane, world z up). NaN poses (images without one) are skipped. The error names the first bad image."""
+    roll = torch.rad2deg(torch.asin(vec12s[:, 2].abs().clamp(max=1.0)))
+    bad = [i for i in range(len(names)) if torch.isfinite(roll[i]) and roll[i] > LOOK_AT_MAX_ROLL_DEG]
+    if bad:
+        raise ValueError(
+            f"extrinsic_rotation 'look_at' needs cameras with no roll (world z up), as opdsynth renders them; "
+            f"{len(bad)} of {len(names)} training images have more than {LOOK_AT_MAX_ROLL_DEG} degrees, the first "
+            f"{names[bad[0]]!r} {float(roll[bad[0]]):.2f} degrees: train with extrinsic_rotation 'free' or 'gram_schmidt'"
+        )
 
 
 def motion_inference(
