@@ -321,6 +321,78 @@ def test_gram_schmidt_extrinsic_is_a_rotation_and_trains(data_dir, tmp_path):
     assert resumed["model_config"]["extrinsic_beta"] == 0.05
 
 
+def test_look_at_extrinsic_is_the_renderers_camera_and_trains(data_dir, tmp_path):
+    """`extrinsic_rotation="look_at"`: its rotation at an azimuth and elevation is the one the renderer's camera
+    has there (`render.plan.sample_view`), a flipped image's mirrored pose is look_at's at minus the azimuth (so
+    the flip augmentation stays expressible), the head's output is always a rotation with a level x axis, and
+    the model trains, records it and keeps it on resume."""
+    import math
+
+    import numpy as np
+
+    from opdsynth.learn.data import mirrored_extrinsic
+    from opdsynth.learn.model.frames import matrix_from_vector12, vector12_from_matrix
+    from opdsynth.learn.model.heads import ExtrinsicHead, look_at_columns
+    from opdsynth.render.plan import sample_view
+
+    def unit2(deg, scale):
+        return (
+            torch.tensor([[math.cos(math.radians(deg)), math.sin(math.radians(deg))]], dtype=torch.float64) * scale
+        )
+
+    rng = np.random.default_rng(3)
+    for index in range(6):
+        view = sample_view(rng, index, (0.1, -0.2, 0.3), 1.2)
+        gt = vector12_from_matrix(torch.tensor(view.T_world_cam, dtype=torch.float64))
+        built = look_at_columns(unit2(view.azimuth_deg, 3.0), unit2(view.elevation_deg, 0.5))[0]  # any scale
+        assert torch.allclose(built, gt[:9], atol=1e-7), (view.azimuth_deg, view.elevation_deg)
+        mirrored = mirrored_extrinsic(gt.float())
+        assert torch.allclose(
+            look_at_columns(unit2(-view.azimuth_deg, 1.0), unit2(view.elevation_deg, 1.0))[0].float(),
+            mirrored[:9],
+            atol=1e-6,
+        )
+    torch.manual_seed(0)
+    head = ExtrinsicHead(16, "look_at")
+    r = matrix_from_vector12(head(torch.randn(3, 16, 32, 32) * 5.0))[:, :3, :3]
+    assert torch.allclose(r.transpose(1, 2) @ r, torch.eye(3).expand(3, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.linalg.det(r), torch.ones(3), atol=1e-5)
+    assert torch.all(r[:, 2, 0].abs() < 1e-6)  # the camera's x axis is level: no roll
+
+    _pose_option_trains_and_resumes(data_dir, tmp_path / "la", "extrinsic_rotation", "look_at", "free", "euler")
+
+
+def test_look_at_refuses_a_dataset_whose_cameras_roll(tmp_path):
+    """A training set with a rolled camera cannot be fitted by a look_at head: training refuses it before the
+    first step, naming the image, its roll and the rotations that can; the same set trains with `free`."""
+    import numpy as np
+
+    from opdsynth.learn.train import TrainConfig, train
+
+    root = write_fixture_dataset(tmp_path / "data", size=64, views=2, models={"train": (101,), "valid": (201,)})
+    path = next((root / "annotations").glob("*train*.json"))
+    coco = json.loads(path.read_text())
+    image = coco["images"][1]
+    t = np.asarray(image["camera"]["extrinsic"]["matrix"], float).reshape(4, 4).T
+    c, s = np.cos(np.radians(5.0)), np.sin(np.radians(5.0))
+    t[:3, :3] = t[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # 5 degrees about the view axis
+    image["camera"]["extrinsic"]["matrix"] = t.T.reshape(-1).tolist()
+    path.write_text(json.dumps(coco))
+    config = TrainConfig(
+        data_dir=root, out_dir=tmp_path / "run", model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=2,
+        stages=2, select_max=1, num_workers=0, extrinsic_rotation="look_at", **SMALL, optimizer="adamw",
+    )  # fmt: skip
+    pattern = (
+        f"extrinsic_rotation 'look_at' needs cameras with no roll .* 1 of {len(coco['images'])} training images .* "
+        f"the first '{image['file_name']}' 5.00 degrees: train with extrinsic_rotation 'free' or 'gram_schmidt'"
+    )
+    with pytest.raises(ValueError, match=pattern):
+        train(config)
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+    train(dataclasses.replace(config, extrinsic_rotation="free"))
+    assert (tmp_path / "run" / "checkpoint.pt").is_file()
+
+
 def test_group_norm_extrinsic_reads_each_image_alone_and_trains(data_dir, tmp_path):
     """`extrinsic_norm="group"`: in training, an image's pose does not depend on the other image of its batch
     (with OPD's BatchNorm it does); the model trains with it, records it, and a resume keeps it."""
