@@ -92,6 +92,63 @@ def readout(
     return out
 
 
+def camera_angles_deg(rotation) -> tuple[float, float, float]:
+    """(azimuth, elevation, roll) in degrees of a camera-to-object rotation, in the renderer's convention
+    (`render.plan.sample_view`: azimuth 0 in front, the front facing -x, world z up): the camera's z column is
+    the direction from the object to the camera; roll is the turn about the view axis that takes a level camera
+    (x axis in the level plane) to this one (0 for every opdsynth render)."""
+    import numpy as np
+
+    r = np.asarray(rotation, dtype=np.float64)
+    x, y, z = r[:, 0], r[:, 1], r[:, 2]
+    elevation = np.degrees(np.arcsin(np.clip(z[2], -1.0, 1.0)))
+    azimuth = np.degrees(np.arctan2(-z[1], -z[0]))
+    roll = np.degrees(np.arctan2(x[2], y[2]))
+    return float(azimuth), float(elevation), float(roll)
+
+
+def pose_errors(preds: list[dict[str, Any]], gt) -> dict[str, Any]:
+    """The predicted camera pose against the GT one, per test image with a detection (one pose per image):
+    median rotation error (the nearest rotation's, degrees) and how it splits into azimuth, elevation and roll
+    errors (`camera_angles_deg` of the nearest rotation against the GT's), the share within 10 degrees, and the
+    median translation error (m)."""
+    import numpy as np
+
+    from opdsynth.dataset.reader import extrinsic_matrix
+    from opdsynth.dataset.records import matrix4_from_col_major
+    from opdsynth.learn.evaluation.metrics import nearest_rotation, rotation_error_deg
+
+    poses = {}
+    for p in preds:  # every detection of an image carries the image's one pose
+        poses.setdefault(p["image_id"], matrix4_from_col_major(p["extrinsic"], "a prediction's extrinsic"))
+    rows = []
+    for image_id, t_pred in poses.items():
+        t_gt = extrinsic_matrix(gt.coco.imgs[image_id])
+        pred_angles = camera_angles_deg(nearest_rotation(t_pred[:3, :3]))
+        gt_angles = camera_angles_deg(t_gt[:3, :3])
+        d = [(a - b + 180.0) % 360.0 - 180.0 for a, b in zip(pred_angles, gt_angles, strict=True)]
+        rows.append(
+            [
+                rotation_error_deg(t_pred[:3, :3], t_gt[:3, :3]),
+                *map(abs, d),
+                np.linalg.norm(t_pred[:3, 3] - t_gt[:3, 3]),
+            ]
+        )
+    if not rows:
+        return {"images": 0}
+    a = np.asarray(rows)
+    med = np.median(a, axis=0)
+    return {
+        "images": len(rows),
+        "rotation_deg": float(med[0]),
+        "azimuth_deg": float(med[1]),
+        "elevation_deg": float(med[2]),
+        "roll_deg": float(med[3]),
+        "within_10_deg": float(100.0 * (a[:, 0] <= 10.0).mean()),
+        "translation_m": float(med[4]),
+    }
+
+
 def train_motions(train_gt) -> dict[str, dict[str, int]]:
     """Per part category of the training split: annotations by motion type and object axis (the largest
     component of `axis_obj`), e.g. `{"door": {"rotation z": 2616, ...}}`: what MostFreq picks its mode from."""
@@ -172,6 +229,7 @@ def main() -> int:
         rows |= {f"MostFreq/{v}": evaluate_predictions(gt, base[v], config) for v in POSES}
         rows = {k: {m: r[m] for m in transfer.METRICS} for k, r in rows.items()}
         results["runs"][str(run)] = rows
+        results.setdefault("pose", {})[str(run)] = pose_errors(preds, gt)
         results.setdefault("by_object", {})[str(run)] = {
             **{f"model/{v}": by_object(gt, read[v], config) for v in OBJECT_VARIANTS},
             **{f"MostFreq/{v}": by_object(gt, base[v], config) for v in ("as_written", "gt_pose")},
@@ -195,6 +253,8 @@ def markdown(results: dict[str, Any]) -> str:
         readout_table(results)
         + "\n"
         + object_table(results)
+        + "\n"
+        + pose_table(results)
         + f"\nThe training split's motions (annotations by type and object axis; MostFreq takes each mode): {motions}\n"
     )
 
@@ -226,6 +286,26 @@ def readout_table(results: dict[str, Any]) -> str:
         lines.append(
             f"| {'OpdRcnn-O' if method == 'model' else method} | {ROW_TEXT[variant]} | " + " | ".join(cells) + " |"
         )
+    return "\n".join(lines) + "\n"
+
+
+def pose_table(results: dict[str, Any]) -> str:
+    """Per run: the predicted camera pose's errors (medians over the test images with a detection)."""
+    lines = [
+        "The predicted camera pose per run (medians over the test images with a detection; azimuth, elevation and"
+        " roll of the nearest rotation against the GT's, in the renderer's convention):",
+        "",
+        "| run | images | rotation (deg) | azimuth | elevation | roll | within 10 deg (%) | translation (m) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for run, e in results.get("pose", {}).items():
+        if not e["images"]:
+            lines.append(f"| {run} | 0 | - | - | - | - | - | - |")
+            continue
+        cells = [
+            f"{e[k]:.1f}" for k in ("rotation_deg", "azimuth_deg", "elevation_deg", "roll_deg", "within_10_deg")
+        ]
+        lines.append(f"| {run} | {e['images']} | " + " | ".join(cells) + f" | {e['translation_m']:.2f} |")
     return "\n".join(lines) + "\n"
 
 

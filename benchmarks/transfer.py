@@ -88,6 +88,10 @@ class Settings:
     input_scale: float = _CPU.get("input_scale", 1.0)  # images enlarged inside the model (TrainConfig's)
     near_miss_fraction: float = _CPU.get("near_miss_fraction", 0.0)  # negatives from near misses (TrainConfig's)
     nms_iou: float = _CPU.get("nms_iou", 0.5)  # the test-time NMS IoU (TrainConfig's)
+    # OpdRcnn-O's test-time motion: the pose refined by the depth, axes snapped (TrainConfig's; not read in
+    # training: runs that differ only in them are the same runs, predicted with these)
+    pose_refine: str = _CPU.get("pose_refine", "none")
+    axis_snap: bool = _CPU.get("axis_snap", False)
     select_images: int = _CPU["select_images"]
     select_max: int = _CPU["select_max"]
     select_every: int = _CPU["select_every"]
@@ -305,6 +309,8 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         input_scale=s.input_scale,
         near_miss_fraction=s.near_miss_fraction,
         nms_iou=s.nms_iou,
+        pose_refine=s.pose_refine if s.model == "opdrcnn-o" else "none",
+        axis_snap=s.axis_snap and s.model == "opdrcnn-o",
         select_images=s.select_images,
         select_max=s.select_max,
         select_every=s.select_every,
@@ -334,15 +340,20 @@ def data_fingerprint(data: Path) -> dict[str, str | None]:
     return {split: file_sha256(annotation_path(data, split)) for split in ("train", "valid")}
 
 
+# TrainConfig fields that do not change what a run trains: `resume` (a resumed run is the same run) and the
+# test-time motion settings (the checkpoint records them; `evaluate_model` predicts with the benchmark's)
+NOT_TRAINING = ("resume", "pose_refine", "axis_snap")
+
+
 def _same_run(ckpt: dict[str, Any], config) -> bool:
-    """Whether a checkpoint was written by a run of `config` (`resume` aside: a resumed run is the same run). A
+    """Whether a checkpoint was written by a run of `config` (`NOT_TRAINING` aside). A
     field the checkpoint's config lacks (added to TrainConfig after that run) matches when `config` has its
     default: the run then trained as that default does."""
     from opdsynth.learn.train import TrainConfig, _config_dict
 
     defaults = _config_dict(TrainConfig(data_dir=Path("."), out_dir=Path(".")))
-    kept = {k: v for k, v in ckpt["config"].items() if k != "resume"}
-    now = {k: v for k, v in _config_dict(config).items() if k != "resume"}
+    kept = {k: v for k, v in ckpt["config"].items() if k not in NOT_TRAINING}
+    now = {k: v for k, v in _config_dict(config).items() if k not in NOT_TRAINING}
     added = {k for k in now if k not in kept}
     if any(now[k] != defaults[k] for k in added):
         return False
@@ -436,15 +447,21 @@ def train_one(name: str, config) -> float:
 
 # ------------------------------------------------------------------------------------------ evaluation
 def evaluate_model(
-    run: Path, train_data: Path, eval_data: Path, device: str, seed: int, max_images: int | None = None
+    run: Path,
+    train_data: Path,
+    eval_data: Path,
+    device: str,
+    seed: int,
+    max_images: int | None = None,
+    test_time: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The model, MostFreq and RandMot (both on the model's detections) on the test split of eval_data (all of
-    it, or a seeded subset of `max_images`)."""
+    it, or a seeded subset of `max_images`); `test_time` as `split_predictions` takes it."""
     from opdsynth.learn.evaluation.baselines import run_baseline
     from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
     from opdsynth.learn.evaluation.ground_truth import GroundTruth
 
-    tested = split_predictions(run, eval_data, device, seed, max_images)
+    tested = split_predictions(run, eval_data, device, seed, max_images, test_time)
     if tested is None:
         return {"images": 0}
     preds, gt, seconds, of_images, model_config, step = tested
@@ -476,11 +493,19 @@ def seeded_subset(count: int, max_images: int | None, seed: int) -> list[int] | 
     return sorted(int(i) for i in rng.choice(count, size=max_images, replace=False))
 
 
-def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_images: int | None = None):
+def split_predictions(
+    run: Path,
+    eval_data: Path,
+    device: str,
+    seed: int,
+    max_images: int | None = None,
+    test_time: dict[str, Any] | None = None,
+):
     """A run's predictions on the test split of eval_data (all of it, or a seeded subset of `max_images`), kept
-    beside its checkpoint (`predictions_<eval folder>.json`) and reused while the checkpoint and the images are the
-    same: (predictions, the GT of those images, predict seconds, the split's image count, the model's config, the
-    checkpoint's step); None when the split has no image."""
+    beside its checkpoint (`predictions_<eval folder>.json`) and reused while the checkpoint, the images and the
+    test-time motion settings are the same: (predictions, the GT of those images, predict seconds, the split's
+    image count, the model's config, the checkpoint's step); None when the split has no image. `test_time`:
+    `pose_refine` and `axis_snap` in place of the checkpoint's (`model_from_checkpoint`; None: the checkpoint's)."""
 
     from opdsynth.dataset.writer import atomic_write_json
     from opdsynth.learn.data import OpdDataset
@@ -494,17 +519,21 @@ def split_predictions(run: Path, eval_data: Path, device: str, seed: int, max_im
     dev = resolve_device(device)
     ckpt = read_checkpoint(run, mmap=True)  # the weights are read only when the model predicts
     model_config = OpdRcnnConfig.from_dict(ckpt["model_config"])
+    if test_time:
+        model_config = dataclasses.replace(model_config, **test_time)
     dataset = OpdDataset(eval_data, "test", model_config.input)
     indices = seeded_subset(len(dataset), max_images, seed)
     if indices is not None:
         gt = gt.subset(dataset.image_ids[i] for i in indices)
     key = predictions_key(run, eval_data, indices)
+    if model_config.pose_refine != "none" or model_config.axis_snap:  # (raw predictions keep their older keys)
+        key["test_time"] = {"pose_refine": model_config.pose_refine, "axis_snap": model_config.axis_snap}
     cache = run / f"predictions_{Path(eval_data).name}.json"
     kept = json.loads(cache.read_text()) if cache.is_file() else {}
     if kept.get("key") == key:
         preds, seconds = kept["predictions"], kept["predict_seconds"]
     else:  # the model is built only to predict
-        model = model_from_checkpoint(ckpt, dev)
+        model = model_from_checkpoint(ckpt, dev, None, model_config.pose_refine, model_config.axis_snap)
         tic = time.perf_counter()
         preds = predict_dataset(model, dataset, dev, indices=indices)
         seconds = time.perf_counter() - tic
@@ -905,13 +934,22 @@ def main() -> int:
         timings[f"train_{run.name}_s"] = train_one(run.name, train_config(data[name], run, s, args.device, k))
 
     by_seed: dict[int, dict[str, dict[str, Any]]] = {k: {} for k in seeds}
+    test_time = None  # OpdRcnn-C's runs predict as they are; OpdRcnn-O's with the settings' motion
+    if s.model == "opdrcnn-o":
+        test_time = {"pose_refine": s.pose_refine, "axis_snap": s.axis_snap}
     tic = time.perf_counter()
     for (name, k), run in runs.items():
         by_seed[k][name] = {}
         for eval_name, eval_data in evals.items():
             say(f"[{run.name}] evaluating on the {eval_name} test split")
             by_seed[k][name][eval_name] = evaluate_model(
-                run, data[name], eval_data, args.device, k, s.own_test_images if eval_name == "own" else None
+                run,
+                data[name],
+                eval_data,
+                args.device,
+                k,
+                s.own_test_images if eval_name == "own" else None,
+                test_time=test_time,
             )
     timings["evaluate_s"] = time.perf_counter() - tic
     evaluations = by_seed[seeds[0]]

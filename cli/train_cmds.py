@@ -72,6 +72,11 @@ TRAIN = (
         field="near_miss_fraction"),
     Opt("nms_iou", "the test-time NMS IoU the checkpoint predicts with (and validation picks by): a "
         "lower-scoring detection of a category overlapping a kept one by more is dropped (OPD's 0.5)", MODEL),
+    Opt("pose_refine", "OpdRcnn-O, depth input: the checkpoint predicts with its camera pose's rotation refined "
+        "by the depth (the object's faces along its axes): none (OPD's) or depth; not read in training", MODEL,
+        choices=("none", "depth")),
+    Opt("axis_snap", "OpdRcnn-O: the checkpoint predicts each axis snapped to the nearest object axis through "
+        "the pose (off: OPD's); not read in training", MODEL),
     Opt("state_head", "also predict open/closed (motion.isClosed)", MODEL),
     Opt("steps", "training steps (both stages together)", SCHEDULE),
     Opt("stages", "2 (the paper): detection only, then all losses from the best detection weights; "
@@ -223,8 +228,10 @@ EVALUATE = (
     Opt("batch_size", "images per forward pass", RUN),
     Opt("num_workers", "image reader processes (default: automatic)", RUN),
     Opt("nms_iou", "test-time NMS IoU: a lower-scoring detection of a category overlapping a kept one by more is dropped (default: the checkpoint's, OPD's 0.5)", RUN),
+    Opt("pose_refine", "OpdRcnn-O: its predicted pose's rotation refined by the image's depth (the object's faces along its axes): none or depth (default: the checkpoint's; the cpu preset's is depth)", RUN, choices=("none", "depth")),
+    Opt("axis_snap", "OpdRcnn-O: each axis snapped to the nearest object axis through the pose (default: the checkpoint's; the cpu preset's is on)", RUN, flag="--axis-snap/--no-axis-snap"),
 )  # fmt: skip
-CHECKPOINT_READS = ("device", "batch_size", "num_workers", "nms_iou")
+CHECKPOINT_READS = ("device", "batch_size", "num_workers", "nms_iou", "pose_refine", "axis_snap")
 
 
 @command(EVALUATE, EvaluateConfig)
@@ -266,12 +273,12 @@ PREDICT = (
     Opt("split", "the split to predict", A_SPLIT, choices=("train", "valid", "test")),
     Opt("batch_size", "images per forward pass", A_SPLIT),
     Opt("num_workers", "image reader processes (default: automatic)", A_SPLIT),
-    Opt("axis_snap", "OpdRcnn-O: snap each axis to the nearest object axis, through the predicted pose (off: "
-        "the axis as predicted, OPD's; measured on the learning page)", A_SPLIT),
+    Opt("pose_refine", "OpdRcnn-O: its predicted pose's rotation refined by the image's depth (the object's faces along its axes): none or depth (default: the checkpoint's; the cpu preset's is depth)", A_SPLIT, choices=("none", "depth")),
+    Opt("axis_snap", "OpdRcnn-O: each axis snapped to the nearest object axis through the pose (default: the checkpoint's; the cpu preset's is on)", A_SPLIT, flag="--axis-snap/--no-axis-snap"),
 )  # fmt: skip
 COMMON_READS = ("checkpoint", "out", "device", "nms_iou")
 IMAGE_READS = (*COMMON_READS, "image", "depth", "fov", "score_threshold")
-SPLIT_READS = (*COMMON_READS, "data", "split", "batch_size", "num_workers", "axis_snap")
+SPLIT_READS = (*COMMON_READS, "data", "split", "batch_size", "num_workers", "pose_refine", "axis_snap")
 
 
 @command(PREDICT, PredictConfig)

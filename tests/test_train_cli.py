@@ -55,7 +55,7 @@ def _refused(data_dir, out, *options) -> str:
 
 
 @pytest.mark.slow
-def test_train_evaluate_predict(data_dir, tmp_path):
+def test_train_evaluate_predict(data_dir, tmp_path, monkeypatch):
     run = tmp_path / "run"
     common = [
         "--data",
@@ -124,6 +124,35 @@ def test_train_evaluate_predict(data_dir, tmp_path):
         axis_obj = rotation @ torch.tensor(p["motion"]["axis"], dtype=torch.float64)
         axis_obj = axis_obj / axis_obj.norm()
         assert sorted(axis_obj.abs().tolist())[-1] > 1 - 1e-6, axis_obj  # a signed unit object axis
+    # --pose-refine depth: each image's pose refined by its depth, then snapped: what the library's two steps give
+    # on the raw predictions (every box read: the tiny model's scores are low)
+    import opdsynth.learn.predict as predict_module
+    from opdsynth.learn.pose_refine import PoseRefineConfig, refine_image_records, refine_split_records
+    from opdsynth.learn.predict import snap_axes
+
+    every_box = PoseRefineConfig(min_score=0.0)
+    monkeypatch.setattr(
+        predict_module, "refine_image_records", lambda r, d, k: refine_image_records(r, d, k, every_box)
+    )
+    refined_file = tmp_path / "pred_refined.json"
+    _invoke(["predict", "--data", data_dir, "--split", "test", "--checkpoint", run, "--out", refined_file,
+             "--pose-refine", "depth", "--axis-snap"])  # fmt: skip
+    refined = json.loads(refined_file.read_text())
+    expected = snap_axes(refine_split_records(preds, data_dir, "test", every_box))
+    assert json.loads(json.dumps(expected)) == refined
+    changed = [p for p, q in zip(refined, preds, strict=True) if p["extrinsic"] != q["extrinsic"]]
+    assert changed, "no pose was refined"
+    for p in changed:  # a refined pose's rotation block is a rotation (the regressed one is not)
+        rotation = torch.tensor(p["extrinsic"], dtype=torch.float64).reshape(4, 4).T[:3, :3]
+        assert torch.allclose(rotation.T @ rotation, torch.eye(3, dtype=torch.float64), atol=1e-9)
+    # evaluate --checkpoint with the same options scores those predictions
+    by_file, by_checkpoint = tmp_path / "m_file.json", tmp_path / "m_ckpt.json"
+    _invoke(["evaluate", "--data", data_dir, "--split", "test", "--predictions", refined_file, "--out", by_file])
+    _invoke(["evaluate", "--data", data_dir, "--split", "test", "--checkpoint", run, "--out", by_checkpoint,
+             "--pose-refine", "depth", "--axis-snap"])  # fmt: skip
+    keys = ("PDet", "PDet+MA", "PDet+MAO")
+    scored = [json.loads(f.read_text()) for f in (by_file, by_checkpoint)]
+    assert [{k: m[k] for k in keys} for m in scored][0] == [{k: m[k] for k in keys} for m in scored][1]
 
     metrics_file = tmp_path / "metrics.json"
     result = _invoke(

@@ -66,6 +66,10 @@ class TrainConfig:
     # the test-time NMS IoU the checkpoint predicts with (OpdRcnnConfig.nms_thresh; OPD's 0.5), also in the
     # validation that picks the best detection weights; a resumed run takes the command's
     nms_iou: float = 0.5
+    # OpdRcnn-O's test-time motion settings the checkpoint predicts with (OpdRcnnConfig's; not read in training):
+    # the pose refined by the depth (none | depth) and each axis snapped to the nearest object axis
+    pose_refine: str = "none"
+    axis_snap: bool = False
     mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)  # Mask R-CNN's; (128, 128) for CPU work
     fpn_channels: int = 256  # torchvision's; 128 for CPU work
     # RPN anchor sizes in px, one per FPN level: OPD's. Halving them for 128 px renders (parts often under 16 px)
@@ -86,8 +90,11 @@ class PredictConfig:
     device: str = "auto"
     batch_size: int = 4
     num_workers: int | None = None  # image reader processes; None: automatic
-    axis_snap: bool = False  # OpdRcnn-O: each axis snapped to the nearest object axis (predict.snap_axes)
-    nms_iou: float | None = None  # test-time NMS IoU in place of the checkpoint's (OpdRcnnConfig.nms_thresh)
+    # test-time settings in place of the checkpoint's (None: the checkpoint's): NMS IoU (OpdRcnnConfig.nms_thresh),
+    # OpdRcnn-O's pose refined by the depth (none | depth) and axes snapped to object axes (predict.snap_axes)
+    nms_iou: float | None = None
+    pose_refine: str | None = None
+    axis_snap: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -126,5 +133,8 @@ class EvaluateConfig:
     seed: int = 0
     batch_size: int = 4
     num_workers: int | None = None  # image reader processes; None: automatic
-    nms_iou: float | None = None  # with a checkpoint: test-time NMS IoU in place of the checkpoint's
+    # with a checkpoint: test-time settings in place of the checkpoint's (PredictConfig's)
+    nms_iou: float | None = None
+    pose_refine: str | None = None
+    axis_snap: bool | None = None
     metrics: EvalConfig = EvalConfig()

@@ -33,6 +33,8 @@ def run_evaluation(config: EvaluateConfig, progress: Callable[[int, int], None] 
                 batch_size=config.batch_size,
                 num_workers=config.num_workers,
                 nms_iou=config.nms_iou,
+                pose_refine=config.pose_refine,
+                axis_snap=config.axis_snap,
             ),
             progress,
         )

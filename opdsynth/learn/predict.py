@@ -26,7 +26,14 @@ from opdsynth.dataset.records import CATEGORY_NAMES, MOTION_TYPE_NAMES, col_majo
 from opdsynth.learn.configs import PredictConfig, PredictImageConfig
 from opdsynth.learn.data import ImagesOf, OpdDataset, default_num_workers
 from opdsynth.learn.model.frames import matrix_from_vector12
-from opdsynth.learn.model.opdrcnn import OpdRcnn, load_checkpoint_model, resolve_device
+from opdsynth.learn.model.opdrcnn import (
+    OpdRcnn,
+    OpdRcnnConfig,
+    load_checkpoint_model,
+    read_checkpoint,
+    resolve_device,
+)
+from opdsynth.learn.pose_refine import refine_image_records
 
 MASK_THRESHOLD = 0.5
 DRAW_COLOURS = {1: (230, 60, 50), 2: (40, 170, 80), 3: (60, 90, 230)}
@@ -101,6 +108,21 @@ def _first(batch: list[tuple[int, torch.Tensor]]) -> list[tuple[int, torch.Tenso
     return batch
 
 
+def test_time_motion(
+    records: list[dict[str, Any]], image: torch.Tensor, info: dict[str, Any], config: OpdRcnnConfig
+) -> list[dict[str, Any]]:
+    """One image's records read through the model's test-time settings: the pose refined by the image's depth
+    (`pose_refine="depth"`: the last channel of `image`, mm; K from the image's record), then each axis snapped
+    to the nearest object axis through that pose (`axis_snap`)."""
+    if config.pose_refine == "depth":
+        depth_m = image[-1].detach().cpu().double().numpy() / 1000.0
+        K = intrinsic_matrix(info, *depth_m.shape)
+        records = refine_image_records(records, depth_m, K)
+    if config.axis_snap:
+        records = snap_axes(records)
+    return records
+
+
 def predict_dataset(
     model: OpdRcnn,
     dataset: OpdDataset,
@@ -112,7 +134,8 @@ def predict_dataset(
 ) -> list[dict[str, Any]]:
     """Records of the images of a dataset (all, or `indices`; no augmentation), in image-id order.
     Images are read by `num_workers` processes (None: automatic) while the model runs on batches;
-    `progress(done, total)` after each batch. The model is left in eval mode."""
+    `progress(done, total)` after each batch. Each image's records go through the model's test-time motion
+    settings (`test_time_motion`: pose refinement, axis snapping). The model is left in eval mode."""
     device = torch.device(device)
     images = ImagesOf(dataset, sorted(indices) if indices is not None else None)
     workers = default_num_workers(device) if num_workers is None else num_workers
@@ -130,8 +153,9 @@ def predict_dataset(
     with torch.inference_mode():
         for batch in loader:
             outputs = model([x.to(device, non_blocking=True) for _, x in batch])
-            for (i, _), output in zip(batch, outputs, strict=True):
-                records += detections_to_records(output, dataset.image_info(i)["id"])
+            for (i, image), output in zip(batch, outputs, strict=True):
+                info = dataset.image_info(i)
+                records += test_time_motion(detections_to_records(output, info["id"]), image, info, model.config)
             done += len(batch)
             if progress is not None:
                 progress(done, len(images))
@@ -142,15 +166,18 @@ def predict_split(
     config: PredictConfig, progress: Callable[[int, int], None] | None = None
 ) -> list[dict[str, Any]]:
     device = resolve_device(config.device)
-    model, _ = load_checkpoint_model(config.checkpoint, device, config.nms_iou)
+    for flag, on in (
+        ("--axis-snap", config.axis_snap),
+        ("--pose-refine", config.pose_refine not in (None, "none")),
+    ):
+        kind = read_checkpoint(config.checkpoint, mmap=True)["model_config"].get("model") if on else None
+        if on and kind != "opdrcnn-o":
+            raise ValueError(f"{flag} needs OpdRcnn-O (a predicted camera pose); {config.checkpoint} is {kind}")
+    model, _ = load_checkpoint_model(
+        config.checkpoint, device, config.nms_iou, config.pose_refine, config.axis_snap
+    )
     dataset = OpdDataset(config.data_dir, config.split, model.config.input)
-    if config.axis_snap and model.config.model != "opdrcnn-o":
-        raise ValueError(
-            f"--axis-snap needs OpdRcnn-O (a predicted camera pose); {config.checkpoint} is {model.config.model}"
-        )
     records = predict_dataset(model, dataset, device, config.batch_size, progress, num_workers=config.num_workers)
-    if config.axis_snap:
-        records = snap_axes(records)
     if config.out is not None:
         Path(config.out).parent.mkdir(parents=True, exist_ok=True)
         Path(config.out).write_text(json.dumps(records))

@@ -4,7 +4,8 @@ trains with): each a set of `TrainConfig` fields over the dataclass's defaults. 
 - `cpu`: a 2-core machine in under 30 minutes. ImageNet MobileNetV2 (the checked wheel file, `weights.py`)
   with frozen batch norm and its stride 8-32 stages trained (`trainable_layers` left to its default: 3 with
   pretrained weights, all 5 with `--pretrained none`), a 64-channel FPN, a narrow box and mask head,
-  AdamW, a test-time NMS IoU of 0.4. How each value was chosen: docs/benchmarks/learning_cpu.md (benchmarks/recipe_trial.py).
+  AdamW, a test-time NMS IoU of 0.4; OpdRcnn-O's predicted pose refined by the depth and its axes snapped to
+  object axes (with OpdRcnn-C or RGB input those two stay off). How each value was chosen: docs/benchmarks/learning_cpu.md (benchmarks/recipe_trial.py).
 - `paper`: OPD's schedule and model (ResNet-50, Mask R-CNN's widths, SGD at 0.01, batch 8, 20,000 steps in
   two stages): a GPU's recipe. Its pretrained weights are the user's (`--pretrained PATH|coco`).
 """
@@ -36,6 +37,10 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
         "fpn_channels": 64,
         # the test-time NMS IoU, chosen on the own valid split (0.3-0.5 read on 3 seeds; OPD's 0.5)
         "nms_iou": 0.4,
+        # OpdRcnn-O's test-time motion since 2026-12-25: the pose refined by the depth's faces, each axis snapped
+        # to the nearest object axis (3 seeds on the 4 real test objects: +MA 12.0 above MostFreq, was 6.9)
+        "pose_refine": "depth",
+        "axis_snap": True,
         "select_images": 100,
         "select_max": 8,
         "select_every": 300,
@@ -67,6 +72,19 @@ def preset_fields(name: str) -> dict[str, Any]:
     return dict(TRAIN_PRESETS[name])
 
 
+# A preset's test-time motion settings need OpdRcnn-O's pose (and the refinement a depth channel): a preset's
+# value applies where the model has them and is left at the default elsewhere (OpdRcnn-C, RGB); a user's own
+# value is checked as given (training refuses it where it cannot apply)
+NEEDS_POSE = {
+    "pose_refine": lambda c: c.model == "opdrcnn-o" and c.input != "rgb",
+    "axis_snap": lambda c: c.model == "opdrcnn-o",
+}
+
+
 def apply_preset(config: TrainConfig, name: str, keep: set[str] = frozenset()) -> TrainConfig:
-    """`config` with preset `name`'s fields, except those in `keep` (the options a user gave)."""
-    return dataclasses.replace(config, **{k: v for k, v in preset_fields(name).items() if k not in keep})
+    """`config` with preset `name`'s fields, except those in `keep` (the options a user gave); the preset's
+    test-time motion settings only where the model can use them (`NEEDS_POSE`)."""
+    config = dataclasses.replace(config, **{k: v for k, v in preset_fields(name).items() if k not in keep})
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    unusable = {k: defaults[k] for k, usable in NEEDS_POSE.items() if k not in keep and not usable(config)}
+    return dataclasses.replace(config, **unusable)

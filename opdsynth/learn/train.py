@@ -177,6 +177,10 @@ def _check(config: TrainConfig) -> None:
         raise ValueError(f"batch_size must be >= 1, got {config.batch_size}")
     if not 0.0 < config.nms_iou <= 1.0:
         raise ValueError(f"nms_iou (--nms-iou) must be in (0, 1], got {config.nms_iou}")
+    # the test-time motion settings, checked where the model's config checks them (before any work)
+    OpdRcnnConfig(
+        model=config.model, input=config.input, pose_refine=config.pose_refine, axis_snap=config.axis_snap
+    )
     for name in ("select_images", "select_max", "select_every"):
         if getattr(config, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
@@ -316,6 +320,8 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         box_batch_size_per_image=config.box_batch_size_per_image,
         near_miss_fraction=float(config.near_miss_fraction),
         nms_thresh=float(config.nms_iou),
+        pose_refine=config.pose_refine,
+        axis_snap=bool(config.axis_snap),
         mask_head_channels=tuple(config.mask_head_channels),
         fpn_channels=config.fpn_channels,
         anchor_sizes=tuple(config.anchor_sizes),
@@ -526,6 +532,7 @@ def _build_model(
         losses = {k: getattr(config, k) for k in RESUMED_LOSS_FIELDS}
         losses["motion_weights"] = tuple(losses["motion_weights"])
         losses["nms_thresh"] = float(config.nms_iou)  # test-time: the command's too
+        losses |= {"pose_refine": config.pose_refine, "axis_snap": bool(config.axis_snap)}
         model_config = dataclasses.replace(OpdRcnnConfig.from_dict(resumed["model_config"]), **losses)
     elif (stats := checkpoint_stats(config.pretrained, config.input)) is not None:
         emit(TrainStatus(f"starting from {config.pretrained}: its channel statistics"))

@@ -28,6 +28,7 @@ from opdsynth.dataset.reader import INPUT_CHANNELS, check_input
 from opdsynth.learn.model.heads import ExtrinsicHead, MotionHead, MotionRoIHeads
 from opdsynth.learn.model.losses import AXIS_LOSSES
 from opdsynth.learn.model.weights import CHECKED_IMAGENET, checked_path
+from opdsynth.learn.pose_refine import POSE_REFINES
 
 MODELS = ("opdrcnn-c", "opdrcnn-o")
 RESNETS = ("resnet18", "resnet34", "resnet50", "resnet101")
@@ -88,6 +89,11 @@ class OpdRcnnConfig:
     # The box IoU over which a lower-scoring detection of the same category is dropped at test time (OPD's and
     # detectron2's 0.5); `opdsynth predict/evaluate --nms-iou` sets it for one run of a checkpoint
     nms_thresh: float = 0.5
+    # Test-time too, OpdRcnn-O's: its predicted pose's rotation refined by the image's depth (none | depth:
+    # pose_refine.POSE_REFINES; needs a depth channel) and each axis snapped to the nearest object axis through
+    # the pose (predict.snap_axes); `opdsynth predict/evaluate --pose-refine/--axis-snap` set them for one run
+    pose_refine: str = "none"
+    axis_snap: bool = False
     # Test-time counts sized for three classes and a few parts per image: torchvision's 1000 proposals
     # and 100 detections cost most of the CPU time of inference (the mask head runs on every detection).
     detections_per_img: int = 20
@@ -114,6 +120,16 @@ class OpdRcnnConfig:
             raise ValueError(f"fpn_channels must be >= 1, got {self.fpn_channels}")
         if not 0.0 < self.nms_thresh <= 1.0:
             raise ValueError(f"nms_thresh (--nms-iou) must be in (0, 1], got {self.nms_thresh}")
+        if self.pose_refine not in POSE_REFINES:
+            raise ValueError(f"unknown pose_refine {self.pose_refine!r}; valid: {', '.join(POSE_REFINES)}")
+        for name, on in (("pose_refine", self.pose_refine != "none"), ("axis_snap", self.axis_snap)):
+            if on and self.model != "opdrcnn-o":
+                raise ValueError(
+                    f"{name} (--{name.replace('_', '-')}) needs OpdRcnn-O's predicted camera pose; model "
+                    f"{self.model!r} predicts none"
+                )
+        if self.pose_refine == "depth" and self.input == "rgb":
+            raise ValueError("pose_refine 'depth' (--pose-refine) reads the depth channel; input 'rgb' has none")
         if not 0.0 <= self.near_miss_fraction <= 1.0:
             raise ValueError(f"near_miss_fraction must be in [0, 1], got {self.near_miss_fraction}")
         if not 0.25 <= self.input_scale <= 4.0:
@@ -447,22 +463,30 @@ def read_checkpoint(checkpoint: Path, mmap: bool = False, what: str = "checkpoin
 
 
 def load_checkpoint_model(
-    checkpoint: Path, device: str | torch.device = "cpu", nms_iou: float | None = None
+    checkpoint: Path,
+    device: str | torch.device = "cpu",
+    nms_iou: float | None = None,
+    pose_refine: str | None = None,
+    axis_snap: bool | None = None,
 ) -> tuple[OpdRcnn, dict[str, Any]]:
-    """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode; `nms_iou` in
-    place of the checkpoint's test-time NMS IoU (None: the checkpoint's)."""
+    """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode; the test-time
+    settings given in place of the checkpoint's (None: the checkpoint's; `model_from_checkpoint`)."""
     ckpt = read_checkpoint(checkpoint)
-    return model_from_checkpoint(ckpt, device, nms_iou), ckpt
+    return model_from_checkpoint(ckpt, device, nms_iou, pose_refine, axis_snap), ckpt
 
 
 def model_from_checkpoint(
-    ckpt: dict[str, Any], device: str | torch.device = "cpu", nms_iou: float | None = None
+    ckpt: dict[str, Any],
+    device: str | torch.device = "cpu",
+    nms_iou: float | None = None,
+    pose_refine: str | None = None,
+    axis_snap: bool | None = None,
 ) -> OpdRcnn:
-    """The model of a loaded opdsynth checkpoint dict (`model_config` and `model`), in eval mode; `nms_iou` in
-    place of its test-time NMS IoU (None: the checkpoint's)."""
+    """The model of a loaded opdsynth checkpoint dict (`model_config` and `model`), in eval mode; `nms_iou`,
+    `pose_refine` and `axis_snap` in place of its test-time settings (None: the checkpoint's)."""
     config = OpdRcnnConfig.from_dict(ckpt["model_config"])
-    if nms_iou is not None:
-        config = dataclasses.replace(config, nms_thresh=nms_iou)
+    given = {"nms_thresh": nms_iou, "pose_refine": pose_refine, "axis_snap": axis_snap}
+    config = dataclasses.replace(config, **{k: v for k, v in given.items() if v is not None})
     model = build_opdrcnn(config)
     model.load_state_dict(ckpt["model"])
     return model.to(device).eval()
