@@ -28,8 +28,12 @@ import transfer  # noqa: E402  (METRICS, say)
 
 VARIANTS = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
 VARIANTS += ("oracle", "oracle_gt_pose")  # the GT part's motion on the same detections, by each pose
-OBJECT_VARIANTS = ("as_written", "gt_pose", "gt_pose_snap")  # the model's rows of the per-object table
-POSES = ("as_written", "rotation", "gt_pose")  # MostFreq's pose variants
+# the pose refined by the depth (pose_refine.refine_split_records), then the axis snapped too: the cpu preset's
+# test-time motion since 2026-12-25 (what transfer.py scores)
+VARIANTS += ("refined", "refined_snap")
+OBJECT_VARIANTS = ("as_written", "refined_snap", "gt_pose", "gt_pose_snap")  # the model's rows per object
+POSES = ("as_written", "rotation", "refined", "gt_pose")  # MostFreq's pose variants
+RAW = {"pose_refine": "none", "axis_snap": False}  # the predictions as the model writes them
 
 
 def matched_annotations(preds: list[dict[str, Any]], gt, config) -> dict[int, dict[str, Any]]:
@@ -207,6 +211,7 @@ def main() -> int:
     from opdsynth.learn.evaluation.baselines import mostfreq, motion_statistics
     from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
     from opdsynth.learn.evaluation.ground_truth import GroundTruth
+    from opdsynth.learn.pose_refine import refine_split_records
 
     gt = GroundTruth.from_dir(args.eval_data, "test")
     train_gt = GroundTruth.from_dir(args.train_data, "train")
@@ -219,20 +224,25 @@ def main() -> int:
         "runs": {},
     }
     for run in args.runs:
-        preds = transfer.split_predictions(run, args.eval_data, args.device, 0)[0]  # kept beside the run
+        preds = transfer.split_predictions(run, args.eval_data, args.device, 0, None, RAW)[
+            0
+        ]  # kept beside the run
         if not preds or preds[0].get("extrinsic") is None:
             raise SystemExit(f"error: {run}: predictions carry no extrinsic (an OpdRcnn-O run is needed)")
         matched = matched_annotations(preds, gt, config)
-        read = {v: readout(preds, gt, v, matched) for v in VARIANTS}  # each variant's predictions, once
+        read = {v: readout(preds, gt, v, matched) for v in VARIANTS if not v.startswith("refined")}
+        refined = refine_split_records(preds, args.eval_data, "test")
+        read |= {"refined": readout(refined, gt, "as_written"), "refined_snap": readout(refined, gt, "snap")}
         base = {v: mostfreq(read[v], gt, stats) for v in POSES}  # MostFreq on the same detections and pose
         rows = {f"model/{v}": evaluate_predictions(gt, read[v], config) for v in VARIANTS}
         rows |= {f"MostFreq/{v}": evaluate_predictions(gt, base[v], config) for v in POSES}
         rows = {k: {m: r[m] for m in transfer.METRICS} for k, r in rows.items()}
         results["runs"][str(run)] = rows
         results.setdefault("pose", {})[str(run)] = pose_errors(preds, gt)
+        results.setdefault("pose_refined", {})[str(run)] = pose_errors(refined, gt)
         results.setdefault("by_object", {})[str(run)] = {
             **{f"model/{v}": by_object(gt, read[v], config) for v in OBJECT_VARIANTS},
-            **{f"MostFreq/{v}": by_object(gt, base[v], config) for v in ("as_written", "gt_pose")},
+            **{f"MostFreq/{v}": by_object(gt, base[v], config) for v in ("as_written", "refined", "gt_pose")},
         }
         transfer.say(f"{run}: " + ", ".join(f"{k} +MA {v['PDet+MA']:.1f}" for k, v in rows.items()))
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -268,6 +278,8 @@ ROW_TEXT = {
     "gt_pose_snap": "the GT pose, the axis snapped (diagnostic)",
     "oracle": "oracle: the GT part's object-frame motion, mapped by the predicted pose",
     "oracle_gt_pose": "oracle: the GT part's motion and the GT pose (every matched detection right)",
+    "refined": "the pose refined by the depth",
+    "refined_snap": "the pose refined by the depth, the axis snapped (the cpu preset's)",
 }
 
 
@@ -298,14 +310,16 @@ def pose_table(results: dict[str, Any]) -> str:
         "| run | images | rotation (deg) | azimuth | elevation | roll | within 10 deg (%) | translation (m) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for run, e in results.get("pose", {}).items():
-        if not e["images"]:
-            lines.append(f"| {run} | 0 | - | - | - | - | - | - |")
-            continue
-        cells = [
-            f"{e[k]:.1f}" for k in ("rotation_deg", "azimuth_deg", "elevation_deg", "roll_deg", "within_10_deg")
-        ]
-        lines.append(f"| {run} | {e['images']} | " + " | ".join(cells) + f" | {e['translation_m']:.2f} |")
+    keys = ("rotation_deg", "azimuth_deg", "elevation_deg", "roll_deg", "within_10_deg")
+    for kind, label in (("pose", "predicted"), ("pose_refined", "refined by the depth")):
+        for run, e in results.get(kind, {}).items():
+            if not e["images"]:
+                lines.append(f"| {run}, {label} | 0 | - | - | - | - | - | - |")
+                continue
+            cells = [f"{e[k]:.1f}" for k in keys]
+            lines.append(
+                f"| {run}, {label} | {e['images']} | " + " | ".join(cells) + f" | {e['translation_m']:.2f} |"
+            )
     return "\n".join(lines) + "\n"
 
 

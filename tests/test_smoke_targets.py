@@ -53,6 +53,7 @@ SMOKED = {
     "benchmarks/motion_readout.py": "run on the tiny recipe trial's run",
     "benchmarks/detection_readout.py": "run on the tiny recipe trial's run",
     "benchmarks/nms_trial.py": "run on the tiny recipe trial's run",
+    "benchmarks/pose_refine_trial.py": "run on the tiny recipe trial's run",
     "benchmarks/complete_labels.py": "tiny run on the tiny scenes study (tests/test_transfer_scenes.py)",
     "benchmarks/bench_scenes.py": "tiny run (make bench)",
     "benchmarks/cpu_profile.py": "tiny run (make bench, bench_render.py --cpu-only)",
@@ -466,15 +467,22 @@ def test_recipe_trial_script(tmp_path):
     assert p.returncode == 0, p.output
     (rows,) = json.loads(out.read_text())["runs"].values()
     variants = ("as_written", "rotation", "snap", "rotation_snap", "gt_pose", "gt_pose_snap")
-    variants += ("oracle", "oracle_gt_pose")
+    variants += ("oracle", "oracle_gt_pose", "refined", "refined_snap")
     assert set(rows) == {f"model/{v}" for v in variants} | {
-        f"MostFreq/{v}" for v in ("as_written", "rotation", "gt_pose")
+        f"MostFreq/{v}" for v in ("as_written", "rotation", "refined", "gt_pose")
     }
     assert len({r["PDet"] for r in rows.values()}) == 1  # the same detections in every row
     # the oracle with the GT pose: every matched detection has the right type, axis and origin
     oracle = rows["model/oracle_gt_pose"]
     assert oracle["PDet+MA"] == oracle["PDet+MAO"] == oracle["PDet"], oracle  # (a tiny run may find none: below)
     assert "| OpdRcnn-O | the GT pose (diagnostic) |" in out.with_suffix(".md").read_text()
+    # the pose per run, as predicted and refined: medians of errors that are angles, shares in 0..100
+    readout_json = json.loads(out.read_text())
+    for kind in ("pose", "pose_refined"):
+        (pose,) = readout_json[kind].values()
+        assert pose["images"] > 0 and 0.0 <= pose["within_10_deg"] <= 100.0
+        assert all(0.0 <= pose[k] <= 180.0 for k in ("rotation_deg", "azimuth_deg", "elevation_deg", "roll_deg"))
+    assert ", refined by the depth |" in out.with_suffix(".md").read_text()
     # per test object: every (object, category) with GT parts, the same matches in every row, shares in 0..100
     (objects,) = json.loads(out.read_text())["by_object"].values()
     test = json.loads((data / "annotations" / "MotionNet_test.json").read_text())
@@ -571,6 +579,24 @@ def test_recipe_trial_script(tmp_path):
     p = run([sys.executable, "-m", "opdsynth_cli.main", "predict", "--checkpoint", run_dir, "--data", data,
              "--nms-iou", "0", "--out", tmp_path / "x.json"], 120)  # fmt: skip
     assert p.returncode == 2 and "nms_thresh (--nms-iou) must be in (0, 1], got 0" in p.stderr, p.output
+    # pose_refine_trial.py: every variant on the selection and evaluation sets, the grid point chosen by +MA
+    out = tmp_path / "pose_refine.json"
+    p = run([sys.executable, "benchmarks/pose_refine_trial.py", run_dir, "--train-data", data, "--select-data", data,
+             "--eval", data, "--gate", "15,30", "--prior", "0.1", "--out", out], 300)  # fmt: skip
+    assert p.returncode == 0, p.output
+    trial = json.loads(out.read_text())
+    (scored,) = trial["by_run"].values()
+    assert set(scored) == {"select", f"eval {data.name}"}
+    names = {"as written", "snapped", "refined (default)"} | {
+        f"refined, snapped: gate {g}, prior 0.1" for g in (15, 30)
+    }
+    assert set(scored["select"]) == names and trial["chosen"] in names - {
+        "as written",
+        "snapped",
+        "refined (default)",
+    }
+    assert len({r["PDet"] for r in scored["select"].values()}) == 1  # the same detections in every variant
+    assert f"**{trial['chosen']}**" in out.with_suffix(".md").read_text()
     # nms_trial.py: each IoU's scores on the selection split, the IoU chosen by its mean PDet
     out = tmp_path / "nms.json"
     p = run([sys.executable, "benchmarks/nms_trial.py", run_dir, "--select-data", data, "--select-split", "test",

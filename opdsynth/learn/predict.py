@@ -109,14 +109,13 @@ def _first(batch: list[tuple[int, torch.Tensor]]) -> list[tuple[int, torch.Tenso
 
 
 def test_time_motion(
-    records: list[dict[str, Any]], image: torch.Tensor, info: dict[str, Any], config: OpdRcnnConfig
+    records: list[dict[str, Any]], image: torch.Tensor, K: np.ndarray, config: OpdRcnnConfig
 ) -> list[dict[str, Any]]:
     """One image's records read through the model's test-time settings: the pose refined by the image's depth
-    (`pose_refine="depth"`: the last channel of `image`, mm; K from the image's record), then each axis snapped
-    to the nearest object axis through that pose (`axis_snap`)."""
+    (`pose_refine="depth"`: the last channel of `image`, mm, with the camera's K), then each axis snapped to the
+    nearest object axis through that pose (`axis_snap`)."""
     if config.pose_refine == "depth":
         depth_m = image[-1].detach().cpu().double().numpy() / 1000.0
-        K = intrinsic_matrix(info, *depth_m.shape)
         records = refine_image_records(records, depth_m, K)
     if config.axis_snap:
         records = snap_axes(records)
@@ -155,7 +154,8 @@ def predict_dataset(
             outputs = model([x.to(device, non_blocking=True) for _, x in batch])
             for (i, image), output in zip(batch, outputs, strict=True):
                 info = dataset.image_info(i)
-                records += test_time_motion(detections_to_records(output, info["id"]), image, info, model.config)
+                K = intrinsic_matrix(info, *image.shape[-2:])
+                records += test_time_motion(detections_to_records(output, info["id"]), image, K, model.config)
             done += len(batch)
             if progress is not None:
                 progress(done, len(images))
@@ -231,9 +231,10 @@ def predict_image(config: PredictImageConfig) -> list[dict[str, Any]]:
         raise FileNotFoundError(f"image not found: {image_file}")
     x = torch.from_numpy(read_channels(image_file, config.depth, model.config.input))
     output = model([x.to(device)])[0]
-    records = [r for r in detections_to_records(output, 0) if r["score"] >= config.score_threshold]
     rgb = np.asarray(Image.open(image_file).convert("RGB"))
     K = intrinsic_matrix(None, rgb.shape[0], rgb.shape[1], config.fov_deg)
+    records = test_time_motion(detections_to_records(output, 0), x, K, model.config)  # the checkpoint's settings
+    records = [r for r in records if r["score"] >= config.score_threshold]
     Path(config.out).parent.mkdir(parents=True, exist_ok=True)
     draw_predictions(rgb, records, K).save(config.out)
     return records
