@@ -139,7 +139,9 @@ def test_train_evaluate_predict(data_dir, tmp_path, monkeypatch):
              "--pose-refine", "depth", "--axis-snap"])  # fmt: skip
     refined = json.loads(refined_file.read_text())
     expected = snap_axes(refine_split_records(preds, data_dir, "test", every_box))
-    assert json.loads(json.dumps(expected)) == refined
+    expected = json.loads(json.dumps(expected))
+    differ = [(i, k) for i, (a, b) in enumerate(zip(expected, refined, strict=True)) for k in a if a[k] != b[k]]
+    assert not differ, (differ[:5], [(expected[i][k], refined[i][k]) for i, k in differ[:2]])
     changed = [p for p, q in zip(refined, preds, strict=True) if p["extrinsic"] != q["extrinsic"]]
     assert changed, "no pose was refined"
     for p in changed:  # a refined pose's rotation block is a rotation (the regressed one is not)

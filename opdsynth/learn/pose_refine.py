@@ -176,10 +176,10 @@ def refine_split_records(
         if image_id not in images:
             raise ValueError(f"prediction of image {image_id}: no such image in the {split} split of {data_dir}")
         info = images[image_id]
-        depth_m = read_channels(None, depth_path(data_dir, info["depth_file_name"]), "depth")[0] / 1000.0
-        refined = refine_image_records(
-            [records[i] for i in indices], depth_m, intrinsic_matrix(info, *depth_m.shape)
-        )
+        depth_mm = read_channels(None, depth_path(data_dir, info["depth_file_name"]), "depth")[0]
+        depth_m = depth_mm.astype(np.float64) / 1000.0  # as predict reads it
+        K = intrinsic_matrix(info, *depth_m.shape)
+        refined = refine_image_records([records[i] for i in indices], depth_m, K, config)
         for i, r in zip(indices, refined, strict=True):
             out[i] = r
     return out
