@@ -527,7 +527,11 @@ def split_predictions(
         gt = gt.subset(dataset.image_ids[i] for i in indices)
     key = predictions_key(run, eval_data, indices)
     if model_config.pose_refine != "none" or model_config.axis_snap:  # (raw predictions keep their older keys)
+        from opdsynth.learn.pose_refine import PoseRefineConfig
+
         key["test_time"] = {"pose_refine": model_config.pose_refine, "axis_snap": model_config.axis_snap}
+        if model_config.pose_refine != "none":  # how it refines: another default is another prediction
+            key["test_time"]["refine"] = dataclasses.asdict(PoseRefineConfig())
     cache = run / f"predictions_{Path(eval_data).name}.json"
     kept = json.loads(cache.read_text()) if cache.is_file() else {}
     if kept.get("key") == key:

@@ -88,7 +88,7 @@ def test_a_perturbed_pose_is_brought_back_by_the_faces_it_sees():
         fixed = refine_rotation(wrong, normals[valid])
         if (per_face >= 100).sum() >= 2:  # two faces fix the rotation
             seen_two += 1
-            assert rotation_error_deg(fixed, t[:3, :3]) < 0.5, (view.azimuth_deg, view.elevation_deg)
+            assert rotation_error_deg(fixed, t[:3, :3]) < 1.5, (view.azimuth_deg, view.elevation_deg)
         else:  # one face: its normal comes back
             k = int(per_face.argmax())
             assert (

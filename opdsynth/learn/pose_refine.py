@@ -6,7 +6,7 @@ the camera. The faces of PartNet-Mobility's cabinets, ovens, safes and tables, a
 lie along the object's axes (a Manhattan frame), and the depth image shows them: each pixel's surface normal
 (from the back-projected depth) that lies within `gate_deg` of one of the predicted pose's object axes votes
 for that axis, and the rotation that best maps the object axes onto their votes (orthogonal Procrustes, with
-the predicted rotation as a weak prior so that one visible face, the front, still fixes the rest) replaces the
+the predicted rotation as a prior so that one visible face, the front, still fixes the rest) replaces the
 predicted one, a few times over. Only the rotation changes: the translation, the boxes, the masks and each
 detection's motion in the object frame are kept, and its camera-frame axis and origin are mapped again.
 
@@ -33,11 +33,12 @@ POSE_REFINES = ("none", "depth")
 
 @dataclass(frozen=True)
 class PoseRefineConfig:
-    """How `refine_image_records` refines a pose (chosen on the own objects' test split of the transfer
-    benchmark, one seed; docs/benchmarks/learning_cpu.md)."""
+    """How `refine_image_records` refines a pose. The gate and the prior weight were chosen by
+    benchmarks/pose_refine_trial.py on the own objects' test split of the transfer benchmark (3 seeds of the cpu
+    preset, the best mean +MA of a 3 x 3 grid; docs/benchmarks/learning_cpu.md)."""
 
-    gate_deg: float = 20.0  # a normal votes for an object axis within this angle of it
-    prior_weight: float = 0.1  # the predicted rotation's weight against the normals' (their votes sum to 1)
+    gate_deg: float = 30.0  # a normal votes for an object axis within this angle of it
+    prior_weight: float = 0.5  # the predicted rotation's weight against the normals' (their votes sum to 1)
     iterations: int = 10  # votes and fit, again from the refined rotation
     min_score: float = 0.5  # the detection boxes whose pixels are read
     step_px: int = 2  # the normal of a pixel from its neighbours this many pixels away
