@@ -38,7 +38,8 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
         # the test-time NMS IoU, chosen on the own valid split (0.3-0.5 read on 3 seeds; OPD's 0.5)
         "nms_iou": 0.4,
         # OpdRcnn-O's test-time motion since 2026-12-25: the pose refined by the depth's faces, each axis snapped
-        # to the nearest object axis (3 seeds on the 4 real test objects: +MA 12.0 above MostFreq, was 6.9)
+        # to the nearest object axis (3 seeds on the 4 real test objects: +MA 12.1 above MostFreq on the same
+        # pose, 6.9 as the model writes it; docs/benchmarks/learning_cpu.md)
         "pose_refine": "depth",
         "axis_snap": True,
         "select_images": 100,
