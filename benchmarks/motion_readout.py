@@ -33,7 +33,6 @@ VARIANTS += ("oracle", "oracle_gt_pose")  # the GT part's motion on the same det
 VARIANTS += ("refined", "refined_snap")
 OBJECT_VARIANTS = ("as_written", "refined_snap", "gt_pose", "gt_pose_snap")  # the model's rows per object
 POSES = ("as_written", "rotation", "refined", "gt_pose")  # MostFreq's pose variants
-RAW = {"pose_refine": "none", "axis_snap": False}  # the predictions as the model writes them
 
 
 def matched_annotations(preds: list[dict[str, Any]], gt, config) -> dict[int, dict[str, Any]]:
@@ -96,60 +95,21 @@ def readout(
     return out
 
 
-def camera_angles_deg(rotation) -> tuple[float, float, float]:
-    """(azimuth, elevation, roll) in degrees of a camera-to-object rotation, in the renderer's convention
-    (`render.plan.sample_view`: azimuth 0 in front, the front facing -x, world z up): the camera's z column is
-    the direction from the object to the camera; roll is the turn about the view axis that takes a level camera
-    (x axis in the level plane) to this one (0 for every opdsynth render)."""
-    import numpy as np
-
-    r = np.asarray(rotation, dtype=np.float64)
-    x, y, z = r[:, 0], r[:, 1], r[:, 2]
-    elevation = np.degrees(np.arcsin(np.clip(z[2], -1.0, 1.0)))
-    azimuth = np.degrees(np.arctan2(-z[1], -z[0]))
-    roll = np.degrees(np.arctan2(x[2], y[2]))
-    return float(azimuth), float(elevation), float(roll)
-
-
 def pose_errors(preds: list[dict[str, Any]], gt) -> dict[str, Any]:
-    """The predicted camera pose against the GT one, per test image with a detection (one pose per image):
-    median rotation error (the nearest rotation's, degrees) and how it splits into azimuth, elevation and roll
-    errors (`camera_angles_deg` of the nearest rotation against the GT's), the share within 10 degrees, and the
-    median translation error (m)."""
-    import numpy as np
-
-    from opdsynth.dataset.reader import extrinsic_matrix
-    from opdsynth.dataset.records import matrix4_from_col_major
-    from opdsynth.learn.evaluation.metrics import nearest_rotation, rotation_error_deg
-
-    poses = {}
-    for p in preds:  # every detection of an image carries the image's one pose
-        poses.setdefault(p["image_id"], matrix4_from_col_major(p["extrinsic"], "a prediction's extrinsic"))
-    rows = []
-    for image_id, t_pred in poses.items():
-        t_gt = extrinsic_matrix(gt.coco.imgs[image_id])
-        pred_angles = camera_angles_deg(nearest_rotation(t_pred[:3, :3]))
-        gt_angles = camera_angles_deg(t_gt[:3, :3])
-        d = [(a - b + 180.0) % 360.0 - 180.0 for a, b in zip(pred_angles, gt_angles, strict=True)]
-        rows.append(
-            [
-                rotation_error_deg(t_pred[:3, :3], t_gt[:3, :3]),
-                *map(abs, d),
-                np.linalg.norm(t_pred[:3, 3] - t_gt[:3, 3]),
-            ]
-        )
-    if not rows:
+    """The predicted camera pose against the GT one (`transfer.extrinsic_errors`), as the pose table reads it:
+    median rotation, azimuth, elevation and roll errors (degrees), the % of images within 10 degrees and the median
+    translation error (m)."""
+    e = transfer.extrinsic_errors(preds, gt)
+    if e is None:
         return {"images": 0}
-    a = np.asarray(rows)
-    med = np.median(a, axis=0)
     return {
-        "images": len(rows),
-        "rotation_deg": float(med[0]),
-        "azimuth_deg": float(med[1]),
-        "elevation_deg": float(med[2]),
-        "roll_deg": float(med[3]),
-        "within_10_deg": float(100.0 * (a[:, 0] <= 10.0).mean()),
-        "translation_m": float(med[4]),
+        "images": e["images"],
+        "rotation_deg": e["rotation_deg_median"],
+        "azimuth_deg": e["azimuth_deg_median"],
+        "elevation_deg": e["elevation_deg_median"],
+        "roll_deg": e["roll_deg_median"],
+        "within_10_deg": 100.0 * e["rotation_within_10deg"],
+        "translation_m": e["centre_m_median"],
     }
 
 
@@ -224,9 +184,8 @@ def main() -> int:
         "runs": {},
     }
     for run in args.runs:
-        preds = transfer.split_predictions(run, args.eval_data, args.device, 0, None, RAW)[
-            0
-        ]  # kept beside the run
+        kept = transfer.split_predictions(run, args.eval_data, args.device, 0, None, transfer.RAW_MOTION)
+        preds = kept[0]  # kept beside the run, as the model writes them
         if not preds or preds[0].get("extrinsic") is None:
             raise SystemExit(f"error: {run}: predictions carry no extrinsic (an OpdRcnn-O run is needed)")
         matched = matched_annotations(preds, gt, config)

@@ -24,10 +24,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import motion_readout  # noqa: E402  (pose_errors)
-import transfer  # noqa: E402  (split_predictions, say, _spread)
-
-RAW = {"pose_refine": "none", "axis_snap": False}  # the predictions as the model writes them
+import transfer  # noqa: E402  (split_predictions, extrinsic_errors, RAW_MOTION, say, _spread)
 
 
 def floats(text: str) -> list[float]:
@@ -55,7 +52,7 @@ def score(run: Path, data: Path, train_gt, table: dict[str, tuple[Any, bool]]) -
     from opdsynth.learn.pose_refine import refine_split_records
     from opdsynth.learn.predict import snap_axes
 
-    preds, gt = transfer.split_predictions(run, data, "cpu", 0, None, RAW)[:2]
+    preds, gt = transfer.split_predictions(run, data, "cpu", 0, None, transfer.RAW_MOTION)[:2]
     config = EvalConfig(coco_metrics=False)
     refined: dict[Any, list[dict[str, Any]]] = {}
     rows = {}
@@ -71,8 +68,9 @@ def score(run: Path, data: Path, train_gt, table: dict[str, tuple[Any, bool]]) -
         most = evaluate_predictions(gt, run_baseline("mostfreq", records, gt, train_gt), config)
         rows[name] = {"PDet": own["PDet"], "PDet+MA": own["PDet+MA"], "MostFreq PDet+MA": most["PDet+MA"]}
         rows[name]["lead"] = rows[name]["PDet+MA"] - rows[name]["MostFreq PDet+MA"]
-        pose = motion_readout.pose_errors(records, gt)
-        rows[name] |= {"pose_deg": pose.get("rotation_deg"), "pose_within_10": pose.get("within_10_deg")}
+        pose = transfer.extrinsic_errors(records, gt) or {}
+        within = pose.get("rotation_within_10deg")
+        rows[name] |= {"pose_deg": pose.get("rotation_deg_median"), "pose_within_10": within and 100.0 * within}
     return rows
 
 

@@ -275,6 +275,18 @@ def image_size(data: Path, split: str = "train") -> int:
     return next(iter(sizes))[0]
 
 
+# raw motion: the predictions as the model writes them (the readouts' input)
+RAW_MOTION = {"pose_refine": "none", "axis_snap": False}
+
+
+def test_time_motion(s: Settings) -> dict[str, Any]:
+    """The settings' test-time motion as TrainConfig and `split_predictions` take it: OpdRcnn-O's pose refinement
+    and axis snapping; none for OpdRcnn-C, which predicts no pose."""
+    if s.model != "opdrcnn-o":
+        return dict(RAW_MOTION)
+    return {"pose_refine": s.pose_refine, "axis_snap": s.axis_snap}
+
+
 # -------------------------------------------------------------------------------------------- training
 def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
     from opdsynth.learn.train import TrainConfig
@@ -309,8 +321,7 @@ def train_config(data: Path, run: Path, s: Settings, device: str, seed: int):
         input_scale=s.input_scale,
         near_miss_fraction=s.near_miss_fraction,
         nms_iou=s.nms_iou,
-        pose_refine=s.pose_refine if s.model == "opdrcnn-o" else "none",
-        axis_snap=s.axis_snap and s.model == "opdrcnn-o",
+        **test_time_motion(s),
         select_images=s.select_images,
         select_max=s.select_max,
         select_every=s.select_every,
@@ -561,30 +572,54 @@ def predictions_key(run: Path, eval_data: Path, indices: list[int] | None) -> di
     }
 
 
+def camera_angles_deg(rotation) -> tuple[float, float, float]:
+    """(azimuth, elevation, roll) in degrees of a camera-to-object rotation, in the renderer's convention
+    (`render.plan.sample_view`: azimuth 0 in front, the front facing -x, world z up): the camera's z column is
+    the direction from the object to the camera; roll is the turn about the view axis that takes a level camera
+    (x axis in the level plane) to this one (0 for every opdsynth render)."""
+    import numpy as np
+
+    r = np.asarray(rotation, dtype=np.float64)
+    x, y, z = r[:, 0], r[:, 1], r[:, 2]
+    elevation = np.degrees(np.arcsin(np.clip(z[2], -1.0, 1.0)))
+    azimuth = np.degrees(np.arctan2(-z[1], -z[0]))
+    roll = np.degrees(np.arctan2(x[2], y[2]))
+    return float(azimuth), float(elevation), float(roll)
+
+
 def extrinsic_errors(predictions: list[dict[str, Any]], gt) -> dict[str, Any] | None:
     """OpdRcnn-O's predicted camera pose against the GT, over the images with a detection (each detection carries
-    its image's `extrinsic`): the rotation angle (of the nearest rotation to the predicted 3x3 block) in degrees and
-    the camera-centre distance in metres; None for a model without the extrinsic head."""
+    its image's `extrinsic`): the rotation angle (of the nearest rotation to the predicted 3x3 block) in degrees,
+    how it splits into azimuth, elevation and roll errors (`camera_angles_deg` of that nearest rotation against the
+    GT's) and the camera-centre distance in metres, as medians; None for a model without the extrinsic head."""
     import numpy as np
 
     from opdsynth.dataset.reader import extrinsic_matrix
     from opdsynth.dataset.records import matrix4_from_col_major
-    from opdsynth.learn.evaluation.metrics import rotation_error_deg
+    from opdsynth.learn.evaluation.metrics import nearest_rotation, rotation_error_deg
 
     per_image = {p["image_id"]: p["extrinsic"] for p in predictions if p.get("extrinsic") is not None}
     if not per_image:
         return None
-    rotation, centre = [], []
+    rotation, angles, centre = [], [], []
     for image_id, e in per_image.items():
         pred = matrix4_from_col_major(e, f"the extrinsic predicted for image {image_id}")
         true = extrinsic_matrix(gt.coco.imgs[image_id])
         rotation.append(rotation_error_deg(pred[:3, :3], true[:3, :3]))
+        pairs = zip(
+            camera_angles_deg(nearest_rotation(pred[:3, :3])), camera_angles_deg(true[:3, :3]), strict=True
+        )
+        angles.append([abs((a - b + 180.0) % 360.0 - 180.0) for a, b in pairs])
         centre.append(float(np.linalg.norm(pred[:3, 3] - true[:3, 3])))
     r = np.asarray(rotation)
+    azimuth, elevation, roll = np.median(np.asarray(angles), axis=0)
     return {
         "images": len(r),
         "rotation_deg_median": float(np.median(r)),
         "rotation_within_10deg": float(np.mean(r < 10.0)),
+        "azimuth_deg_median": float(azimuth),
+        "elevation_deg_median": float(elevation),
+        "roll_deg_median": float(roll),
         "centre_m_median": float(np.median(centre)),
     }
 
@@ -938,9 +973,7 @@ def main() -> int:
         timings[f"train_{run.name}_s"] = train_one(run.name, train_config(data[name], run, s, args.device, k))
 
     by_seed: dict[int, dict[str, dict[str, Any]]] = {k: {} for k in seeds}
-    test_time = None  # OpdRcnn-C's runs predict as they are; OpdRcnn-O's with the settings' motion
-    if s.model == "opdrcnn-o":
-        test_time = {"pose_refine": s.pose_refine, "axis_snap": s.axis_snap}
+    test_time = test_time_motion(s)  # OpdRcnn-O's runs predict with the settings' motion
     tic = time.perf_counter()
     for (name, k), run in runs.items():
         by_seed[k][name] = {}

@@ -93,16 +93,18 @@ def jitter_rgb(image: torch.Tensor, brightness: float, contrast: float) -> torch
     return torch.cat([rgb, image[3:]], dim=0)
 
 
+def image_extrinsic12(info: dict[str, Any]) -> np.ndarray:
+    """An image record's GT extrinsic as OPD's 12-vector; NaN where the image has none."""
+    extrinsic = extrinsic16(info.get("camera", {}))
+    return extrinsic_vector12(extrinsic) if extrinsic is not None else np.full(12, np.nan)
+
+
 def gt_extrinsics(dataset: OpdDataset) -> tuple[torch.Tensor, list[str]]:
     """Every image's GT extrinsic 12-vector (N, 12; NaN where an image has none) and file name, from the
     annotations alone (no image is read)."""
-    vecs, names = [], []
-    for image_id in dataset.image_ids:
-        info = dataset.coco.imgs[image_id]
-        extrinsic = extrinsic16(info.get("camera", {}))
-        vecs.append(extrinsic_vector12(extrinsic) if extrinsic is not None else np.full(12, np.nan))
-        names.append(str(info.get("file_name", image_id)))
-    return torch.tensor(np.asarray(vecs, dtype=np.float64).reshape(-1, 12)), names
+    infos = [dataset.coco.imgs[image_id] for image_id in dataset.image_ids]
+    vecs = np.asarray([image_extrinsic12(info) for info in infos], dtype=np.float64).reshape(-1, 12)
+    return torch.tensor(vecs), [str(info.get("file_name", info["id"])) for info in infos]
 
 
 class OpdDataset(torch.utils.data.Dataset):
@@ -172,8 +174,7 @@ def build_target(info: dict[str, Any], anns: list[dict[str, Any]]) -> dict[str, 
         axes.append(axis)
         origins.append(origin)
         closed.append(int(bool(motion["isClosed"])) if "isClosed" in motion else -1)
-    extrinsic = extrinsic16(info.get("camera", {}))
-    vec12 = extrinsic_vector12(extrinsic) if extrinsic is not None else np.full(12, np.nan)
+    vec12 = image_extrinsic12(info)
     return {
         "boxes": torch.from_numpy(boxes),
         "labels": torch.tensor([a["category_id"] for a in anns], dtype=torch.int64),

@@ -30,6 +30,7 @@ from opdsynth.learn.model.opdrcnn import (
     OpdRcnn,
     OpdRcnnConfig,
     load_checkpoint_model,
+    model_from_checkpoint,
     read_checkpoint,
     resolve_device,
 )
@@ -166,16 +167,15 @@ def predict_split(
     config: PredictConfig, progress: Callable[[int, int], None] | None = None
 ) -> list[dict[str, Any]]:
     device = resolve_device(config.device)
+    ckpt = read_checkpoint(config.checkpoint)
+    kind = ckpt["model_config"].get("model")
     for flag, on in (
         ("--axis-snap", config.axis_snap),
         ("--pose-refine", config.pose_refine not in (None, "none")),
     ):
-        kind = read_checkpoint(config.checkpoint, mmap=True)["model_config"].get("model") if on else None
         if on and kind != "opdrcnn-o":
             raise ValueError(f"{flag} needs OpdRcnn-O (a predicted camera pose); {config.checkpoint} is {kind}")
-    model, _ = load_checkpoint_model(
-        config.checkpoint, device, config.nms_iou, config.pose_refine, config.axis_snap
-    )
+    model = model_from_checkpoint(ckpt, device, config.nms_iou, config.pose_refine, config.axis_snap)
     dataset = OpdDataset(config.data_dir, config.split, model.config.input)
     records = predict_dataset(model, dataset, device, config.batch_size, progress, num_workers=config.num_workers)
     if config.out is not None:
