@@ -9,6 +9,12 @@ reported. Not a test.
         out/transfer5k/runs/own_seed2 --train-data out/transfer/data_own --select-data out/transfer/data_own \
         --eval out/transfer/data_real --out out/readout/pose_refine.json
 
+With `--flip keep,mean` each refined-and-snapped grid point is also read after the test-time flip
+(`opdsynth/learn/tta.py`: the predictions on each image's mirror, kept beside the run as
+`predictions_<set>_mirror.json`, fused with the image's own before the refinement; `keep` the image's scores,
+`mean` the two readings'), and the snapped axes with the flip alone; the choice is among all refined-and-snapped
+variants.
+
 Writes the JSON and a table beside it (`.md`): per variant and set, mean ± sd (min-max) over the runs of the
 model's +MA, MostFreq's and the lead.
 """
@@ -31,37 +37,69 @@ def floats(text: str) -> list[float]:
     return [float(t) for t in text.split(",") if t.strip()]
 
 
-def variants(gates: list[float], priors: list[float]) -> dict[str, tuple[Any, bool]]:
-    """name -> (PoseRefineConfig or None for no refinement, snap)."""
+def variants(gates: list[float], priors: list[float], flips: list[str] = ()) -> dict[str, tuple[Any, bool, Any]]:
+    """name -> (PoseRefineConfig or None for no refinement, snap, FlipFuseConfig or None for no flip)."""
     from opdsynth.learn.pose_refine import PoseRefineConfig
+    from opdsynth.learn.tta import FlipFuseConfig
 
-    out: dict[str, tuple[Any, bool]] = {"as written": (None, False), "snapped": (None, True)}
+    out: dict[str, tuple[Any, bool, Any]] = {"as written": (None, False, None), "snapped": (None, True, None)}
     base = PoseRefineConfig()
-    out["refined (default)"] = (base, False)
+    out["refined (default)"] = (base, False, None)
+    for score in flips:
+        out[f"flip ({score}), snapped"] = (None, True, FlipFuseConfig(score=score))
     for gate in gates:
         for prior in priors:
             config = dataclasses.replace(base, gate_deg=gate, prior_weight=prior)
-            out[f"refined, snapped: gate {gate:g}, prior {prior:g}"] = (config, True)
+            out[f"refined, snapped: gate {gate:g}, prior {prior:g}"] = (config, True, None)
+            for score in flips:
+                name = f"flip ({score}), refined, snapped: gate {gate:g}, prior {prior:g}"
+                out[name] = (config, True, FlipFuseConfig(score=score))
+                if score != "keep":
+                    name = f"flip ({score}, scores only), refined, snapped: gate {gate:g}, prior {prior:g}"
+                    out[name] = (config, True, FlipFuseConfig(score=score, motion=False))
     return out
 
 
-def score(run: Path, data: Path, train_gt, table: dict[str, tuple[Any, bool]]) -> dict[str, dict[str, float]]:
+def mirror_predictions(run: Path, data: Path) -> list[dict[str, Any]]:
+    """A run's raw predictions on the mirror of each test image of `data`, in the images' frame
+    (`predict_dataset(mirror=True)`), kept beside the run while the checkpoint and the images are the same."""
+    from opdsynth.dataset.writer import atomic_write_json
+    from opdsynth.learn.data import OpdDataset
+    from opdsynth.learn.model.opdrcnn import model_from_checkpoint, read_checkpoint
+    from opdsynth.learn.predict import predict_dataset
+
+    key = dict(transfer.predictions_key(run, data, None), mirror=True)
+    cache = run / f"predictions_{Path(data).name}_mirror.json"
+    kept = json.loads(cache.read_text()) if cache.is_file() else {}
+    if kept.get("key") == key:
+        return kept["predictions"]
+    model = model_from_checkpoint(read_checkpoint(run), "cpu", None, "none", False)
+    preds = predict_dataset(model, OpdDataset(data, "test", model.config.input), "cpu", mirror=True)
+    atomic_write_json(cache, {"key": key, "predictions": preds})
+    return preds
+
+
+def score(run: Path, data: Path, train_gt, table: dict[str, tuple[Any, bool, Any]]) -> dict[str, dict[str, float]]:
     """Each variant's +MA, MostFreq's and PDet on one run's test-split predictions of `data`."""
     from opdsynth.learn.evaluation.baselines import run_baseline
     from opdsynth.learn.evaluation.evaluator import EvalConfig, evaluate_predictions
     from opdsynth.learn.pose_refine import refine_split_records
     from opdsynth.learn.predict import snap_axes
+    from opdsynth.learn.tta import fuse_flip_split
 
     preds, gt = transfer.split_predictions(run, data, "cpu", 0, None, transfer.RAW_MOTION)[:2]
     config = EvalConfig(coco_metrics=False)
+    fused: dict[Any, list[dict[str, Any]]] = {None: preds}
     refined: dict[Any, list[dict[str, Any]]] = {}
     rows = {}
-    for name, (refine, snap) in table.items():
-        records = preds
+    for name, (refine, snap, flip) in table.items():
+        if flip not in fused:
+            fused[flip] = fuse_flip_split(preds, mirror_predictions(run, data), flip)
+        records = fused[flip]
         if refine is not None:
-            if refine not in refined:
-                refined[refine] = refine_split_records(preds, data, "test", refine)
-            records = refined[refine]
+            if (refine, flip) not in refined:
+                refined[refine, flip] = refine_split_records(records, data, "test", refine)
+            records = refined[refine, flip]
         if snap:
             records = snap_axes(records)
         own = evaluate_predictions(gt, records, config)
@@ -82,19 +120,20 @@ def main() -> int:
     parser.add_argument("--eval", type=Path, action="append", default=[], help="a set only reported")
     parser.add_argument("--gate", type=floats, default=[15.0, 20.0, 30.0], help="gates (deg), comma-separated")
     parser.add_argument("--prior", type=floats, default=[0.02, 0.1, 0.5], help="prior weights, comma-separated")
+    parser.add_argument("--flip", default="", help="test-time flip scores to add (keep,mean), comma-separated")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
 
     from opdsynth.learn.evaluation.ground_truth import GroundTruth
 
     train_gt = GroundTruth.from_dir(args.train_data, "train")
-    table = variants(args.gate, args.prior)
+    table = variants(args.gate, args.prior, [f for f in args.flip.split(",") if f])
     sets = {"select": args.select_data, **{f"eval {Path(e).name}": e for e in args.eval}}
     by_run: dict[str, dict[str, Any]] = {}
     for run in args.runs:
         by_run[str(run)] = {name: score(run, data, train_gt, table) for name, data in sets.items()}
         transfer.say(f"{run}: scored {len(table)} variants on {len(sets)} sets")
-    grid = [name for name, (refine, snap) in table.items() if refine is not None and snap]
+    grid = [name for name, (refine, snap, _) in table.items() if refine is not None and snap]
     mean_select = {n: sum(r["select"][n]["PDet+MA"] for r in by_run.values()) / len(by_run) for n in grid}
     chosen = max(grid, key=lambda n: mean_select[n])
     results = {
@@ -112,7 +151,7 @@ def main() -> int:
     return 0
 
 
-def markdown(results: dict[str, Any], table: dict[str, tuple[Any, bool]]) -> str:
+def markdown(results: dict[str, Any], table: dict[str, tuple[Any, bool, Any]]) -> str:
     runs = list(results["by_run"].values())
     lines = [
         f"{len(runs)} runs ({', '.join(results['runs'])}); MostFreq from {results['train_data']}; chosen on the "

@@ -92,6 +92,7 @@ class Settings:
     # training: runs that differ only in them are the same runs, predicted with these)
     pose_refine: str = _CPU.get("pose_refine", "none")
     axis_snap: bool = _CPU.get("axis_snap", False)
+    test_flip: bool = _CPU.get("test_flip", False)  # the mirror reading fused at test time (TrainConfig's)
     select_images: int = _CPU["select_images"]
     select_max: int = _CPU["select_max"]
     select_every: int = _CPU["select_every"]
@@ -275,16 +276,16 @@ def image_size(data: Path, split: str = "train") -> int:
     return next(iter(sizes))[0]
 
 
-# raw motion: the predictions as the model writes them (the readouts' input)
-RAW_MOTION = {"pose_refine": "none", "axis_snap": False}
+# raw motion: the predictions as the model writes them, of the image alone (the readouts' input)
+RAW_MOTION = {"pose_refine": "none", "axis_snap": False, "test_flip": False}
 
 
 def test_time_motion(s: Settings) -> dict[str, Any]:
-    """The settings' test-time motion as TrainConfig and `split_predictions` take it: OpdRcnn-O's pose refinement
-    and axis snapping; none for OpdRcnn-C, which predicts no pose."""
+    """The settings' test-time reading as TrainConfig and `split_predictions` take it: the flip, and OpdRcnn-O's
+    pose refinement and axis snapping (none for OpdRcnn-C, which predicts no pose)."""
     if s.model != "opdrcnn-o":
-        return dict(RAW_MOTION)
-    return {"pose_refine": s.pose_refine, "axis_snap": s.axis_snap}
+        return dict(RAW_MOTION, test_flip=s.test_flip)
+    return {"pose_refine": s.pose_refine, "axis_snap": s.axis_snap, "test_flip": s.test_flip}
 
 
 # -------------------------------------------------------------------------------------------- training
@@ -353,7 +354,7 @@ def data_fingerprint(data: Path) -> dict[str, str | None]:
 
 # TrainConfig fields that do not change what a run trains: `resume` (a resumed run is the same run) and the
 # test-time motion settings (the checkpoint records them; `evaluate_model` predicts with the benchmark's)
-NOT_TRAINING = ("resume", "pose_refine", "axis_snap")
+NOT_TRAINING = ("resume", "pose_refine", "axis_snap", "test_flip")
 
 
 def _same_run(ckpt: dict[str, Any], config) -> bool:
@@ -537,18 +538,24 @@ def split_predictions(
     if indices is not None:
         gt = gt.subset(dataset.image_ids[i] for i in indices)
     key = predictions_key(run, eval_data, indices)
-    if model_config.pose_refine != "none" or model_config.axis_snap:  # (raw predictions keep their older keys)
+    raw = model_config.pose_refine == "none" and not model_config.axis_snap and not model_config.test_flip
+    if not raw:  # (raw predictions keep their older keys)
         from opdsynth.learn.pose_refine import PoseRefineConfig
+        from opdsynth.learn.tta import FlipFuseConfig
 
         key["test_time"] = {"pose_refine": model_config.pose_refine, "axis_snap": model_config.axis_snap}
         if model_config.pose_refine != "none":  # how it refines: another default is another prediction
             key["test_time"]["refine"] = dataclasses.asdict(PoseRefineConfig())
+        if model_config.test_flip:  # and how it fuses
+            key["test_time"]["flip"] = dataclasses.asdict(FlipFuseConfig())
     cache = run / f"predictions_{Path(eval_data).name}.json"
     kept = json.loads(cache.read_text()) if cache.is_file() else {}
     if kept.get("key") == key:
         preds, seconds = kept["predictions"], kept["predict_seconds"]
     else:  # the model is built only to predict
-        model = model_from_checkpoint(ckpt, dev, None, model_config.pose_refine, model_config.axis_snap)
+        model = model_from_checkpoint(
+            ckpt, dev, None, model_config.pose_refine, model_config.axis_snap, model_config.test_flip
+        )
         tic = time.perf_counter()
         preds = predict_dataset(model, dataset, dev, indices=indices)
         seconds = time.perf_counter() - tic

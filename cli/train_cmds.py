@@ -77,6 +77,8 @@ TRAIN = (
         choices=("none", "depth")),
     Opt("axis_snap", "OpdRcnn-O: the checkpoint predicts each axis snapped to the nearest object axis through "
         "the pose (off: OPD's); not read in training", MODEL),
+    Opt("test_flip", "the checkpoint predicts each image also mirrored left-right and fuses the two readings "
+        "(scores, pose, motion; twice the inference; off: OPD's); not read in training", MODEL),
     Opt("state_head", "also predict open/closed (motion.isClosed)", MODEL),
     Opt("steps", "training steps (both stages together)", SCHEDULE),
     Opt("stages", "2 (the paper): detection only, then all losses from the best detection weights; "
@@ -230,8 +232,9 @@ EVALUATE = (
     Opt("nms_iou", "test-time NMS IoU: a lower-scoring detection of a category overlapping a kept one by more is dropped (default: the checkpoint's, OPD's 0.5)", RUN),
     Opt("pose_refine", "OpdRcnn-O: its predicted pose's rotation refined by the image's depth (the object's faces along its axes): none or depth (default: the checkpoint's; the cpu preset's is depth)", RUN, choices=("none", "depth")),
     Opt("axis_snap", "OpdRcnn-O: each axis snapped to the nearest object axis through the pose (default: the checkpoint's; the cpu preset's is on)", RUN, flag="--axis-snap/--no-axis-snap"),
+    Opt("test_flip", "each image also read mirrored left-right and the two readings fused: scores, pose, motion; twice the inference (default: the checkpoint's; the cpu preset's is on)", RUN, flag="--test-flip/--no-test-flip"),
 )  # fmt: skip
-CHECKPOINT_READS = ("device", "batch_size", "num_workers", "nms_iou", "pose_refine", "axis_snap")
+CHECKPOINT_READS = ("device", "batch_size", "num_workers", "nms_iou", "pose_refine", "axis_snap", "test_flip")
 
 
 @command(EVALUATE, EvaluateConfig)
@@ -265,6 +268,7 @@ PREDICT = (
     Opt("out", "FILE.json for a split, FILE.png for an image", CHECKPOINT, type=Path, default=REQUIRED),
     Opt("device", "auto (CUDA when available) | cpu | cuda", CHECKPOINT),
     Opt("nms_iou", "test-time NMS IoU: a lower-scoring detection of a category overlapping a kept one by more is dropped (default: the checkpoint's, OPD's 0.5)", CHECKPOINT),
+    Opt("test_flip", "each image also read mirrored left-right and the two readings fused: scores, pose, motion; twice the inference (default: the checkpoint's; the cpu preset's is on)", CHECKPOINT, flag="--test-flip/--no-test-flip"),
     Opt("depth", "depth PNG (mm) of IMAGE, for depth/rgbd models", ONE_IMAGE, of=PredictImageConfig),
     Opt("fov", "vertical field of view of IMAGE (degrees), to project axes", ONE_IMAGE, of=PredictImageConfig,
         field="fov_deg"),
@@ -276,7 +280,7 @@ PREDICT = (
     Opt("pose_refine", "OpdRcnn-O: its predicted pose's rotation refined by the image's depth (the object's faces along its axes): none or depth (default: the checkpoint's; the cpu preset's is depth)", A_SPLIT, choices=("none", "depth")),
     Opt("axis_snap", "OpdRcnn-O: each axis snapped to the nearest object axis through the pose (default: the checkpoint's; the cpu preset's is on)", A_SPLIT, flag="--axis-snap/--no-axis-snap"),
 )  # fmt: skip
-COMMON_READS = ("checkpoint", "out", "device", "nms_iou")
+COMMON_READS = ("checkpoint", "out", "device", "nms_iou", "test_flip")
 IMAGE_READS = (*COMMON_READS, "image", "depth", "fov", "score_threshold")
 SPLIT_READS = (*COMMON_READS, "data", "split", "batch_size", "num_workers", "pose_refine", "axis_snap")
 

@@ -181,8 +181,9 @@ def test_the_settings_are_checked_and_the_cpu_preset_sets_them_only_where_they_a
 
 
 def test_a_checkpoint_records_its_test_time_motion_and_the_benchmark_runs_stay_the_same(tmp_path):
-    """Training records `pose_refine` and `axis_snap` in the checkpoint (predict uses them unless told otherwise);
-    they are not read in training, so the transfer benchmark takes a run that differs only in them as the same run."""
+    """Training records `pose_refine`, `axis_snap` and `test_flip` in the checkpoint (predict uses them unless told
+    otherwise); they are not read in training, so the transfer benchmark takes a run that differs only in them as
+    the same run."""
     import sys
 
     import torch
@@ -195,22 +196,29 @@ def test_a_checkpoint_records_its_test_time_motion_and_the_benchmark_runs_stay_t
     config = TrainConfig(
         data_dir=root, out_dir=tmp_path / "run", model="opdrcnn-o", input="rgbd", backbone="resnet18", steps=2,
         stages=1, num_workers=0, fpn_channels=16, mask_head_channels=(16,), representation_size=32,
-        box_batch_size_per_image=16, pose_refine="depth", axis_snap=True,
+        box_batch_size_per_image=16, pose_refine="depth", axis_snap=True, test_flip=True,
     )  # fmt: skip
     train(config)
     ckpt = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=True)
     assert (ckpt["model_config"]["pose_refine"], ckpt["model_config"]["axis_snap"]) == ("depth", True)
+    assert ckpt["model_config"]["test_flip"] is True
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import transfer
 
-    assert transfer._same_run(ckpt, dataclasses.replace(config, pose_refine="none", axis_snap=False))
+    assert transfer._same_run(
+        ckpt, dataclasses.replace(config, pose_refine="none", axis_snap=False, test_flip=False)
+    )
     assert not transfer._same_run(ckpt, dataclasses.replace(config, steps=3))
     # the checkpoint's settings by default; none and no snap when asked: the raw records, whose axes are not all
     # along object axes (the snapped ones are)
     base = PredictConfig(root, tmp_path / "run", "test", device="cpu", num_workers=0)
     default = predict_split(base)
-    raw = predict_split(dataclasses.replace(base, pose_refine="none", axis_snap=False))
+    raw = predict_split(dataclasses.replace(base, pose_refine="none", axis_snap=False, test_flip=False))
     assert default and [p["bbox"] for p in default] == [p["bbox"] for p in raw]
+    # the flip fuses the scores with the mirror reading's: the same boxes, other scores
+    unflipped = predict_split(dataclasses.replace(base, test_flip=False))
+    assert [p["bbox"] for p in unflipped] == [p["bbox"] for p in default]
+    assert [p["score"] for p in unflipped] != [p["score"] for p in default]
 
     def along_object_axes(records) -> bool:
         for p in records:

@@ -579,23 +579,23 @@ def test_recipe_trial_script(tmp_path):
     p = run([sys.executable, "-m", "opdsynth_cli.main", "predict", "--checkpoint", run_dir, "--data", data,
              "--nms-iou", "0", "--out", tmp_path / "x.json"], 120)  # fmt: skip
     assert p.returncode == 2 and "nms_thresh (--nms-iou) must be in (0, 1], got 0" in p.stderr, p.output
-    # pose_refine_trial.py: every variant on the selection and evaluation sets, the grid point chosen by +MA
+    # pose_refine_trial.py: every variant on the selection and evaluation sets, the grid point chosen by +MA, with
+    # and without the test-time flip (the mirror reading kept beside the run)
     out = tmp_path / "pose_refine.json"
     p = run([sys.executable, "benchmarks/pose_refine_trial.py", run_dir, "--train-data", data, "--select-data", data,
-             "--eval", data, "--gate", "15,30", "--prior", "0.1", "--out", out], 300)  # fmt: skip
+             "--eval", data, "--gate", "15,30", "--prior", "0.1", "--flip", "keep,mean", "--out", out], 300)  # fmt: skip
     assert p.returncode == 0, p.output
     trial = json.loads(out.read_text())
     (scored,) = trial["by_run"].values()
     assert set(scored) == {"select", f"eval {data.name}"}
-    names = {"as written", "snapped", "refined (default)"} | {
-        f"refined, snapped: gate {g}, prior 0.1" for g in (15, 30)
-    }
-    assert set(scored["select"]) == names and trial["chosen"] in names - {
-        "as written",
-        "snapped",
-        "refined (default)",
-    }
-    assert len({r["PDet"] for r in scored["select"].values()}) == 1  # the same detections in every variant
+    grid = {f"refined, snapped: gate {g}, prior 0.1" for g in (15, 30)}
+    flipped = {f"flip ({s}), {n}" for n in grid for s in ("keep", "mean", "mean, scores only")}
+    plain = {"as written", "snapped", "refined (default)", "flip (keep), snapped"}
+    assert set(scored["select"]) == plain | {"flip (mean), snapped"} | grid | flipped
+    assert trial["chosen"] in grid | flipped
+    same = [r["PDet"] for n, r in scored["select"].items() if n in plain | grid or n.startswith("flip (keep)")]
+    assert len(set(same)) == 1  # the same detections and scores in every variant that keeps the image's scores
+    assert (run_dir / f"predictions_{data.name}_mirror.json").is_file()
     assert f"**{trial['chosen']}**" in out.with_suffix(".md").read_text()
     # nms_trial.py: each IoU's scores on the selection split, the IoU chosen by its mean PDet
     out = tmp_path / "nms.json"

@@ -147,6 +147,27 @@ def test_train_evaluate_predict(data_dir, tmp_path, monkeypatch):
     for p in changed:  # a refined pose's rotation block is a rotation (the regressed one is not)
         rotation = torch.tensor(p["extrinsic"], dtype=torch.float64).reshape(4, 4).T[:3, :3]
         assert torch.allclose(rotation.T @ rotation, torch.eye(3, dtype=torch.float64), atol=1e-9)
+    # --test-flip: each image's reading fused with its mirror's, what the library's fusion gives on the raw
+    # predictions and the mirror reading (`predict_dataset(mirror=True)`)
+    from opdsynth.learn.data import OpdDataset
+    from opdsynth.learn.model.opdrcnn import load_checkpoint_model
+    from opdsynth.learn.predict import predict_dataset
+    from opdsynth.learn.tta import fuse_flip_split
+
+    flipped_file = tmp_path / "pred_flip.json"
+    _invoke(["predict", "--data", data_dir, "--split", "test", "--checkpoint", run, "--out", flipped_file,
+             "--test-flip"])  # fmt: skip
+    flipped = json.loads(flipped_file.read_text())
+    model, _ = load_checkpoint_model(run)
+    mirror = predict_dataset(model, OpdDataset(data_dir, "test", model.config.input), num_workers=0, mirror=True)
+    assert json.loads(json.dumps(fuse_flip_split(preds, mirror))) == flipped
+    assert [p["bbox"] for p in flipped] == [p["bbox"] for p in preds]
+    assert [p["score"] for p in flipped] != [p["score"] for p in preds]
+    flip_file, flip_ckpt = tmp_path / "m_flip_file.json", tmp_path / "m_flip_ckpt.json"
+    _invoke(["evaluate", "--data", data_dir, "--split", "test", "--predictions", flipped_file, "--out", flip_file])
+    _invoke(["evaluate", "--data", data_dir, "--split", "test", "--checkpoint", run, "--out", flip_ckpt,
+             "--test-flip"])  # fmt: skip
+    assert json.loads(flip_file.read_text())["PDet"] == json.loads(flip_ckpt.read_text())["PDet"]
     # evaluate --checkpoint with the same options scores those predictions
     by_file, by_checkpoint = tmp_path / "m_file.json", tmp_path / "m_ckpt.json"
     _invoke(["evaluate", "--data", data_dir, "--split", "test", "--predictions", refined_file, "--out", by_file])
@@ -197,6 +218,11 @@ def test_train_evaluate_predict(data_dir, tmp_path, monkeypatch):
         ]
     )
     assert Image.open(png).size == (256, 256)
+    # the same image read with the flip: drawn too (each image's reading fused with its mirror's)
+    flipped_png = tmp_path / "vis_flip.png"
+    _invoke(["predict", data_dir / "test" / "301-0-0.png", "--depth", data_dir / "depth" / "301-0-0_d.png",
+             "--checkpoint", run, "--out", flipped_png, "--score-threshold", "0", "--test-flip"])  # fmt: skip
+    assert Image.open(flipped_png).size == (256, 256)
 
 
 def test_cli_errors_are_clear(data_dir, tmp_path):

@@ -70,6 +70,8 @@ class TrainConfig:
     # the pose refined by the depth (none | depth) and each axis snapped to the nearest object axis
     pose_refine: str = "none"
     axis_snap: bool = False
+    # test-time too (OpdRcnnConfig's; not read in training): each image also read mirrored, the readings fused
+    test_flip: bool = False
     mask_head_channels: tuple[int, ...] = (256, 256, 256, 256)  # Mask R-CNN's; (128, 128) for CPU work
     fpn_channels: int = 256  # torchvision's; 128 for CPU work
     # RPN anchor sizes in px, one per FPN level: OPD's. Halving them for 128 px renders (parts often under 16 px)
@@ -95,6 +97,7 @@ class PredictConfig:
     nms_iou: float | None = None
     pose_refine: str | None = None
     axis_snap: bool | None = None
+    test_flip: bool | None = None  # each image also read mirrored, the two readings fused (tta.py)
 
 
 @dataclass(frozen=True)
@@ -107,6 +110,7 @@ class PredictImageConfig:
     fov_deg: float = 50.0  # vertical field of view for K (cx, cy at the image centre)
     score_threshold: float = 0.5  # parts drawn
     nms_iou: float | None = None  # test-time NMS IoU in place of the checkpoint's (OpdRcnnConfig.nms_thresh)
+    test_flip: bool | None = None  # the mirror reading fused (None: the checkpoint's)
 
 
 @dataclass(frozen=True)
@@ -137,4 +141,5 @@ class EvaluateConfig:
     nms_iou: float | None = None
     pose_refine: str | None = None
     axis_snap: bool | None = None
+    test_flip: bool | None = None  # each image also read mirrored, the two readings fused (tta.py)
     metrics: EvalConfig = EvalConfig()

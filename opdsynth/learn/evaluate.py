@@ -35,6 +35,7 @@ def run_evaluation(config: EvaluateConfig, progress: Callable[[int, int], None] 
                 nms_iou=config.nms_iou,
                 pose_refine=config.pose_refine,
                 axis_snap=config.axis_snap,
+                test_flip=config.test_flip,
             ),
             progress,
         )

@@ -35,6 +35,7 @@ from opdsynth.learn.model.opdrcnn import (
     resolve_device,
 )
 from opdsynth.learn.pose_refine import refine_image_records
+from opdsynth.learn.tta import fuse_flip_records, unflip_records
 
 MASK_THRESHOLD = 0.5
 DRAW_COLOURS = {1: (230, 60, 50), 2: (40, 170, 80), 3: (60, 90, 230)}
@@ -105,6 +106,26 @@ def snap_axes(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def read_images(
+    model: OpdRcnn,
+    inputs: list[torch.Tensor],
+    image_ids: list[int],
+    mirror: bool = False,
+    test_flip: bool | None = None,
+) -> list[list[dict[str, Any]]]:
+    """Each image's records as the model reads it, before the test-time motion: with `mirror` those of its
+    left-right mirror taken back to the image's frame (`tta.unflip_records`); else, with `test_flip` (None: the
+    model's), its own reading fused with the mirror's (`tta.fuse_flip_records`)."""
+    outputs = model([x.flip(-1) for x in inputs] if mirror else inputs)
+    records = [detections_to_records(o, i) for o, i in zip(outputs, image_ids, strict=True)]
+    if mirror:
+        return [unflip_records(r, x.shape[-1]) for r, x in zip(records, inputs, strict=True)]
+    if not (model.config.test_flip if test_flip is None else test_flip):
+        return records
+    mirrored = read_images(model, inputs, image_ids, mirror=True)
+    return [fuse_flip_records(a, b) for a, b in zip(records, mirrored, strict=True)]
+
+
 def _first(batch: list[tuple[int, torch.Tensor]]) -> list[tuple[int, torch.Tensor]]:
     return batch
 
@@ -131,11 +152,16 @@ def predict_dataset(
     progress: Callable[[int, int], None] | None = None,
     indices: list[int] | None = None,
     num_workers: int | None = None,
+    mirror: bool = False,
+    test_flip: bool | None = None,
 ) -> list[dict[str, Any]]:
     """Records of the images of a dataset (all, or `indices`; no augmentation), in image-id order.
     Images are read by `num_workers` processes (None: automatic) while the model runs on batches;
-    `progress(done, total)` after each batch. Each image's records go through the model's test-time motion
-    settings (`test_time_motion`: pose refinement, axis snapping). The model is left in eval mode."""
+    `progress(done, total)` after each batch. Each image's records go through the model's test-time settings
+    (`read_images`: the flip, `test_flip` in place of the model's unless None; `test_time_motion`: pose
+    refinement, axis snapping). With `mirror`, the records of
+    each image's left-right mirror, taken back to the image's frame and not read through the test-time motion:
+    the second reading the flip fuses. The model is left in eval mode."""
     device = torch.device(device)
     images = ImagesOf(dataset, sorted(indices) if indices is not None else None)
     workers = default_num_workers(device) if num_workers is None else num_workers
@@ -152,11 +178,15 @@ def predict_dataset(
     done = 0
     with torch.inference_mode():
         for batch in loader:
-            outputs = model([x.to(device, non_blocking=True) for _, x in batch])
-            for (i, image), output in zip(batch, outputs, strict=True):
-                info = dataset.image_info(i)
+            infos = [dataset.image_info(i) for i, _ in batch]
+            inputs = [x.to(device, non_blocking=True) for _, x in batch]
+            read = read_images(model, inputs, [info["id"] for info in infos], mirror, test_flip)
+            for (_, image), info, own in zip(batch, infos, read, strict=True):
+                if mirror:
+                    records += own
+                    continue
                 K = intrinsic_matrix(info, *image.shape[-2:])
-                records += test_time_motion(detections_to_records(output, info["id"]), image, K, model.config)
+                records += test_time_motion(own, image, K, model.config)
             done += len(batch)
             if progress is not None:
                 progress(done, len(images))
@@ -175,7 +205,9 @@ def predict_split(
     ):
         if on and kind != "opdrcnn-o":
             raise ValueError(f"{flag} needs OpdRcnn-O (a predicted camera pose); {config.checkpoint} is {kind}")
-    model = model_from_checkpoint(ckpt, device, config.nms_iou, config.pose_refine, config.axis_snap)
+    model = model_from_checkpoint(
+        ckpt, device, config.nms_iou, config.pose_refine, config.axis_snap, config.test_flip
+    )
     dataset = OpdDataset(config.data_dir, config.split, model.config.input)
     records = predict_dataset(model, dataset, device, config.batch_size, progress, num_workers=config.num_workers)
     if config.out is not None:
@@ -225,15 +257,14 @@ def draw_predictions(rgb: np.ndarray, records: list[dict[str, Any]], K: np.ndarr
 def predict_image(config: PredictImageConfig) -> list[dict[str, Any]]:
     """Predict one image (and its depth) and draw the parts scoring >= score_threshold into `out`."""
     device = resolve_device(config.device)
-    model, _ = load_checkpoint_model(config.checkpoint, device, config.nms_iou)
+    model, _ = load_checkpoint_model(config.checkpoint, device, config.nms_iou, test_flip=config.test_flip)
     image_file = Path(config.image)
     if not image_file.is_file():
         raise FileNotFoundError(f"image not found: {image_file}")
     x = torch.from_numpy(read_channels(image_file, config.depth, model.config.input))
-    output = model([x.to(device)])[0]
     rgb = np.asarray(Image.open(image_file).convert("RGB"))
     K = intrinsic_matrix(None, rgb.shape[0], rgb.shape[1], config.fov_deg)
-    records = test_time_motion(detections_to_records(output, 0), x, K, model.config)  # the checkpoint's settings
+    records = test_time_motion(read_images(model, [x.to(device)], [0])[0], x, K, model.config)  # the checkpoint's
     records = [r for r in records if r["score"] >= config.score_threshold]
     Path(config.out).parent.mkdir(parents=True, exist_ok=True)
     draw_predictions(rgb, records, K).save(config.out)

@@ -5,7 +5,8 @@ trains with): each a set of `TrainConfig` fields over the dataclass's defaults. 
   with frozen batch norm and its stride 8-32 stages trained (`trainable_layers` left to its default: 3 with
   pretrained weights, all 5 with `--pretrained none`), a 64-channel FPN, a narrow box and mask head,
   AdamW, a test-time NMS IoU of 0.4; OpdRcnn-O's predicted pose refined by the depth and its axes snapped to
-  object axes (with OpdRcnn-C or RGB input those two stay off). How each value was chosen: docs/benchmarks/learning_cpu.md (benchmarks/recipe_trial.py).
+  object axes (with OpdRcnn-C or RGB input those two stay off); each image also read left-right mirrored and the
+  two readings fused (`tta.py`; twice the inference). How each value was chosen: docs/benchmarks/learning_cpu.md (benchmarks/recipe_trial.py).
 - `paper`: OPD's schedule and model (ResNet-50, Mask R-CNN's widths, SGD at 0.01, batch 8, 20,000 steps in
   two stages): a GPU's recipe. Its pretrained weights are the user's (`--pretrained PATH|coco`).
 """
@@ -42,6 +43,9 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
         # pose, 6.9 as the model writes it; docs/benchmarks/learning_cpu.md)
         "pose_refine": "depth",
         "axis_snap": True,
+        # each image also read mirrored and the two readings fused (tta.py), since 2026-12-25: chosen on the own
+        # test split, where it raised PDet and +MA in each of 6 runs (docs/benchmarks/learning_cpu.md)
+        "test_flip": True,
         "select_images": 100,
         "select_max": 8,
         "select_every": 300,

@@ -84,6 +84,8 @@ class ValidSubset:
         self.gt = full.subset(self.dataset.image_ids[i] for i in self.indices)
 
     def __call__(self, model: OpdRcnn) -> dict[str, float | None]:
+        # each image read once: the test-time flip is the checkpoint's reading, not the training's (the stage-1
+        # best is chosen alike with it on or off)
         predictions = predict_dataset(
             model,
             self.dataset,
@@ -91,6 +93,7 @@ class ValidSubset:
             batch_size=self.batch_size,
             indices=self.indices,
             num_workers=self.num_workers,
+            test_flip=False,
         )
         result = evaluate_predictions(self.gt, predictions, EvalConfig(coco_metrics=False))
         return {k: result[k] for k in VALID_METRICS}

@@ -322,6 +322,7 @@ def _model_config(config: TrainConfig, mean, std) -> OpdRcnnConfig:
         nms_thresh=float(config.nms_iou),
         pose_refine=config.pose_refine,
         axis_snap=bool(config.axis_snap),
+        test_flip=bool(config.test_flip),
         mask_head_channels=tuple(config.mask_head_channels),
         fpn_channels=config.fpn_channels,
         anchor_sizes=tuple(config.anchor_sizes),
@@ -532,7 +533,11 @@ def _build_model(
         losses = {k: getattr(config, k) for k in RESUMED_LOSS_FIELDS}
         losses["motion_weights"] = tuple(losses["motion_weights"])
         losses["nms_thresh"] = float(config.nms_iou)  # test-time: the command's too
-        losses |= {"pose_refine": config.pose_refine, "axis_snap": bool(config.axis_snap)}
+        losses |= {
+            "pose_refine": config.pose_refine,
+            "axis_snap": bool(config.axis_snap),
+            "test_flip": bool(config.test_flip),
+        }
         model_config = dataclasses.replace(OpdRcnnConfig.from_dict(resumed["model_config"]), **losses)
     elif (stats := checkpoint_stats(config.pretrained, config.input)) is not None:
         emit(TrainStatus(f"starting from {config.pretrained}: its channel statistics"))

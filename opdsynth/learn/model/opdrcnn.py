@@ -94,6 +94,9 @@ class OpdRcnnConfig:
     # the pose (predict.snap_axes); `opdsynth predict/evaluate --pose-refine/--axis-snap` set them for one run
     pose_refine: str = "none"
     axis_snap: bool = False
+    # Test-time too: each image read again left-right mirrored and the two readings fused (tta.py: scores,
+    # pose and motion; before the pose refinement); `opdsynth predict/evaluate --test-flip` sets it for one run
+    test_flip: bool = False
     # Test-time counts sized for three classes and a few parts per image: torchvision's 1000 proposals
     # and 100 detections cost most of the CPU time of inference (the mask head runs on every detection).
     detections_per_img: int = 20
@@ -468,11 +471,12 @@ def load_checkpoint_model(
     nms_iou: float | None = None,
     pose_refine: str | None = None,
     axis_snap: bool | None = None,
+    test_flip: bool | None = None,
 ) -> tuple[OpdRcnn, dict[str, Any]]:
     """The model of an opdsynth checkpoint (a run directory means its checkpoint.pt), in eval mode; the test-time
     settings given in place of the checkpoint's (None: the checkpoint's; `model_from_checkpoint`)."""
     ckpt = read_checkpoint(checkpoint)
-    return model_from_checkpoint(ckpt, device, nms_iou, pose_refine, axis_snap), ckpt
+    return model_from_checkpoint(ckpt, device, nms_iou, pose_refine, axis_snap, test_flip), ckpt
 
 
 def model_from_checkpoint(
@@ -481,11 +485,12 @@ def model_from_checkpoint(
     nms_iou: float | None = None,
     pose_refine: str | None = None,
     axis_snap: bool | None = None,
+    test_flip: bool | None = None,
 ) -> OpdRcnn:
     """The model of a loaded opdsynth checkpoint dict (`model_config` and `model`), in eval mode; `nms_iou`,
-    `pose_refine` and `axis_snap` in place of its test-time settings (None: the checkpoint's)."""
+    `pose_refine`, `axis_snap` and `test_flip` in place of its test-time settings (None: the checkpoint's)."""
     config = OpdRcnnConfig.from_dict(ckpt["model_config"])
-    given = {"nms_thresh": nms_iou, "pose_refine": pose_refine, "axis_snap": axis_snap}
+    given = {"nms_thresh": nms_iou, "pose_refine": pose_refine, "axis_snap": axis_snap, "test_flip": test_flip}
     config = dataclasses.replace(config, **{k: v for k, v in given.items() if v is not None})
     model = build_opdrcnn(config)
     model.load_state_dict(ckpt["model"])
