@@ -269,6 +269,8 @@ PREDICT = (
     Opt("device", "auto (CUDA when available) | cpu | cuda", CHECKPOINT),
     Opt("nms_iou", "test-time NMS IoU: a lower-scoring detection of a category overlapping a kept one by more is dropped (default: the checkpoint's, OPD's 0.5)", CHECKPOINT),
     Opt("test_flip", "each image also read mirrored left-right and the two readings fused: scores, pose, motion; twice the inference (default: the checkpoint's; the cpu preset's is on)", CHECKPOINT, flag="--test-flip/--no-test-flip"),
+    Opt("pose_refine", "OpdRcnn-O: its predicted pose's rotation refined by the image's depth (the object's faces along its axes): none or depth (default: the checkpoint's; the cpu preset's is depth)", CHECKPOINT, choices=("none", "depth")),
+    Opt("axis_snap", "OpdRcnn-O: each axis snapped to the nearest object axis through the pose (default: the checkpoint's; the cpu preset's is on)", CHECKPOINT, flag="--axis-snap/--no-axis-snap"),
     Opt("depth", "depth PNG (mm) of IMAGE, for depth/rgbd models", ONE_IMAGE, of=PredictImageConfig),
     Opt("fov", "vertical field of view of IMAGE (degrees), to project axes", ONE_IMAGE, of=PredictImageConfig,
         field="fov_deg"),
@@ -277,12 +279,10 @@ PREDICT = (
     Opt("split", "the split to predict", A_SPLIT, choices=("train", "valid", "test")),
     Opt("batch_size", "images per forward pass", A_SPLIT),
     Opt("num_workers", "image reader processes (default: automatic)", A_SPLIT),
-    Opt("pose_refine", "OpdRcnn-O: its predicted pose's rotation refined by the image's depth (the object's faces along its axes): none or depth (default: the checkpoint's; the cpu preset's is depth)", A_SPLIT, choices=("none", "depth")),
-    Opt("axis_snap", "OpdRcnn-O: each axis snapped to the nearest object axis through the pose (default: the checkpoint's; the cpu preset's is on)", A_SPLIT, flag="--axis-snap/--no-axis-snap"),
 )  # fmt: skip
-COMMON_READS = ("checkpoint", "out", "device", "nms_iou", "test_flip")
+COMMON_READS = ("checkpoint", "out", "device", "nms_iou", "test_flip", "pose_refine", "axis_snap")
 IMAGE_READS = (*COMMON_READS, "image", "depth", "fov", "score_threshold")
-SPLIT_READS = (*COMMON_READS, "data", "split", "batch_size", "num_workers", "pose_refine", "axis_snap")
+SPLIT_READS = (*COMMON_READS, "data", "split", "batch_size", "num_workers")
 
 
 @command(PREDICT, PredictConfig)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 
@@ -218,11 +219,30 @@ def test_train_evaluate_predict(data_dir, tmp_path, monkeypatch):
         ]
     )
     assert Image.open(png).size == (256, 256)
-    # the same image read with the flip: drawn too (each image's reading fused with its mirror's)
+    # the same image read with the checkpoint's test-time settings replaced, as a split is: drawn too
     flipped_png = tmp_path / "vis_flip.png"
     _invoke(["predict", data_dir / "test" / "301-0-0.png", "--depth", data_dir / "depth" / "301-0-0_d.png",
-             "--checkpoint", run, "--out", flipped_png, "--score-threshold", "0", "--test-flip"])  # fmt: skip
+             "--checkpoint", run, "--out", flipped_png, "--score-threshold", "0", "--test-flip",
+             "--pose-refine", "depth", "--axis-snap"])  # fmt: skip
     assert Image.open(flipped_png).size == (256, 256)
+    from opdsynth.learn.configs import PredictImageConfig
+    from opdsynth.learn.predict import predict_image
+
+    one = PredictImageConfig(data_dir / "test" / "301-0-0.png", run, tmp_path / "lib.png",
+                             depth=data_dir / "depth" / "301-0-0_d.png", device="cpu", score_threshold=0.0)  # fmt: skip
+    as_written, snapped = predict_image(one), predict_image(dataclasses.replace(one, axis_snap=True))
+    assert as_written and [p["bbox"] for p in snapped] == [p["bbox"] for p in as_written]
+
+    def largest_object_component(p) -> float:
+        rotation = torch.tensor(p["extrinsic"], dtype=torch.float64).reshape(4, 4).T[:3, :3]
+        axis_obj = rotation @ torch.tensor(p["motion"]["axis"], dtype=torch.float64)
+        return float((axis_obj / axis_obj.norm()).abs().max())
+
+    assert all(largest_object_component(p) > 1 - 1e-6 for p in snapped)
+    assert not all(largest_object_component(p) > 1 - 1e-6 for p in as_written)
+    flipped = predict_image(dataclasses.replace(one, test_flip=True))
+    assert [p["bbox"] for p in flipped] == [p["bbox"] for p in as_written]
+    assert [p["score"] for p in flipped] != [p["score"] for p in as_written]
 
 
 def test_cli_errors_are_clear(data_dir, tmp_path):

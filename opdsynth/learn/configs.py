@@ -109,8 +109,11 @@ class PredictImageConfig:
     device: str = "auto"
     fov_deg: float = 50.0  # vertical field of view for K (cx, cy at the image centre)
     score_threshold: float = 0.5  # parts drawn
-    nms_iou: float | None = None  # test-time NMS IoU in place of the checkpoint's (OpdRcnnConfig.nms_thresh)
-    test_flip: bool | None = None  # the mirror reading fused (None: the checkpoint's)
+    # test-time settings in place of the checkpoint's (None: the checkpoint's), as PredictConfig's
+    nms_iou: float | None = None
+    pose_refine: str | None = None
+    axis_snap: bool | None = None
+    test_flip: bool | None = None
 
 
 @dataclass(frozen=True)

@@ -257,7 +257,9 @@ def draw_predictions(rgb: np.ndarray, records: list[dict[str, Any]], K: np.ndarr
 def predict_image(config: PredictImageConfig) -> list[dict[str, Any]]:
     """Predict one image (and its depth) and draw the parts scoring >= score_threshold into `out`."""
     device = resolve_device(config.device)
-    model, _ = load_checkpoint_model(config.checkpoint, device, config.nms_iou, test_flip=config.test_flip)
+    model, _ = load_checkpoint_model(
+        config.checkpoint, device, config.nms_iou, config.pose_refine, config.axis_snap, config.test_flip
+    )
     image_file = Path(config.image)
     if not image_file.is_file():
         raise FileNotFoundError(f"image not found: {image_file}")
