@@ -44,7 +44,7 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
         "pose_refine": "depth",
         "axis_snap": True,
         # each image also read mirrored and the two readings fused (tta.py), since 2026-12-25: chosen on the own
-        # test split, where it raised PDet and +MA in each of 6 runs (docs/benchmarks/learning_cpu.md)
+        # test split, where it raised PDet and +MA in each of 8 runs (docs/benchmarks/learning_cpu.md)
         "test_flip": True,
         "select_images": 100,
         "select_max": 8,
