@@ -159,9 +159,9 @@ def predict_dataset(
     Images are read by `num_workers` processes (None: automatic) while the model runs on batches;
     `progress(done, total)` after each batch. Each image's records go through the model's test-time settings
     (`read_images`: the flip, `test_flip` in place of the model's unless None; `test_time_motion`: pose
-    refinement, axis snapping). With `mirror`, the records of
-    each image's left-right mirror, taken back to the image's frame and not read through the test-time motion:
-    the second reading the flip fuses. The model is left in eval mode."""
+    refinement, axis snapping). With `mirror`, the records of each image's left-right mirror, taken back to the
+    image's frame and not read through the test-time motion: the second reading the flip fuses. The model is
+    left in eval mode."""
     device = torch.device(device)
     images = ImagesOf(dataset, sorted(indices) if indices is not None else None)
     workers = default_num_workers(device) if num_workers is None else num_workers

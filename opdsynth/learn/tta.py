@@ -27,11 +27,13 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from opdsynth.dataset.records import col_major, matrix4_from_col_major
+from opdsynth.learn.data import OBJECT_MIRROR
 from opdsynth.learn.evaluation.metrics import nearest_rotation
 
 FLIP_SCORES = ("keep", "mean")
-# The mirror of the object frame (y, left-right) and of the camera frame (x) that a left-right flip pairs with
-_M_OBJ = np.diag([1.0, -1.0, 1.0, 1.0])
+# The mirror of the object frame (y, left-right: the training flip's) and of the camera frame (x) that a
+# left-right flip of the image pairs with
+_M_OBJ = np.diag([*OBJECT_MIRROR, 1.0])
 _M_CAM = np.diag([-1.0, 1.0, 1.0, 1.0])
 
 
