@@ -10,10 +10,10 @@ reported. Not a test.
         --eval out/transfer/data_real --out out/readout/pose_refine.json
 
 With `--flip keep,mean` each refined-and-snapped grid point is also read after the test-time flip
-(`opdsynth/learn/tta.py`: the predictions on each image's mirror, kept beside the run as
-`predictions_<set>_mirror.json`, fused with the image's own before the refinement; `keep` the image's scores,
-`mean` the two readings'), and the snapped axes with the flip alone; the choice is among all refined-and-snapped
-variants.
+(`opdsynth/learn/tta.py`: the predictions on each image's mirror, kept beside the run by
+`transfer.split_predictions(mirror=True)` as `predictions_<set>_mirror.json`, fused with the image's own before
+the refinement; `keep` the image's scores, `mean` the two readings'), and the snapped axes with the flip alone;
+the choice is among all refined-and-snapped variants.
 
 Writes the JSON and a table beside it (`.md`): per variant and set, mean ± sd (min-max) over the runs of the
 model's +MA, MostFreq's and the lead.
@@ -60,25 +60,6 @@ def variants(gates: list[float], priors: list[float], flips: list[str] = ()) -> 
     return out
 
 
-def mirror_predictions(run: Path, data: Path) -> list[dict[str, Any]]:
-    """A run's raw predictions on the mirror of each test image of `data`, in the images' frame
-    (`predict_dataset(mirror=True)`), kept beside the run while the checkpoint and the images are the same."""
-    from opdsynth.dataset.writer import atomic_write_json
-    from opdsynth.learn.data import OpdDataset
-    from opdsynth.learn.model.opdrcnn import model_from_checkpoint, read_checkpoint
-    from opdsynth.learn.predict import predict_dataset
-
-    key = dict(transfer.predictions_key(run, data, None), mirror=True)
-    cache = run / f"predictions_{Path(data).name}_mirror.json"
-    kept = json.loads(cache.read_text()) if cache.is_file() else {}
-    if kept.get("key") == key:
-        return kept["predictions"]
-    model = model_from_checkpoint(read_checkpoint(run), "cpu", None, "none", False)
-    preds = predict_dataset(model, OpdDataset(data, "test", model.config.input), "cpu", mirror=True)
-    atomic_write_json(cache, {"key": key, "predictions": preds})
-    return preds
-
-
 def score(run: Path, data: Path, train_gt, table: dict[str, tuple[Any, bool, Any]]) -> dict[str, dict[str, float]]:
     """Each variant's +MA, MostFreq's and PDet on one run's test-split predictions of `data`."""
     from opdsynth.learn.evaluation.baselines import run_baseline
@@ -91,10 +72,15 @@ def score(run: Path, data: Path, train_gt, table: dict[str, tuple[Any, bool, Any
     config = EvalConfig(coco_metrics=False)
     fused: dict[Any, list[dict[str, Any]]] = {None: preds}
     refined: dict[Any, list[dict[str, Any]]] = {}
+    mirrored: list[dict[str, Any]] | None = None  # read once, where a variant flips
     rows = {}
     for name, (refine, snap, flip) in table.items():
         if flip not in fused:
-            fused[flip] = fuse_flip_split(preds, mirror_predictions(run, data), flip)
+            if mirrored is None:
+                mirrored = transfer.split_predictions(run, data, "cpu", 0, None, transfer.RAW_MOTION, mirror=True)[
+                    0
+                ]
+            fused[flip] = fuse_flip_split(preds, mirrored, flip)
         records = fused[flip]
         if refine is not None:
             if (refine, flip) not in refined:

@@ -512,12 +512,16 @@ def split_predictions(
     seed: int,
     max_images: int | None = None,
     test_time: dict[str, Any] | None = None,
+    mirror: bool = False,
 ):
     """A run's predictions on the test split of eval_data (all of it, or a seeded subset of `max_images`), kept
     beside its checkpoint (`predictions_<eval folder>.json`) and reused while the checkpoint, the images and the
     test-time motion settings are the same: (predictions, the GT of those images, predict seconds, the split's
     image count, the model's config, the checkpoint's step); None when the split has no image. `test_time`:
-    `pose_refine` and `axis_snap` in place of the checkpoint's (`model_from_checkpoint`; None: the checkpoint's)."""
+    `pose_refine`, `axis_snap` and `test_flip` in place of the checkpoint's (`model_from_checkpoint`; None: the
+    checkpoint's). With `mirror`, the raw predictions on each image's mirror in the image's frame
+    (`predict_dataset(mirror=True)`, the reading the test-time flip fuses), kept as `predictions_<eval
+    folder>_mirror.json`; `test_time` must then be raw (`RAW_MOTION`)."""
 
     from opdsynth.dataset.writer import atomic_write_json
     from opdsynth.learn.data import OpdDataset
@@ -539,7 +543,11 @@ def split_predictions(
         gt = gt.subset(dataset.image_ids[i] for i in indices)
     key = predictions_key(run, eval_data, indices)
     raw = model_config.pose_refine == "none" and not model_config.axis_snap and not model_config.test_flip
-    if not raw:  # (raw predictions keep their older keys)
+    if mirror:
+        if not raw:
+            raise ValueError(f"the mirror reading is read raw; got test-time settings {test_time}")
+        key["mirror"] = True
+    elif not raw:  # (raw predictions keep their older keys)
         from opdsynth.learn.pose_refine import PoseRefineConfig
         from opdsynth.learn.tta import FlipFuseConfig
 
@@ -548,16 +556,16 @@ def split_predictions(
             key["test_time"]["refine"] = dataclasses.asdict(PoseRefineConfig())
         if model_config.test_flip:  # and how it fuses
             key["test_time"]["flip"] = dataclasses.asdict(FlipFuseConfig())
-    cache = run / f"predictions_{Path(eval_data).name}.json"
+    cache = run / f"predictions_{Path(eval_data).name}{'_mirror' if mirror else ''}.json"
     kept = json.loads(cache.read_text()) if cache.is_file() else {}
-    if kept.get("key") == key:
+    if kept.get("key") == key and "predict_seconds" in kept:
         preds, seconds = kept["predictions"], kept["predict_seconds"]
     else:  # the model is built only to predict
         model = model_from_checkpoint(
             ckpt, dev, None, model_config.pose_refine, model_config.axis_snap, model_config.test_flip
         )
         tic = time.perf_counter()
-        preds = predict_dataset(model, dataset, dev, indices=indices)
+        preds = predict_dataset(model, dataset, dev, indices=indices, mirror=mirror)
         seconds = time.perf_counter() - tic
         atomic_write_json(cache, {"key": key, "predict_seconds": seconds, "predictions": preds})
     return preds, gt, seconds, len(dataset), model_config, int(ckpt["step"])
