@@ -21,7 +21,9 @@ Steps, each reused when its output is complete (rerun after a crash, or `--fresh
  5. the arms' training splits cut to the same number of images (a seeded subset of the larger ones; valid
     splits whole), then `opdsynth.learn.train.train` on each;
  6. each model on each evaluation set (`--eval-sets`: some of them; all are rendered), with MostFreq and RandMot
-    on its detections; `transfer_scenes.md` (the tables), `results.json` and `learning_curve.png`.
+    on its detections, read at the training settings' test time (`transfer.test_time_motion`: the preset's flip,
+    pose refinement and axis snap; `--train test_flip=False` reads a kept run without the flip);
+    `transfer_scenes.md` (the tables), `results.json` and `learning_curve.png`.
 """
 
 from __future__ import annotations
@@ -312,6 +314,9 @@ def main() -> int:
             config = dataclasses.replace(config, pretrained=str(starts[(arm, k)]), steps=steps)
         timings[f"train_{run.name}_s"] = transfer.train_one(run.name, config)
     by_seed: dict[int, dict[str, dict[str, Any]]] = {k: {} for k in seeds}
+    # the training settings' test-time reading (the flip, the pose refinement, the axis snap), not the checkpoint's:
+    # `--train test_flip=False` on a kept run reads it without the flip
+    test_time = transfer.test_time_motion(ts)
     tic = time.perf_counter()
     for (arm, k), run in runs.items():
         by_seed[k][arm] = {}
@@ -320,7 +325,7 @@ def main() -> int:
             eval_data = evals[name]
             say(f"[{run.name}] evaluating on {name}")
             by_seed[k][arm][name] = transfer.evaluate_model(
-                run, data[train_data], eval_data, args.device, k, s.eval_images
+                run, data[train_data], eval_data, args.device, k, s.eval_images, test_time=test_time
             )
     timings["evaluate_s"] = time.perf_counter() - tic
     evaluations = by_seed[seeds[0]]
@@ -331,6 +336,7 @@ def main() -> int:
         "device": args.device,
         "seed": seed,
         "seeds": seeds,
+        "test_time": test_time,
         "train_sets": list(arms),
         "train_images": n_train,
         "unseen_look": {
@@ -356,7 +362,7 @@ def main() -> int:
         f"Each arm: {n_train} training images, {ts.steps} steps of batch {ts.batch_size} "
         f"(transfer.py's cpu preset otherwise); objects_then_scenes starts from "
         + (f"transfer.py's own-arm weights in {args.objects_weights}" if args.objects_weights else "own_objects' weights")
-        + f" (OPDMulti's recipe){f', {args.fine_tune_steps} steps' if args.fine_tune_steps else ''}. Seeds {', '.join(map(str, seeds))}. Evaluated on every image of each set: no arm saw a real object.",
+        + f" (OPDMulti's recipe){f', {args.fine_tune_steps} steps' if args.fine_tune_steps else ''}. Seeds {', '.join(map(str, seeds))}. Evaluated on every image of each set: no arm saw a real object. Read at test time with {', '.join(f'{k} {v}' for k, v in test_time.items())}.",
         f"Unseen look: hue rotated by U(-{transfer.HUE_DEG:g}, {transfer.HUE_DEG:g}) degrees, then camera effects from seed "
         f"{look_seed}: {look}.",
         "",

@@ -106,6 +106,17 @@ def test_transfer_scenes_end_to_end(require_renderer, samples_root, tmp_path):
     assert set(results["evaluations"]["objects_then_scenes"]) == {"real_scenes"}
     assert results["evaluations"]["objects_then_scenes"]["real_scenes"]["steps_trained"] == 3
     assert "| objects_then_scenes (3) | real_scenes (" in (out / "transfer_scenes.md").read_text()
+    # a kept run is read at the study's test-time settings, not its checkpoint's: the preset's flip, then none
+    kept = out / "runs" / "own_scenes" / "predictions_data_real_scenes.json"
+    assert "flip" in json.loads(kept.read_text())["key"]["test_time"]
+    assert "with pose_refine depth, axis_snap True, test_flip True." in text
+    cmd_raw = [*cmd, "--arms", "own_scenes", "--eval-sets", "real_scenes", "--train", "test_flip=False"]
+    run = subprocess.run(cmd_raw, cwd=REPO, capture_output=True, text=True, check=False)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    assert (out / "runs" / "own_scenes" / "log.csv").read_text().count("\n") == 3  # not trained again
+    key = json.loads(kept.read_text())["key"]["test_time"]
+    assert "flip" not in key and key["pose_refine"] == "depth", key
+    assert json.loads((out / "results.json").read_text())["test_time"]["test_flip"] is False
 
 
 def _study(*flags: str) -> subprocess.CompletedProcess:
