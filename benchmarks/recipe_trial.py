@@ -58,6 +58,9 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     asked = parse_settings(args.set, parser)
+    # the trial trains on the data it is given: the render fields are refused (its size is checked below)
+    if error := transfer.refused_data_fields(set(asked) - {"size"}, "--set", {"own_test_images": "--test-images"}):
+        parser.error(error)
     try:  # the trial trains at the size the data was rendered at, and records that size
         size = transfer.image_size(args.data)
     except ValueError as error:
@@ -82,16 +85,28 @@ def main() -> int:
         # the trial trains and records the copy's model (a preset value it does not --set included)
         names = {f.name for f in dataclasses.fields(transfer.Settings)}
         s = dataclasses.replace(s, **{k: getattr(config, k) for k in RESUMED_MODEL_FIELDS if k in names})
+        # the run folder is this copy (made now, its source recorded) or the copy an earlier call made of it: a
+        # folder of another source would resume its own checkpoint, not --branch-from's
+        source = str(args.branch_from.resolve())
+        mark = args.run / "branched_from.json"
         if not args.run.exists():
             import shutil
 
             shutil.copytree(args.branch_from, args.run)
+            mark.write_text(json.dumps({"branch_from": source}) + "\n")
+        elif (json.loads(mark.read_text()) if mark.is_file() else {}).get("branch_from") != source:
+            parser.error(
+                f"--branch-from {args.branch_from}: {args.run} is there and is not a copy of it (its {mark.name}: "
+                f"{mark.read_text().strip() if mark.is_file() else 'none'}); give another run folder"
+            )
         config = dataclasses.replace(config, resume=args.run / "checkpoint.pt")
     transfer.say(f"settings: {dataclasses.asdict(s)}; seed {args.seed}")
     seconds = transfer.train_one(args.run.name, config)
     result = {"settings": dataclasses.asdict(s), "seed": args.seed, "train_seconds": seconds, "evaluations": {}}
     for data in args.eval or [args.data]:
-        ev = transfer.evaluate_model(args.run, args.data, data, args.device, args.seed, args.test_images)
+        ev = transfer.evaluate_model(
+            args.run, args.data, data, args.device, args.seed, args.test_images, transfer.test_time_motion(s)
+        )  # the settings' test-time reading (a kept run's checkpoint may record another)
         result["evaluations"][str(data)] = ev
         name = transfer.model_row_name(s.model)
         row, mf = ev["rows"][name], ev["rows"]["MostFreq"]

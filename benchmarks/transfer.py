@@ -163,6 +163,25 @@ def link_real_objects(roots: list[Path], ids: set[int] | None, out: Path) -> Pat
     return out
 
 
+def make_own_objects(own_root: Path, count: int, seed: int) -> Path:
+    """`own_root` holding `count` of opdsynth's own objects made from `seed` (`opdsynth make-objects`); a kept
+    folder is reused when it was made with both, and refused (ValueError) when not: the study would otherwise read
+    other objects than its flags say."""
+    truth = own_root / "generated_truth.json"
+    if truth.is_file():
+        made = json.loads(truth.read_text())
+        found = (len(made.get("objects", [])), made.get("seed"))
+        if found != (count, seed):
+            raise ValueError(
+                f"{own_root} holds {found[0]} own objects of seed {found[1]}, asked for {count} of seed {seed} "
+                "(--own-count, --seed): give --fresh or another --out"
+            )
+        return own_root
+    if opdsynth("make-objects", "--count", count, "--seed", seed, "--out", own_root) != 0:
+        raise RuntimeError("make-objects failed")
+    return own_root
+
+
 def relabel(name: str, root: Path, out: Path) -> Path:
     """`out/manifest_<name>.json` of the objects under `root` (their object-level split); reused when there."""
     manifest = out / f"manifest_{name}.json"
@@ -172,12 +191,20 @@ def relabel(name: str, root: Path, out: Path) -> Path:
 
 
 def render_set(
-    name: str, root: Path, out: Path, s: Settings, views: int, states: int, bgs: int, workers: int | None = None
+    name: str,
+    root: Path,
+    out: Path,
+    s: Settings,
+    views: int,
+    states: int,
+    bgs: int,
+    workers: int | None = None,
+    seed: int = 0,
 ) -> Path:
     return render_data(
         name, root, relabel(name, root, out), out,
         "--size", s.size, "--views", views, "--random-states", states, "--backgrounds-per-image", bgs,
-        "--randomize", s.randomize if name == "own" else "none", workers=workers,
+        "--randomize", s.randomize if name == "own" else "none", "--seed", seed, workers=workers,
     )  # fmt: skip
 
 
@@ -355,6 +382,25 @@ def data_fingerprint(data: Path) -> dict[str, str | None]:
 # TrainConfig fields that do not change what a run trains: `resume` (a resumed run is the same run) and the
 # test-time motion settings (the checkpoint records them; `evaluate_model` predicts with the benchmark's)
 NOT_TRAINING = ("resume", "pose_refine", "axis_snap", "test_flip")
+# Settings fields that this script's renders and own-set evaluation read, and training does not: a script that
+# trains on data it is given (recipe_trial.py, transfer_scenes.py) refuses them (`refused_data_fields`)
+DATA_FIELDS = (
+    "size", "real_views", "real_random_states", "real_backgrounds", "own_count", "own_views", "own_random_states",
+    "own_backgrounds", "randomize", "own_test_images",
+)  # fmt: skip
+
+
+def refused_data_fields(keys, flag: str, instead: dict[str, str]) -> str | None:
+    """The error of `flag` FIELD=VALUE items whose FIELD is in `DATA_FIELDS` (a script that does not render or
+    evaluate the own set does not read them) or in `instead` (the script's own option for it); None: all read."""
+    bad = [k for k in keys if k in DATA_FIELDS or k in instead]
+    if not bad:
+        return None
+    return "; ".join(
+        f"{flag} {k}=...: not read (" + (f"give {instead[k]}" if k in instead else "a field of transfer.py's renders")
+        + ")"
+        for k in bad
+    )  # fmt: skip
 
 
 def _same_run(ckpt: dict[str, Any], config) -> bool:
@@ -951,15 +997,32 @@ def main() -> int:
     tic = time.perf_counter()
     real_root = link_real_objects([Path(r) for r in roots], ids, out / "real_objects")
     own_root = out / "own_objects"
-    if not (own_root / "generated_truth.json").is_file():
-        if opdsynth("make-objects", "--count", s.own_count, "--seed", args.seed, "--out", own_root) != 0:
-            raise RuntimeError("make-objects failed")
+    try:
+        make_own_objects(own_root, s.own_count, args.seed)
+    except ValueError as error:  # a kept --out of other objects
+        parser.error(str(error))
     data = {
         "real": render_set(
-            "real", real_root, out, s, s.real_views, s.real_random_states, s.real_backgrounds, args.render_workers
+            "real",
+            real_root,
+            out,
+            s,
+            s.real_views,
+            s.real_random_states,
+            s.real_backgrounds,
+            args.render_workers,
+            args.seed,
         ),
         "own": render_set(
-            "own", own_root, out, s, s.own_views, s.own_random_states, s.own_backgrounds, args.render_workers
+            "own",
+            own_root,
+            out,
+            s,
+            s.own_views,
+            s.own_random_states,
+            s.own_backgrounds,
+            args.render_workers,
+            args.seed,
         ),
     }
     data["both"] = compose([data["real"], data["own"]], out / "data_both")

@@ -217,6 +217,9 @@ def main() -> int:
         if not sep or key not in fields:
             parser.error(f"--train {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(fields)}")
         train_overrides[key] = transfer.SETTING_TYPES[fields[key].type](value)
+    instead = {"size": "--size", "steps": "--steps", "own_test_images": "--eval-images"}  # the study's own options
+    if error := transfer.refused_data_fields(train_overrides, "--train", instead):
+        parser.error(error)
     ts = dataclasses.replace(
         transfer.PRESETS["cpu"], **{"size": s.size, "steps": s.steps, "train_minutes": None, **train_overrides}
     )
@@ -237,9 +240,10 @@ def main() -> int:
         [Path(r) for r in (args.real_root or transfer.REAL_ROOTS)], None, out / "real_objects"
     )
     own_root = out / "own_objects"
-    if not (own_root / "generated_truth.json").is_file():
-        if transfer.opdsynth("make-objects", "--count", s.own_count, "--seed", args.seed, "--out", own_root) != 0:
-            raise RuntimeError("make-objects failed")
+    try:
+        transfer.make_own_objects(own_root, s.own_count, args.seed)
+    except ValueError as error:  # a kept --out of other objects
+        parser.error(str(error))
     own_manifest = transfer.relabel("own", own_root, out)
     real_manifest = all_test(transfer.relabel("real", real_root, out), out / "manifest_real_all_test.json")
     seed = args.seed

@@ -439,6 +439,24 @@ def test_recipe_trial_script(tmp_path):
     )
     assert trial["settings"]["backbone"] == "mobilenet_v2" and trial["train_seconds"] > 0
     assert trial["settings"]["size"] == 64  # the data's, not the Settings' default (128)
+    # a render field (the trial trains on the data it is given) and another script's option are refused
+    p = run([sys.executable, "benchmarks/recipe_trial.py", data, run_dir, "--set", "randomize=full",
+             "--set", "own_test_images=5"], 120)  # fmt: skip
+    assert p.returncode == 2, p.output
+    assert "--set randomize=...: not read (a field of transfer.py's renders)" in p.stderr, p.output
+    assert "--set own_test_images=...: not read (give --test-images)" in p.stderr, p.output
+    # the trial's run is read at its settings' test time: the preset's flip, refinement and snap
+    kept = json.loads((run_dir / "predictions_data.json").read_text())["key"]
+    assert "flip" in kept["test_time"] and kept["test_time"]["pose_refine"] == "depth", kept
+    # and `--set test_flip=False` reads the kept run (not trained again) without the flip
+    p = run(
+        [sys.executable, "benchmarks/recipe_trial.py", data, run_dir, "--set", "steps=2", "--set", "fpn_channels=16",
+         "--set", "axis_loss=line", "--test-images", "2", "--set", "test_flip=False"], 300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.output
+    kept = json.loads((run_dir / "predictions_data.json").read_text())["key"]
+    assert "flip" not in kept["test_time"] and kept["test_time"]["pose_refine"] == "depth", kept
+    assert "[trial] trained already" in p.stdout, p.output  # the kept run
     p = run([sys.executable, "benchmarks/trials_table.py", run_dir / "trial.json"], 120)
     assert p.returncode == 0, p.output
     assert re.search(r"^\| trial \| data \| 2 \| 2 \| \d+\.\d \| [\d.-]+ / [\d.-]+ \|", p.stdout, re.M), p.output
@@ -460,6 +478,11 @@ def test_recipe_trial_script(tmp_path):
     assert (
         ckpt["step"] == 3 and ckpt["model_config"]["fpn_channels"] == 16 and ckpt["config"]["fpn_channels"] == 16
     )
+    # a folder that is there and not a copy of --branch-from is refused (it would resume its own checkpoint)
+    p = run([sys.executable, "benchmarks/recipe_trial.py", data, run_dir, "--branch-from", tmp_path / "branch",
+             "--set", "steps=4"], 120)  # fmt: skip
+    assert p.returncode == 2 and f"{run_dir} is there and is not a copy of it" in p.stderr, p.output
+    assert torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)["step"] == 2
     # motion_readout.py on the trial's run: the same detections read out with each pose variant
     out = tmp_path / "readout.json"
     p = run([sys.executable, "benchmarks/motion_readout.py", run_dir, "--train-data", data, "--eval-data", data,

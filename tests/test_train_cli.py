@@ -252,6 +252,46 @@ def test_cli_errors_are_clear(data_dir, tmp_path):
     assert "none.pth" in _refused(data_dir, tmp_path / "r", "--pretrained", tmp_path / "none.pth", "--steps", 2)
 
 
+def test_predict_image_refuses_a_depth_an_rgb_model_does_not_read(data_dir, tmp_path, monkeypatch):
+    import opdsynth.learn.predict as predict_module
+    from opdsynth.learn.configs import PredictImageConfig
+    from opdsynth.learn.model.opdrcnn import OpdRcnn, OpdRcnnConfig
+
+    model = OpdRcnn(OpdRcnnConfig(backbone="resnet18", input="rgb", fpn_channels=16, score_thresh=0.0)).eval()
+    monkeypatch.setattr(predict_module, "load_checkpoint_model", lambda *args, **kwargs: (model, None))
+    depth = data_dir / "depth" / "301-0-0_d.png"
+    one = PredictImageConfig(data_dir / "test" / "301-0-0.png", tmp_path / "rgb.pt", tmp_path / "vis.png",
+                             depth=depth, device="cpu", score_threshold=0.0)  # fmt: skip
+    with pytest.raises(ValueError, match=f"--depth {depth}: not read by {tmp_path / 'rgb.pt'}, a model of input 'rgb'"):
+        predict_module.predict_image(one)
+    assert not (tmp_path / "vis.png").exists()
+    predict_module.predict_image(dataclasses.replace(one, depth=None))  # the image alone: drawn
+    assert Image.open(tmp_path / "vis.png").size == (256, 256)
+
+
+def test_a_typed_option_the_run_would_not_read_is_refused(data_dir, tmp_path):
+    out = _refused(data_dir, tmp_path / "r", "--model", "opdrcnn-c", "--mirror-extrinsic", "--steps", 2)
+    assert "--mirror-extrinsic True is not read by model 'opdrcnn-c', which has no extrinsic head" in out, out
+    out = _refused(data_dir, tmp_path / "r", "--stages", 1, "--select-max", 3, "--steps", 2)
+    assert "--select-max 3 is not read with one stage and no --valid-curve" in out, out
+    assert not (tmp_path / "r" / "checkpoint.pt").exists()  # before any work
+    from opdsynth.learn.presets import apply_preset
+    from opdsynth.learn.train import refuse_unread_asked
+
+    base = TrainConfig(data_dir=data_dir, out_dir=tmp_path / "r", model="opdrcnn-o")
+    with pytest.raises(ValueError, match="--mirror-extrinsic True is not read without augmentation"):
+        refuse_unread_asked(dataclasses.replace(base, augment=False, mirror_extrinsic=True), {"mirror_extrinsic"})
+    with pytest.raises(ValueError, match="--extrinsic-in-stage1 True is not read with one stage"):
+        refuse_unread_asked(dataclasses.replace(base, stages=1, extrinsic_in_stage1=True), {"extrinsic_in_stage1"})
+    # what the run reads, a value left at its default, and a preset's value (not typed) pass
+    refuse_unread_asked(dataclasses.replace(base, mirror_extrinsic=True, extrinsic_weight=3.0), {"mirror_extrinsic"})
+    refuse_unread_asked(dataclasses.replace(base, model="opdrcnn-c", stages=1), {"extrinsic_weight", "select_max"})
+    preset_c = apply_preset(dataclasses.replace(base, model="opdrcnn-c"), "cpu", {"model"})
+    assert preset_c.mirror_extrinsic is True
+    refuse_unread_asked(preset_c, {"model"})
+    refuse_unread_asked(dataclasses.replace(base, stages=1, valid_curve=True, select_max=3), {"select_max"})
+
+
 @pytest.mark.slow
 def test_anchor_sizes_option(data_dir, tmp_path):
     run = tmp_path / "c"

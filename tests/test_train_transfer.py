@@ -192,3 +192,23 @@ def test_a_stopped_training_run_resumes_from_its_checkpoint_and_a_finished_one_i
     assert "resuming" not in out and "[tiny] step 1/4 " in out
     assert json.loads((run_dir / transfer.TRAINED).read_text())["resumed_from"] is None
     assert transfer._run_state(run_dir, config) == ("complete", 4)
+
+
+def test_a_kept_folder_of_other_own_objects_is_refused(tmp_path, monkeypatch):
+    """transfer.py and transfer_scenes.py reuse a kept --out's own objects only when they were made with the
+    --own-count and --seed asked for; other ones are refused, never read in their place."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import transfer
+
+    made = []
+    monkeypatch.setattr(transfer, "opdsynth", lambda *args: made.append(args) or 0)
+    root = tmp_path / "own_objects"
+    root.mkdir()
+    (root / "generated_truth.json").write_text(json.dumps({"seed": 0, "objects": [{}, {}, {}]}))
+    assert transfer.make_own_objects(root, 3, 0) == root and made == []  # kept: not made again
+    with pytest.raises(ValueError, match=r"holds 3 own objects of seed 0, asked for 5 of seed 0 \(--own-count"):
+        transfer.make_own_objects(root, 5, 0)
+    with pytest.raises(ValueError, match="holds 3 own objects of seed 0, asked for 3 of seed 1"):
+        transfer.make_own_objects(root, 3, 1)
+    transfer.make_own_objects(tmp_path / "new", 4, 2)  # none there: made
+    assert made == [("make-objects", "--count", 4, "--seed", 2, "--out", tmp_path / "new")]

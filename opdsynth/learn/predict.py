@@ -263,6 +263,8 @@ def predict_image(config: PredictImageConfig) -> list[dict[str, Any]]:
     image_file = Path(config.image)
     if not image_file.is_file():
         raise FileNotFoundError(f"image not found: {image_file}")
+    if config.depth is not None and model.config.input == "rgb":  # a flag is refused, never silently dropped
+        raise ValueError(f"--depth {config.depth}: not read by {config.checkpoint}, a model of input 'rgb'")
     x = torch.from_numpy(read_channels(image_file, config.depth, model.config.input))
     rgb = np.asarray(Image.open(image_file).convert("RGB"))
     K = intrinsic_matrix(None, rgb.shape[0], rgb.shape[1], config.fov_deg)

@@ -187,6 +187,37 @@ def _check(config: TrainConfig) -> None:
     resolve_device(config.device)
 
 
+def unread_fields(config: TrainConfig) -> dict[str, str]:
+    """The fields a run of `config` does not read, each with why: the extrinsic head's loss and augmentation
+    options without OpdRcnn-O, the mirrored extrinsic without augmentation, stage-1 options with one stage, the
+    validation subset where nothing is validated."""
+    unread: dict[str, str] = {}
+    if config.model != "opdrcnn-o":
+        for name in ("extrinsic_weight", "extrinsic_beta", "extrinsic_in_stage1", "mirror_extrinsic"):
+            unread[name] = f"by model {config.model!r}, which has no extrinsic head (OpdRcnn-O's)"
+    if not config.augment:
+        unread.setdefault("mirror_extrinsic", "without augmentation (no image is flipped)")
+    if config.stages == 1:
+        unread.setdefault("extrinsic_in_stage1", "with one stage (every loss trains from the first step)")
+        if not config.valid_curve:
+            for name in ("select_images", "select_max", "select_every"):
+                unread[name] = "with one stage and no --valid-curve (nothing is validated)"
+    return unread
+
+
+def refuse_unread_asked(config: TrainConfig, asked: Collection[str]) -> None:
+    """A ValueError naming each field in `asked` (a command line's typed options) off its default that a run of
+    `config` does not read (`unread_fields`): a flag is refused, never silently dropped."""
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    bad = [
+        f"--{k.replace('_', '-')} {getattr(config, k)!r} is not read {why}"
+        for k, why in unread_fields(config).items()
+        if k in asked and _comparable(getattr(config, k)) != _comparable(defaults[k])
+    ]
+    if bad:
+        raise ValueError("; ".join(bad) + ": drop it, or choose the path that reads it")
+
+
 def lr_factor(step: int, stage_steps: int, config: TrainConfig) -> float:
     """detectron2's WarmupMultiStepLR: linear warm-up over min(warmup, steps), x0.1 at 60% and 80%."""
     warmup = min(config.warmup_steps, stage_steps)
@@ -408,6 +439,8 @@ def train(
     if resumed is not None:
         config = resumed_config(config, resumed, asked)
     _check(config)
+    if asked is not None:  # a caller's own choice that this run would not read
+        refuse_unread_asked(config, asked)
     run = _set_up(config, progress or (lambda event: None), resume_file, resumed)
     try:
         for stage, first, n in _stage_plan(config):
