@@ -7,6 +7,7 @@ import csv
 import dataclasses
 import hashlib
 import json
+import re
 
 import pytest
 import torch
@@ -153,6 +154,12 @@ def test_preset_cpu_trains_a_step_with_the_pretrained_backbone_and_options_overr
     args += ["--input", "rgbd", "--fpn-channels", "16", "--num-workers", "0", "--select-max", "1"]
     result = CliRunner().invoke(app, [str(a) for a in args])
     assert result.exit_code == 0, result.output
+    # what of the file the model took is said: the backbone's tensors, not the last 1x1 convolution (block 18,
+    # 1,280 channels) that the FPN does not read
+    said = re.search(r"mobilenet_v2-b0353104\.pth: (\d+) of the model's (\d+) tensors loaded; (\d+) of the file's "
+                     r"not \(other shapes or names: ([^)]*)\)", " ".join(result.output.split()))  # fmt: skip
+    assert said and 0 < int(said[1]) < int(said[2]) and int(said[3]) == 5, result.output
+    assert said[4].startswith("backbone.body.18.0.weight, backbone.body.18.1.bias"), result.output
     ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
     config = ckpt["config"]
     assert config["steps"] == 2 and config["fpn_channels"] == 16  # typed on the command line: kept

@@ -583,8 +583,16 @@ def _build_model(
     if resumed is not None:
         model.load_state_dict(resumed["model"])
         torch.set_rng_state(resumed["rng_state"])
-    elif path is not None:
-        load_pretrained(model, path)
+    elif path is not None:  # what of the file the model took, said (a file of another model loads in part)
+        kept = load_pretrained(model, path)
+        skipped = kept["skipped"]
+        emit(
+            TrainStatus(
+                f"pretrained {path}: {len(kept['loaded'])} of the model's {len(model.state_dict())} tensors loaded; "
+                + (f"{len(skipped)} of the file's not (other shapes or names: {', '.join(skipped[:3])}"
+                   f"{', ...' if len(skipped) > 3 else ''})" if skipped else "every tensor of the file used")
+            )
+        )  # fmt: skip
     return model, model_config
 
 

@@ -428,7 +428,8 @@ def load_pretrained(model: OpdRcnn, path: Path) -> dict[str, list[str]]:
     """Load matching tensors of a state dict file: a full detector, a torchvision classification backbone
     (ResNet's `conv1.*`, `layer1.*`...; MobileNetV2's `features.*`) or an opdsynth checkpoint. Tensors of other
     shapes (class predictors) stay as initialised; the first convolution is adapted to 1 or 4 input channels.
-    Returns the loaded and skipped keys."""
+    Returns the loaded and skipped keys (BatchNorm's `num_batches_tracked` counters, which frozen BatchNorm has
+    no place for, are not counted as skipped: no weight of them is lost)."""
     state = torch.load(path, map_location="cpu", weights_only=True)
     if isinstance(state, dict) and isinstance(state.get("model"), dict):
         state = state["model"]
@@ -443,7 +444,8 @@ def load_pretrained(model: OpdRcnn, path: Path) -> dict[str, list[str]]:
     if not loadable:
         raise ValueError(f"no tensor of {path} matches the model (keys like {next(iter(state))!r})")
     model.load_state_dict(loadable, strict=False)
-    return {"loaded": sorted(loadable), "skipped": sorted(set(state) - set(loadable))}
+    skipped = {k for k in set(state) - set(loadable) if not k.endswith("num_batches_tracked")}
+    return {"loaded": sorted(loadable), "skipped": sorted(skipped)}
 
 
 def checkpoint_file(checkpoint: Path) -> Path:
