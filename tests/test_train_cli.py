@@ -262,7 +262,9 @@ def test_predict_image_refuses_a_depth_an_rgb_model_does_not_read(data_dir, tmp_
     depth = data_dir / "depth" / "301-0-0_d.png"
     one = PredictImageConfig(data_dir / "test" / "301-0-0.png", tmp_path / "rgb.pt", tmp_path / "vis.png",
                              depth=depth, device="cpu", score_threshold=0.0)  # fmt: skip
-    with pytest.raises(ValueError, match=f"--depth {depth}: not read by {tmp_path / 'rgb.pt'}, a model of input 'rgb'"):
+    with pytest.raises(
+        ValueError, match=f"--depth {depth}: not read by {tmp_path / 'rgb.pt'}, a model of input 'rgb'"
+    ):
         predict_module.predict_image(one)
     assert not (tmp_path / "vis.png").exists()
     predict_module.predict_image(dataclasses.replace(one, depth=None))  # the image alone: drawn
@@ -284,7 +286,9 @@ def test_a_typed_option_the_run_would_not_read_is_refused(data_dir, tmp_path):
     with pytest.raises(ValueError, match="--extrinsic-in-stage1 True is not read with one stage"):
         refuse_unread_asked(dataclasses.replace(base, stages=1, extrinsic_in_stage1=True), {"extrinsic_in_stage1"})
     # what the run reads, a value left at its default, and a preset's value (not typed) pass
-    refuse_unread_asked(dataclasses.replace(base, mirror_extrinsic=True, extrinsic_weight=3.0), {"mirror_extrinsic"})
+    refuse_unread_asked(
+        dataclasses.replace(base, mirror_extrinsic=True, extrinsic_weight=3.0), {"mirror_extrinsic"}
+    )
     refuse_unread_asked(dataclasses.replace(base, model="opdrcnn-c", stages=1), {"extrinsic_weight", "select_max"})
     preset_c = apply_preset(dataclasses.replace(base, model="opdrcnn-c"), "cpu", {"model"})
     assert preset_c.mirror_extrinsic is True

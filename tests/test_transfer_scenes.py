@@ -140,8 +140,13 @@ def test_the_fine_tuning_flags_are_refused_where_no_arm_reads_them(tmp_path):
     run = _study("--out", str(tmp_path / "s"), "--arms", "objects_then_scenes")
     assert run.returncode == 2 and "must be trained too (or give --objects-weights)" in run.stderr
     # --train of a field the study does not read from it: the renders', or one the study has its own option for
-    run = _study("--out", str(tmp_path / "s"), "--train", "randomize=full", "--train", "steps=3", "--train", "lr=0.001")
+    run = _study(
+        "--out", str(tmp_path / "s"), "--train", "randomize=full", "--train", "steps=3", "--train", "lr=0.001"
+    )
     assert run.returncode == 2, run.stderr
-    assert "--train randomize=...: not read (a field of transfer.py's renders); --train steps=...: not read (give --steps)" in run.stderr
+    assert (
+        "--train randomize=...: not read (a field of transfer.py's renders); --train steps=...: not read (give --steps)"
+        in run.stderr
+    )
     assert "lr=" not in run.stderr  # a training field is read
     assert not (tmp_path / "s").exists()  # refused before anything is written
