@@ -210,6 +210,19 @@ def main() -> None:
     if head_sizes and (args.demo is not None or args.backbones is not None):
         flags = ", ".join("--" + k.replace("_", "-") for k in head_sizes)
         parser.error(f"{flags}: only the Mask R-CNN comparison reads them, not --demo or --backbones")
+    # each mode's flags; another mode's, set off its default, is refused (never silently dropped)
+    demo = {"demo", "demo_steps", "demo_limit_s", "demo_out"}
+    steps = {"size", "batch_size", "steps", "warmup", "device"}
+    mode, reads = (
+        ("--demo", demo)
+        if args.demo is not None
+        else ("--backbones", steps | {"backbones"})
+        if args.backbones is not None
+        else ("the Mask R-CNN comparison", steps | {"backbone", "amp", "predict_repeats"})
+    )
+    unread = [k for k, v in vars(args).items() if k not in reads | set(head_sizes) and v != parser.get_default(k)]
+    if unread:
+        parser.error(f"{', '.join('--' + k.replace('_', '-') for k in unread)}: not read by {mode}")
     if args.demo is not None:
         sys.exit(demo_steps(args.demo, args.demo_steps, args.demo_limit_s, args.demo_out))
     if args.backbones is not None:

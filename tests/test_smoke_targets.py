@@ -346,6 +346,14 @@ def test_bench_train_refuses_head_sizes_where_the_path_does_not_read_them():
         p = run([sys.executable, "benchmarks/bench_train.py", *mode, "--fpn-channels", "8"], 120)
         words = "--fpn-channels: only the Mask R-CNN comparison reads them"
         assert p.returncode == 2 and words in p.stderr, p.output
+    # every other flag a mode does not read, refused before any work
+    for mode, flags, words in (
+        (["--demo", "out/x"], ["--size", "64", "--amp"], "--size, --amp: not read by --demo"),
+        (["--backbones", "resnet18"], ["--predict-repeats", "2"], "--predict-repeats: not read by --backbones"),
+        ([], ["--demo-steps", "3"], "--demo-steps: not read by the Mask R-CNN comparison"),
+    ):
+        p = run([sys.executable, "benchmarks/bench_train.py", *mode, *flags], 120)
+        assert p.returncode == 2 and words in p.stderr, p.output
 
 
 def test_bench_render_refuses_a_flag_its_mode_does_not_read():
