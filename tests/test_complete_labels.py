@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -86,3 +87,22 @@ def test_a_settings_flag_a_rooms_study_does_not_read_is_refused(tmp_path):
     assert r.returncode == 2 and "--own-distractors, --steps: not read here" in r.stderr, r.stderr
     assert "--size, --real-scenes, --scene-views, --scene-states, --distractors" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_kept_out_of_another_studys_objects_is_refused(real_root, tmp_path):
+    """--out keeps its relabelled objects (manifest_real_restored.json) and reuses them: one that lists other
+    objects than --study's (a folder reused for another study) is refused, not rendered in their place."""
+    study = tmp_path / "study"
+    for name in ("real_objects", "data_real", "data_own"):
+        (study / name).mkdir(parents=True)
+    (study / "real_objects" / "7179").symlink_to(real_root / "7179")
+    out = tmp_path / "o"
+    out.mkdir()
+    kept = {"objects": [{"path": "7179"}, {"path": "32761"}], "failures": []}
+    (out / "manifest_real_restored.json").write_text(json.dumps(kept))
+    r = subprocess.run(
+        [sys.executable, str(BENCH / "complete_labels.py"), "--study", str(study), "--out", str(out)],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    assert f"its manifest_real_restored.json lists 2 objects, not the 1 of --study {study}" in r.stderr, r.stderr
