@@ -1103,6 +1103,11 @@ def main() -> int:
                 "0.3",
                 "--device",
                 args.device,
+                # read as the tables are: the settings' test time, not the checkpoint's
+                "--pose-refine",
+                test_time["pose_refine"],
+                "--axis-snap" if test_time["axis_snap"] else "--no-axis-snap",
+                "--test-flip" if test_time["test_flip"] else "--no-test-flip",
             )
     say(text)
     say(f"timings (s): {json.dumps({k: round(v) for k, v in timings.items()})}")
