@@ -155,16 +155,14 @@ def main() -> int:
     transfer.say(f"restored {sum(map(len, restored.values()))} joints in {len(restored)} objects: {restored}")
     kept = out / "manifest_real_restored.json"  # relabelled once, then reused: it must be of this study's objects
     objects = sorted(p.name for p in (study / "real_objects").iterdir() if (p / "mobility.urdf").is_file())
-    listed = json.loads(kept.read_text()) if kept.is_file() else None
-    if listed is not None:  # its objects and those relabel-parts could not read
-        listed = sorted(
-            [o["path"] for o in listed["objects"]] + [Path(f["object"]).name for f in listed["failures"]]
-        )
-    if listed is not None and listed != objects:
-        parser.error(
-            f"--out {out}: its {kept.name} lists {len(listed)} objects, not the {len(objects)} of --study {study} "
-            "(another study's): give another --out"
-        )
+    if kept.is_file():  # its objects and those relabel-parts could not read
+        made = json.loads(kept.read_text())
+        listed = sorted([o["path"] for o in made["objects"]] + [Path(f["object"]).name for f in made["failures"]])
+        if listed != objects:
+            parser.error(
+                f"--out {out}: its {kept.name} lists {len(listed)} objects, not the {len(objects)} of --study "
+                f"{study} (another study's): give another --out"
+            )
     if scenes:
         manifest = transfer_scenes.all_test(
             transfer.relabel("real_restored", root, out), out / "manifest_real_restored_all_test.json"
